@@ -1,0 +1,1 @@
+"""exotutor sessions: persistence of sessions and their reports (built by a later issue)."""

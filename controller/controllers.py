@@ -1,0 +1,153 @@
+"""The controller interface every assistance strategy implements, and the simple ones.
+
+One step method, so the closed loop reads like the block diagram::
+
+    tau = controller.step(measured_state, reference, dt_s)
+
+Controllers compute a torque for each of the three joints; the exoskeleton applies it only
+at *active* joints (the simulator and the hardware path mask it, never the controller).
+Strategies are chosen by name through :func:`make_controller`, which imports lazily so the
+heavy ones (SQP, MPC) cost nothing until used.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Mapping
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from controller.errors import ConfigError
+from controller.gait import ReferenceSample
+from controller.impedance import impedance_torque
+from controller.types import JointState, StepRecord
+
+STIFFNESS_LIMIT_NM_PER_RAD = 500.0
+DAMPING_LIMIT_NMS_PER_RAD = 50.0
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """What the simulator and the real-time loop call."""
+
+    kind: str
+
+    def reset(self) -> None:
+        """Forget everything learned: a new session starts."""
+
+    def begin_step(self, index: int) -> None:
+        """A swing phase starts (after toe-off)."""
+
+    def step(
+        self, state: JointState, reference: ReferenceSample, dt_s: float
+    ) -> NDArray[np.float64]:
+        """Joint torques (N m, model convention, shape (3,)) for this tick."""
+        ...
+
+    def end_step(self, record: StepRecord) -> None:
+        """A swing phase ended (heel strike), with what was measured during it."""
+
+    @property
+    def stiffness_nm_per_rad(self) -> NDArray[np.float64]:
+        """The robot stiffness in force now, per joint (zeros for a torque-only strategy)."""
+        ...
+
+
+class BaseController:
+    """Default hooks for controllers that do not learn between steps."""
+
+    kind = "base"
+
+    def reset(self) -> None:
+        """Nothing is learned, so nothing is forgotten."""
+
+    def begin_step(self, index: int) -> None:
+        """Nothing changes at toe-off."""
+
+    def end_step(self, record: StepRecord) -> None:
+        """Nothing is learned from a finished step."""
+
+    @property
+    def stiffness_nm_per_rad(self) -> NDArray[np.float64]:
+        return np.zeros(3)
+
+
+class Transparent(BaseController):
+    """Zero torque: the robot only follows (the baseline against which help is measured)."""
+
+    kind = "transparent"
+
+    def step(
+        self, state: JointState, reference: ReferenceSample, dt_s: float
+    ) -> NDArray[np.float64]:
+        return np.zeros(3)
+
+
+def _per_joint(value: float | ArrayLike, name: str, limit: float) -> NDArray[np.float64]:
+    arr = np.broadcast_to(np.asarray(value, dtype=float), (3,)).copy()
+    if not np.all(np.isfinite(arr)) or np.any(arr < 0.0) or np.any(arr > limit):
+        raise ConfigError(f"controller.{name} = {value}: allowed range is 0-{limit:g}")
+    return arr
+
+
+class FixedImpedance(BaseController):
+    """The robot's impedance law with constant gains (SPEC eq. 4.33):
+
+        tau_a = K_r (q_d - q) - B_r q'
+
+    Stiffness and damping are one number for every joint or one per joint.
+    """
+
+    kind = "fixed"
+
+    def __init__(
+        self,
+        stiffness_nm_per_rad: float | ArrayLike = 30.0,
+        damping_nms_per_rad: float | ArrayLike = 2.0,
+    ) -> None:
+        self._k = _per_joint(
+            stiffness_nm_per_rad, "stiffness_nm_per_rad", STIFFNESS_LIMIT_NM_PER_RAD
+        )
+        self._b = _per_joint(damping_nms_per_rad, "damping_nms_per_rad", DAMPING_LIMIT_NMS_PER_RAD)
+
+    @property
+    def stiffness_nm_per_rad(self) -> NDArray[np.float64]:
+        return self._k.copy()
+
+    @property
+    def damping_nms_per_rad(self) -> NDArray[np.float64]:
+        return self._b.copy()
+
+    def step(
+        self, state: JointState, reference: ReferenceSample, dt_s: float
+    ) -> NDArray[np.float64]:
+        return impedance_torque(self._k, self._b, reference.q_rad, state.q_rad, state.qd_rad_s)
+
+
+# Name -> "module:Class". Later issues add optimal, mpc and oscillator here.
+CONTROLLER_KINDS: dict[str, str] = {
+    "transparent": "controller.controllers:Transparent",
+    "fixed": "controller.controllers:FixedImpedance",
+}
+
+
+def make_controller(kind: str, params: Mapping[str, Any] | None = None) -> Controller:
+    """Build a controller by name with keyword parameters.
+
+    Raises:
+        ConfigError: an unknown kind, or parameters the kind does not take or accept.
+    """
+    try:
+        target = CONTROLLER_KINDS[kind]
+    except KeyError as err:
+        raise ConfigError(
+            f"controller.kind = {kind!r}: allowed values are {', '.join(CONTROLLER_KINDS)}"
+        ) from err
+    module_name, class_name = target.split(":")
+    cls = getattr(importlib.import_module(module_name), class_name)
+    try:
+        return cls(**dict(params or {}))
+    except TypeError as err:
+        raise ConfigError(f"controller {kind!r}: {err}") from err

@@ -13,6 +13,7 @@ heavy ones (SQP, MPC) cost nothing until used.
 from __future__ import annotations
 
 import importlib
+import inspect
 from collections.abc import Mapping
 from typing import Any, Protocol, runtime_checkable
 
@@ -147,7 +148,11 @@ def make_controller(kind: str, params: Mapping[str, Any] | None = None) -> Contr
         ) from err
     module_name, class_name = target.split(":")
     cls = getattr(importlib.import_module(module_name), class_name)
-    try:
-        return cls(**dict(params or {}))
-    except TypeError as err:
-        raise ConfigError(f"controller {kind!r}: {err}") from err
+    accepted = [p for p in inspect.signature(cls).parameters if p != "self"]
+    unknown = sorted(set(params or {}) - set(accepted))
+    if unknown:
+        raise ConfigError(
+            f"controller.{unknown[0]}: not a parameter of controller {kind!r}; "
+            f"allowed: {', '.join(accepted) or 'none'}"
+        )
+    return cls(**dict(params or {}))

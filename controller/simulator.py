@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.integrate import solve_ivp
 
 from controller.actuator import Actuator, IdealTorqueSource, SeaParameters, SeriesElasticActuator
 from controller.anthropometry import Subject, leg_parameters
@@ -35,11 +36,14 @@ from controller.errors import ConfigError, ExotutorError
 from controller.exoskeleton import Exoskeleton
 from controller.filters import VelocityFilter
 from controller.gait import GaitReference, ReferenceSample
-from controller.integrators import rk4_step
+from controller.integrators import Derivative, rk4_step
 from controller.patient import Patient, StepImpedance
 from controller.types import JointState, StepRecord
 
 ACTUATORS = ("ideal", "rsea")
+INTEGRATORS = ("rk4", "scipy")
+"""``rk4``: fixed sub-steps (fast, the default); ``scipy``: ``solve_ivp`` (RK45, rtol 1e-8)
+between ticks, the accuracy reference for researchers and tests."""
 
 
 class ControllerOutputError(ExotutorError, ArithmeticError):
@@ -74,6 +78,7 @@ class SimulationSetup:
     torque_limit_nm: float = 60.0
     control_rate_hz: float = 200.0
     substeps: int = 4
+    integrator: str = "rk4"
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -88,6 +93,10 @@ class SimulationSetup:
         if not (50.0 <= self.control_rate_hz <= 2000.0):
             raise ConfigError(
                 f"control_rate_hz = {self.control_rate_hz}: allowed range is 50-2000 Hz"
+            )
+        if self.integrator not in INTEGRATORS:
+            raise ConfigError(
+                f"integrator = {self.integrator!r}: allowed values are {', '.join(INTEGRATORS)}"
             )
         if not (1 <= self.substeps <= 100):
             raise ConfigError(f"substeps = {self.substeps}: allowed range is 1-100")
@@ -264,14 +273,26 @@ class Simulator:
         tau_cmd = np.zeros(3)
         half_h = 0.5 * h
 
+        gait = s.gait
+
+        def reference_q(t: float) -> tuple[NDArray[np.float64], int]:
+            """The patient's target at time ``t`` into swing: tabulated at RK4 stage times."""
+            pos = t / half_h
+            i = round(pos)
+            if abs(pos - i) < 1e-6:
+                return grid_q[i], int(grid_sub[i])
+            phase = gait.toe_off_phase + t / gait.stride_time_s
+            return gait.sample(phase).q_rad, 1 if phase < gait.subphase_split_phase else 2
+
         def derivative(t: float, xs: NDArray[np.float64]) -> NDArray[np.float64]:
-            i = round(t / half_h)
             q, qd = xs[:3], xs[3:6]
-            tau_user = impedance.torque(int(grid_sub[i]), q, qd, grid_q[i])
+            q_target, subphase = reference_q(t)
+            tau_user = impedance.torque(subphase, q, qd, q_target)
             d_act, tau_act = actuator.derivative(xs[6:], q, qd, tau_cmd)
             tau = tau_act + exo.passive_torque(q, qd) + tau_user
             return np.concatenate([qd, leg.forward_dynamics(q, qd, tau), d_act])
 
+        advance = self._advance_scipy if s.integrator == "scipy" else self._advance_rk4
         self.controller.begin_step(step)
         saturated = 0
         t_session = step * s.gait.stride_time_s + s.gait.toe_off_phase * s.gait.stride_time_s
@@ -299,9 +320,7 @@ class Simulator:
             log["tau_robot"][k] = tau_act + exo.passive_torque(q, qd)
             log["tau_user"][k] = impedance.torque(ref.subphase, q, qd, ref.q_rad)
             log["k_robot"][k] = np.where(active, self.controller.stiffness_nm_per_rad, 0.0)
-            t_local = k * dt
-            for j in range(sub):
-                x = rk4_step(derivative, t_local + j * h, x, h)
+            x = advance(derivative, k * dt, x)
         self.controller.end_step(
             StepRecord(
                 index=step,
@@ -315,3 +334,19 @@ class Simulator:
             )
         )
         return saturated
+
+    def _advance_rk4(self, f: Derivative, t0: float, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """One control period by ``substeps`` RK4 steps."""
+        h = self._h
+        for j in range(self.setup.substeps):
+            x = rk4_step(f, t0 + j * h, x, h)
+        return x
+
+    def _advance_scipy(
+        self, f: Derivative, t0: float, x: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """One control period by SciPy's adaptive RK45 (the reference integrator)."""
+        sol = solve_ivp(f, (t0, t0 + self.setup.dt_s), x, method="RK45", rtol=1e-8, atol=1e-10)
+        if not sol.success:
+            raise ExotutorError(f"solve_ivp failed at t = {t0:.4f} s: {sol.message}")
+        return sol.y[:, -1]

@@ -1,0 +1,189 @@
+"""The ``exotutor`` command line."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from controller.errors import ExotutorError
+from controller.export import write_time_series
+from controller.scenario import load_scenario
+from controller.simulator import Simulator
+from controller.summary import summarize
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="exotutor: assist-as-needed control of a lower-limb rehabilitation exoskeleton.",
+)
+err_console = Console(stderr=True)
+
+
+@app.callback()
+def _root() -> None:
+    """exotutor: assist-as-needed control of a lower-limb rehabilitation exoskeleton."""
+
+
+def _fail(err: Exception) -> typer.Exit:
+    err_console.print(f"[bold red]error:[/] {err}", highlight=False)
+    return typer.Exit(code=2)
+
+
+def _overrides(**flags: Any) -> dict[str, Any]:
+    """Flags given on the command line, as a nested scenario dict."""
+    out: dict[str, Any] = {}
+    paths = {
+        "preset": ("preset",),
+        "exoskeleton": ("exoskeleton", "configuration"),
+        "actuator": ("exoskeleton", "actuator"),
+        "controller": ("controller", "kind"),
+        "stiffness": ("controller", "stiffness_nm_per_rad"),
+        "damping": ("controller", "damping_nms_per_rad"),
+        "participation": ("patient", "participation"),
+        "speed": ("gait", "speed_kmh"),
+        "steps": ("steps",),
+        "seed": ("seed",),
+    }
+    for name, value in flags.items():
+        if value is None:
+            continue
+        *parents, leaf = paths[name]
+        node = out
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value
+    return out
+
+
+@app.command()
+def simulate(
+    scenario: Annotated[
+        Path | None, typer.Argument(help="Scenario TOML file; defaults apply without one.")
+    ] = None,
+    preset: Annotated[
+        str | None,
+        typer.Option(help="Impairment preset: healthy, mild, moderate, severe, foot-drop."),
+    ] = None,
+    exoskeleton: Annotated[
+        str | None,
+        typer.Option(help="Configuration: hip, hip-knee, knee-ankle, ankle, knee (default), full."),
+    ] = None,
+    controller: Annotated[
+        str | None, typer.Option(help="Controller kind: transparent, fixed.")
+    ] = None,
+    stiffness: Annotated[
+        float | None, typer.Option(help="Robot stiffness K_r, N m/rad (fixed controller).")
+    ] = None,
+    damping: Annotated[
+        float | None, typer.Option(help="Robot damping B_r, N m s/rad (fixed controller).")
+    ] = None,
+    participation: Annotated[str | None, typer.Option(help="Patient: active or passive.")] = None,
+    speed: Annotated[float | None, typer.Option(help="Walking speed, km/h.")] = None,
+    actuator: Annotated[str | None, typer.Option(help="Torque source: ideal or rsea.")] = None,
+    steps: Annotated[int | None, typer.Option(help="Number of steps (swing phases).")] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed of every random draw.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    out: Annotated[
+        Path | None, typer.Option(help="Write the full time series to FILE (.npz or .csv).")
+    ] = None,
+) -> None:
+    """Simulate a walking session: a patient preset against one controller."""
+    try:
+        sc = load_scenario(
+            scenario,
+            _overrides(
+                preset=preset,
+                exoskeleton=exoskeleton,
+                actuator=actuator,
+                controller=controller,
+                stiffness=stiffness,
+                damping=damping,
+                participation=participation,
+                speed=speed,
+                steps=steps,
+                seed=seed,
+            ),
+        )
+        if out is not None and out.suffix.lower() not in (".npz", ".csv"):
+            raise ExotutorError(f"--out {out}: the file must end in .npz or .csv")
+        sim = Simulator(sc.setup, sc.make_controller())
+        result = _run_with_progress(sim, sc.steps)
+        if out is not None:
+            write_time_series(result, out)
+    except ExotutorError as err:
+        raise _fail(err) from None
+    summary = summarize(result, sc.preset)
+    if as_json:
+        typer.echo(json.dumps(summary, indent=2))
+    else:
+        _print_summary(summary, out)
+
+
+def _run_with_progress(sim: Simulator, steps: int):
+    if not err_console.is_terminal:
+        return sim.run(steps)
+    with Progress(
+        TextColumn("simulating"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} steps"),
+        TimeRemainingColumn(),
+        console=err_console,
+        transient=True,
+    ) as progress:
+        task = progress.add_task("simulate", total=steps)
+        return sim.run(steps, lambda done, _total: progress.update(task, completed=done))
+
+
+def _print_summary(summary: dict[str, Any], out: Path | None) -> None:
+    console = Console()
+    exo = summary["exoskeleton"]
+    console.print(
+        f"[bold]{summary['controller']}[/] controller, preset [bold]{summary['preset']}[/] "
+        f"({summary['participation']}), exoskeleton {exo['configuration'] or exo['modes']}, "
+        f"{summary['speed_kmh']} km/h, {summary['steps']} steps",
+        highlight=False,
+    )
+    table = Table(title=f"last {summary['metrics_last_steps']} steps (SPEC eqs. 5.1-5.3)")
+    for col in ("joint", "mode", "E_RMS (deg)", "tau_user RMS (N m)", "tau_robot RMS (N m)"):
+        table.add_column(col, justify="right")
+    for joint, m in summary["per_joint"].items():
+        table.add_row(
+            joint,
+            exo["modes"][joint],
+            f"{m['e_rms_deg']:.3f}",
+            f"{m['tau_user_rms_nm']:.3f}",
+            f"{m['tau_robot_rms_nm']:.3f}",
+        )
+    m = summary["metrics"]
+    table.add_row(
+        "[bold]actuated mean",
+        "",
+        f"[bold]{m['e_rms_deg']:.3f}",
+        f"[bold]{m['tau_user_rms_nm']:.3f}",
+        f"[bold]{m['tau_robot_rms_nm']:.3f}",
+    )
+    console.print(table)
+    factor = summary["simulated_time_s"] / max(summary["wall_time_s"], 1e-9)
+    console.print(
+        f"{summary['simulated_time_s']:.1f} s of walking simulated in "
+        f"{summary['wall_time_s']:.2f} s ({factor:.0f}x real time)",
+        highlight=False,
+    )
+    if out is not None:
+        console.print(f"time series written to {out}", highlight=False)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app(prog_name="exotutor")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

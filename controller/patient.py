@@ -17,10 +17,12 @@ Presets (stiffness N m/rad, sub-phase 1 / sub-phase 2):
 Damping, the same for every preset (our choice, from the seed's own numbers): hip 10, knee 5,
 ankle 1 N m s/rad (Tables 2-5 use knee 5 and ankle 1; Table 7 estimates the hip at about 10).
 
-Participation ``passive``: the patient's stiffness is zero at every joint the exoskeleton
-*actuates*, while joints it does not actuate keep the patient's own control, and every joint
-keeps its damping (the passive viscosity of tissue does not switch off). This is the seed's
-experiment (§7): the subject let the knee be moved during swing but still walked.
+Participation ``passive``: at every joint the exoskeleton *actuates* the patient's stiffness
+is zero and the damping drops to the viscosity of relaxed tissue (``passive_damping_nms_per_rad``,
+default 0.5 N m s/rad, our choice: a relaxed leg swings almost freely, while the 1-10 N m s/rad
+above are active muscle). Joints the exoskeleton does not actuate keep the patient's own
+control. This is the seed's experiment (§7): the subject let the knee be moved during swing
+but still walked.
 """
 
 from __future__ import annotations
@@ -174,6 +176,7 @@ class Patient:
 
     joints: Mapping[str, JointImpedance]
     participation: Participation = Participation.ACTIVE
+    passive_damping_nms_per_rad: float = 0.5
 
     def __post_init__(self) -> None:
         unknown = set(self.joints) - set(JOINTS)
@@ -186,6 +189,11 @@ class Patient:
             raise ConfigError(f"patient: no impedance for joint(s) {', '.join(sorted(missing))}")
         for joint, imp in self.joints.items():
             imp.validate(joint)
+        if not (0.0 <= self.passive_damping_nms_per_rad <= DAMPING_MAX_NMS_PER_RAD):
+            raise ConfigError(
+                f"patient.passive_damping_nms_per_rad = {self.passive_damping_nms_per_rad}: "
+                f"allowed range is 0-{DAMPING_MAX_NMS_PER_RAD:g}"
+            )
         object.__setattr__(self, "participation", Participation(self.participation))
 
     @classmethod
@@ -194,12 +202,13 @@ class Patient:
         name: str = DEFAULT_PRESET,
         participation: Participation | str = Participation.ACTIVE,
         overrides: Mapping[str, JointImpedance] | None = None,
+        passive_damping_nms_per_rad: float = 0.5,
     ) -> Patient:
         """A preset, with some joints replaced by explicit impedances."""
         joints = dict(preset(name))
         if overrides:
             joints.update(overrides)
-        return cls(joints=joints, participation=Participation(participation))
+        return cls(joints, Participation(participation), passive_damping_nms_per_rad)
 
     def draw(self, rng: np.random.Generator, actuated: Sequence[bool]) -> StepImpedance:
         """Draw the impedance of one step; ``actuated`` marks the joints the robot drives."""
@@ -210,5 +219,7 @@ class Patient:
         stiffness = rng.uniform(low_k, high_k)
         damping = rng.uniform(low_b, high_b)
         if self.participation is Participation.PASSIVE:
-            stiffness[np.asarray(actuated, dtype=bool), :] = 0.0
+            relaxed = np.asarray(actuated, dtype=bool)
+            stiffness[relaxed, :] = 0.0
+            damping[relaxed, :] = np.minimum(damping[relaxed, :], self.passive_damping_nms_per_rad)
         return StepImpedance(stiffness, damping)

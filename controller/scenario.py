@@ -107,6 +107,7 @@ class JointSection(_Section):
 
 class PatientSection(_Section):
     participation: str = "active"
+    passive_damping_nms_per_rad: float = 0.5
     hip: JointSection | None = None
     knee: JointSection | None = None
     ankle: JointSection | None = None
@@ -226,7 +227,9 @@ def _patient(doc: ScenarioFile, actuated_preset: str) -> Patient:
         raise ScenarioError(
             f"patient.participation = {participation!r}: allowed values are active, passive"
         )
-    return Patient.from_preset(actuated_preset, participation, overrides)
+    return Patient.from_preset(
+        actuated_preset, participation, overrides, doc.patient.passive_damping_nms_per_rad
+    )
 
 
 def _exoskeleton(section: ExoskeletonSection) -> Exoskeleton:

@@ -73,7 +73,8 @@ def test_passive_participation_zeroes_only_actuated_stiffness() -> None:
     imp = patient.draw(np.random.default_rng(0), [True, False, True])
     assert np.all(imp.stiffness_nm_per_rad[[0, 2]] == 0.0)
     assert np.all(imp.stiffness_nm_per_rad[1] > 0.0)
-    assert np.all(imp.damping_nms_per_rad > 0.0)
+    np.testing.assert_array_equal(imp.damping_nms_per_rad[[0, 2]], 0.5)  # relaxed tissue
+    np.testing.assert_array_equal(imp.damping_nms_per_rad[1], 5.0)  # the knee keeps its own
 
 
 def test_patient_torque_is_the_impedance_law_of_its_sub_phase() -> None:
@@ -103,6 +104,11 @@ def test_patient_torque_is_the_impedance_law_of_its_sub_phase() -> None:
 def test_bad_impedances_are_refused(bad: JointImpedance, needle: str) -> None:
     with pytest.raises(ConfigError, match=needle):
         Patient.from_preset("mild", overrides={"knee": bad})
+
+
+def test_bad_passive_damping_is_refused() -> None:
+    with pytest.raises(ConfigError, match="patient.passive_damping_nms_per_rad"):
+        Patient.from_preset("mild", passive_damping_nms_per_rad=-1.0)
 
 
 def test_named_configurations() -> None:

@@ -89,7 +89,7 @@ def test_flags_override_the_file(example: Path) -> None:
         ("[subject]\nheight_m = 2.1\n", "1.65-1.90"),
         (
             "[patient.elbow]\nstiffness_nm_per_rad = 3\n",
-            "patient.elbow: unknown key; allowed here: participation, hip, knee, ankle",
+            "patient.elbow: unknown key; allowed here: participation, passive_damping_nms_per_rad, hip, knee, ankle",
         ),
         ("[patient.knee]\nstiffness_nm_per_rad = [[90, 80], 50]\n", "low must not exceed high"),
         ("[patient.knee]\nstiffness_nm_per_rad = [1, 2, 3]\n", "patient.knee.stiffness_nm_per_rad"),

@@ -85,7 +85,8 @@ def test_patient_draws_stay_in_the_preset_ranges_and_passive_zeroes_actuated_joi
     kp = passive.patient_stiffness_nm_per_rad
     assert np.all(kp[:, 1, :] == 0.0)  # knee: actuated by the default exoskeleton
     assert np.all(kp[:, 0, :] >= 50.0)  # hip: passive joint, the patient keeps control
-    assert np.all(passive.patient_damping_nms_per_rad[:, 1, :] == 5.0)  # tissue damping stays
+    assert np.all(passive.patient_damping_nms_per_rad[:, 1, :] == 0.5)  # relaxed tissue
+    assert np.all(passive.patient_damping_nms_per_rad[:, 0, :] == 10.0)  # hip keeps its own
 
 
 def test_robot_torque_only_at_active_joints_and_springs_at_passive_ones() -> None:

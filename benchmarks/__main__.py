@@ -1,0 +1,35 @@
+"""Run every benchmark and print one table (``--json`` for machine-readable output)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from benchmarks.bench_dynamics import bench_forward_dynamics
+from benchmarks.bench_simulation import bench_simulation
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__)
+    parser.add_argument("--steps", type=int, default=60, help="steps of the simulation benchmark")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    args = parser.parse_args()
+    results = {
+        "forward_dynamics": bench_forward_dynamics(),
+        "simulation": bench_simulation(args.steps),
+    }
+    if args.json:
+        print(json.dumps(results, indent=2))
+        return
+    for name, rows in results.items():
+        print(f"\n== {name}")
+        for key, value in rows.items():
+            print(
+                f"  {key:<40} {value:>12.4g}"
+                if isinstance(value, float)
+                else f"  {key:<40} {value!s:>12}"
+            )
+
+
+if __name__ == "__main__":
+    main()

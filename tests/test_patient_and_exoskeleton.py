@@ -107,7 +107,7 @@ def test_bad_impedances_are_refused(bad: JointImpedance, needle: str) -> None:
 
 
 def test_bad_passive_damping_is_refused() -> None:
-    with pytest.raises(ConfigError, match="patient.passive_damping_nms_per_rad"):
+    with pytest.raises(ConfigError, match=r"patient\.passive_damping_nms_per_rad"):
         Patient.from_preset("mild", passive_damping_nms_per_rad=-1.0)
 
 

@@ -1,9 +1,8 @@
-"""The ``exotutor`` command line."""
+"""``exotutor simulate``: one simulated walking session."""
 
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -12,28 +11,12 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from controller.cli._app import ERR_CONSOLE, app, fail
 from controller.errors import ExotutorError
 from controller.export import write_time_series
 from controller.scenario import load_scenario
 from controller.simulator import Simulator
 from controller.summary import summarize
-
-app = typer.Typer(
-    add_completion=False,
-    no_args_is_help=True,
-    help="exotutor: assist-as-needed control of a lower-limb rehabilitation exoskeleton.",
-)
-err_console = Console(stderr=True)
-
-
-@app.callback()
-def _root() -> None:
-    """exotutor: assist-as-needed control of a lower-limb rehabilitation exoskeleton."""
-
-
-def _fail(err: Exception) -> typer.Exit:
-    err_console.print(f"[bold red]error:[/] {err}", highlight=False)
-    return typer.Exit(code=2)
 
 
 def _overrides(**flags: Any) -> dict[str, Any]:
@@ -118,7 +101,7 @@ def simulate(
         if out is not None:
             write_time_series(result, out)
     except ExotutorError as err:
-        raise _fail(err) from None
+        raise fail(err) from None
     summary = summarize(result, sc.preset)
     if as_json:
         typer.echo(json.dumps(summary, indent=2))
@@ -127,14 +110,14 @@ def simulate(
 
 
 def _run_with_progress(sim: Simulator, steps: int):
-    if not err_console.is_terminal:
+    if not ERR_CONSOLE.is_terminal:
         return sim.run(steps)
     with Progress(
         TextColumn("simulating"),
         BarColumn(),
         TextColumn("{task.completed}/{task.total} steps"),
         TimeRemainingColumn(),
-        console=err_console,
+        console=ERR_CONSOLE,
         transient=True,
     ) as progress:
         task = progress.add_task("simulate", total=steps)
@@ -178,12 +161,3 @@ def _print_summary(summary: dict[str, Any], out: Path | None) -> None:
     )
     if out is not None:
         console.print(f"time series written to {out}", highlight=False)
-
-
-def main() -> None:
-    """Console-script entry point."""
-    app(prog_name="exotutor")
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

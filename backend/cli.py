@@ -1,0 +1,14 @@
+"""The installed ``exotutor`` command: the core's commands plus those of sessions and server.
+
+This is the composition root: ``controller`` must not import ``sessions`` or ``backend``, so
+the commands that need them are added here, on the same Typer application.
+"""
+
+from __future__ import annotations
+
+from controller.cli import app
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app(prog_name="exotutor")

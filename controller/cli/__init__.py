@@ -1,0 +1,17 @@
+"""The control core's commands. Each module registers its commands on :data:`app`.
+
+``backend.cli`` composes these with the sessions' and server's commands into the installed
+``exotutor`` script; ``python -m controller`` runs the core's commands alone.
+"""
+
+from __future__ import annotations
+
+from controller.cli import simulate  # noqa: F401  (registers `simulate`)
+from controller.cli._app import ERR_CONSOLE, app, fail
+
+__all__ = ["ERR_CONSOLE", "app", "fail", "main"]
+
+
+def main() -> None:
+    """Entry point of the core's commands alone."""
+    app(prog_name="exotutor")

@@ -1,0 +1,25 @@
+"""The one Typer application every ``exotutor`` command registers on."""
+
+from __future__ import annotations
+
+import typer
+from rich.console import Console
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="exotutor: assist-as-needed control of a lower-limb rehabilitation exoskeleton.",
+)
+ERR_CONSOLE = Console(stderr=True)
+"""Progress bars and errors go to stderr, so ``--json`` output on stdout stays clean."""
+
+
+@app.callback()
+def _root() -> None:
+    """exotutor: assist-as-needed control of a lower-limb rehabilitation exoskeleton."""
+
+
+def fail(err: Exception) -> typer.Exit:
+    """Print ``err`` for a person and return the exit (status 2) to raise."""
+    ERR_CONSOLE.print(f"[bold red]error:[/] {err}", highlight=False)
+    return typer.Exit(code=2)

@@ -152,14 +152,34 @@ class SimulationResult:
 ProgressCallback = Callable[[int, int], None]
 
 
-class Simulator:
-    """Runs one controller against one simulated patient for a number of steps."""
+@dataclass(frozen=True, slots=True)
+class TickTruth:
+    """What really happened at one tick (the simulator's hidden truth), model convention."""
 
-    def __init__(self, setup: SimulationSetup, controller: Controller) -> None:
+    q_rad: NDArray[np.float64]
+    qd_rad_s: NDArray[np.float64]
+    tau_command_nm: NDArray[np.float64]  # after masking and clipping
+    tau_robot_nm: NDArray[np.float64]  # at the joint: actuator output + passive springs
+    tau_user_nm: NDArray[np.float64]
+    saturated: bool
+
+
+class SimulatedLeg:
+    """The physical world, one control tick at a time: leg, patient, actuator and sensors.
+
+    Used by :class:`Simulator` (which adds a controller and a log) and by the plant interface
+    of the real-time loop. Per step::
+
+        leg.start_step(i)
+        while not leg.step_done:
+            state = leg.measure()                 # what a controller may see
+            truth = leg.apply(torque_command)     # hold the torque for one tick
+    """
+
+    def __init__(self, setup: SimulationSetup) -> None:
         self.setup = setup
-        self.controller = controller
         exo = setup.exoskeleton
-        self.leg = LegModel(leg_parameters(setup.subject, exo.links, exo.worn_segments))
+        self.model = LegModel(leg_parameters(setup.subject, exo.links, exo.worn_segments))
         self._active = exo.active_mask
         self.actuator: Actuator = (
             SeriesElasticActuator(self._active, setup.sea)
@@ -169,7 +189,15 @@ class Simulator:
         seeds = np.random.SeedSequence(setup.seed).spawn(2)
         self._patient_rng = np.random.default_rng(seeds[0])
         self._noise_rng = np.random.default_rng(seeds[1])
+        self._noise_rad = math.radians(setup.sensors.angle_noise_std_deg)
+        self._velocity = VelocityFilter(setup.sensors.velocity_cutoff_hz, setup.dt_s)
+        self._advance = self._advance_scipy if setup.integrator == "scipy" else self._advance_rk4
         self._build_reference_grid()
+        self.step_index = -1
+        self.tick = self.ticks_per_step  # no step started yet
+        self.impedance: StepImpedance | None = None
+        self._x = np.zeros(6 + self.actuator.n_states)
+        self._tau_cmd = np.zeros(3)
 
     # -- the reference, sampled once at every RK4 stage time of a swing phase ---------------
 
@@ -184,156 +212,122 @@ class Simulator:
         self._grid_q = q_d
         self._grid_sub = np.where(phase < s.gait.subphase_split_phase, 1, 2).astype(np.int8)
         tick = np.arange(n) * 2 * s.substeps
-        self._tick_phase = phase[tick]
-        self._tick_sub = self._grid_sub[tick]
-        self._tick_refs = [
+        self.tick_phase = phase[tick]
+        self.tick_subphase = self._grid_sub[tick]
+        self.references = [
             ReferenceSample(float(phase[i]), int(self._grid_sub[i]), q_d[i], qd_d[i], qdd_d[i])
             for i in tick
         ]
 
-    # -- running -----------------------------------------------------------------------------
+    @property
+    def ticks_per_step(self) -> int:
+        return self.setup.ticks_per_step
 
-    def run(self, steps: int, progress: ProgressCallback | None = None) -> SimulationResult:
-        """Simulate ``steps`` swing phases; ``progress(done, total)`` is called after each.
+    @property
+    def dt_s(self) -> float:
+        return self.setup.dt_s
+
+    @property
+    def step_done(self) -> bool:
+        return self.tick >= self.ticks_per_step
+
+    @property
+    def reference(self) -> ReferenceSample:
+        """The desired state at the current tick."""
+        return self.references[self.tick]
+
+    @property
+    def t_s(self) -> float:
+        """Session time of the current tick (stance phases included)."""
+        g = self.setup.gait
+        return (self.step_index + g.toe_off_phase) * g.stride_time_s + self.tick * self.dt_s
+
+    # -- ticking -----------------------------------------------------------------------------
+
+    def start_step(self, index: int) -> StepImpedance:
+        """Toe-off of step ``index``: draw the patient's impedance, put the leg on the reference."""
+        self.impedance = self.setup.patient.draw(self._patient_rng, self._active)
+        first = self.references[0]
+        self._x = np.concatenate(
+            [first.q_rad, first.qd_rad_s, self.actuator.initial_state(first.q_rad, first.qd_rad_s)]
+        )
+        self._velocity.reset(first.q_rad, first.qd_rad_s)
+        self._tau_cmd = np.zeros(3)
+        self.step_index = index
+        self.tick = 0
+        return self.impedance
+
+    def measure(self) -> JointState:
+        """Encoder angles with noise and the filtered velocity, at the current tick."""
+        q = self._x[:3]
+        if self._noise_rad > 0.0:
+            q_meas = q + self._noise_rng.normal(0.0, self._noise_rad, 3)
+        else:
+            q_meas = q.copy()
+        if self.tick == 0:
+            qd_meas = self.references[0].qd_rad_s.copy()  # the filter ran through stance
+            self._velocity.reset(q_meas, qd_meas)
+        else:
+            qd_meas = self._velocity.update(q_meas)
+        return JointState(self.t_s, q_meas, qd_meas)
+
+    def apply(self, command_nm: NDArray[np.float64]) -> TickTruth:
+        """Hold ``command_nm`` (model convention) for one tick and advance the world.
+
+        The command is masked to the active joints and clipped to the torque limit.
 
         Raises:
-            ConfigError: ``steps`` outside 1-100000.
-            ControllerOutputError: the controller returned a non-finite torque.
+            ControllerOutputError: a command that is not three finite numbers (the run stops).
+            RuntimeError: no step in progress.
         """
-        if not (1 <= steps <= 100_000):
-            raise ConfigError(f"steps = {steps}: allowed range is 1-100000")
-        s = self.setup
-        n = s.ticks_per_step
-        shape = (steps, n, 3)
-        log = {
-            name: np.zeros(shape)
-            for name in (
-                "q",
-                "qd",
-                "q_meas",
-                "qd_meas",
-                "tau_user",
-                "tau_robot",
-                "tau_cmd",
-                "k_robot",
+        if self.step_done or self.impedance is None:
+            raise RuntimeError("SimulatedLeg.apply: call start_step() first")
+        command = np.asarray(command_nm, dtype=float)
+        if command.shape != (3,) or not np.all(np.isfinite(command)):
+            raise ControllerOutputError(
+                f"torque command {command!r} at step {self.step_index}, tick {self.tick}: a "
+                "finite torque per joint is required; joint stopped"
             )
-        }
-        k_patient = np.zeros((steps, 3, 2))
-        b_patient = np.zeros((steps, 3, 2))
-        saturated = 0
-        started = time.perf_counter()
-        self.controller.reset()
-        for step in range(steps):
-            impedance = self.setup.patient.draw(self._patient_rng, self._active)
-            k_patient[step] = impedance.stiffness_nm_per_rad
-            b_patient[step] = impedance.damping_nms_per_rad
-            saturated += self._run_step(step, impedance, {k: v[step] for k, v in log.items()})
-            if progress is not None:
-                progress(step + 1, steps)
-        t0 = s.gait.toe_off_phase * s.gait.stride_time_s
-        t_s = np.arange(steps)[:, None] * s.gait.stride_time_s + t0 + np.arange(n)[None, :] * s.dt_s
-        ticks = np.arange(n) * 2 * s.substeps
-        _, qd_ref, _ = s.gait.sample_many(self._tick_phase)
-        return SimulationResult(
-            setup=s,
-            controller_kind=self.controller.kind,
-            t_s=t_s,
-            phase=self._tick_phase.copy(),
-            subphase=self._tick_sub.copy(),
-            q_rad=log["q"],
-            qd_rad_s=log["qd"],
-            q_measured_rad=log["q_meas"],
-            qd_measured_rad_s=log["qd_meas"],
-            q_desired_rad=self._grid_q[ticks].copy(),
-            qd_desired_rad_s=qd_ref,
-            tau_user_nm=log["tau_user"],
-            tau_robot_nm=log["tau_robot"],
-            tau_command_nm=log["tau_cmd"],
-            robot_stiffness_nm_per_rad=log["k_robot"],
-            patient_stiffness_nm_per_rad=k_patient,
-            patient_damping_nms_per_rad=b_patient,
-            saturated_ticks=saturated,
-            wall_time_s=time.perf_counter() - started,
+        limit = self.setup.torque_limit_nm
+        command = np.where(self._active, command, 0.0)
+        clipped = np.clip(command, -limit, limit)
+        self._tau_cmd = clipped
+        x = self._x
+        q, qd = x[:3].copy(), x[3:6].copy()
+        _, tau_act = self.actuator.derivative(x[6:], q, qd, clipped)
+        ref = self.references[self.tick]
+        truth = TickTruth(
+            q_rad=q,
+            qd_rad_s=qd,
+            tau_command_nm=clipped,
+            tau_robot_nm=tau_act + self.setup.exoskeleton.passive_torque(q, qd),
+            tau_user_nm=self.impedance.torque(ref.subphase, q, qd, ref.q_rad),
+            saturated=bool(np.any(clipped != command)),
         )
+        self._x = self._advance(self._derivative, self.tick * self.dt_s, x)
+        self.tick += 1
+        return truth
 
-    def _run_step(self, step: int, impedance: StepImpedance, log: dict[str, NDArray]) -> int:
-        """One swing phase; fills this step's rows of ``log``; returns the saturated ticks."""
-        s = self.setup
-        dt, h, sub = s.dt_s, self._h, s.substeps
-        leg, exo, actuator, active = self.leg, s.exoskeleton, self.actuator, self._active
-        grid_q, grid_sub = self._grid_q, self._grid_sub
-        limit = s.torque_limit_nm
-        noise_rad = math.radians(s.sensors.angle_noise_std_deg)
-        first = self._tick_refs[0]
-        x = np.concatenate(
-            [first.q_rad, first.qd_rad_s, actuator.initial_state(first.q_rad, first.qd_rad_s)]
-        )
-        velocity = VelocityFilter(s.sensors.velocity_cutoff_hz, dt)
-        velocity.reset(first.q_rad, first.qd_rad_s)
-        tau_cmd = np.zeros(3)
-        half_h = 0.5 * h
+    # -- the continuous dynamics between ticks ------------------------------------------------
 
-        gait = s.gait
+    def _reference_q(self, t: float) -> tuple[NDArray[np.float64], int]:
+        """The patient's target ``t`` s into swing: tabulated at RK4 stage times."""
+        pos = t / (0.5 * self._h)
+        i = round(pos)
+        if abs(pos - i) < 1e-6:
+            return self._grid_q[i], int(self._grid_sub[i])
+        gait = self.setup.gait
+        phase = gait.toe_off_phase + t / gait.stride_time_s
+        return gait.sample(phase).q_rad, 1 if phase < gait.subphase_split_phase else 2
 
-        def reference_q(t: float) -> tuple[NDArray[np.float64], int]:
-            """The patient's target at time ``t`` into swing: tabulated at RK4 stage times."""
-            pos = t / half_h
-            i = round(pos)
-            if abs(pos - i) < 1e-6:
-                return grid_q[i], int(grid_sub[i])
-            phase = gait.toe_off_phase + t / gait.stride_time_s
-            return gait.sample(phase).q_rad, 1 if phase < gait.subphase_split_phase else 2
-
-        def derivative(t: float, xs: NDArray[np.float64]) -> NDArray[np.float64]:
-            q, qd = xs[:3], xs[3:6]
-            q_target, subphase = reference_q(t)
-            tau_user = impedance.torque(subphase, q, qd, q_target)
-            d_act, tau_act = actuator.derivative(xs[6:], q, qd, tau_cmd)
-            tau = tau_act + exo.passive_torque(q, qd) + tau_user
-            return np.concatenate([qd, leg.forward_dynamics(q, qd, tau), d_act])
-
-        advance = self._advance_scipy if s.integrator == "scipy" else self._advance_rk4
-        self.controller.begin_step(step)
-        saturated = 0
-        t_session = step * s.gait.stride_time_s + s.gait.toe_off_phase * s.gait.stride_time_s
-        for k, ref in enumerate(self._tick_refs):
-            q, qd = x[:3], x[3:6]
-            q_meas = q + self._noise_rng.normal(0.0, noise_rad, 3) if noise_rad > 0 else q.copy()
-            qd_meas = velocity.update(q_meas) if k > 0 else first.qd_rad_s.copy()
-            state = JointState(t_session + k * dt, q_meas, qd_meas)
-            command = np.asarray(self.controller.step(state, ref, dt), dtype=float)
-            if command.shape != (3,) or not np.all(np.isfinite(command)):
-                raise ControllerOutputError(
-                    f"controller {self.controller.kind!r} returned torque {command!r} at step "
-                    f"{step}, tick {k}: a finite torque per joint is required; joint stopped"
-                )
-            command = np.where(active, command, 0.0)
-            clipped = np.clip(command, -limit, limit)
-            saturated += bool(np.any(clipped != command))
-            tau_cmd = clipped
-            _, tau_act = actuator.derivative(x[6:], q, qd, tau_cmd)
-            log["q"][k] = q
-            log["qd"][k] = qd
-            log["q_meas"][k] = q_meas
-            log["qd_meas"][k] = qd_meas
-            log["tau_cmd"][k] = tau_cmd
-            log["tau_robot"][k] = tau_act + exo.passive_torque(q, qd)
-            log["tau_user"][k] = impedance.torque(ref.subphase, q, qd, ref.q_rad)
-            log["k_robot"][k] = np.where(active, self.controller.stiffness_nm_per_rad, 0.0)
-            x = advance(derivative, k * dt, x)
-        self.controller.end_step(
-            StepRecord(
-                index=step,
-                t_s=t_session + np.arange(len(self._tick_refs)) * dt,
-                phase=self._tick_phase.copy(),
-                subphase=self._tick_sub.copy(),
-                q_rad=log["q_meas"].copy(),
-                qd_rad_s=log["qd_meas"].copy(),
-                q_desired_rad=self._grid_q[:: 2 * sub][: len(self._tick_refs)].copy(),
-                tau_robot_nm=log["tau_robot"].copy(),
-            )
-        )
-        return saturated
+    def _derivative(self, t: float, xs: NDArray[np.float64]) -> NDArray[np.float64]:
+        q, qd = xs[:3], xs[3:6]
+        q_target, subphase = self._reference_q(t)
+        assert self.impedance is not None
+        tau_user = self.impedance.torque(subphase, q, qd, q_target)
+        d_act, tau_act = self.actuator.derivative(xs[6:], q, qd, self._tau_cmd)
+        tau = tau_act + self.setup.exoskeleton.passive_torque(q, qd) + tau_user
+        return np.concatenate([qd, self.model.forward_dynamics(q, qd, tau), d_act])
 
     def _advance_rk4(self, f: Derivative, t0: float, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """One control period by ``substeps`` RK4 steps."""
@@ -346,7 +340,106 @@ class Simulator:
         self, f: Derivative, t0: float, x: NDArray[np.float64]
     ) -> NDArray[np.float64]:
         """One control period by SciPy's adaptive RK45 (the reference integrator)."""
-        sol = solve_ivp(f, (t0, t0 + self.setup.dt_s), x, method="RK45", rtol=1e-8, atol=1e-10)
+        sol = solve_ivp(f, (t0, t0 + self.dt_s), x, method="RK45", rtol=1e-8, atol=1e-10)
         if not sol.success:
             raise ExotutorError(f"solve_ivp failed at t = {t0:.4f} s: {sol.message}")
         return sol.y[:, -1]
+
+
+_LOGGED = ("q", "qd", "q_meas", "qd_meas", "tau_user", "tau_robot", "tau_cmd", "k_robot")
+
+
+class Simulator:
+    """Runs one controller against one simulated patient for a number of steps."""
+
+    def __init__(self, setup: SimulationSetup, controller: Controller) -> None:
+        self.setup = setup
+        self.controller = controller
+        self.leg = SimulatedLeg(setup)
+
+    def run(self, steps: int, progress: ProgressCallback | None = None) -> SimulationResult:
+        """Simulate ``steps`` swing phases; ``progress(done, total)`` is called after each.
+
+        Raises:
+            ConfigError: ``steps`` outside 1-100000.
+            ControllerOutputError: the controller returned a non-finite torque.
+        """
+        if not (1 <= steps <= 100_000):
+            raise ConfigError(f"steps = {steps}: allowed range is 1-100000")
+        s, leg = self.setup, self.leg
+        n = leg.ticks_per_step
+        log = {name: np.zeros((steps, n, 3)) for name in _LOGGED}
+        k_patient = np.zeros((steps, 3, 2))
+        b_patient = np.zeros((steps, 3, 2))
+        t_s = np.zeros((steps, n))
+        saturated = 0
+        started = time.perf_counter()
+        self.controller.reset()
+        for step in range(steps):
+            impedance = leg.start_step(step)
+            k_patient[step] = impedance.stiffness_nm_per_rad
+            b_patient[step] = impedance.damping_nms_per_rad
+            rows = {k: v[step] for k, v in log.items()}
+            self.controller.begin_step(step)
+            for k in range(n):
+                state = leg.measure()
+                command = self.controller.step(state, leg.reference, s.dt_s)
+                try:
+                    truth = leg.apply(command)
+                except ControllerOutputError as err:
+                    raise ControllerOutputError(
+                        f"controller {self.controller.kind!r}: {err}"
+                    ) from err
+                saturated += truth.saturated
+                t_s[step, k] = state.t_s
+                rows["q"][k] = truth.q_rad
+                rows["qd"][k] = truth.qd_rad_s
+                rows["q_meas"][k] = state.q_rad
+                rows["qd_meas"][k] = state.qd_rad_s
+                rows["tau_cmd"][k] = truth.tau_command_nm
+                rows["tau_robot"][k] = truth.tau_robot_nm
+                rows["tau_user"][k] = truth.tau_user_nm
+                rows["k_robot"][k] = np.where(
+                    s.exoskeleton.active_mask, self.controller.stiffness_nm_per_rad, 0.0
+                )
+            self.controller.end_step(self._step_record(step, t_s[step], rows))
+            if progress is not None:
+                progress(step + 1, steps)
+        q_ref = np.array([r.q_rad for r in leg.references])
+        qd_ref = np.array([r.qd_rad_s for r in leg.references])
+        return SimulationResult(
+            setup=s,
+            controller_kind=self.controller.kind,
+            t_s=t_s,
+            phase=leg.tick_phase.copy(),
+            subphase=leg.tick_subphase.copy(),
+            q_rad=log["q"],
+            qd_rad_s=log["qd"],
+            q_measured_rad=log["q_meas"],
+            qd_measured_rad_s=log["qd_meas"],
+            q_desired_rad=q_ref,
+            qd_desired_rad_s=qd_ref,
+            tau_user_nm=log["tau_user"],
+            tau_robot_nm=log["tau_robot"],
+            tau_command_nm=log["tau_cmd"],
+            robot_stiffness_nm_per_rad=log["k_robot"],
+            patient_stiffness_nm_per_rad=k_patient,
+            patient_damping_nms_per_rad=b_patient,
+            saturated_ticks=saturated,
+            wall_time_s=time.perf_counter() - started,
+        )
+
+    def _step_record(
+        self, step: int, t_s: NDArray[np.float64], rows: dict[str, NDArray]
+    ) -> StepRecord:
+        leg = self.leg
+        return StepRecord(
+            index=step,
+            t_s=t_s.copy(),
+            phase=leg.tick_phase.copy(),
+            subphase=leg.tick_subphase.copy(),
+            q_rad=rows["q_meas"].copy(),
+            qd_rad_s=rows["qd_meas"].copy(),
+            q_desired_rad=np.array([r.q_rad for r in leg.references]),
+            tau_robot_nm=rows["tau_robot"].copy(),
+        )

@@ -15,13 +15,16 @@ from __future__ import annotations
 import importlib
 import inspect
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from controller.dynamics import LegModel
 from controller.errors import ConfigError
-from controller.gait import ReferenceSample
+from controller.exoskeleton import Exoskeleton
+from controller.gait import GaitReference, ReferenceSample
 from controller.impedance import impedance_torque
 from controller.types import JointState, StepRecord
 
@@ -29,11 +32,28 @@ STIFFNESS_LIMIT_NM_PER_RAD = 500.0
 DAMPING_LIMIT_NMS_PER_RAD = 50.0
 
 
+@dataclass(frozen=True, slots=True)
+class ControlContext:
+    """What a model-based controller may know of the system it drives.
+
+    The leg model and the exoskeleton are the engineer's knowledge (identified segments, the
+    passive joints' springs); the patient's impedance is *not* here: it has to be estimated.
+    """
+
+    model: LegModel
+    gait: GaitReference
+    exoskeleton: Exoskeleton
+    dt_s: float
+
+
 @runtime_checkable
 class Controller(Protocol):
     """What the simulator and the real-time loop call."""
 
     kind: str
+
+    def attach(self, context: ControlContext) -> None:
+        """Learn the system before the first tick (called once by the runner)."""
 
     def reset(self) -> None:
         """Forget everything learned: a new session starts."""
@@ -60,6 +80,11 @@ class BaseController:
     """Default hooks for controllers that do not learn between steps."""
 
     kind = "base"
+    context: ControlContext | None = None
+
+    def attach(self, context: ControlContext) -> None:
+        """Keep the context; model-based controllers precompute from it."""
+        self.context = context
 
     def reset(self) -> None:
         """Nothing is learned, so nothing is forgotten."""

@@ -30,7 +30,7 @@ from scipy.integrate import solve_ivp
 
 from controller.actuator import Actuator, IdealTorqueSource, SeaParameters, SeriesElasticActuator
 from controller.anthropometry import Subject, leg_parameters
-from controller.controllers import Controller
+from controller.controllers import ControlContext, Controller
 from controller.dynamics import LegModel
 from controller.errors import ConfigError, ExotutorError
 from controller.exoskeleton import Exoskeleton
@@ -356,6 +356,7 @@ class Simulator:
         self.setup = setup
         self.controller = controller
         self.leg = SimulatedLeg(setup)
+        controller.attach(ControlContext(self.leg.model, setup.gait, setup.exoskeleton, setup.dt_s))
 
     def run(self, steps: int, progress: ProgressCallback | None = None) -> SimulationResult:
         """Simulate ``steps`` swing phases; ``progress(done, total)`` is called after each.

@@ -1,0 +1,125 @@
+"""The compiled prediction rollout against an independent Python rollout, and its optimiser."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import approx_fprime, minimize
+
+from controller.conventions import OFFSET_RAD
+from controller.rollout import (
+    constant_stiffness_cost_and_gradient,
+    projected_gradient_descent,
+    rollout_cost,
+)
+from controller.simulator import SimulatedLeg, SimulationSetup
+
+DT, SUB = 0.005, 2
+ACTIVE = np.array([False, True, False])
+PASSIVE_K = np.array([1.0, 0.0, 2.0])
+PASSIVE_B = np.array([0.1, 0.0, 0.1])
+ALPHA = np.array([0.0, 1.5e4, 0.0])
+BETA = np.array([0.0, 1.0, 0.0])
+
+
+@pytest.fixture(scope="module")
+def problem():
+    leg = SimulatedLeg(SimulationSetup())
+    refs = leg.references[30:41]
+    q_ref = np.array([r.q_rad for r in refs])
+    x0 = np.concatenate([refs[0].q_rad + np.array([0.02, 0.1, -0.05]), refs[0].qd_rad_s])
+    user_tau = np.array([4.0, -3.0, 0.5])
+    return leg.model, q_ref, x0, user_tau
+
+
+def python_rollout(model, q_ref, x0, stiffness, damping, user_tau):
+    """Eq. 6.1-6.3 step by step through LegModel: the oracle for the compiled kernel."""
+    q, qd = x0[:3].copy(), x0[3:].copy()
+    h = DT / SUB
+    track = effort = 0.0
+    n = len(q_ref) - 1
+    for j in range(n):
+        tau_a = stiffness * (q_ref[j] - q) - damping * qd
+        for _ in range(SUB):
+            tau = tau_a + user_tau - PASSIVE_K * (q - OFFSET_RAD) - PASSIVE_B * qd
+            qd = qd + h * model.forward_dynamics(q, qd, tau)
+            q = q + h * qd
+        e = q_ref[j + 1] - q
+        u = stiffness * e - damping * qd
+        track += float(ALPHA @ e**2)
+        effort += float(BETA @ u**2)
+    return track + effort
+
+
+def test_kernel_matches_the_python_rollout(problem) -> None:
+    model, q_ref, x0, user_tau = problem
+    n = len(q_ref) - 1
+    stiffness = np.array([0.0, 45.0, 0.0])
+    damping = np.array([0.0, 2.0, 0.0])
+    cost, track, effort = rollout_cost(
+        model.constants, x0, q_ref, np.tile(stiffness, (n, 1)), np.tile(damping, (n, 1)),
+        PASSIVE_K, PASSIVE_B, OFFSET_RAD, np.zeros((n, 3)), np.zeros((n, 3)), user_tau,
+        ALPHA, BETA, DT, SUB,
+    )  # fmt: skip
+    assert cost == pytest.approx(
+        python_rollout(model, q_ref, x0, stiffness, damping, user_tau), rel=1e-10
+    )
+    assert cost == pytest.approx(track + effort)
+
+
+def test_compiled_gradient_matches_scipy_finite_difference_of_the_python_rollout(problem) -> None:
+    model, q_ref, x0, user_tau = problem
+    damping = np.array([0.0, 2.0, 0.0])
+    for k in (5.0, 40.0, 120.0):
+        stiffness = np.array([0.0, k, 0.0])
+        *_, grad = constant_stiffness_cost_and_gradient(
+            model.constants, x0, q_ref, stiffness, ACTIVE, damping, PASSIVE_K, PASSIVE_B,
+            OFFSET_RAD, user_tau, ALPHA, BETA, DT, SUB, 0.01,
+        )  # fmt: skip
+        oracle = approx_fprime(
+            [k],
+            lambda x: python_rollout(
+                model, q_ref, x0, np.array([0.0, x[0], 0.0]), damping, user_tau
+            ),
+            1e-4,
+        )[0]
+        assert grad[1] == pytest.approx(oracle, rel=1e-4, abs=1e-6)
+        assert grad[0] == grad[2] == 0.0  # inactive joints are not optimised
+
+
+def test_stiffer_robot_trades_error_for_torque(problem) -> None:
+    model, q_ref, x0, user_tau = problem
+    parts = []
+    for k in (0.0, 30.0, 90.0):
+        out = constant_stiffness_cost_and_gradient(
+            model.constants, x0, q_ref, np.array([0.0, k, 0.0]), ACTIVE, np.zeros(3), PASSIVE_K,
+            PASSIVE_B, OFFSET_RAD, user_tau, ALPHA, BETA, DT, SUB, 0.01,
+        )  # fmt: skip
+        parts.append((out[1], out[2]))
+    tracking, effort = zip(*parts, strict=True)
+    assert tracking[0] > tracking[1] > tracking[2]
+    assert effort[0] < effort[1] < effort[2]
+
+
+def test_projected_gradient_reaches_scipy_cost_within_bounds(problem) -> None:
+    model, q_ref, x0, user_tau = problem
+    damping = np.array([0.0, 2.0, 0.0])
+    common = (ACTIVE, damping, PASSIVE_K, PASSIVE_B, OFFSET_RAD, user_tau, ALPHA, BETA, DT, SUB)
+    k_opt, cost, *_ = projected_gradient_descent(
+        model.constants, x0, q_ref, np.array([0.0, 30.0, 0.0]), 150.0, *common, 2.0, 50, 0.01
+    )
+    ref = minimize(
+        lambda x: constant_stiffness_cost_and_gradient(
+            model.constants, x0, q_ref, np.array([0.0, x[0], 0.0]), *common, 0.01
+        )[0],
+        [30.0],
+        bounds=[(0.0, 150.0)],
+        method="L-BFGS-B",
+    )
+    assert cost == pytest.approx(ref.fun, rel=0.01)
+    assert 0.0 <= k_opt[1] <= 150.0 and k_opt[0] == k_opt[2] == 0.0
+    # A tight bound is respected.
+    k_low, *_ = projected_gradient_descent(
+        model.constants, x0, q_ref, np.array([0.0, 1.0, 0.0]), 2.0, *common, 2.0, 50, 0.01
+    )
+    assert k_low[1] <= 2.0

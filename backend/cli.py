@@ -7,6 +7,7 @@ the commands that need them are added here, on the same Typer application.
 from __future__ import annotations
 
 from controller.cli import app
+from sessions import cli as _sessions_cli  # noqa: F401  (registers report, progress, patients, sessions, db)
 
 
 def main() -> None:

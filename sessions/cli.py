@@ -1,0 +1,339 @@
+"""The store's commands, registered on the one ``exotutor`` Typer application.
+
+``backend.cli`` (the composition root) imports this module; ``controller`` never does.
+
+* ``exotutor report SESSION_ID --format pdf|csv|json [--out FILE] [--table metrics|telemetry]``
+* ``exotutor progress PATIENT_CODE [--json]``
+* ``exotutor patients add|list|delete``, ``exotutor sessions list|simulate``
+* ``exotutor db info|upgrade``
+"""
+
+from __future__ import annotations
+
+import getpass
+import json
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+from sqlalchemy.exc import SQLAlchemyError
+
+from controller.cli._app import ERR_CONSOLE, app, fail
+from controller.errors import ExotutorError
+from sessions.db import Database, current_revision, data_dir, head_revision, open_database
+from sessions.errors import StoreConfigError
+
+patients_app = typer.Typer(no_args_is_help=True, help="Patients (pseudonymous codes).")
+sessions_app = typer.Typer(no_args_is_help=True, help="Recorded sessions.")
+db_app = typer.Typer(no_args_is_help=True, help="The session store's database.")
+app.add_typer(patients_app, name="patients")
+app.add_typer(sessions_app, name="sessions")
+app.add_typer(db_app, name="db")
+
+
+@contextmanager
+def _store() -> Iterator[Database]:
+    """The store as the application opens it (migrated, dead sessions marked); errors exit 2."""
+    try:
+        database = open_database()
+    except ExotutorError as err:
+        raise fail(err) from None
+    except SQLAlchemyError as err:
+        raise fail(
+            StoreConfigError(f"database {_safe_url(None)}: {err.__class__.__name__}: {err}")
+        ) from None
+    try:
+        yield database
+    finally:
+        database.close()
+
+
+def _safe_url(database: Database | None) -> str:
+    from sessions.db import database_url
+
+    url = database.url if database is not None else database_url()
+    return url.render_as_string(hide_password=True)
+
+
+@app.command()
+def report(
+    session_id: Annotated[
+        int, typer.Argument(help="The session's id (see `exotutor sessions list`).")
+    ],
+    format: Annotated[str, typer.Option("--format", "-f", help="pdf, csv or json.")] = "pdf",
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            help="Output file; default session-ID.pdf for pdf, standard output otherwise."
+        ),
+    ] = None,
+    table: Annotated[
+        str, typer.Option(help="For csv: metrics (per step, sub-phase, joint) or telemetry (raw).")
+    ] = "metrics",
+    identifiable: Annotated[
+        bool,
+        typer.Option(
+            help="Include birth year, body size, notes and user names (pseudonymous by default)."
+        ),
+    ] = False,
+) -> None:
+    """Report one session: a PDF with plots, a CSV of metrics or telemetry, or a JSON summary."""
+    from sessions import reports
+    from sessions.repository import get_session
+
+    try:
+        if format not in reports.FORMATS:
+            raise StoreConfigError(
+                f"--format {format!r}: allowed values are {', '.join(reports.FORMATS)}"
+            )
+        if table not in reports.CSV_TABLES:
+            raise StoreConfigError(
+                f"--table {table!r}: allowed values are {', '.join(reports.CSV_TABLES)}"
+            )
+    except ExotutorError as err:
+        raise fail(err) from None
+    with _store() as database, database.session() as db:
+        try:
+            get_session(db, session_id)  # before any file is created
+            if format == "pdf":
+                path = out or Path(f"session-{session_id}.pdf")
+                with ERR_CONSOLE.status("drawing the report"):
+                    pages = reports.write_pdf(db, session_id, path, identifiable=identifiable)
+                ERR_CONSOLE.print(f"{pages} pages written to {path}", highlight=False)
+                return
+            stream = sys.stdout if out is None else out.open("w", newline="", encoding="utf-8")
+            try:
+                if format == "json":
+                    reports.write_json(db, session_id, stream, identifiable=identifiable)
+                elif table == "metrics":
+                    reports.write_metrics_csv(db, session_id, stream)
+                else:
+                    reports.write_telemetry_csv(db, session_id, stream)
+            finally:
+                if out is not None:
+                    stream.close()
+        except ExotutorError as err:
+            raise fail(err) from None
+
+
+@app.command()
+def progress(
+    patient: Annotated[str, typer.Argument(help="The patient's pseudonymous code.")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """A patient's progress: per-session means per joint, trend per week, last vs previous."""
+    from sessions.progress import patient_progress
+    from sessions.repository import get_patient
+
+    with _store() as database, database.session() as db:
+        try:
+            result = patient_progress(db, get_patient(db, patient))
+        except ExotutorError as err:
+            raise fail(err) from None
+    if as_json:
+        typer.echo(json.dumps(result.as_dict(), indent=2))
+        return
+    console = Console()
+    table = Table(title=f"patient {patient}: means per session")
+    for col in (
+        "session",
+        "started",
+        "state",
+        "joint",
+        "steps",
+        "E_RMS (deg)",
+        "τ_user RMS (N m)",
+        "τ_robot RMS (N m)",
+        "K_robot (N m/rad)",
+    ):
+        table.add_column(col, justify="right")
+    for s in result.sessions:
+        for joint, m in s.joints.items():
+            table.add_row(
+                str(s.session_id),
+                "" if s.started_at is None else s.started_at.strftime("%Y-%m-%d %H:%M"),
+                s.state,
+                joint,
+                str(m.steps),
+                *(
+                    ("—" if v is None else f"{v:.3f}")
+                    for v in (
+                        m.e_rms_deg,
+                        m.tau_user_rms_nm,
+                        m.tau_robot_rms_nm,
+                        m.robot_stiffness_nm_per_rad,
+                    )
+                ),
+            )
+    console.print(table)
+    for joint, trends in result.trend_per_week.items():
+        slopes = ", ".join(f"{k} {v:+.3g}/week" for k, v in trends.items() if v is not None)
+        if slopes:
+            console.print(f"{joint} trend: {slopes}", highlight=False)
+
+
+@patients_app.command("add")
+def patients_add(
+    code: Annotated[str, typer.Argument(help="Pseudonymous code (never a name).")],
+    birth_year: Annotated[int | None, typer.Option(help="Year of birth.")] = None,
+    side: Annotated[str, typer.Option(help="Affected side: left, right, both, none.")] = "none",
+    notes: Annotated[str, typer.Option(help="Impairment notes.")] = "",
+    height: Annotated[float | None, typer.Option(help="Height, m.")] = None,
+    mass: Annotated[float | None, typer.Option(help="Mass, kg.")] = None,
+) -> None:
+    """Add a patient."""
+    from sessions.repository import create_patient
+
+    with _store() as database:
+        try:
+            with database.transaction() as db:
+                p = create_patient(
+                    db,
+                    code,
+                    birth_year=birth_year,
+                    affected_side=side,
+                    impairment_notes=notes,
+                    height_m=height,
+                    mass_kg=mass,
+                )
+                pid = p.id
+        except ExotutorError as err:
+            raise fail(err) from None
+    typer.echo(f"patient {code} added (id {pid})")
+
+
+@patients_app.command("list")
+def patients_list() -> None:
+    """List patients by code with their number of sessions."""
+    from sqlalchemy import select
+
+    from sessions.models import Patient
+
+    with _store() as database, database.session() as db:
+        table = Table()
+        for col in ("code", "sessions", "since"):
+            table.add_column(col)
+        for p in db.scalars(select(Patient).order_by(Patient.code)):
+            table.add_row(p.code, str(len(p.sessions)), p.created_at.strftime("%Y-%m-%d"))
+    Console().print(table)
+
+
+@patients_app.command("delete")
+def patients_delete(
+    code: Annotated[str, typer.Argument(help="The patient's code.")],
+    confirm: Annotated[
+        str | None, typer.Option(help="Repeat the code to confirm (asked for when omitted).")
+    ] = None,
+    actor: Annotated[str | None, typer.Option(help="Who deletes (default: the OS user).")] = None,
+) -> None:
+    """Delete a patient and all their sessions (asks for confirmation; keeps an audit record)."""
+    from sessions.repository import delete_patient
+
+    if confirm is None:
+        if not sys.stdin.isatty():
+            raise fail(
+                StoreConfigError(
+                    f"deleting patient {code!r}: give --confirm {code} (no terminal to ask on)"
+                )
+            )
+        confirm = typer.prompt(
+            f"This deletes patient {code} and all their sessions. Type the code to confirm"
+        )
+    with _store() as database:
+        try:
+            with database.transaction() as db:
+                record = delete_patient(db, code, confirm=confirm, actor=actor or getpass.getuser())
+                details = dict(record.details)
+        except ExotutorError as err:
+            raise fail(err) from None
+    typer.echo(f"patient {code} deleted with {details['sessions']} session(s); audit record kept")
+
+
+@sessions_app.command("list")
+def sessions_list(
+    patient: Annotated[str | None, typer.Option(help="Only this patient's sessions.")] = None,
+) -> None:
+    """List sessions: id, patient, state, start, controller, frames."""
+    from sessions.repository import get_patient, list_sessions
+
+    with _store() as database, database.session() as db:
+        try:
+            rows = list_sessions(db, get_patient(db, patient) if patient else None)
+        except ExotutorError as err:
+            raise fail(err) from None
+        table = Table()
+        for col in ("id", "patient", "state", "started", "controller", "frames", "dropped"):
+            table.add_column(col)
+        for s in rows:
+            table.add_row(
+                str(s.id),
+                s.patient.code,
+                s.state,
+                "" if s.started_at is None else s.started_at.strftime("%Y-%m-%d %H:%M"),
+                s.controller_kind,
+                str(s.recorded_frames),
+                str(s.dropped_frames),
+            )
+    Console().print(table)
+
+
+@sessions_app.command("simulate")
+def sessions_simulate(
+    scenario: Annotated[
+        Path | None, typer.Argument(help="Scenario TOML file; defaults without one.")
+    ] = None,
+    patient: Annotated[str, typer.Option(help="The patient's code (must exist).")] = ...,  # type: ignore[assignment]
+    steps: Annotated[int | None, typer.Option(help="Number of steps (swing phases).")] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed of every random draw.")] = None,
+) -> None:
+    """Simulate a session for a patient and store it (telemetry, metrics), completed."""
+    from controller.cli.simulate import run_with_progress
+    from controller.scenario import load_scenario
+    from controller.simulator import Simulator
+    from sessions.repository import get_patient, transition
+    from sessions.simulation import create_simulated_session, record_simulation
+
+    overrides: dict[str, object] = {
+        k: v for k, v in (("steps", steps), ("seed", seed)) if v is not None
+    }
+    with _store() as database:
+        try:
+            sc = load_scenario(scenario, overrides)
+            controller = sc.make_controller()
+            with database.transaction() as db:
+                session = create_simulated_session(db, get_patient(db, patient), sc)
+                transition(db, session.id, "running")
+                session_id = session.id
+            result = run_with_progress(Simulator(sc.setup, controller), sc.steps)
+            with database.transaction() as db:
+                frames = record_simulation(
+                    db,
+                    session_id,
+                    result,
+                    robot_damping_nms_per_rad=getattr(controller, "damping_nms_per_rad", None),
+                )
+                transition(db, session_id, "completed", reason="simulation finished")
+        except ExotutorError as err:
+            raise fail(err) from None
+    typer.echo(f"session {session_id} recorded: {result.steps} steps, {frames} frames")
+
+
+@db_app.command("info")
+def db_info() -> None:
+    """Where the database is and which schema revision it has."""
+    with _store() as database:
+        typer.echo(f"url: {_safe_url(database)}")
+        typer.echo(f"data directory (default SQLite): {data_dir()}")
+        typer.echo(f"revision: {current_revision(database.engine)} (newest: {head_revision()})")
+
+
+@db_app.command("upgrade")
+def db_upgrade() -> None:
+    """Upgrade the database to the newest schema (also done at every start)."""
+    with _store() as database:
+        typer.echo(f"{_safe_url(database)} is at revision {current_revision(database.engine)}")

@@ -1,0 +1,214 @@
+"""Where the store lives and how to open it: engines, the data directory, migrations.
+
+* **Default**: an SQLite file, ``exotutor.sqlite3`` in the data directory
+  (``$EXOTUTOR_DATA_DIR``, else ``$XDG_DATA_HOME/exotutor``, else
+  ``~/.local/share/exotutor``). Every connection runs in WAL mode (readers never block the
+  recorder), with foreign keys on (SQLite's default is off) and a busy timeout, with
+  ``synchronous = NORMAL``: a committed transaction survives the process being killed.
+* **Any SQLAlchemy URL** from ``$EXOTUTOR_DATABASE_URL`` (a clinic's PostgreSQL server:
+  ``postgresql://user:password@host/exotutor``; the ``psycopg`` driver is chosen for you).
+
+:func:`open_database` is what an application calls at start: it upgrades an old database to
+the current schema (Alembic) and marks the sessions that a dead process left running as
+``interrupted``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from sqlalchemy import Connection, Engine, create_engine, event
+from sqlalchemy.engine import URL, make_url
+from sqlalchemy.exc import ArgumentError
+from sqlalchemy.orm import Session, sessionmaker
+
+from sessions.errors import StoreConfigError
+
+if TYPE_CHECKING:
+    from alembic.config import Config
+
+DATABASE_URL_ENV = "EXOTUTOR_DATABASE_URL"
+DATA_DIR_ENV = "EXOTUTOR_DATA_DIR"
+SQLITE_FILENAME = "exotutor.sqlite3"
+SQLITE_BUSY_TIMEOUT_MS = 5000
+"""How long an SQLite connection waits for another writer's lock before failing."""
+
+ALEMBIC_INI = Path(__file__).with_name("alembic.ini")
+
+
+def data_dir() -> Path:
+    """The directory of the default SQLite database (not created here)."""
+    if os.environ.get(DATA_DIR_ENV):
+        return Path(os.environ[DATA_DIR_ENV]).expanduser()
+    xdg = os.environ.get("XDG_DATA_HOME")
+    base = Path(xdg).expanduser() if xdg else Path.home() / ".local" / "share"
+    return base / "exotutor"
+
+
+def database_url(url: str | URL | None = None) -> URL:
+    """The URL to open: ``url``, else ``$EXOTUTOR_DATABASE_URL``, else the default SQLite file.
+
+    ``postgresql://`` and ``postgres://`` URLs get the installed ``psycopg`` (v3) driver.
+
+    Raises:
+        StoreConfigError: a URL SQLAlchemy cannot parse.
+    """
+    source = "url"
+    if url is None and os.environ.get(DATABASE_URL_ENV):
+        url, source = os.environ[DATABASE_URL_ENV], DATABASE_URL_ENV
+    if url is None:
+        return make_url(f"sqlite:///{data_dir() / SQLITE_FILENAME}")
+    try:
+        parsed = make_url(url)
+    except ArgumentError as err:
+        raise StoreConfigError(
+            f"{source} = {str(url)!r}: not a database URL; expected e.g. "
+            "sqlite:////path/exotutor.sqlite3 or postgresql://user:password@host/exotutor"
+        ) from err
+    if parsed.drivername in ("postgresql", "postgres"):
+        parsed = parsed.set(drivername="postgresql+psycopg")
+    return parsed
+
+
+def _configure_sqlite(engine: Engine) -> None:
+    """WAL, foreign keys, busy timeout; and transactions SQLAlchemy controls (BEGIN itself).
+
+    pysqlite's own transaction handling starts transactions late and commits before DDL;
+    with it disabled (``isolation_level = None``) and ``BEGIN`` emitted on SQLAlchemy's begin,
+    a migration or a recorder batch is one real transaction (the documented SQLAlchemy recipe).
+    """
+
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_connection: Any, _record: Any) -> None:
+        dbapi_connection.isolation_level = None
+        cursor = dbapi_connection.cursor()
+        cursor.execute("PRAGMA journal_mode=WAL")
+        cursor.execute("PRAGMA foreign_keys=ON")
+        cursor.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
+        cursor.execute("PRAGMA synchronous=NORMAL")
+        cursor.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(conn: Connection) -> None:
+        conn.exec_driver_sql("BEGIN")
+
+
+def make_engine(url: str | URL | None = None, **kwargs: Any) -> Engine:
+    """An engine for ``url`` (see :func:`database_url`), configured for the store.
+
+    For a file SQLite database the data directory is created.
+
+    Raises:
+        StoreConfigError: a URL that cannot be parsed.
+    """
+    parsed = database_url(url)
+    if parsed.get_backend_name() == "sqlite":
+        if parsed.database and parsed.database != ":memory:":
+            Path(parsed.database).expanduser().parent.mkdir(parents=True, exist_ok=True)
+        kwargs.setdefault("connect_args", {}).setdefault("timeout", SQLITE_BUSY_TIMEOUT_MS / 1000.0)
+        engine = create_engine(parsed, **kwargs)
+        _configure_sqlite(engine)
+        return engine
+    kwargs.setdefault("pool_pre_ping", True)
+    return create_engine(parsed, **kwargs)
+
+
+def alembic_config() -> Config:
+    """The Alembic configuration shipped inside the package (``sessions/alembic.ini``)."""
+    from alembic.config import Config  # Alembic loads only when a database is opened
+
+    return Config(str(ALEMBIC_INI))
+
+
+def head_revision() -> str:
+    """The newest migration's revision id."""
+    from alembic.script import ScriptDirectory
+
+    head = ScriptDirectory.from_config(alembic_config()).get_current_head()
+    assert head is not None
+    return head
+
+
+def current_revision(engine: Engine) -> str | None:
+    """The revision the database is at (``None``: an empty database)."""
+    from alembic.runtime.migration import MigrationContext
+
+    with engine.connect() as conn:
+        return MigrationContext.configure(conn).get_current_revision()
+
+
+def upgrade(engine: Engine, revision: str = "head") -> None:
+    """Migrate the database to ``revision`` (one transaction; a no-op when already there)."""
+    from alembic import command
+
+    cfg = alembic_config()
+    with engine.begin() as conn:
+        cfg.attributes["connection"] = conn
+        command.upgrade(cfg, revision)
+
+
+@dataclass
+class Database:
+    """An open store: the engine and the factory of ORM sessions bound to it."""
+
+    engine: Engine
+    sessionmaker: sessionmaker[Session]
+
+    @classmethod
+    def from_engine(cls, engine: Engine) -> Database:
+        return cls(engine, sessionmaker(engine, expire_on_commit=False))
+
+    @property
+    def url(self) -> URL:
+        return self.engine.url
+
+    def session(self) -> Session:
+        """A new ORM session; the caller commits (or use :meth:`transaction`)."""
+        return self.sessionmaker()
+
+    @contextmanager
+    def transaction(self) -> Iterator[Session]:
+        """An ORM session whose work is committed on success and rolled back on error."""
+        with self.sessionmaker.begin() as db:
+            yield db
+
+    def close(self) -> None:
+        """Close every pooled connection (idempotent)."""
+        self.engine.dispose()
+
+    def __enter__(self) -> Database:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+def open_database(
+    url: str | URL | None = None, *, migrate: bool = True, recover: bool = True
+) -> Database:
+    """Open the store as an application does at start.
+
+    Args:
+        url: see :func:`database_url`; ``None`` reads ``$EXOTUTOR_DATABASE_URL``.
+        migrate: upgrade the schema to the newest revision first.
+        recover: mark sessions left ``running``/``paused`` by a dead process ``interrupted``
+            (:func:`sessions.repository.mark_interrupted`); their data is kept.
+
+    Raises:
+        StoreConfigError: a URL that cannot be parsed.
+        sqlalchemy.exc.OperationalError: the database cannot be reached.
+    """
+    from sessions.repository import mark_interrupted  # repository imports this module
+
+    database = Database.from_engine(make_engine(url))
+    if migrate:
+        upgrade(database.engine)
+    if recover:
+        with database.transaction() as db:
+            mark_interrupted(db)
+    return database

@@ -1,0 +1,460 @@
+"""The recorder: telemetry from the 200 Hz loop into the store, without ever blocking it.
+
+The loop calls :meth:`Recorder.submit` once per tick. ``submit`` only appends the frame to an
+in-memory queue (a fraction of a microsecond, no lock the writer can hold) and returns; a
+writer thread drains the queue, packs the frames into float32 chunks and commits them in
+batches, together with the per-step metrics it computes as each step ends
+(:mod:`sessions.stepmetrics`), safety events, and the session's counters and heartbeat.
+
+Guarantees:
+
+* **never blocks**: if the writer falls behind (a slow disk, a locked database, a server far
+  away) and ``capacity_frames`` frames are waiting, new frames are dropped and counted; the
+  count is stored in the session (``dropped_frames``) with the next commit. Events (safety,
+  patient estimates) are never dropped: they are rare;
+* **at most about a second lost on a crash**: the writer commits at least every
+  ``flush_interval_s`` (0.5 s) and at most ``capacity_frames`` (0.5 s at 200 Hz) wait in
+  the queue, so a process killed with SIGKILL loses at most ~1 s of telemetry; SQLite's WAL
+  and PostgreSQL keep every committed transaction;
+* **a dead owner is found**: each commit refreshes the session's heartbeat; the next start
+  marks a session whose process died ``interrupted`` (:func:`sessions.repository.mark_interrupted`).
+
+``submit`` must be called from one thread (the loop's); the other ``submit_*`` methods from
+any thread. A frame's arrays must not be modified after it is submitted (frames are
+immutable by contract).
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from sqlalchemy import insert, update
+
+from controller.conventions import JOINTS
+from controller.telemetry import PACKED_COLUMNS, TelemetryFrame
+from sessions.db import Database
+from sessions.errors import RecorderError, SessionClosedError, StoreConfigError
+from sessions.models import SafetyEvent, StepMetric, TelemetryChunk, TherapySession, utcnow
+from sessions.repository import _claim, _safety_values, get_session
+from sessions.state import TERMINAL_STATES
+from sessions.stepmetrics import metrics_from_packed
+from sessions.telemetry import chunk_values, next_seq
+
+log = logging.getLogger(__name__)
+
+_STEP = PACKED_COLUMNS.index("step")
+_POLL_S = 0.05
+"""Longest the writer sleeps on an empty queue (so heartbeats and flushes stay on time)."""
+
+
+@dataclass(frozen=True, slots=True)
+class RecorderStats:
+    """Counters of one recorder (frames)."""
+
+    submitted: int
+    dropped: int
+    recorded: int
+    chunks: int
+    failed_commits: int
+
+
+@dataclass(frozen=True, slots=True)
+class _Estimate:
+    step: int
+    stiffness_nm_per_rad: NDArray[np.float64]  # (3, 2)
+    damping_nms_per_rad: NDArray[np.float64] | None
+
+
+@dataclass(frozen=True, slots=True)
+class _Safety:
+    values: dict[str, Any]
+
+
+@dataclass(frozen=True, slots=True)
+class _Flush:
+    done: threading.Event
+
+
+_STOP = object()
+
+
+@dataclass
+class _WriterState:
+    """What the writer holds between commits (touched by the writer thread only)."""
+
+    rows: list[NDArray[np.float32]] = field(default_factory=list)  # not yet committed
+    step_rows: list[NDArray[np.float32]] = field(default_factory=list)  # the step in progress
+    metrics: list[dict[str, Any]] = field(default_factory=list)
+    safety: list[dict[str, Any]] = field(default_factory=list)
+    estimates: dict[int, _Estimate] = field(default_factory=dict)  # steps not finished yet
+    estimate_updates: list[_Estimate] = field(default_factory=list)
+    flushes: list[_Flush] = field(default_factory=list)
+    last_finished_step: int = -1
+
+    def clear_committed(self) -> None:
+        self.rows.clear()
+        self.metrics.clear()
+        self.safety.clear()
+        self.estimate_updates.clear()
+
+
+class Recorder:
+    """Records one session's telemetry; a context manager (``with Recorder(...) as rec:``).
+
+    Args:
+        database: the open store.
+        session_id: a session that has not ended.
+        capacity_frames: frames that may wait for the writer before new ones are dropped
+            (100 = 0.5 s at 200 Hz).
+        flush_interval_s: longest time between commits, s (bounds what a crash loses).
+        max_chunk_frames: most frames in one stored chunk (200 = 1 s at 200 Hz).
+        clock: monotonic time source, s, for the flush schedule (tests inject a fast one).
+
+    Raises:
+        StoreConfigError: a capacity, interval or chunk size out of range.
+    """
+
+    def __init__(
+        self,
+        database: Database,
+        session_id: int,
+        *,
+        capacity_frames: int = 100,
+        flush_interval_s: float = 0.5,
+        max_chunk_frames: int = 200,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if not (1 <= capacity_frames <= 100_000):
+            raise StoreConfigError(
+                f"recorder.capacity_frames = {capacity_frames}: allowed range is 1-100000"
+            )
+        if not (0.01 <= flush_interval_s <= 10.0):
+            raise StoreConfigError(
+                f"recorder.flush_interval_s = {flush_interval_s}: allowed range is 0.01-10 s"
+            )
+        if not (1 <= max_chunk_frames <= 10_000):
+            raise StoreConfigError(
+                f"recorder.max_chunk_frames = {max_chunk_frames}: allowed range is 1-10000"
+            )
+        self.database = database
+        self.session_id = session_id
+        self.capacity_frames = capacity_frames
+        self.flush_interval_s = flush_interval_s
+        self.max_chunk_frames = max_chunk_frames
+        self._clock = clock
+        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        # Each counter is written by one thread only (so no lock is needed to read them).
+        self._submitted = 0  # loop thread
+        self._dropped = 0  # loop thread
+        self._taken = 0  # writer thread
+        self._recorded = 0  # writer thread
+        self._chunks = 0  # writer thread
+        self._failed_commits = 0  # writer thread
+        self._lost = 0  # writer thread: frames taken but never stored
+        self._error: BaseException | None = None
+        self._thread: threading.Thread | None = None
+        self._accepting = False
+        self._closed = False
+        self._seq = 0
+
+    # -- the loop's side: cheap and never blocking ---------------------------------------------
+
+    def submit(self, frame: TelemetryFrame) -> bool:
+        """Queue one frame for recording; ``False`` (and counted) when the writer is behind.
+
+        Never blocks and never raises for a full queue.
+        """
+        if not self._accepting:
+            return False
+        if self._submitted - self._dropped - self._taken >= self.capacity_frames:
+            self._submitted += 1
+            self._dropped += 1
+            return False
+        self._submitted += 1
+        self._queue.put(frame)
+        return True
+
+    def submit_patient_estimate(
+        self,
+        step: int,
+        stiffness_nm_per_rad: ArrayLike,
+        damping_nms_per_rad: ArrayLike | None = None,
+    ) -> None:
+        """The estimator's patient impedance of ``step`` (per joint × sub-phase, (3, 2)).
+
+        Stored with that step's metrics, whether the step's metrics are written yet or not.
+
+        Raises:
+            StoreConfigError: arrays that are not (3, 2).
+        """
+        k = np.asarray(stiffness_nm_per_rad, dtype=float)
+        b = None if damping_nms_per_rad is None else np.asarray(damping_nms_per_rad, dtype=float)
+        if k.shape != (3, 2) or (b is not None and b.shape != (3, 2)):
+            raise StoreConfigError(
+                "patient estimate: stiffness_nm_per_rad and damping_nms_per_rad must be "
+                "(3, 2): joints hip, knee, ankle × sub-phases 1, 2"
+            )
+        self._queue.put(_Estimate(int(step), k, b))
+
+    def submit_safety_event(
+        self,
+        kind: str,
+        t_s: float,
+        *,
+        joint: str | None = None,
+        value: float | None = None,
+        limit: float | None = None,
+        message: str = "",
+    ) -> None:
+        """Record a safety event with the next commit (never dropped).
+
+        Raises:
+            StoreConfigError: an empty kind or an unknown joint.
+        """
+        self._queue.put(_Safety(_safety_values(kind, t_s, joint, value, limit, message)))
+
+    # -- lifecycle ---------------------------------------------------------------------------
+
+    def start(self) -> Recorder:
+        """Claim the session for this process and start the writer thread.
+
+        Raises:
+            NotFoundError: no such session.
+            SessionClosedError: the session has ended.
+        """
+        if self._thread is not None:
+            return self
+        with self.database.transaction() as db:
+            session = get_session(db, self.session_id, lock=True)
+            if session.state in TERMINAL_STATES:
+                raise SessionClosedError(
+                    f"session {self.session_id} is {session.state}: nothing more can be recorded"
+                )
+            session.telemetry_columns = list(PACKED_COLUMNS)
+            _claim(session, utcnow())
+            self._seq = next_seq(db, self.session_id)
+        self._accepting = True
+        self._thread = threading.Thread(
+            target=self._run, name=f"recorder-{self.session_id}", daemon=True
+        )
+        self._thread.start()
+        return self
+
+    def flush(self, timeout_s: float = 10.0) -> bool:
+        """Wait until everything submitted so far is committed; ``False`` on timeout."""
+        if self._thread is None or not self._thread.is_alive():
+            return False
+        marker = _Flush(threading.Event())
+        self._queue.put(marker)
+        return marker.done.wait(timeout_s)
+
+    def close(self, timeout_s: float = 30.0) -> RecorderStats:
+        """Stop accepting frames, commit what is left, stop the writer (idempotent).
+
+        Raises:
+            RecorderError: the writer could not store some of the data (the cause is chained),
+                or did not finish within ``timeout_s``.
+        """
+        self._accepting = False
+        if self._thread is not None and not self._closed:
+            self._queue.put(_STOP)
+            self._thread.join(timeout_s)
+            if self._thread.is_alive():
+                raise RecorderError(
+                    f"recorder of session {self.session_id}: the writer did not finish within "
+                    f"{timeout_s} s"
+                )
+        self._closed = True
+        if self._error is not None:
+            raise RecorderError(
+                f"recorder of session {self.session_id}: {self._failed_commits} commit(s) "
+                f"failed; {self._dropped + self._lost} frames not recorded"
+            ) from self._error
+        return self.stats
+
+    @property
+    def stats(self) -> RecorderStats:
+        return RecorderStats(
+            submitted=self._submitted,
+            dropped=self._dropped + self._lost,
+            recorded=self._recorded,
+            chunks=self._chunks,
+            failed_commits=self._failed_commits,
+        )
+
+    def __enter__(self) -> Recorder:
+        return self.start()
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        if getattr(self, "_thread", None) is not None and not self._closed:
+            warnings.warn(
+                f"Recorder of session {self.session_id} was not closed: the last frames may be lost",
+                ResourceWarning,
+                stacklevel=2,
+            )
+
+    # -- the writer thread -------------------------------------------------------------------
+
+    def _run(self) -> None:
+        w = _WriterState()
+        last_commit = self._clock()
+        backoff_s = 0.0
+        stopping = False
+        while True:
+            try:
+                item: Any = self._queue.get(timeout=_POLL_S)
+            except queue.Empty:
+                item = None
+            while item is not None:
+                if item is _STOP:
+                    stopping = True
+                elif isinstance(item, TelemetryFrame):
+                    self._taken += 1
+                    self._take_row(w, item.pack())
+                elif isinstance(item, _Safety):
+                    w.safety.append(item.values)
+                elif isinstance(item, _Estimate):
+                    w.estimates[item.step] = item
+                elif isinstance(item, _Flush):
+                    w.flushes.append(item)
+                if len(w.rows) >= self.max_chunk_frames:
+                    break
+                try:
+                    item = self._queue.get_nowait()
+                except queue.Empty:
+                    item = None
+            if stopping and w.step_rows:
+                self._finish_step(w)
+            self._route_estimates(w, final=stopping)
+            due = self._clock() - last_commit >= self.flush_interval_s
+            if not (due or stopping or w.flushes or len(w.rows) >= self.max_chunk_frames):
+                continue
+            ok = self._commit(w)
+            for _ in range(3 if stopping and not ok else 0):
+                time.sleep(0.2)
+                ok = self._commit(w)
+            if ok:
+                w.clear_committed()
+                backoff_s = 0.0
+            else:
+                self._shed(w)
+                backoff_s = min(1.0, max(0.1, 2.0 * backoff_s))
+                if not stopping:
+                    time.sleep(backoff_s)  # the queue fills meanwhile: drops are counted
+            last_commit = self._clock()
+            for marker in w.flushes:
+                marker.done.set()
+            w.flushes.clear()
+            if stopping:
+                return
+
+    def _take_row(self, w: _WriterState, row: NDArray[np.float32]) -> None:
+        """A new frame: into the uncommitted chunk and into its step's metrics."""
+        if row.shape != (len(PACKED_COLUMNS),):
+            self._lost += 1
+            return
+        if w.step_rows and row[_STEP] != w.step_rows[-1][_STEP]:
+            self._finish_step(w)
+        w.step_rows.append(row)
+        w.rows.append(row)
+
+    def _finish_step(self, w: _WriterState) -> None:
+        rows = np.stack(w.step_rows)
+        step = int(rows[0, _STEP])
+        estimate = w.estimates.pop(step, None)
+        metrics = metrics_from_packed(
+            rows,
+            None if estimate is None else estimate.stiffness_nm_per_rad,
+            None if estimate is None else estimate.damping_nms_per_rad,
+        )
+        w.metrics.extend({**m, "session_id": self.session_id} for m in metrics)
+        w.last_finished_step = max(step, w.last_finished_step)
+        w.step_rows.clear()
+
+    def _route_estimates(self, w: _WriterState, *, final: bool) -> None:
+        """Estimates of steps already stored become updates of their metric rows."""
+        for step in list(w.estimates):
+            if step <= w.last_finished_step or final:
+                w.estimate_updates.append(w.estimates.pop(step))
+
+    def _shed(self, w: _WriterState) -> None:
+        """After a failed commit keep at most 10 chunks' worth; the oldest frames are lost."""
+        excess = len(w.rows) - 10 * self.max_chunk_frames
+        if excess > 0:
+            del w.rows[:excess]
+            self._lost += excess
+
+    def _commit(self, w: _WriterState) -> bool:
+        """One transaction: chunks, metrics, events, counters and heartbeat. False on failure."""
+        frames = len(w.rows)
+        chunks = [
+            chunk_values(
+                self.session_id,
+                self._seq + i,
+                np.stack(w.rows[start : start + self.max_chunk_frames]),
+            )
+            for i, start in enumerate(range(0, frames, self.max_chunk_frames))
+        ]
+        try:
+            with self.database.engine.begin() as conn:
+                if chunks:
+                    conn.execute(insert(TelemetryChunk), chunks)
+                if w.metrics:
+                    conn.execute(insert(StepMetric), w.metrics)
+                if w.safety:
+                    conn.execute(
+                        insert(SafetyEvent),
+                        [{**v, "session_id": self.session_id} for v in w.safety],
+                    )
+                for est in w.estimate_updates:
+                    self._update_estimate(conn, est)
+                conn.execute(
+                    update(TherapySession)
+                    .where(TherapySession.id == self.session_id)
+                    .values(
+                        recorded_frames=TherapySession.recorded_frames + frames,
+                        dropped_frames=self._dropped + self._lost,
+                        heartbeat_at=utcnow(),
+                    )
+                )
+        except Exception as err:  # the loop must go on: keep the data, retry, count losses
+            self._failed_commits += 1
+            self._error = err
+            log.warning("recorder of session %s: commit failed: %s", self.session_id, err)
+            return False
+        self._seq += len(chunks)
+        self._chunks += len(chunks)
+        self._recorded += frames
+        self._error = None
+        return True
+
+    def _update_estimate(self, conn: Any, est: _Estimate) -> None:
+        for i, joint in enumerate(JOINTS):
+            for s in (1, 2):
+                values: dict[str, float | None] = {
+                    "patient_stiffness_nm_per_rad": float(est.stiffness_nm_per_rad[i, s - 1])
+                }
+                if est.damping_nms_per_rad is not None:
+                    values["patient_damping_nms_per_rad"] = float(est.damping_nms_per_rad[i, s - 1])
+                conn.execute(
+                    update(StepMetric)
+                    .where(
+                        StepMetric.session_id == self.session_id,
+                        StepMetric.step == est.step,
+                        StepMetric.subphase == s,
+                        StepMetric.joint == joint,
+                    )
+                    .values(**values)
+                )

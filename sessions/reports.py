@@ -1,0 +1,532 @@
+"""Reports of one session: a PDF for a person, CSV and JSON for a program.
+
+* :func:`summary` / :func:`write_json`: the session, its patient (pseudonymous), per-joint
+  means, parameter changes, safety events and the patient's progress, as one JSON object;
+* :func:`write_metrics_csv`: one row per step, sub-phase and joint (``step_metrics``);
+* :func:`write_telemetry_csv`: every stored frame, the raw columns (model convention, SI);
+* :func:`figures` / :func:`write_pdf`: matplotlib pages (Agg, no display needed): summary and
+  metrics table, joint angles against the reference, user and robot torque, robot stiffness
+  over time, the patient's stiffness per sub-phase, parameter changes and safety events, and
+  the patient's progress across sessions.
+
+Exports are **pseudonymous by default**: the patient appears by code only, without birth
+year, body size, notes or the therapist's user name; ``identifiable=True`` adds them.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import IO, TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+from sqlalchemy.orm import Session
+
+from controller.conventions import JOINTS, model_rad_to_clinical_deg, model_rate_to_clinical
+from sessions.models import StepMetric, TherapySession
+from sessions.progress import (
+    active_joints,
+    patient_progress,
+    present_joints,
+    session_summary,
+    step_series,
+)
+from sessions.repository import get_session, step_metrics, telemetry_chunk_count
+from sessions.stepmetrics import METRIC_FIELDS
+from sessions.telemetry import TelemetryTable, read_telemetry
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+FORMATS = ("pdf", "csv", "json")
+CSV_TABLES = ("metrics", "telemetry")
+METRIC_COLUMNS = ("step", "subphase", "joint", *METRIC_FIELDS)
+JOINT_COLORS = {"hip": "tab:blue", "knee": "tab:green", "ankle": "tab:purple"}
+"""One colour per joint on every page that compares joints."""
+MAX_TABLE_ROWS = 30
+"""Rows of a PDF table page; the JSON summary always lists everything."""
+
+
+def _iso(value: Any) -> str | None:
+    return None if value is None else value.isoformat()
+
+
+def _patient(session: TherapySession, identifiable: bool) -> dict[str, Any]:
+    p = session.patient
+    out: dict[str, Any] = {"code": p.code}
+    if identifiable:
+        out |= {
+            "birth_year": p.birth_year,
+            "affected_side": p.affected_side,
+            "impairment_notes": p.impairment_notes,
+            "height_m": p.height_m,
+            "mass_kg": p.mass_kg,
+        }
+    return out
+
+
+def summary(db: Session, session_id: int, *, identifiable: bool = False) -> dict[str, Any]:
+    """The JSON summary of a session (see the README for its keys).
+
+    Raises:
+        NotFoundError: no such session.
+    """
+    session = get_session(db, session_id)
+    chunks = telemetry_chunk_count(db, session_id)
+    return {
+        "pseudonymous": not identifiable,
+        "session": {
+            "id": session.id,
+            "state": session.state,
+            "plant": session.plant,
+            "exoskeleton_configuration": session.exoskeleton_configuration,
+            "active_joints": list(active_joints(session.exoskeleton_configuration)),
+            "controller_kind": session.controller_kind,
+            "controller_params": session.controller_params,
+            "preset": session.preset,
+            "scenario": session.scenario,
+            "created_at": _iso(session.created_at),
+            "started_at": _iso(session.started_at),
+            "ended_at": _iso(session.ended_at),
+            "end_reason": session.end_reason,
+            "software_version": session.software_version,
+            "recorded_frames": session.recorded_frames,
+            "dropped_frames": session.dropped_frames,
+            "telemetry_chunks": chunks,
+        },
+        "patient": _patient(session, identifiable),
+        "therapist": (session.therapist.username if identifiable and session.therapist else None),
+        "metrics": {j: s.as_dict() for j, s in session_summary(db, session_id).joints.items()},
+        "parameter_changes": [
+            {
+                "changed_at": _iso(c.changed_at),
+                "t_s": c.t_s,
+                "parameter": c.parameter,
+                "old_value": c.old_value,
+                "new_value": c.new_value,
+                "reason": c.reason,
+                "user": (c.user.username if identifiable and c.user else None),
+            }
+            for c in session.parameter_changes
+        ],
+        "safety_events": [
+            {
+                "t_s": e.t_s,
+                "occurred_at": _iso(e.occurred_at),
+                "kind": e.kind,
+                "joint": e.joint,
+                "value": e.value,
+                "limit": e.limit,
+                "message": e.message,
+            }
+            for e in session.safety_events
+        ],
+        "progress": patient_progress(db, session.patient).as_dict(),
+    }
+
+
+def write_json(db: Session, session_id: int, out: IO[str], *, identifiable: bool = False) -> None:
+    """:func:`summary` as indented JSON."""
+    json.dump(summary(db, session_id, identifiable=identifiable), out, indent=2)
+    out.write("\n")
+
+
+def write_metrics_csv(db: Session, session_id: int, out: IO[str]) -> int:
+    """The per-step metrics, one row per step, sub-phase and joint; returns the row count.
+
+    Raises:
+        NotFoundError: no such session.
+    """
+    get_session(db, session_id)
+    writer = csv.writer(out)
+    writer.writerow(METRIC_COLUMNS)
+    rows: list[StepMetric] = step_metrics(db, session_id)
+    for m in rows:
+        writer.writerow(["" if (v := getattr(m, c)) is None else v for c in METRIC_COLUMNS])
+    return len(rows)
+
+
+def write_telemetry_csv(db: Session, session_id: int, out: IO[str]) -> int:
+    """Every stored telemetry frame with the recorded column names; returns the row count.
+
+    Raises:
+        NotFoundError: no such session.
+    """
+    get_session(db, session_id)
+    table = read_telemetry(db, session_id)
+    writer = csv.writer(out)
+    writer.writerow(table.columns)
+    for row in table.rows:
+        writer.writerow([f"{v:.7g}" for v in row])
+    return len(table)
+
+
+# -- the PDF ---------------------------------------------------------------------------------
+
+
+def _new_figure(title: str, rows: int = 1, cols: int = 1) -> tuple[Figure, NDArray[Any]]:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8.27, 11.69))  # A4 portrait, inches
+    # Fixed margins: a layout engine would draw every page once more just to measure it.
+    fig.subplots_adjust(left=0.11, right=0.97, top=0.93, bottom=0.07, hspace=0.28, wspace=0.3)
+    axes = fig.subplots(rows, cols, squeeze=False)
+    fig.suptitle(title, fontsize=14, fontweight="bold")
+    return fig, axes
+
+
+def _by_step(table: TelemetryTable, values: NDArray[np.floating]) -> list[tuple[NDArray, NDArray]]:
+    """(phase %, values) of each recorded step."""
+    step = table.column("step")
+    phase = table.column("phase") * 100.0
+    return [(phase[step == s], values[step == s]) for s in np.unique(step)]
+
+
+def _mean_by_tick(
+    table: TelemetryTable, values: NDArray[np.floating]
+) -> tuple[NDArray, NDArray, NDArray]:
+    """Phase %, mean and standard deviation across steps at each tick of the swing."""
+    tick = table.column("tick").astype(int)
+    phase = table.column("phase") * 100.0
+    ticks = np.unique(tick)
+    mean = np.array(
+        [
+            np.nanmean(values[tick == k]) if np.any(np.isfinite(values[tick == k])) else np.nan
+            for k in ticks
+        ]
+    )
+    std = np.array(
+        [
+            np.nanstd(values[tick == k]) if np.any(np.isfinite(values[tick == k])) else np.nan
+            for k in ticks
+        ]
+    )
+    ph = np.array([phase[tick == k][0] for k in ticks])
+    return ph, mean, std
+
+
+def _fmt(v: Any, digits: int = 3) -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, float):
+        return f"{v:.{digits}g}" if abs(v) < 1e4 else f"{v:.3e}"
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_fmt(x, digits) for x in v) + "]"
+    return str(v)
+
+
+def _summary_page(info: dict[str, Any]) -> Figure:
+    fig, axes = _new_figure(f"Session {info['session']['id']} — summary")
+    ax = axes[0, 0]
+    ax.axis("off")
+    s, p = info["session"], info["patient"]
+    lines = [
+        f"Patient: {p['code']}"
+        + (
+            ""
+            if info["pseudonymous"]
+            else f"   born {p.get('birth_year')}, affected side {p.get('affected_side')}"
+        ),
+        f"State: {s['state']}" + (f" ({s['end_reason']})" if s["end_reason"] else ""),
+        f"Started: {s['started_at'] or '—'}    Ended: {s['ended_at'] or '—'}",
+        f"Plant: {s['plant']}    Exoskeleton: {s['exoskeleton_configuration']} (active: {', '.join(s['active_joints'])})",
+        f"Controller: {s['controller_kind']} {json.dumps(s['controller_params'])}",
+        f"Preset: {s['preset'] or '—'}    Software: {s['software_version']}",
+        f"Telemetry: {s['recorded_frames']} frames in {s['telemetry_chunks']} chunks, {s['dropped_frames']} dropped",
+        f"Parameter changes: {len(info['parameter_changes'])}    Safety events: {len(info['safety_events'])}",
+        "Export: pseudonymous (code only)" if info["pseudonymous"] else "Export: IDENTIFIABLE",
+    ]
+    if not info["pseudonymous"] and p.get("impairment_notes"):
+        lines.append(f"Notes: {p['impairment_notes']}")
+    ax.text(
+        0.0,
+        1.0,
+        "\n".join(lines),
+        va="top",
+        family="monospace",
+        fontsize=8.5,
+        transform=ax.transAxes,
+    )
+    header = [
+        "joint",
+        "steps",
+        "E_RMS\n(deg)",
+        "τ_user RMS\n(N m)",
+        "τ_robot RMS\n(N m)",
+        "K_robot\n(N m/rad)",
+        "K_patient sp1\n(N m/rad)",
+        "K_patient sp2\n(N m/rad)",
+    ]
+    cells = [
+        [
+            j,
+            str(m["steps"]),
+            _fmt(m["e_rms_deg"]),
+            _fmt(m["tau_user_rms_nm"]),
+            _fmt(m["tau_robot_rms_nm"]),
+            _fmt(m["robot_stiffness_nm_per_rad"]),
+            _fmt(m["patient_stiffness_by_subphase_nm_per_rad"][0]),
+            _fmt(m["patient_stiffness_by_subphase_nm_per_rad"][1]),
+        ]
+        for j, m in info["metrics"].items()
+    ]
+    ax.text(
+        0.0,
+        0.72,
+        "Metrics: means over the session's steps (SPEC eqs. 5.1-5.3 per step)",
+        fontweight="bold",
+        transform=ax.transAxes,
+    )
+    if cells:
+        table = ax.table(cellText=cells, colLabels=header, loc="center", bbox=(0.0, 0.5, 1.0, 0.2))
+        table.auto_set_font_size(False)
+        table.set_fontsize(7.5)
+    else:
+        ax.text(0.0, 0.68, "no step metrics recorded", transform=ax.transAxes)
+    return fig
+
+
+def _angles_page(session_id: int, table: TelemetryTable, joints: Sequence[str]) -> Figure:
+    fig, axes = _new_figure(f"Session {session_id} — joint angles vs reference", len(joints), 1)
+    q = model_rad_to_clinical_deg(table.joint("q_rad"))
+    q_d = model_rad_to_clinical_deg(table.joint("q_desired_rad"))
+    for ax, joint in zip(axes[:, 0], joints, strict=True):
+        i = JOINTS.index(joint)
+        for n, (phase, values) in enumerate(_by_step(table, q[:, i])):
+            ax.plot(
+                phase,
+                values,
+                color="tab:blue",
+                alpha=0.15,
+                lw=0.7,
+                label="each step" if n == 0 else None,
+            )
+        ph, mean, _ = _mean_by_tick(table, q[:, i])
+        ax.plot(ph, mean, color="tab:blue", lw=2.0, label="measured, mean")
+        ph, ref, _ = _mean_by_tick(table, q_d[:, i])
+        ax.plot(ph, ref, color="black", ls="--", lw=1.5, label="reference")
+        ax.set_ylabel(f"{joint} (deg)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+    axes[-1, 0].set_xlabel("gait phase (%), swing")
+    return fig
+
+
+def _torque_page(
+    session_id: int, table: TelemetryTable, series: dict[str, Any], joints: Sequence[str]
+) -> Figure:
+    fig, axes = _new_figure(f"Session {session_id} — user and robot torque", len(joints), 2)
+    tau_r = model_rate_to_clinical(table.joint("tau_robot_nm"))
+    tau_u = model_rate_to_clinical(table.joint("tau_user_estimate_nm"))
+    for row, joint in enumerate(joints):
+        i = JOINTS.index(joint)
+        ax = axes[row, 0]
+        for values, color, label in (
+            (tau_r[:, i], "tab:red", "robot"),
+            (tau_u[:, i], "tab:green", "user (estimate)"),
+        ):
+            ph, mean, std = _mean_by_tick(table, values)
+            if np.all(np.isnan(mean)):
+                continue
+            ax.plot(ph, mean, color=color, lw=1.8, label=f"{label}, mean")
+            ax.fill_between(ph, mean - std, mean + std, color=color, alpha=0.2)
+        ax.set_ylabel(f"{joint} torque (N m)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        ax = axes[row, 1]
+        s = series.get(joint)
+        if s is not None and len(s.step):
+            ax.plot(s.step, s.tau_robot_rms_nm, "o-", ms=2.5, color="tab:red", label="τ_robot RMS")
+            if np.any(np.isfinite(s.tau_user_rms_nm)):
+                ax.plot(
+                    s.step, s.tau_user_rms_nm, "o-", ms=2.5, color="tab:green", label="τ_user RMS"
+                )
+        ax.set_ylabel("RMS per step (N m)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    axes[-1, 0].set_xlabel("gait phase (%), swing")
+    axes[-1, 1].set_xlabel("step")
+    return fig
+
+
+def _stiffness_page(session_id: int, table: TelemetryTable, joints: Sequence[str]) -> Figure:
+    fig, axes = _new_figure(f"Session {session_id} — robot stiffness over time", 2, 1)
+    k = table.joint("robot_stiffness_nm_per_rad")
+    b = table.joint("robot_damping_nms_per_rad")
+    t = table.column("t_s")
+    for joint in joints:
+        i = JOINTS.index(joint)
+        axes[0, 0].plot(t, k[:, i], ".", ms=1.5, label=joint, color=JOINT_COLORS[joint])
+        axes[1, 0].plot(t, b[:, i], ".", ms=1.5, label=joint, color=JOINT_COLORS[joint])
+    axes[0, 0].set_ylabel("K_robot (N m/rad)")
+    axes[1, 0].set_ylabel("B_robot (N m s/rad)")
+    axes[1, 0].set_xlabel("session time (s); gaps are stance phases")
+    for ax in axes[:, 0]:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    return fig
+
+
+def _patient_page(session: TherapySession, series: dict[str, Any], joints: Sequence[str]) -> Figure:
+    source = "drawn by the simulator" if session.plant == "sim" else "estimated"
+    fig, axes = _new_figure(
+        f"Session {session.id} — patient stiffness per sub-phase ({source})", len(joints), 1
+    )
+    for ax, joint in zip(axes[:, 0], joints, strict=True):
+        s = series.get(joint)
+        if s is not None and np.any(np.isfinite(s.patient_stiffness_nm_per_rad)):
+            for sub, (marker, color) in enumerate((("o", "tab:purple"), ("s", "tab:orange"))):
+                k = s.patient_stiffness_nm_per_rad[:, sub]
+                ax.plot(s.step, k, marker, ms=3, color=color, label=f"sub-phase {sub + 1}")
+            ax.legend(fontsize=7)
+        else:
+            ax.text(0.5, 0.5, "no estimate recorded", ha="center", transform=ax.transAxes)
+        ax.set_ylabel(f"{joint} K_patient (N m/rad)")
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("step")
+    return fig
+
+
+def _table_pages(session_id: int, info: dict[str, Any]) -> list[Figure]:
+    """Parameter changes and safety events, MAX_TABLE_ROWS rows per page each."""
+    changes = [
+        [
+            _fmt(c["t_s"]),
+            c["changed_at"][:19],
+            c["parameter"],
+            _fmt(c["old_value"]),
+            _fmt(c["new_value"]),
+            c["reason"][:40],
+        ]
+        for c in info["parameter_changes"]
+    ]
+    events = [
+        [
+            _fmt(e["t_s"], 5),
+            e["kind"],
+            e["joint"] or "—",
+            _fmt(e["value"]),
+            _fmt(e["limit"]),
+            e["message"][:40],
+        ]
+        for e in info["safety_events"]
+    ]
+    sections = [
+        (
+            "Parameter changes",
+            ["t (s)", "when (UTC)", "parameter", "old", "new", "reason"],
+            changes,
+        ),
+        ("Safety events", ["t (s)", "kind", "joint", "value", "limit", "message"], events),
+    ]
+    pages: list[Figure] = []
+    for title, header, rows in sections:
+        chunks = [rows[i : i + MAX_TABLE_ROWS] for i in range(0, len(rows), MAX_TABLE_ROWS)] or [[]]
+        for n, chunk in enumerate(chunks):
+            part = f" ({n + 1}/{len(chunks)})" if len(chunks) > 1 else ""
+            fig, axes = _new_figure(f"Session {session_id} — {title.lower()}{part}")
+            ax = axes[0, 0]
+            ax.axis("off")
+            if chunk:
+                height = min(0.95, 0.03 * (len(chunk) + 1))
+                table = ax.table(
+                    cellText=chunk,
+                    colLabels=header,
+                    loc="upper center",
+                    bbox=(0.0, 0.98 - height, 1.0, height),
+                )
+                table.auto_set_font_size(False)
+                table.set_fontsize(7)
+            else:
+                ax.text(0.0, 0.95, f"no {title.lower()} in this session", transform=ax.transAxes)
+            pages.append(fig)
+    return pages
+
+
+def _progress_page(
+    session_id: int, progress: dict[str, Any], joints: Sequence[str], active: Sequence[str]
+) -> Figure:
+    from datetime import datetime
+
+    from matplotlib.dates import DateFormatter
+
+    metrics = (
+        ("e_rms_deg", "E_RMS (deg)"),
+        ("tau_user_rms_nm", "τ_user RMS (N m)"),
+        ("tau_robot_rms_nm", "τ_robot RMS (N m)"),
+        ("robot_stiffness_nm_per_rad", "K_robot (N m/rad)"),
+    )
+    fig, axes = _new_figure(
+        f"Patient {progress['patient']} — progress across sessions", len(metrics), 1
+    )
+    sessions = [s for s in progress["sessions"] if s["started_at"]]
+    when = [datetime.fromisoformat(s["started_at"]) for s in sessions]
+    for ax, (metric, label) in zip(axes[:, 0], metrics, strict=True):
+        for joint in active if metric.startswith(("tau_robot", "robot_")) else joints:
+            values = [
+                np.nan if (j := s["joints"].get(joint)) is None or j[metric] is None else j[metric]
+                for s in sessions
+            ]
+            if not np.any(np.isfinite(values)):
+                continue
+            line = ax.plot(when, values, "o-", ms=4, label=joint, color=JOINT_COLORS[joint])[0]
+            mine = [k for k, s in enumerate(sessions) if s["session_id"] == session_id]
+            for k in mine:
+                ax.plot([when[k]], [values[k]], "o", ms=10, mfc="none", mec=line.get_color())
+            slope = progress["trend_per_week"].get(joint, {}).get(metric)
+            if slope is not None:
+                line.set_label(f"{joint} ({slope:+.3g}/week)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.xaxis.set_major_formatter(DateFormatter("%Y-%m-%d"))
+        if ax.lines:
+            ax.legend(fontsize=7)
+    axes[-1, 0].set_xlabel(f"session start (circled: session {session_id})")
+    fig.autofmt_xdate()
+    return fig
+
+
+def figures(db: Session, session_id: int, *, identifiable: bool = False) -> list[Figure]:
+    """The report's pages as matplotlib figures (the PDF saves them; tests view them).
+
+    Raises:
+        NotFoundError: no such session.
+    """
+    session = get_session(db, session_id)
+    info = summary(db, session_id, identifiable=identifiable)
+    table = read_telemetry(db, session_id)
+    series = step_series(db, session_id)
+    joints = present_joints(session.exoskeleton_configuration)
+    active = active_joints(session.exoskeleton_configuration)
+    pages = [_summary_page(info)]
+    if len(table):
+        pages += [
+            _angles_page(session_id, table, joints),
+            _torque_page(session_id, table, series, joints),
+            _stiffness_page(session_id, table, active),
+        ]
+    pages.append(_patient_page(session, series, joints))
+    pages += _table_pages(session_id, info)
+    pages.append(_progress_page(session_id, info["progress"], joints, active))
+    return pages
+
+
+def write_pdf(db: Session, session_id: int, path: str | Path, *, identifiable: bool = False) -> int:
+    """Write the PDF report; returns the page count.
+
+    Raises:
+        NotFoundError: no such session.
+    """
+    from matplotlib.backends.backend_pdf import PdfPages
+
+    pages = figures(db, session_id, identifiable=identifiable)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    info = {"Title": f"exotutor session {session_id}", "Creator": "exotutor"}
+    with PdfPages(path, metadata=info) as pdf:
+        for fig in pages:
+            pdf.savefig(fig)
+    return len(pages)

@@ -156,6 +156,9 @@ class FixedImpedance(BaseController):
 CONTROLLER_KINDS: dict[str, str] = {
     "transparent": "controller.controllers:Transparent",
     "fixed": "controller.controllers:FixedImpedance",
+    "optimal": "controller.optimal:PerStepOptimal",
+    "mpc": "controller.mpc:StiffnessMPC",
+    "oscillator": "controller.hip_assist:OscillatorController",
 }
 
 

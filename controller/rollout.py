@@ -179,9 +179,10 @@ def projected_gradient_descent(
 ) -> tuple[Vector, float, float, float]:
     """``K <- clip(K - eta grad J(K), 0, K_max)`` ``iterations`` times (SPEC eq. 6.4).
 
-    A step that would raise the cost is halved (at most 8 times) before it is taken, so a
-    learning rate too large for the current weights slows the descent instead of making it
-    oscillate. Returns (K, J, tracking part, effort part) at the final K.
+    The step adapts: a step that would raise the cost is halved (at most 8 times) before it
+    is taken, and after a successful step the next one is tried twice as long. A learning rate
+    that does not suit the current weights therefore slows the descent for a few iterations
+    instead of making it oscillate or stall. Returns (K, J, tracking part, effort part).
     """
     stiffness = stiffness0.copy()
     cost, track, effort, grad = constant_stiffness_cost_and_gradient(
@@ -189,8 +190,8 @@ def projected_gradient_descent(
         user_tau, alpha, beta, dt, substeps, delta,
     )  # fmt: skip
     trial = np.empty(3)
+    step = learning_rate
     for _ in range(iterations):
-        step = learning_rate
         accepted = False
         for _halving in range(9):
             for i in range(3):
@@ -201,9 +202,13 @@ def projected_gradient_descent(
                 user_tau, alpha, beta, dt, substeps, delta,
             )  # fmt: skip
             if c <= cost:
+                moved = 0.0
+                for i in range(3):
+                    moved += abs(trial[i] - stiffness[i])
                 stiffness[:] = trial
                 cost, track, effort, grad = c, t, e, g
-                accepted = True
+                accepted = moved > 1e-9
+                step *= 2.0
                 break
             step *= 0.5
         if not accepted:

@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 
 from controller.conventions import JOINTS
+from controller.estimation.report import estimates_summary
 from controller.metrics import LAST_STEPS, average, joint_metrics
 from controller.simulator import SimulationResult
 
@@ -47,11 +48,17 @@ def summarize(result: SimulationResult, preset: str, last: int = LAST_STEPS) -> 
         "patient_damping_mean_nms_per_rad": {
             j: [float(b_mean[i, 0]), float(b_mean[i, 1])] for i, j in enumerate(JOINTS)
         },
+        "robot_stiffness_final_nm_per_rad": {
+            j: float(result.robot_stiffness_nm_per_rad[-1, -1, i])
+            for i, j in enumerate(JOINTS)
+            if j in exo.active_joints
+        },
         "robot_stiffness_mean_nm_per_rad": {
             j: float(np.mean(result.robot_stiffness_nm_per_rad[..., i]))
             for i, j in enumerate(JOINTS)
             if j in exo.active_joints
         },
+        "estimates": estimates_summary(result),
         "saturated_ticks": result.saturated_ticks,
         "simulated_time_s": result.simulated_time_s,
         "wall_time_s": result.wall_time_s,

@@ -15,7 +15,7 @@ from controller.cli._app import ERR_CONSOLE, app, fail
 from controller.errors import ExotutorError
 from controller.export import write_time_series
 from controller.scenario import load_scenario
-from controller.simulator import Simulator
+from controller.simulator import SimulationResult, Simulator
 from controller.summary import summarize
 
 
@@ -29,6 +29,9 @@ def _overrides(**flags: Any) -> dict[str, Any]:
         "controller": ("controller", "kind"),
         "stiffness": ("controller", "stiffness_nm_per_rad"),
         "damping": ("controller", "damping_nms_per_rad"),
+        "alpha": ("controller", "alpha"),
+        "beta": ("controller", "beta"),
+        "stiffness_max": ("controller", "stiffness_max_nm_per_rad"),
         "participation": ("patient", "participation"),
         "speed": ("gait", "speed_kmh"),
         "steps": ("steps",),
@@ -59,7 +62,7 @@ def simulate(
         typer.Option(help="Configuration: hip, hip-knee, knee-ankle, ankle, knee (default), full."),
     ] = None,
     controller: Annotated[
-        str | None, typer.Option(help="Controller kind: transparent, fixed.")
+        str | None, typer.Option(help="Controller kind: transparent, fixed, optimal, mpc, oscillator.")
     ] = None,
     stiffness: Annotated[
         float | None, typer.Option(help="Robot stiffness K_r, N m/rad (fixed controller).")
@@ -67,11 +70,26 @@ def simulate(
     damping: Annotated[
         float | None, typer.Option(help="Robot damping B_r, N m s/rad (fixed controller).")
     ] = None,
+    alpha: Annotated[
+        float | None, typer.Option(help="Weight of squared tracking error, 1/rad^2 (optimal, mpc).")
+    ] = None,
+    beta: Annotated[
+        float | None, typer.Option(help="Weight of squared robot torque, 1/(N m)^2 (optimal, mpc).")
+    ] = None,
+    stiffness_max: Annotated[
+        float | None, typer.Option(help="Upper bound K_max of the robot stiffness, N m/rad.")
+    ] = None,
     participation: Annotated[str | None, typer.Option(help="Patient: active or passive.")] = None,
     speed: Annotated[float | None, typer.Option(help="Walking speed, km/h.")] = None,
     actuator: Annotated[str | None, typer.Option(help="Torque source: ideal or rsea.")] = None,
     steps: Annotated[int | None, typer.Option(help="Number of steps (swing phases).")] = None,
     seed: Annotated[int | None, typer.Option(help="Seed of every random draw.")] = None,
+    plant: Annotated[
+        str,
+        typer.Option(
+            help="sim (the simulator) or can-emulator (the CAN path to an emulated drive)."
+        ),
+    ] = "sim",
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     out: Annotated[
         Path | None, typer.Option(help="Write the full time series to FILE (.npz or .csv).")
@@ -88,6 +106,9 @@ def simulate(
                 controller=controller,
                 stiffness=stiffness,
                 damping=damping,
+                alpha=alpha,
+                beta=beta,
+                stiffness_max=stiffness_max,
                 participation=participation,
                 speed=speed,
                 steps=steps,
@@ -96,8 +117,12 @@ def simulate(
         )
         if out is not None and out.suffix.lower() not in (".npz", ".csv"):
             raise ExotutorError(f"--out {out}: the file must end in .npz or .csv")
-        sim = Simulator(sc.setup, sc.make_controller())
-        result = _run_with_progress(sim, sc.steps)
+        if plant == "sim":
+            result = run_with_progress(Simulator(sc.setup, sc.make_controller()), sc.steps)
+        else:
+            from controller.cli.hardware import simulate_on_plant
+
+            result = simulate_on_plant(plant, sc.setup, sc.make_controller(), sc.steps)
         if out is not None:
             write_time_series(result, out)
     except ExotutorError as err:
@@ -109,7 +134,8 @@ def simulate(
         _print_summary(summary, out)
 
 
-def _run_with_progress(sim: Simulator, steps: int):
+def run_with_progress(sim: Simulator, steps: int) -> SimulationResult:
+    """Run ``sim``, with a progress bar on stderr when it is a terminal."""
     if not ERR_CONSOLE.is_terminal:
         return sim.run(steps)
     with Progress(

@@ -1,0 +1,228 @@
+"""``exotutor can-check`` (commissioning a drive) and ``exotutor bench loop`` (loop timing)."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import threading
+from collections.abc import Callable, Iterator
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from controller.cli._app import ERR_CONSOLE, app, fail
+from controller.cli.bench import bench_app
+from controller.errors import ConfigError, ExotutorError
+
+SIMULATE_PLANTS = ("sim", "can-emulator")
+
+
+@contextlib.contextmanager
+def _progress(label: str, total: int, unit: str) -> Iterator[Callable[[int, int], None] | None]:
+    """A progress bar on stderr when it is a terminal; yields its update callback (or None)."""
+    if not ERR_CONSOLE.is_terminal:
+        yield None
+        return
+    with Progress(
+        TextColumn(label),
+        BarColumn(),
+        TextColumn(f"{{task.completed}}/{{task.total}} {unit}"),
+        TimeRemainingColumn(),
+        console=ERR_CONSOLE,
+        transient=True,
+    ) as bar:
+        task = bar.add_task(label, total=total)
+        yield lambda done, _total: bar.update(task, completed=done)
+
+
+def simulate_on_plant(plant: str, setup: Any, controller: Any, steps: int) -> Any:
+    """``exotutor simulate --plant``: the session through the real-time loop on ``plant``.
+
+    Same result type (and so the same JSON) as the simulator; a progress bar on a terminal.
+
+    Raises:
+        ConfigError: an unknown plant name.
+        PlantError: the plant did not come up.
+    """
+    from controller.loop import simulate_through_loop
+
+    if plant not in SIMULATE_PLANTS:
+        raise ConfigError(f"--plant {plant!r}: allowed values are {', '.join(SIMULATE_PLANTS)}")
+    with _progress(f"simulating on {plant}", steps, "steps") as update:
+        return simulate_through_loop(setup, controller, steps, plant, progress=update)
+
+
+def can_check(
+    interface: str,
+    channel: str,
+    node_id: int,
+    bitrate: int = 500_000,
+    profile: str = "epos4",
+    eds: str | None = None,
+    emulate: bool = False,
+) -> dict[str, Any]:
+    """Bring one drive up to *operation enabled* at zero torque, then back down.
+
+    With ``emulate``, an emulated drive joins the same bus first (on ``virtual``, in this
+    process). Returns ``{"device_name", "modes", "rated_torque_nm", "state_reached",
+    "state_after", "node_id", "profile", "interface", "channel", "bitrate"}``.
+
+    Raises:
+        ConfigError: bad settings.
+        PlantError: the drive did not answer, refused a setting or did not enable.
+    """
+    from controller.exoskeleton import Exoskeleton
+    from controller.hardware.can_plant import load_object_dictionary
+    from controller.hardware.drive import CanDrive
+    from controller.hardware.emulator import DriveEmulator
+    from controller.hardware.network import CanNetwork
+    from controller.hardware.profiles import drive_profile
+    from controller.hardware.settings import CanSettings
+    from controller.simulator import SimulationSetup
+
+    settings = CanSettings(
+        interface=interface,
+        channel=channel,
+        bitrate=bitrate,
+        profile=profile,
+        node_ids={"knee": node_id},
+        eds_path=eds,
+    )
+    emulator = (
+        DriveEmulator(SimulationSetup(exoskeleton=Exoskeleton.named("knee")), settings)
+        if emulate
+        else None
+    )
+    net: CanNetwork | None = None
+    drive: CanDrive | None = None
+    try:
+        if emulator is not None:
+            emulator.start()
+        net = CanNetwork.from_settings(settings).connect()
+        drive = CanDrive(
+            net,
+            "knee",
+            node_id,
+            settings,
+            drive_profile(profile),
+            load_object_dictionary(settings, node_id),
+            60.0,
+            threading.Condition(),
+        )
+        info = drive.bring_up()
+        reached = drive.statusword().value
+        problems = drive.shutdown()
+        after = drive.statusword().value
+        if problems:
+            raise ExotutorError("; ".join(problems))
+    finally:
+        if drive is not None:
+            drive.detach()
+        if net is not None:
+            net.close()
+        if emulator is not None:
+            emulator.close()
+    return {
+        "device_name": info.device_name,
+        "modes": list(info.modes),
+        "rated_torque_nm": info.rated_torque_nm,
+        "state_reached": reached,
+        "state_after": after,
+        "node_id": node_id,
+        "profile": profile,
+        "interface": interface,
+        "channel": channel,
+        "bitrate": bitrate,
+    }
+
+
+@app.command("can-check")
+def can_check_command(
+    interface: Annotated[
+        str, typer.Option(help="python-can interface: socketcan, pcan, kvaser, virtual ...")
+    ] = "virtual",
+    channel: Annotated[str, typer.Option(help="python-can channel, e.g. can0.")] = "exotutor",
+    node_id: Annotated[int, typer.Option("--node-id", help="CANopen node id of the drive.")] = 1,
+    bitrate: Annotated[int, typer.Option(help="Bit rate: 500000 or 1000000.")] = 500_000,
+    profile: Annotated[str, typer.Option(help="Drive profile: epos4 or epos2.")] = "epos4",
+    eds: Annotated[
+        str | None, typer.Option(help="The drive's EDS/DCF (default: the project's minimal one).")
+    ] = None,
+    emulate: Annotated[
+        bool, typer.Option("--emulate", help="Put an emulated EPOS4 on the same bus first.")
+    ] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Commission a drive: bring it to operation enabled at zero torque and back down."""
+    try:
+        found = can_check(interface, channel, node_id, bitrate, profile, eds, emulate)
+    except ExotutorError as err:
+        raise fail(err) from None
+    if as_json:
+        typer.echo(json.dumps(found, indent=2))
+        return
+    table = Table(title=f"node {node_id} on {interface}:{channel} at {bitrate} bit/s")
+    table.add_column("")
+    table.add_column("found")
+    table.add_row("device name", found["device_name"])
+    table.add_row("modes", ", ".join(found["modes"]))
+    table.add_row("rated torque", f"{found['rated_torque_nm']:.4f} N m (motor)")
+    table.add_row("state reached", found["state_reached"])
+    table.add_row("state after", found["state_after"])
+    Console().print(table)
+
+
+@bench_app.command("loop")
+def bench_loop_command(
+    rate: Annotated[float, typer.Option(help="Loop rate, Hz (50-2000).")] = 200.0,
+    duration: Annotated[float, typer.Option(help="Run length, s.")] = 30.0,
+    plant: Annotated[str, typer.Option(help="Plant: can-emulator or sim.")] = "can-emulator",
+    stream: Annotated[
+        bool,
+        typer.Option("--stream", help="A second process streams the telemetry meanwhile."),
+    ] = False,
+    spin_us: Annotated[
+        float, typer.Option(help="Spin this long before each deadline, µs (0: sleep only).")
+    ] = 300.0,
+    realtime_priority: Annotated[
+        int | None,
+        typer.Option(help="Run the loop under SCHED_FIFO at this priority (1-99, Linux)."),
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Time the real-time loop in its own process: lateness p50/p99 and deadline misses."""
+    from controller.loop_process import benchmark_loop
+
+    try:
+        with _progress(f"loop at {rate:g} Hz", round(rate * duration), "ticks") as update:
+            result = benchmark_loop(
+                rate,
+                duration,
+                plant,
+                stream=stream,
+                spin_s=spin_us * 1e-6,
+                realtime_priority=realtime_priority,
+                progress=update,
+            )
+    except ExotutorError as err:
+        raise fail(err) from None
+    if as_json:
+        typer.echo(json.dumps(result, indent=2))
+        return
+    table = Table(
+        title=f"real-time loop, {plant}, {duration:g} s" + (", streaming" if stream else "")
+    )
+    for col in ("rate (Hz)", "ticks", "lateness p50 (µs)", "p99 (µs)", "max (µs)", "misses"):
+        table.add_column(col, justify="right")
+    table.add_row(
+        f"{result['rate_hz']:g}",
+        str(result["ticks"]),
+        f"{result['lateness_p50_us']:.0f}",
+        f"{result['lateness_p99_us']:.0f}",
+        f"{result['lateness_max_us']:.0f}",
+        str(result["misses"]),
+    )
+    Console().print(table)

@@ -1,0 +1,89 @@
+"""The loop in its own (spawned) process: start, command round trips, state channel, stop."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from controller.loop import (
+    EStop,
+    GetStatus,
+    Pause,
+    ResetSafety,
+    SetControllerParams,
+    Start,
+)
+from controller.loop_process import (
+    LoopConfig,
+    LoopProcess,
+    LoopProcessError,
+    StateChannel,
+    TelemetryReader,
+)
+from controller.safety import SafetyEvent
+from controller.simulator import SimulationSetup
+from controller.telemetry import PACKED_COLUMNS, TelemetryFrame
+
+
+def _frame(tick: int) -> TelemetryFrame:
+    z = np.zeros(3)
+    return TelemetryFrame(tick * 0.005, 0, tick, 0.7, 1, z, z, z, z + tick, z, z, z, z)
+
+
+def test_state_channel_readers_lose_old_frames_not_the_loop() -> None:
+    channel = StateChannel(frame_capacity=16, event_capacity=4)
+    fast, slow = TelemetryReader(channel), TelemetryReader(channel)
+    for k in range(10):
+        channel.write_frame(_frame(k))
+    assert [int(r[2]) for r in fast.read()] == list(range(10))
+    for k in range(10, 40):
+        channel.write_frame(_frame(k))
+    rows = slow.read()  # 40 written, only the newest 15 can be read safely
+    assert [int(r[2]) for r in rows] == list(range(25, 40))
+    assert slow.dropped == 25
+    assert fast.read()[-1][PACKED_COLUMNS.index("tau_command_nm[knee]")] == 39.0
+    assert channel.latest_frame().tick == 39
+    channel.write_event(SafetyEvent(1.0, 200, "rom_stop", "knee", 76.0, 60.0, "x"))
+    (event,) = fast.events()
+    assert (event.kind, event.joint, event.value, event.limit) == ("rom_stop", "knee", 76.0, 60.0)
+
+
+@pytest.mark.parametrize("plant", ["sim", "can-emulator"])
+def test_loop_process_round_trip(plant: str) -> None:
+    config = LoopConfig(setup=SimulationSetup(seed=3), plant=plant, frame_capacity=8192)
+    with LoopProcess(config) as proc:
+        assert proc.alive and proc.status().run_state == "idle"
+        reader = proc.reader(from_start=True)
+        assert proc.command(Start()).ok
+        time.sleep(0.5)
+        reply = proc.command(SetControllerParams({"stiffness_nm_per_rad": 70.0}))
+        assert reply.ok and reply.status.controller_params == {"stiffness_nm_per_rad": 70.0}
+        bad = proc.command(SetControllerParams({"stiffness_nm_per_rad": -1.0}))
+        assert not bad.ok and "0-500" in bad.message  # validated in the loop process
+        estop = proc.command(EStop())
+        assert estop.ok and estop.status.safety_state == "estop"
+        time.sleep(0.2)
+        frames = reader.frames()
+        assert len(frames) > 20 and reader.dropped == 0
+        dt = config.setup.dt_s
+        ticks = [round(f.t_s / dt) for f in frames]
+        assert ticks == list(range(len(frames)))  # every tick, in order
+        # The e-stop was handled after tick ``status.tick - 1``: zero from the next tick on.
+        after = frames[estop.status.tick :]
+        assert after and all(np.all(f.tau_command_nm == 0.0) for f in after)
+        assert any(abs(f.tau_command_nm[1]) > 0.1 for f in frames)  # it did assist before
+        assert "estop" in [e.kind for e in reader.events()]
+        assert proc.command(ResetSafety()).ok
+        assert proc.command(Pause()).ok
+        status = proc.command(GetStatus()).status
+        assert status.run_state == "paused" and status.tick > 100
+    assert not proc.alive
+
+
+def test_a_bad_configuration_is_reported_by_the_process() -> None:
+    proc = LoopProcess(LoopConfig(controller="magic"))
+    with pytest.raises(LoopProcessError, match=r"controller\.kind = 'magic'"):
+        proc.start()
+    assert not proc.alive

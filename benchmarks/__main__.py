@@ -6,17 +6,29 @@ import argparse
 import json
 
 from benchmarks.bench_dynamics import bench_forward_dynamics
+from benchmarks.bench_estimation import bench_estimation
+from benchmarks.bench_loop import bench_loop
 from benchmarks.bench_simulation import bench_simulation
+from benchmarks.bench_tick import bench_ticks
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__)
     parser.add_argument("--steps", type=int, default=60, help="steps of the simulation benchmark")
+    parser.add_argument(
+        "--loop-duration",
+        type=float,
+        default=1.5,
+        help="seconds per real-time loop run (the issue's 60 s: exotutor bench loop)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
     results = {
         "forward_dynamics": bench_forward_dynamics(),
         "simulation": bench_simulation(args.steps),
+        "estimation": bench_estimation(),
+        "mpc_tick": bench_ticks(),
+        "realtime_loop": bench_loop(args.loop_duration),
     }
     if args.json:
         print(json.dumps(results, indent=2))

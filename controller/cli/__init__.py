@@ -6,7 +6,14 @@
 
 from __future__ import annotations
 
-from controller.cli import simulate  # noqa: F401  (registers `simulate`)
+from controller.cli import (
+    estimate,  # noqa: F401  (registers `estimate`)
+    hardware,  # noqa: F401  (registers `can-check`, `bench loop`)
+    oscillator,  # noqa: F401  (registers `oscillator`, `hip-assist`, `phase`)
+    simulate,  # noqa: F401  (registers `simulate`)
+    study,  # noqa: F401  (registers `study seed-table-10`, `study seed-5-2`)
+    tick,  # noqa: F401  (registers `bench tick`)
+)
 from controller.cli._app import ERR_CONSOLE, app, fail
 
 __all__ = ["ERR_CONSOLE", "app", "fail", "main"]

@@ -1,0 +1,148 @@
+"""``exotutor estimate``: simulate a session and estimate the patient from its measured signals."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn
+from rich.table import Table
+
+from controller.cli._app import ERR_CONSOLE, app, fail
+from controller.conventions import JOINTS
+from controller.errors import ConfigError, ExotutorError
+from controller.estimation import DEFAULT_ESTIMATOR, ESTIMATORS, estimate_impedance
+from controller.estimation.impedance_ls import ImpedanceEstimate
+from controller.estimation.report import estimation_report
+from controller.scenario import load_scenario
+from controller.simulator import SimulationResult, Simulator
+
+PLOT_SUFFIXES = (".png", ".svg", ".pdf")
+
+
+@app.command()
+def estimate(
+    scenario: Annotated[
+        Path | None, typer.Argument(help="Scenario TOML file; defaults apply without one.")
+    ] = None,
+    preset: Annotated[
+        str | None,
+        typer.Option(help="Impairment preset: healthy, mild, moderate, severe, foot-drop."),
+    ] = None,
+    estimator: Annotated[
+        str, typer.Option(help="Patient-torque estimator: observer, kalman, augmented.")
+    ] = DEFAULT_ESTIMATOR,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    plot: Annotated[
+        Path | None,
+        typer.Option(help="Plot true and estimated patient torque to FILE (.png, .svg, .pdf)."),
+    ] = None,
+) -> None:
+    """Estimate the patient's torque, stiffness and damping (seed 002 §4.1-4.2) and compare
+    them with what the simulator drew."""
+    try:
+        if estimator not in ESTIMATORS:
+            raise ConfigError(
+                f"--estimator {estimator!r}: allowed values are {', '.join(ESTIMATORS)}"
+            )
+        if plot is not None and plot.suffix.lower() not in PLOT_SUFFIXES:
+            raise ConfigError(f"--plot {plot}: the file must end in {', '.join(PLOT_SUFFIXES)}")
+        sc = load_scenario(scenario, {"preset": preset} if preset is not None else {})
+        result, found = _run(Simulator(sc.setup, sc.make_controller()), sc.steps, estimator)
+    except ExotutorError as err:
+        raise fail(err) from None
+    report = estimation_report(result, found)
+    if plot is not None:
+        _plot(result, found, plot)
+    if as_json:
+        typer.echo(json.dumps(report, indent=2))
+    else:
+        _print(report, sc.steps, plot)
+
+
+def _run(sim: Simulator, steps: int, estimator: str) -> tuple[SimulationResult, ImpedanceEstimate]:
+    """Simulate, then estimate, with one progress bar each on a terminal (stderr)."""
+    if not ERR_CONSOLE.is_terminal:
+        result = sim.run(steps)
+        return result, estimate_impedance(result, estimator)
+    with Progress(
+        TextColumn("{task.description:<11}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} steps"),
+        console=ERR_CONSOLE,
+        transient=True,
+    ) as progress:
+        run = progress.add_task("simulating", total=steps)
+        result = sim.run(steps, lambda done, _total: progress.update(run, completed=done))
+        fit = progress.add_task("estimating", total=steps)
+        found = estimate_impedance(
+            result, estimator, progress=lambda done, _total: progress.update(fit, completed=done)
+        )
+    return result, found
+
+
+def _error_pct(estimated: float | None, true: float) -> str:
+    if estimated is None:
+        return "-"
+    if true == 0.0:
+        return f"{estimated - true:+.3f} abs"
+    return f"{100.0 * (estimated / true - 1.0):+.1f} %"
+
+
+def _print(report: dict[str, Any], steps: int, plot: Path | None) -> None:
+    console = Console()
+    table = Table(
+        title=f"patient estimation, {report['estimator']} estimator, mean of {steps} steps"
+    )
+    for col in ("joint", "sub-phase", "K true", "K est.", "K error", "B true", "B est.", "B error"):
+        table.add_column(col, justify="right")
+    for joint, phases in report["joints"].items():
+        for name, p in phases.items():
+            k_est, b_est = p["stiffness_est"], p["damping_est"]
+            table.add_row(
+                joint,
+                name[-1],
+                f"{p['stiffness_true']:.2f}",
+                "-" if k_est is None else f"{k_est:.2f}",
+                _error_pct(k_est, p["stiffness_true"]),
+                f"{p['damping_true']:.3f}",
+                "-" if b_est is None else f"{b_est:.3f}",
+                _error_pct(b_est, p["damping_true"]),
+            )
+    console.print(table)
+    console.print(
+        "K in N m/rad, B in N m s/rad; true values are the means of the simulator's draws."
+    )
+    rms = ", ".join(f"{j} {v:.3f}" for j, v in report["torque_rms_error_nm"].items())
+    console.print(f"patient torque RMS error (N m): {rms}", highlight=False)
+    if plot is not None:
+        console.print(f"plot written to {plot}", highlight=False)
+
+
+def _plot(result: SimulationResult, found: ImpedanceEstimate, path: Path) -> None:
+    """True and estimated patient torque over the last step, one panel per present joint."""
+    from matplotlib.figure import Figure  # Agg canvas: no display needed
+
+    joints = [(i, j) for i, j in enumerate(JOINTS) if j in result.setup.exoskeleton.present_joints]
+    phase_pct = 100.0 * result.phase
+    fig = Figure(figsize=(7.5, 2.4 * len(joints)), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(len(joints), 1, sharex=True))
+    split = phase_pct[np.argmax(result.subphase == 2)] if np.any(result.subphase == 2) else None
+    for ax, (i, joint) in zip(axes, joints, strict=True):
+        ax.plot(phase_pct, result.tau_user_nm[-1, :, i], color="k", lw=1.2, label="true")
+        ax.plot(phase_pct, found.tau_user_nm[-1, :, i], color="tab:red", lw=1.0, label="estimated")
+        if split is not None:
+            ax.axvline(split, color="0.5", ls="--", lw=0.8)
+        ax.set_ylabel(f"{joint} (N m)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="upper right")
+    axes[0].set_title(
+        f"patient torque, last step ({found.estimator} estimator; dashed: sub-phase switch)",
+        fontsize=9,
+    )
+    axes[-1].set_xlabel("gait cycle (%)")
+    fig.savefig(path, dpi=120)

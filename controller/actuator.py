@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.errors import ConfigError
+from controller.validation import check_ranges
 
 Vector = NDArray[np.float64]
 
@@ -71,17 +72,17 @@ class SeaParameters:
     motor_torque_limit_nm: float = 60.0
 
     def __post_init__(self) -> None:
-        checks = {
-            "spring_nm_per_rad": (1.0, 10_000.0),
-            "motor_inertia_kg_m2": (1e-4, 10.0),
-            "motor_friction_nms_per_rad": (0.0, 50.0),
-            "bandwidth_hz": (0.5, 200.0),
-            "motor_torque_limit_nm": (1.0, 500.0),
-        }
-        for name, (lo, hi) in checks.items():
-            value = getattr(self, name)
-            if not (lo <= value <= hi):
-                raise ConfigError(f"actuator.{name} = {value}: allowed range is {lo:g}-{hi:g}")
+        check_ranges(
+            "actuator",
+            self,
+            {
+                "spring_nm_per_rad": (1.0, 10_000.0),
+                "motor_inertia_kg_m2": (1e-4, 10.0),
+                "motor_friction_nms_per_rad": (0.0, 50.0),
+                "bandwidth_hz": (0.5, 200.0),
+                "motor_torque_limit_nm": (1.0, 500.0),
+            },
+        )
         if self.torque_gain < 0.0:
             raise ConfigError(
                 f"actuator.bandwidth_hz = {self.bandwidth_hz}: too low for this spring and motor "

@@ -111,11 +111,30 @@ class Transparent(BaseController):
         return np.zeros(3)
 
 
-def _per_joint(value: float | ArrayLike, name: str, limit: float) -> NDArray[np.float64]:
+def per_joint(
+    value: float | ArrayLike, name: str, limit: float, limit_name: str | None = None
+) -> NDArray[np.float64]:
+    """One number for every joint, or one per joint, checked against ``[0, limit]``.
+
+    Raises:
+        ConfigError: a non-finite or out-of-range value, naming ``controller.<name>`` (and the
+            parameter that sets the limit, when there is one).
+    """
     arr = np.broadcast_to(np.asarray(value, dtype=float), (3,)).copy()
     if not np.all(np.isfinite(arr)) or np.any(arr < 0.0) or np.any(arr > limit):
-        raise ConfigError(f"controller.{name} = {value}: allowed range is 0-{limit:g}")
+        source = f" (controller.{limit_name})" if limit_name else ""
+        raise ConfigError(f"controller.{name} = {value}: allowed range is 0-{limit:g}{source}")
     return arr
+
+
+def passive_impedance(exoskeleton: Exoskeleton) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Spring and damper of each passive joint (zero elsewhere): what model-based controllers
+    add to their prediction so the passive joints move as they really do."""
+    mask = exoskeleton.passive_mask
+    return (
+        np.where(mask, exoskeleton.passive.stiffness_nm_per_rad, 0.0),
+        np.where(mask, exoskeleton.passive.damping_nms_per_rad, 0.0),
+    )
 
 
 class FixedImpedance(BaseController):
@@ -133,10 +152,10 @@ class FixedImpedance(BaseController):
         stiffness_nm_per_rad: float | ArrayLike = 30.0,
         damping_nms_per_rad: float | ArrayLike = 2.0,
     ) -> None:
-        self._k = _per_joint(
+        self._k = per_joint(
             stiffness_nm_per_rad, "stiffness_nm_per_rad", STIFFNESS_LIMIT_NM_PER_RAD
         )
-        self._b = _per_joint(damping_nms_per_rad, "damping_nms_per_rad", DAMPING_LIMIT_NMS_PER_RAD)
+        self._b = per_joint(damping_nms_per_rad, "damping_nms_per_rad", DAMPING_LIMIT_NMS_PER_RAD)
 
     @property
     def stiffness_nm_per_rad(self) -> NDArray[np.float64]:

@@ -20,20 +20,20 @@ Every tick leaves an :class:`MpcExplanation` so a dashboard can say *why* stiffn
 from __future__ import annotations
 
 import importlib
-import math
 from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from controller.controllers import BaseController, ControlContext
+from controller.controllers import BaseController, ControlContext, passive_impedance, per_joint
 from controller.conventions import OFFSET_RAD
 from controller.errors import ConfigError
 from controller.gait import ReferenceSample
 from controller.impedance import impedance_torque
 from controller.rollout import projected_gradient_descent
 from controller.types import JointState
+from controller.validation import check_ranges
 
 Vector = NDArray[np.float64]
 
@@ -60,30 +60,21 @@ class MpcParameters:
     substeps: int = 2
 
     def __post_init__(self) -> None:
-        checks: dict[str, tuple[float, float]] = {
-            "alpha": (0.0, 1e9),
-            "beta": (0.0, 1e9),
-            "stiffness_max_nm_per_rad": (1e-9, 500.0),
-            "damping_nms_per_rad": (0.0, 50.0),
-            "horizon": (1, 200),
-            "learning_rate": (1e-9, 1e6),
-            "iterations": (1, 100),
-            "stiffness_rate_limit_nm_per_rad_s": (1e-9, 1e6),
-            "substeps": (1, 20),
-        }
-        for name, (lo, hi) in checks.items():
-            value = getattr(self, name)
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, int | float)
-                or not math.isfinite(value)
-            ):
-                raise ConfigError(f"controller.{name} = {value!r}: must be a finite number")
-            if not (lo <= value <= hi):
-                shown = "> 0" if lo == 1e-9 else f">= {lo:g}"
-                raise ConfigError(
-                    f"controller.{name} = {value!r}: allowed range is {shown} and <= {hi:g}"
-                )
+        check_ranges(
+            "controller",
+            self,
+            {
+                "alpha": (0.0, 1e9),
+                "beta": (0.0, 1e9),
+                "stiffness_max_nm_per_rad": (1e-9, 500.0),
+                "damping_nms_per_rad": (0.0, 50.0),
+                "horizon": (1, 200),
+                "learning_rate": (1e-9, 1e6),
+                "iterations": (1, 100),
+                "stiffness_rate_limit_nm_per_rad_s": (1e-9, 1e6),
+                "substeps": (1, 20),
+            },
+        )
         for name in ("horizon", "iterations", "substeps"):
             if int(getattr(self, name)) != getattr(self, name):
                 raise ConfigError(
@@ -144,16 +135,12 @@ class StiffnessMPC(BaseController):
             iterations=iterations,
             stiffness_rate_limit_nm_per_rad_s=stiffness_rate_limit_nm_per_rad_s,
         )
-        initial = np.broadcast_to(np.asarray(stiffness_nm_per_rad, dtype=float), (3,)).copy()
-        if (
-            not np.all(np.isfinite(initial))
-            or np.any(initial < 0.0)
-            or np.any(initial > self.params.stiffness_max_nm_per_rad)
-        ):
-            raise ConfigError(
-                f"controller.stiffness_nm_per_rad = {stiffness_nm_per_rad}: allowed range is "
-                f"0-{self.params.stiffness_max_nm_per_rad:g} (controller.stiffness_max_nm_per_rad)"
-            )
+        initial = per_joint(
+            stiffness_nm_per_rad,
+            "stiffness_nm_per_rad",
+            self.params.stiffness_max_nm_per_rad,
+            "stiffness_max_nm_per_rad",
+        )
         self._initial = initial
         self._stiffness = initial.copy()
         self.estimator_kind = estimator
@@ -170,8 +157,7 @@ class StiffnessMPC(BaseController):
         exo = context.exoskeleton
         self._active = exo.active_mask
         self._k = np.ascontiguousarray(context.model.constants)
-        self._passive_k = np.where(exo.passive_mask, exo.passive.stiffness_nm_per_rad, 0.0)
-        self._passive_b = np.where(exo.passive_mask, exo.passive.damping_nms_per_rad, 0.0)
+        self._passive_k, self._passive_b = passive_impedance(exo)
         self._rest = OFFSET_RAD.copy()
         estimation = importlib.import_module("controller.estimation")
         self._estimator = estimation.make_estimator(self.estimator_kind, context.model)

@@ -23,13 +23,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize
 
-from controller.controllers import BaseController, ControlContext
+from controller.controllers import BaseController, ControlContext, passive_impedance, per_joint
 from controller.conventions import OFFSET_RAD
 from controller.errors import ConfigError
 from controller.gait import ReferenceSample
 from controller.impedance import impedance_torque
 from controller.rollout import rollout_cost
 from controller.types import JointState, StepRecord
+from controller.validation import check_ranges
 
 Vector = NDArray[np.float64]
 
@@ -51,18 +52,18 @@ class OptimalParameters:
     substeps: int = 4
 
     def __post_init__(self) -> None:
-        checks = {
-            "alpha": (0.0, 1e9),
-            "beta": (0.0, 1e9),
-            "stiffness_max_nm_per_rad": (1e-9, 500.0),
-            "damping_nms_per_rad": (0.0, 50.0),
-            "damping_max_nms_per_rad": (0.0, 50.0),
-            "substeps": (1, 20),
-        }
-        for name, (lo, hi) in checks.items():
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and np.isfinite(value) and lo <= value <= hi):
-                raise ConfigError(f"controller.{name} = {value!r}: allowed range is {lo:g}-{hi:g}")
+        check_ranges(
+            "controller",
+            self,
+            {
+                "alpha": (0.0, 1e9),
+                "beta": (0.0, 1e9),
+                "stiffness_max_nm_per_rad": (1e-9, 500.0),
+                "damping_nms_per_rad": (0.0, 50.0),
+                "damping_max_nms_per_rad": (0.0, 50.0),
+                "substeps": (1, 20),
+            },
+        )
         if self.alpha == 0.0 and self.beta == 0.0:
             raise ConfigError("controller.alpha and controller.beta: at least one must be > 0")
 
@@ -104,16 +105,12 @@ class PerStepOptimal(BaseController):
             damping_max_nms_per_rad=damping_max_nms_per_rad,
             optimise_damping=bool(optimise_damping),
         )
-        initial = np.broadcast_to(np.asarray(stiffness_nm_per_rad, dtype=float), (3,)).copy()
-        if (
-            not np.all(np.isfinite(initial))
-            or np.any(initial < 0)
-            or np.any(initial > self.params.stiffness_max_nm_per_rad)
-        ):
-            raise ConfigError(
-                f"controller.stiffness_nm_per_rad = {stiffness_nm_per_rad}: allowed range is "
-                f"0-{self.params.stiffness_max_nm_per_rad:g} (controller.stiffness_max_nm_per_rad)"
-            )
+        initial = per_joint(
+            stiffness_nm_per_rad,
+            "stiffness_nm_per_rad",
+            self.params.stiffness_max_nm_per_rad,
+            "stiffness_max_nm_per_rad",
+        )
         self._initial = initial
         self.estimator_kind = estimator
         self._active = np.ones(3, dtype=bool)
@@ -124,8 +121,7 @@ class PerStepOptimal(BaseController):
         exo = context.exoskeleton
         self._active = exo.active_mask
         self._k = np.ascontiguousarray(context.model.constants)
-        self._passive_k = np.where(exo.passive_mask, exo.passive.stiffness_nm_per_rad, 0.0)
-        self._passive_b = np.where(exo.passive_mask, exo.passive.damping_nms_per_rad, 0.0)
+        self._passive_k, self._passive_b = passive_impedance(exo)
         self._estimation: Any = importlib.import_module("controller.estimation")
         self.reset()
 

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Annotated
+
 import typer
 from rich.console import Console
 
@@ -23,3 +26,14 @@ def fail(err: Exception) -> typer.Exit:
     """Print ``err`` for a person and return the exit (status 2) to raise."""
     ERR_CONSOLE.print(f"[bold red]error:[/] {err}", highlight=False)
     return typer.Exit(code=2)
+
+
+# Arguments several commands share, declared once.
+ScenarioArgument = Annotated[
+    Path | None, typer.Argument(help="Scenario TOML file; defaults apply without one.")
+]
+PresetOption = Annotated[
+    str | None,
+    typer.Option(help="Impairment preset: healthy, mild, moderate, severe, foot-drop."),
+]
+JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object.")]

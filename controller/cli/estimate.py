@@ -12,7 +12,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn
 from rich.table import Table
 
-from controller.cli._app import ERR_CONSOLE, app, fail
+from controller.cli._app import ERR_CONSOLE, JsonOption, PresetOption, ScenarioArgument, app, fail
 from controller.conventions import JOINTS
 from controller.errors import ConfigError, ExotutorError
 from controller.estimation import DEFAULT_ESTIMATOR, ESTIMATORS, estimate_impedance
@@ -26,17 +26,12 @@ PLOT_SUFFIXES = (".png", ".svg", ".pdf")
 
 @app.command()
 def estimate(
-    scenario: Annotated[
-        Path | None, typer.Argument(help="Scenario TOML file; defaults apply without one.")
-    ] = None,
-    preset: Annotated[
-        str | None,
-        typer.Option(help="Impairment preset: healthy, mild, moderate, severe, foot-drop."),
-    ] = None,
+    scenario: ScenarioArgument = None,
+    preset: PresetOption = None,
     estimator: Annotated[
         str, typer.Option(help="Patient-torque estimator: observer, kalman, augmented.")
     ] = DEFAULT_ESTIMATOR,
-    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    as_json: JsonOption = False,
     plot: Annotated[
         Path | None,
         typer.Option(help="Plot true and estimated patient torque to FILE (.png, .svg, .pdf)."),

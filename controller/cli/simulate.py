@@ -11,7 +11,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from controller.cli._app import ERR_CONSOLE, app, fail
+from controller.cli._app import ERR_CONSOLE, JsonOption, PresetOption, ScenarioArgument, app, fail
 from controller.errors import ExotutorError
 from controller.export import write_time_series
 from controller.scenario import load_scenario
@@ -50,19 +50,15 @@ def _overrides(**flags: Any) -> dict[str, Any]:
 
 @app.command()
 def simulate(
-    scenario: Annotated[
-        Path | None, typer.Argument(help="Scenario TOML file; defaults apply without one.")
-    ] = None,
-    preset: Annotated[
-        str | None,
-        typer.Option(help="Impairment preset: healthy, mild, moderate, severe, foot-drop."),
-    ] = None,
+    scenario: ScenarioArgument = None,
+    preset: PresetOption = None,
     exoskeleton: Annotated[
         str | None,
         typer.Option(help="Configuration: hip, hip-knee, knee-ankle, ankle, knee (default), full."),
     ] = None,
     controller: Annotated[
-        str | None, typer.Option(help="Controller kind: transparent, fixed, optimal, mpc, oscillator.")
+        str | None,
+        typer.Option(help="Controller kind: transparent, fixed, optimal, mpc, oscillator."),
     ] = None,
     stiffness: Annotated[
         float | None, typer.Option(help="Robot stiffness K_r, N m/rad (fixed controller).")
@@ -90,7 +86,7 @@ def simulate(
             help="sim (the simulator) or can-emulator (the CAN path to an emulated drive)."
         ),
     ] = "sim",
-    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    as_json: JsonOption = False,
     out: Annotated[
         Path | None, typer.Option(help="Write the full time series to FILE (.npz or .csv).")
     ] = None,

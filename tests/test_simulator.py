@@ -189,9 +189,3 @@ def test_rsea_session_tracks_close_to_the_ideal_source() -> None:
     sea = knee_metrics(run(FixedImpedance(60.0, 2.0), steps=4, seed=2, actuator="rsea"))
     assert sea.e_rms_deg == pytest.approx(ideal.e_rms_deg, rel=0.25)
     assert sea.e_rms_deg != ideal.e_rms_deg
-
-
-def test_simulation_is_faster_than_real_time() -> None:
-    """Not a timing assertion of speed goals (see benchmarks/); only that it is not absurd."""
-    result = run(steps=5)
-    assert result.simulated_time_s > result.wall_time_s

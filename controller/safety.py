@@ -117,8 +117,8 @@ class SafetyLimits:
     velocity_limit_rad_s: float = 10.0
     task: str = "walking"
     rom_deg: Mapping[str, tuple[float, float]] | None = None
-    rom_warn_margin_deg: float = 5.0
-    rom_stop_margin_deg: float = 15.0
+    rom_warn_margin_deg: float = 10.0
+    rom_stop_margin_deg: float = 20.0
     stale_ticks: int = 3
     _rom: dict[str, tuple[float, float]] = field(init=False, repr=False, compare=False)
 

@@ -57,7 +57,9 @@ def test_stiffness_over_the_limit_scales_the_torque() -> None:
 
 def test_rom_warns_fades_outward_torque_then_stops() -> None:
     # Walking knee range 10-60 deg (SPEC Table 1); fade from 65, mechanical limit at 75.
-    s = supervisor(torque_rate_limit_nm_per_s=1e6)
+    s = supervisor(
+        torque_rate_limit_nm_per_s=1e6, rom_warn_margin_deg=5.0, rom_stop_margin_deg=15.0
+    )
     flex = -10.0  # model knee torque of -10 N m flexes the knee (clinical +10 N m)
     inside = s.check(0, 0.0, state(knee=55.0), [0, flex, 0])
     assert inside.state == "ok" and inside.command_nm[KNEE] == flex
@@ -76,6 +78,22 @@ def test_rom_warns_fades_outward_torque_then_stops() -> None:
     assert s.check(5, 5 * DT, state(knee=30.0), [0, 8.0, 0]).command_nm[KNEE] == 0.0
     assert s.reset(6, 6 * DT).kind == "reset"
     assert s.check(7, 7 * DT, state(knee=30.0), [0, 8.0, 0]).command_nm[KNEE] == 8.0
+
+
+def test_default_margins_let_the_normal_reference_gait_pass_without_fading() -> None:
+    """The Falisse reference exceeds Table 1's walking range (knee 66 deg > 60, ankle -18.6 <
+    -15): by default that warns, but never fades assistance or stops."""
+    from controller.gait import GaitReference
+
+    reference = GaitReference.from_dataset()
+    s = supervisor(torque_rate_limit_nm_per_s=1e6)
+    kinds = set()
+    for i, phase in enumerate(np.linspace(0.0, 1.0, 200, endpoint=False)):
+        hip, knee, ankle = reference.clinical_deg(phase)
+        out = s.check(i, i * DT, state(hip=hip, knee=knee, ankle=ankle), [0, -5.0, 0])
+        kinds |= {e.kind for e in out.events}
+        assert out.state != "stopped" and out.command_nm[KNEE] == -5.0
+    assert "rom_warning" in kinds and "rom_fade" not in kinds
 
 
 def test_velocity_non_finite_and_stale_measurements_stop() -> None:

@@ -655,7 +655,17 @@ class RealTimeLoop:
             rec["q"][i] = last.q_rad
             rec["qd"][i] = last.qd_rad_s
         rec["q_d"][i] = ref.q_rad
-        rec["tau"][i] = m.tau_nm if m is not None else self._output
+        # StepRecord convention (as the simulator's): tau_robot[i] is the torque at the joints
+        # over the tick that *starts* at sample i, passive springs included. A measurement
+        # reports the tick that just ended, so it fills the previous row; this row holds the
+        # command until the next sample says what was delivered.
+        passive = self.setup.exoskeleton.passive_torque
+        if i > 0 and m is not None:
+            rec["tau"][i - 1] = m.tau_nm + passive(rec["q"][i - 1], rec["qd"][i - 1])
+        if last is not None:
+            rec["tau"][i] = self._output + passive(last.q_rad, last.qd_rad_s)
+        else:
+            rec["tau"][i] = self._output
         self._rec_phase[i] = ref.phase
         self._rec_sub[i] = ref.subphase
         self._rec_t[i] = t_s
@@ -819,6 +829,7 @@ def simulate_through_loop(
         tau_user_nm=log.array("tau_user", steps),
         tau_robot_nm=log.array("tau_robot", steps),
         tau_command_nm=log.array("tau_cmd", steps),
+        tau_actuator_nm=log.array("tau_act", steps),
         robot_stiffness_nm_per_rad=measured("robot_stiffness_nm_per_rad"),
         patient_stiffness_nm_per_rad=np.stack(log.stiffness_nm_per_rad[:steps]),
         patient_damping_nms_per_rad=np.stack(log.damping_nms_per_rad[:steps]),

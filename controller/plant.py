@@ -252,7 +252,10 @@ class WorldLog:
     def begin_step(self, impedance: StepImpedance) -> None:
         n = self.ticks_per_step
         self.steps.append(
-            {k: np.zeros((n, 3)) for k in ("q", "qd", "tau_cmd", "tau_robot", "tau_user")}
+            {
+                k: np.zeros((n, 3))
+                for k in ("q", "qd", "tau_cmd", "tau_robot", "tau_act", "tau_user")
+            }
         )
         self.stiffness_nm_per_rad.append(np.array(impedance.stiffness_nm_per_rad))
         self.damping_nms_per_rad.append(np.array(impedance.damping_nms_per_rad))
@@ -263,11 +266,12 @@ class WorldLog:
         row["qd"][tick] = truth.qd_rad_s
         row["tau_cmd"][tick] = truth.tau_command_nm
         row["tau_robot"][tick] = truth.tau_robot_nm
+        row["tau_act"][tick] = truth.tau_actuator_nm
         row["tau_user"][tick] = truth.tau_user_nm
         self.saturated_ticks += truth.saturated
 
     def array(self, name: str, steps: int) -> NDArray[np.float64]:
-        """``name`` (q, qd, tau_cmd, tau_robot, tau_user) of the first ``steps`` steps."""
+        """``name`` (q, qd, tau_cmd, tau_robot, tau_act, tau_user) of the first ``steps`` steps."""
         return np.stack([s[name] for s in self.steps[:steps]])
 
 

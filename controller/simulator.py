@@ -133,6 +133,7 @@ class SimulationResult:
     tau_user_nm: NDArray[np.float64]
     tau_robot_nm: NDArray[np.float64]
     tau_command_nm: NDArray[np.float64]
+    tau_actuator_nm: NDArray[np.float64]  # what the actuators delivered (no passive springs)
     robot_stiffness_nm_per_rad: NDArray[np.float64]
     patient_stiffness_nm_per_rad: NDArray[np.float64]  # (steps, 3, 2) drawn per step
     patient_damping_nms_per_rad: NDArray[np.float64]  # (steps, 3, 2)
@@ -144,12 +145,35 @@ class SimulationResult:
         return self.q_rad.shape[0]
 
     @property
+    def tau_robot_measured_nm(self) -> NDArray[np.float64]:
+        """(steps, ticks, 3): the joint torque as the exoskeleton knows it (see
+        :func:`measured_joint_torque`); what estimators may use."""
+        return measured_joint_torque(
+            self.setup.exoskeleton,
+            self.tau_actuator_nm,
+            self.q_measured_rad,
+            self.qd_measured_rad_s,
+        )
+
+    @property
     def simulated_time_s(self) -> float:
         """Walking time the run stands for (whole strides, stance included)."""
         return self.steps * self.setup.gait.stride_time_s
 
 
 ProgressCallback = Callable[[int, int], None]
+
+
+def measured_joint_torque(
+    exoskeleton: Exoskeleton,
+    tau_actuator_nm: NDArray[np.float64],
+    q_measured_rad: NDArray[np.float64],
+    qd_measured_rad_s: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """The joint torque the exoskeleton can know (arrays ``(..., 3)``): what its actuators
+    delivered, plus its passive springs evaluated at the *measured* angles (a real device has
+    no other)."""
+    return tau_actuator_nm + exoskeleton.passive_torque(q_measured_rad, qd_measured_rad_s)
 
 
 @dataclass(frozen=True, slots=True)
@@ -160,6 +184,7 @@ class TickTruth:
     qd_rad_s: NDArray[np.float64]
     tau_command_nm: NDArray[np.float64]  # after masking and clipping
     tau_robot_nm: NDArray[np.float64]  # at the joint: actuator output + passive springs
+    tau_actuator_nm: NDArray[np.float64]  # the actuator output alone
     tau_user_nm: NDArray[np.float64]
     saturated: bool
 
@@ -301,6 +326,7 @@ class SimulatedLeg:
             qd_rad_s=qd,
             tau_command_nm=clipped,
             tau_robot_nm=tau_act + self.setup.exoskeleton.passive_torque(q, qd),
+            tau_actuator_nm=tau_act,
             tau_user_nm=self.impedance.torque(ref.subphase, q, qd, ref.q_rad),
             saturated=bool(np.any(clipped != command)),
         )
@@ -346,7 +372,9 @@ class SimulatedLeg:
         return sol.y[:, -1]
 
 
-_LOGGED = ("q", "qd", "q_meas", "qd_meas", "tau_user", "tau_robot", "tau_cmd", "k_robot")
+_LOGGED = (
+    "q", "qd", "q_meas", "qd_meas", "tau_user", "tau_robot", "tau_act", "tau_cmd", "k_robot",
+)  # fmt: skip
 
 
 class Simulator:
@@ -399,6 +427,7 @@ class Simulator:
                 rows["qd_meas"][k] = state.qd_rad_s
                 rows["tau_cmd"][k] = truth.tau_command_nm
                 rows["tau_robot"][k] = truth.tau_robot_nm
+                rows["tau_act"][k] = truth.tau_actuator_nm
                 rows["tau_user"][k] = truth.tau_user_nm
                 rows["k_robot"][k] = np.where(
                     s.exoskeleton.active_mask, self.controller.stiffness_nm_per_rad, 0.0
@@ -423,6 +452,7 @@ class Simulator:
             tau_user_nm=log["tau_user"],
             tau_robot_nm=log["tau_robot"],
             tau_command_nm=log["tau_cmd"],
+            tau_actuator_nm=log["tau_act"],
             robot_stiffness_nm_per_rad=log["k_robot"],
             patient_stiffness_nm_per_rad=k_patient,
             patient_damping_nms_per_rad=b_patient,
@@ -442,5 +472,7 @@ class Simulator:
             q_rad=rows["q_meas"].copy(),
             qd_rad_s=rows["qd_meas"].copy(),
             q_desired_rad=np.array([r.q_rad for r in leg.references]),
-            tau_robot_nm=rows["tau_robot"].copy(),
+            tau_robot_nm=measured_joint_torque(
+                self.setup.exoskeleton, rows["tau_act"], rows["q_meas"], rows["qd_meas"]
+            ),
         )

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from controller.cli import (
     estimate,  # noqa: F401  (registers `estimate`)
+    gaitlab,  # noqa: F401  (registers `gaitlab`)
     hardware,  # noqa: F401  (registers `can-check`, `bench loop`)
     oscillator,  # noqa: F401  (registers `oscillator`, `hip-assist`, `phase`)
     simulate,  # noqa: F401  (registers `simulate`)

@@ -366,7 +366,8 @@ def estimate_step_impedance(
 ) -> StepImpedanceEstimate:
     """The patient's impedance from one finished step, for controllers that learn between steps.
 
-    ``record.tau_robot_nm`` must be the torque at the joints (actuator plus passive springs)
+    ``record.tau_robot_nm`` must be the torque at the joints (actuators plus passive springs at
+    the measured angles)
     over the tick that starts at each sample, as :class:`~controller.simulator.Simulator`
     records it. Joints ``exoskeleton`` does not have get NaN (no encoder there in reality).
 
@@ -413,7 +414,8 @@ def estimate_impedance(
     """Estimate the patient's torque, stiffness and damping over a simulated session.
 
     Reads only what a controller could measure: ``q_measured_rad`` (encoder angles with
-    noise), ``tau_robot_nm`` (the torque at the joints), ``q_desired_rad`` and ``subphase``.
+    noise), ``tau_robot_measured_nm`` (the torque at the joints as the device knows it),
+    ``q_desired_rad`` and ``subphase``.
     The simulator's truth (``q_rad``, ``tau_user_nm``, the drawn impedance) is never read.
 
     Args:
@@ -433,6 +435,7 @@ def estimate_impedance(
         make_estimator(estimator, leg_model(result), **params), forgetting, transient_s
     )
     steps, ticks, _ = result.q_measured_rad.shape
+    tau_robot = result.tau_robot_measured_nm  # springs at the measured angles, as a device knows
     found = []
     live = np.zeros((steps, 3, PER_JOINT))
     for s in range(steps):
@@ -441,7 +444,7 @@ def estimate_impedance(
                 tracker,
                 result.q_measured_rad[s],
                 result.qd_measured_rad_s[s],
-                result.tau_robot_nm[s],
+                tau_robot[s],
                 result.q_desired_rad,
                 result.subphase,
                 result.setup.dt_s,

@@ -93,3 +93,40 @@ def test_the_loop_on_sim_plant_reproduces_the_simulator_exactly() -> None:
     np.testing.assert_array_equal(
         via.patient_stiffness_nm_per_rad, ref.patient_stiffness_nm_per_rad
     )
+
+
+def test_controllers_that_learn_between_steps_see_the_same_steps_through_the_loop() -> None:
+    # The per-step optimum learns from each StepRecord: the loop must hand it the same
+    # record as the simulator (torque over the tick that starts at each sample, passive
+    # springs at the measured angles), or the estimate and the next stiffness drift apart.
+    from controller.exoskeleton import Exoskeleton
+    from controller.optimal import PerStepOptimal
+
+    class Recording(PerStepOptimal):
+        def __init__(self) -> None:
+            super().__init__()
+            self.records: list = []
+
+        def end_step(self, record) -> None:  # type: ignore[no-untyped-def]
+            self.records.append(record)
+            super().end_step(record)
+
+    setup = SimulationSetup(
+        seed=5, exoskeleton=Exoskeleton.named("knee"), patient=Patient.from_preset("moderate")
+    )
+    loose = SafetyLimits(
+        torque_rate_limit_nm_per_s=1e6,
+        velocity_limit_rad_s=100.0,
+        rom_deg={"hip": (-90, 90), "knee": (-10, 130), "ankle": (-60, 60)},
+    )
+    direct, looped = Recording(), Recording()
+    Simulator(setup, direct).run(3)
+    simulate_through_loop(setup, looped, 3, "sim", safety=loose)
+    # The first step ran under the same stiffness: its records must be identical.
+    a, b = direct.records[0], looped.records[0]
+    for field in ("phase", "subphase", "q_rad", "qd_rad_s", "q_desired_rad", "tau_robot_nm"):
+        np.testing.assert_array_equal(getattr(b, field), getattr(a, field), err_msg=field)
+    np.testing.assert_allclose(np.diff(b.t_s), np.diff(a.t_s), rtol=1e-9)
+    # Same records, same decisions (up to the rounding of the time stamps' differences, which
+    # the optimiser amplifies to ~1e-4 of the stiffness).
+    np.testing.assert_allclose(np.array(looped.history), np.array(direct.history), rtol=1e-3)

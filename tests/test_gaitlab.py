@@ -165,8 +165,9 @@ def test_heel_strikes_from_the_hip_angle_count_the_known_strides() -> None:
         strikes = np.array(heel_strikes_from_hip(t, hip))
         true = (np.arange(20) + 0.7) * stride_s
         assert strikes.size == 20
-        # the tracker's heel strikes on its own calibration curve: within 2 % of the stride
-        assert np.max(np.abs(strikes - true)) < 0.02 * stride_s
+        # the tracker's heel strikes on its own calibration curve: within 0.5 % of the stride
+        # (measured 0.02 % at 100 Hz, 0.01 % at 1 kHz)
+        assert np.max(np.abs(strikes - true)) < 0.005 * stride_s
         sel = select_strides(strikes, t[0], t[-1], discard=2)
         assert (sel.found, sel.kept) == (19, 15)
         profile = Profile.of(resample_strides(t, hip, sel.bounds_s))

@@ -150,3 +150,18 @@ def test_analysis_errors_name_the_trial_and_what_is_missing(tmp_path: Path) -> N
         r"\(walk.csv\): 7 heel strikes \(events\), 6 strides, 6 discarded, 0 rejected",
     ):
         analyse(load_experiment(path))
+
+
+def test_emg_on_another_clock_must_overlap_the_angles(tmp_path: Path) -> None:
+    t = np.arange(200) * 0.01
+    angles = _series(tmp_path, t, hip_deg=np.sin(t))
+    emg = write_csv(
+        tmp_path / "emg.csv", {"time_s": 100.0 + np.arange(4000) * 0.0005, "ta": np.ones(4000)}
+    )
+    spec = TrialSpec(angles, angles={"hip": "hip_deg"}, emg={"TA": "ta"}, emg_path=emg)
+    with pytest.raises(
+        DataError, match=r"EMG's time \(100-101.999 s\) and the angles' \(0-1.99 s\)"
+    ):
+        read_recording(spec)
+    with pytest.raises(ConfigError, match=r"sample_rate_hz = 0\.5: allowed range is 1-100000"):
+        read_recording(TrialSpec(angles, angles={"hip": "hip_deg"}, sample_rate_hz=0.5))

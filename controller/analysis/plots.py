@@ -15,9 +15,9 @@ from controller.analysis.strides import CYCLE_PCT
 
 COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:brown")
 ANGLE_LABELS = {
-    "hip": "θ_H: hip flexion (°)",
-    "knee": "θ_K: knee flexion (°)",
-    "ankle": "θ_A: ankle dorsiflexion (°)",
+    "hip": "hip flexion (°)",
+    "knee": "knee flexion (°)",
+    "ankle": "ankle dorsiflexion (°)",
 }
 MUSCLES = {
     "RF": "rectus femoris",

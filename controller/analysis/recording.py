@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.errors import ConfigError, DataError
+from controller.phase_events import check_ranges
 from controller.trials import check_samples, read_columns, read_trial
 
 EVENT_COLUMNS = ("side", "event", "time_s")
@@ -197,8 +198,8 @@ def _read_channels(
     sample_rate_hz: float | None,
 ) -> list[Channels]:
     """Each group of columns (name -> column) of one file on the file's clock."""
-    if sample_rate_hz is not None and not 1.0 <= sample_rate_hz <= 100_000.0:
-        raise ConfigError(f"sample_rate_hz = {sample_rate_hz!r}: allowed range is 1-100000")
+    if sample_rate_hz is not None:
+        check_ranges(("sample_rate_hz", sample_rate_hz, 1.0, 100_000.0))
     columns = [c for g in groups for c in g.values()]
     wanted = columns if sample_rate_hz is not None else [time_column, *columns]
     raw = read_columns(path, list(dict.fromkeys(wanted)), missing=math.nan)

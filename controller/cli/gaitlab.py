@@ -77,7 +77,10 @@ def _write(result: GaitLabResult, out: Path) -> dict[str, str]:
 
 @app.command()
 def gaitlab(
-    trials: Annotated[Path, typer.Argument(help="TOML file of the trials and their conditions.")],
+    trials: Annotated[
+        Path,
+        typer.Argument(metavar="TRIALS.toml", help="TOML file of the trials and conditions."),
+    ],
     out: Annotated[
         Path | None,
         typer.Option(help="Folder for the plots and tables (default: <TRIALS>_gaitlab here)."),

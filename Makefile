@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench lint clean
+.PHONY: run test bench lint typecheck clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,10 @@ bench: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check controller backend sessions tests benchmarks
 	$(BIN)/ruff format --check controller backend sessions tests benchmarks
+	$(MAKE) typecheck
+
+typecheck: $(STAMP)
+	$(BIN)/mypy controller sessions
 
 clean:
 	rm -rf $(VENV) build *.egg-info

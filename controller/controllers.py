@@ -123,7 +123,7 @@ def per_joint(
     arr = np.broadcast_to(np.asarray(value, dtype=float), (3,)).copy()
     if not np.all(np.isfinite(arr)) or np.any(arr < 0.0) or np.any(arr > limit):
         source = f" (controller.{limit_name})" if limit_name else ""
-        raise ConfigError(f"controller.{name} = {value}: allowed range is 0-{limit:g}{source}")
+        raise ConfigError(f"controller.{name} = {value!s}: allowed range is 0-{limit:g}{source}")
     return arr
 
 

@@ -11,6 +11,7 @@ the clinical sign (positive in the direction of the positive angle); see
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -72,7 +73,9 @@ def write_time_series(result: SimulationResult, path: str | Path) -> Path:
     if suffix == ".npz":
         np.savez_compressed(
             path,
-            **columns,
+            # numpy's stub types **kwds together with ``allow_pickle: bool``: the cast says
+            # these are all arrays.
+            **cast("dict[str, Any]", columns),
             q_rad=result.q_rad,
             qd_rad_s=result.qd_rad_s,
             q_desired_rad=result.q_desired_rad,

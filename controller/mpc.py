@@ -169,7 +169,7 @@ class StiffnessMPC(BaseController):
         self._beta = np.where(self._active, p.beta, 0.0)
         self._damping = np.where(self._active, p.damping_nms_per_rad, 0.0)
 
-    def set_parameters(self, **changes: float) -> MpcParameters:
+    def set_parameters(self, **changes: Any) -> MpcParameters:
         """Change weights or limits between ticks (the API's live tuning).
 
         Raises:

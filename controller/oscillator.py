@@ -357,7 +357,7 @@ def simulate_oscillator(
             f"switch_at_s: switches must be in time order and within 0-{duration:g} s"
         )
     g, two_zw, wn2 = plant.gain, 2.0 * plant.zeta * plant.omega_n_rad_s, plant.omega_n_rad_s**2
-    t = np.arange(n) * dt
+    t = np.arange(n, dtype=np.float64) * dt
     perturbation = noise.draw(t) if noise is not None and noise.sigma > 0.0 else np.zeros(n)
     eta = redesign.eta if redesign is not None else 0.0
     eps = redesign.epsilon_rad_s if redesign is not None else 1.0
@@ -417,7 +417,7 @@ def simulate_step_response(
     for i in range(n):
         x[i] = state[0]
         state = rk4_step(derivative, i * dt_s, state, dt_s)
-    return np.arange(n) * dt_s, x
+    return np.arange(n, dtype=np.float64) * dt_s, x
 
 
 # -- the Duffing oscillator (eq. 2) -----------------------------------------------------------
@@ -467,4 +467,4 @@ def simulate_duffing(
     states[0] = x0
     for i in range(n):
         states[i + 1] = rk4_step(params.derivative, i * dt_s, states[i], dt_s)
-    return np.arange(n + 1) * dt_s, states
+    return np.arange(n + 1, dtype=np.float64) * dt_s, states

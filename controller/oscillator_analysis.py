@@ -414,7 +414,7 @@ def _extrema(t: NDArray, y: NDArray, period_s: float) -> tuple[NDArray, NDArray]
     window = max(5, int(period_s / 8.0 / dt) | 1)
     smooth = savgol_filter(y, window, 2) if window < y.size else y
     noise = float(np.std(y - smooth))
-    crossings = np.flatnonzero(np.sign(smooth[:-1]) != np.sign(smooth[1:]))
+    crossings: list[int] = np.flatnonzero(np.sign(smooth[:-1]) != np.sign(smooth[1:])).tolist()
     half_fit = max(2, int(period_s / 16.0 / dt))
     floor = 10.0 * noise / math.sqrt(2 * half_fit + 1)
     times: list[float] = []

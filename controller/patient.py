@@ -210,7 +210,9 @@ class Patient:
             joints.update(overrides)
         return cls(joints, Participation(participation), passive_damping_nms_per_rad)
 
-    def draw(self, rng: np.random.Generator, actuated: Sequence[bool]) -> StepImpedance:
+    def draw(
+        self, rng: np.random.Generator, actuated: Sequence[bool] | NDArray[np.bool_]
+    ) -> StepImpedance:
         """Draw the impedance of one step; ``actuated`` marks the joints the robot drives."""
         low_k = np.array([[r[0] for r in self.joints[j].stiffness_nm_per_rad] for j in JOINTS])
         high_k = np.array([[r[1] for r in self.joints[j].stiffness_nm_per_rad] for j in JOINTS])

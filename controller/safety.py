@@ -328,7 +328,7 @@ class SafetySupervisor:
         below = self._rom_low - clinical
         excess = np.maximum(above, below)
         warning = False
-        for j in np.flatnonzero(present):
+        for j in np.flatnonzero(present).tolist():
             e = float(excess[j])
             edge = float(self._rom_high[j] if above[j] > below[j] else self._rom_low[j])
             if e >= lim.rom_stop_margin_deg:
@@ -373,7 +373,7 @@ class SafetySupervisor:
         """Stiffness, ROM fade, torque and rate limits, in place; True if any acted."""
         lim = self.limits
         acted = False
-        active = np.flatnonzero(self._active)
+        active: list[int] = np.flatnonzero(self._active).tolist()
         if stiffness is not None:
             k = np.asarray(stiffness, dtype=float)
             for j in active:

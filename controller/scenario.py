@@ -184,7 +184,7 @@ def _format_validation_error(err: ValidationError) -> str:
 def _phase_ranges(value: Any, where: str) -> tuple[Range, Range]:
     """``v`` | ``[v1, v2]`` | ``[[lo, hi], v2]`` ... -> one (low, high) range per sub-phase."""
     if isinstance(value, int | float):
-        return ((float(value),) * 2, (float(value),) * 2)  # type: ignore[return-value]
+        return ((float(value),) * 2, (float(value),) * 2)
     if not isinstance(value, list) or len(value) != 2:
         raise ScenarioError(
             f"{where} = {value!r}: give one number, or two values (sub-phase 1, sub-phase 2), "

@@ -231,7 +231,7 @@ class SimulatedLeg:
         n = s.ticks_per_step
         self._h = s.dt_s / s.substeps
         halves = 2 * s.substeps * n + 1  # stage times are multiples of h/2
-        t_grid = np.arange(halves) * (0.5 * self._h)
+        t_grid = np.arange(halves, dtype=np.float64) * (0.5 * self._h)
         phase = s.gait.toe_off_phase + t_grid / s.gait.stride_time_s
         q_d, qd_d, qdd_d = s.gait.sample_many(np.minimum(phase, 1.0 - 1e-12))
         self._grid_q = q_d

@@ -64,15 +64,15 @@ class TelemetryFrame:
     @classmethod
     def unpack(cls, row: NDArray[np.floating]) -> TelemetryFrame:
         """Inverse of :meth:`pack` (float32 precision)."""
-        row = np.asarray(row, dtype=np.float64)
+        values = np.asarray(row, dtype=np.float64)
         n = len(SCALAR_FIELDS)
-        joints = {name: row[n + 3 * i : n + 3 * i + 3] for i, name in enumerate(JOINT_FIELDS)}
+        joints = {name: values[n + 3 * i : n + 3 * i + 3] for i, name in enumerate(JOINT_FIELDS)}
         return cls(
-            t_s=float(row[0]),
-            step=int(row[1]),
-            tick=int(row[2]),
-            phase=float(row[3]),
-            subphase=int(row[4]),
+            t_s=float(values[0]),
+            step=int(values[1]),
+            tick=int(values[2]),
+            phase=float(values[3]),
+            subphase=int(values[4]),
             **joints,
         )
 

@@ -19,10 +19,12 @@ from scipy.optimize import minimize
 
 from controller.conventions import OFFSET_RAD
 from controller.exoskeleton import Exoskeleton
-from controller.mpc import StiffnessMPC
+from controller.gait import ReferenceSample
+from controller.mpc import StiffnessMPC, Vector
 from controller.patient import Patient
 from controller.rollout import constant_stiffness_cost_and_gradient, projected_gradient_descent
 from controller.simulator import SimulationSetup, Simulator
+from controller.types import JointState
 
 
 class _TimedMPC(StiffnessMPC):
@@ -33,13 +35,15 @@ class _TimedMPC(StiffnessMPC):
         self.tick_s: list[float] = []
         self.problems: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
 
-    def step(self, state, reference, dt_s):  # type: ignore[no-untyped-def]
+    def step(self, state: JointState, reference: ReferenceSample, dt_s: float) -> Vector:
         before = self._stiffness.copy()
         started = time.perf_counter()
         tau = super().step(state, reference, dt_s)
         self.tick_s.append(time.perf_counter() - started)
         if len(self.problems) < 400 and self.explanation is not None:
             ctx = self.context
+            if ctx is None:  # super().step() has already refused an unattached controller
+                raise RuntimeError("_TimedMPC.step: attach() the controller to a system first")
             phase = reference.phase + np.arange(self.params.horizon + 1) * (
                 dt_s / ctx.gait.stride_time_s
             )
@@ -58,6 +62,8 @@ def bench_tick(steps: int = 20, joints: str = "knee") -> dict[str, float]:
     mpc = _TimedMPC()
     Simulator(setup, mpc).run(steps)
     p = mpc.params
+    if mpc.context is None:
+        raise RuntimeError("bench_tick: the simulator did not attach the MPC to the system")
     k = np.ascontiguousarray(mpc.context.model.constants)
     common = (
         exo.active_mask, mpc._damping, mpc._passive_k, mpc._passive_b, OFFSET_RAD,

@@ -16,9 +16,9 @@ import socket
 from collections.abc import Iterable, Mapping
 from datetime import UTC, datetime, timedelta
 from importlib import metadata
-from typing import Any
+from typing import Any, cast
 
-from sqlalchemy import delete, func, insert, select, update
+from sqlalchemy import CursorResult, delete, func, insert, select, update
 from sqlalchemy.orm import Session
 
 from controller.controllers import make_controller
@@ -204,7 +204,11 @@ def delete_patient(db: Session, code: str, *, confirm: str, actor: str) -> Audit
         actor=actor,
         action="delete_patient",
         subject=f"patient {code}",
-        details={"sessions": len(session_ids), "session_ids": session_ids, "frames": int(frames)},
+        details={
+            "sessions": len(session_ids),
+            "session_ids": session_ids,
+            "frames": int(frames or 0),
+        },
     )
     db.add(record)
     db.flush()
@@ -509,17 +513,22 @@ def mark_interrupted(
         if not dead:
             continue
         ended = session.heartbeat_at or now
-        result = db.execute(
-            update(TherapySession)
-            .where(TherapySession.id == session.id, TherapySession.state == session.state)
-            .values(
-                state=SessionState.INTERRUPTED.value,
-                ended_at=ended,
-                end_reason=(
-                    f"the process that ran it ({session.owner_host or 'unknown host'}, pid "
-                    f"{session.owner_pid}) ended without closing it; found at start-up"
+        # An UPDATE returns a CursorResult (it has the row count); Session.execute's stub
+        # only says Result.
+        result = cast(
+            "CursorResult[Any]",
+            db.execute(
+                update(TherapySession)
+                .where(TherapySession.id == session.id, TherapySession.state == session.state)
+                .values(
+                    state=SessionState.INTERRUPTED.value,
+                    ended_at=ended,
+                    end_reason=(
+                        f"the process that ran it ({session.owner_host or 'unknown host'}, pid "
+                        f"{session.owner_pid}) ended without closing it; found at start-up"
+                    ),
                 ),
-            )
+            ),
         )
         if result.rowcount:
             marked.append(session.id)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import csv
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -119,7 +119,7 @@ def _number(x: float, digits: int = 4) -> float | None:
     return None if math.isnan(x) else round(float(x), digits)
 
 
-def _curve(values: Sequence[float]) -> list[float | None]:
+def _curve(values: Iterable[float]) -> list[float | None]:
     return [_number(v) for v in values]
 
 

@@ -406,7 +406,7 @@ def phase(
             _plot_phase(recorded, track, plot, angle_column, title)
     except ExotutorError as err:
         raise fail(err) from None
-    summary = {
+    summary: dict[str, Any] = {
         "heel_strikes_s": [round(h, 4) for h in track.heel_strikes_s],
         "cadence_steps_per_min": track.cadence_steps_per_min,
         "phase_pct": [round(100.0 * p, 3) for p in track.phase],

@@ -74,7 +74,7 @@ def check_positive(name: str, value: float | ArrayLike, high: float) -> Vector:
     """
     arr = np.broadcast_to(np.asarray(value, dtype=float), (3,)).copy()
     if not np.all(np.isfinite(arr)) or np.any(arr <= 0.0) or np.any(arr > high):
-        raise ConfigError(f"estimator.{name} = {value}: allowed range is 0 < value <= {high:g}")
+        raise ConfigError(f"estimator.{name} = {value!s}: allowed range is 0 < value <= {high:g}")
     return arr
 
 

@@ -193,6 +193,12 @@ class CanDrive:
         for cob_id, callback in self._subscriptions:
             net.network.subscribe(cob_id, callback)
 
+    def _nmt_state_name(self) -> str:
+        """The NMT state the last heartbeat reported, by name (for error messages)."""
+        if self._nmt_state is None:
+            return "none received"
+        return NMT_STATE_NAMES.get(self._nmt_state, str(self._nmt_state))
+
     # -- receive callbacks (notifier thread) -------------------------------------------------
 
     def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
@@ -360,7 +366,7 @@ class CanDrive:
         while self._nmt_state != NMT_OPERATIONAL_STATE:
             left = deadline - time.monotonic()
             if left <= 0.0:
-                state = NMT_STATE_NAMES.get(self._nmt_state, str(self._nmt_state))
+                state = self._nmt_state_name()
                 raise PlantTimeoutError(
                     f"drive {self.joint} (node {self.node_id}) did not report OPERATIONAL "
                     f"within {timeout:.2f} s of NMT start (last heartbeat: {state})"
@@ -456,7 +462,7 @@ class CanDrive:
                 f"limit {self.settings.drive_heartbeat_timeout_ms} ms)"
             )
         if self._nmt_state != NMT_OPERATIONAL_STATE:
-            state = NMT_STATE_NAMES.get(self._nmt_state, str(self._nmt_state))
+            state = self._nmt_state_name()
             raise PlantConnectionError(
                 f"drive {self.joint} (node {self.node_id}) left OPERATIONAL: heartbeat says {state}"
             )

@@ -80,6 +80,16 @@ _SUPPORTED_MODES: dict[str, frozenset[int]] = {
 }
 
 
+def _decoded_int(od: ODVariable, data: bytes) -> int:
+    """The integer an SDO write carries (the objects the drive reacts to are all integers)."""
+    value = od.decode_raw(data)
+    if not isinstance(value, int):
+        raise TypeError(
+            f"object 0x{od.index:04X}:{od.subindex}: expected an integer, got {value!r}"
+        )
+    return value
+
+
 class _ServiceNmt(NmtSlave):
     """An NMT slave whose heartbeat the emulator's service thread produces.
 
@@ -108,10 +118,12 @@ class _ServiceNmt(NmtSlave):
 class _EposNode(canopen.LocalNode):
     """``LocalNode`` with :class:`_ServiceNmt` in place of its NMT slave."""
 
+    nmt: _ServiceNmt  # narrowed: the emulator's service thread reads its period and due time
+
     def __init__(self, node_id: int, od: canopen.ObjectDictionary) -> None:
         super().__init__(node_id, od)
         self._write_callbacks.remove(self.nmt.on_write)
-        self.nmt = _ServiceNmt(self.id, self)
+        self.nmt = _ServiceNmt(node_id, self)
         self.add_write_callback(self.nmt.on_write)
 
 
@@ -228,14 +240,14 @@ class EmulatedDrive:
 
     def _on_write(self, index: int, subindex: int, od: ODVariable, data: bytes) -> None:
         if index == 0x6040:
-            self._controlword(od.decode_raw(data))
+            self._controlword(_decoded_int(od, data))
         elif index == 0x6060:
             mode = od.decode_raw(data)
             if mode not in _SUPPORTED_MODES[self.profile.name]:
                 raise SdoAbortedError(ABORT_VALUE_RANGE)
             self.set(0x6061, 0, mode)
         elif index == 0x1016 and subindex == 1:
-            value = od.decode_raw(data)
+            value = _decoded_int(od, data)
             self._host_timeout_s = (value & 0xFFFF) / 1000.0
             self._host_seen = None
 

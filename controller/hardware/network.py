@@ -86,7 +86,7 @@ class CanNetwork:
                 receive thread has died.
         """
         try:
-            self.network.send_message(cob_id, data)
+            self.network.send_message(cob_id, bytes(data))
         except (can.CanError, RuntimeError, OSError) as err:
             raise PlantConnectionError(f"CAN frame 0x{cob_id:03X} not sent: {err}") from err
 

@@ -71,7 +71,7 @@ class PdoCodec:
         codes = []
         for e in entries:
             var = od_variable(od, e.index, e.subindex)
-            code = _STRUCT_CODES.get(var.data_type)
+            code = None if var.data_type is None else _STRUCT_CODES.get(var.data_type)
             if code is None or struct.calcsize(code) * 8 != e.bits:
                 raise ValueError(
                     f"object 0x{e.index:04X}:{e.subindex} ({var.name}) cannot be mapped as "

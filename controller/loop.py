@@ -356,6 +356,19 @@ class SetControllerParams(Command):
 
 
 @dataclass(frozen=True, slots=True)
+class SetAssistance(Command):
+    """Scale the controller's torque (and reported stiffness) to ``scale`` over ``ramp_s``.
+
+    The link-loss policy ramps a session down to transparent (scale 0) when its controlling
+    clients are gone, and back up to 1 when one returns; the ramp is linear, tick by tick, so
+    the robot never changes its help in a jump.
+    """
+
+    scale: float
+    ramp_s: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
 class GetStatus(Command):
     """Only the reply's status (with up-to-date lateness percentiles)."""
 
@@ -375,6 +388,7 @@ class LoopStatus:
     lateness_max_us: float
     controller: str
     controller_params: Mapping[str, Any] = field(default_factory=dict)
+    assistance_scale: float = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -415,6 +429,9 @@ class RealTimeLoop:
         phase: phase stage (default :class:`SwingSchedule` of ``setup``).
         publish: called with each tick's :class:`~controller.telemetry.TelemetryFrame`.
         on_event: called with each :class:`~controller.safety.SafetyEvent`.
+        on_step: called with each finished step's :class:`~controller.types.StepRecord`
+            (after the controller's ``end_step``): the server estimates the patient's
+            impedance from it in another process.
         controller_params: the parameters ``controller`` was built with (for updates).
     """
 
@@ -430,6 +447,7 @@ class RealTimeLoop:
         phase: PhaseStage | None = None,
         publish: Callable[[TelemetryFrame], None] | None = None,
         on_event: Callable[[SafetyEvent], None] | None = None,
+        on_step: Callable[[StepRecord], None] | None = None,
         controller_params: Mapping[str, Any] | None = None,
     ) -> None:
         self.plant = plant
@@ -447,6 +465,7 @@ class RealTimeLoop:
         self.estimator = estimator
         self._publish = publish
         self._on_event = on_event
+        self._on_step = on_step
         self._active = setup.exoskeleton.active_mask
         self.pacer = Pacer(self.dt_s, self.clock)
         self.run_state = RunState.IDLE
@@ -466,6 +485,9 @@ class RealTimeLoop:
         self._rec_sub = np.zeros(n, dtype=np.int8)
         self._rec_t = np.zeros(n)
         self.events: list[SafetyEvent] = []
+        self.assistance_scale = 1.0
+        self._assistance_target = 1.0
+        self._assistance_per_tick = math.inf
 
     # -- controller management -------------------------------------------------------------
 
@@ -581,16 +603,20 @@ class RealTimeLoop:
         estimate = self._estimate(phase, measurement)
         ref = phase.reference
         command = np.zeros(3)
+        self._ramp_assistance()
         if state is None:
             command = self._output  # hold, as the drive does, until the supervisor stops it
         elif self.run_state is RunState.RUNNING and not self.safety.stopped:
             try:
                 command = np.asarray(self.controller.step(state, ref, self.dt_s), dtype=float)
+                command = command * self.assistance_scale
             except Exception as err:  # a controller bug must not take the loop down
                 LOG.exception("controller %s failed", self.controller.kind)
                 fault = fault or ("controller_error", f"controller {self.controller.kind!r}: {err}")
                 command = np.zeros(3)
-        stiffness = np.where(self._active, self.controller.stiffness_nm_per_rad, 0.0)
+        stiffness = np.where(
+            self._active, self.controller.stiffness_nm_per_rad * self.assistance_scale, 0.0
+        )
         out = self.safety.check(k, t_s, state, command, stiffness, fault)
         for event in out.events:
             self._event(event)
@@ -622,6 +648,13 @@ class RealTimeLoop:
             self._publish(frame)
         self.tick_index = k + 1
         return frame
+
+    def _ramp_assistance(self) -> None:
+        gap = self._assistance_target - self.assistance_scale
+        if gap != 0.0:
+            self.assistance_scale += float(
+                np.clip(gap, -self._assistance_per_tick, self._assistance_per_tick)
+            )
 
     def _estimate(self, phase: PhaseSample, m: PlantMeasurement | None) -> NDArray[np.float64]:
         if self.estimator is None or m is None:
@@ -684,6 +717,8 @@ class RealTimeLoop:
                 self.controller.end_step(record)
             except Exception:
                 LOG.exception("controller %s failed at the end of a step", self.controller.kind)
+            if self._on_step is not None:
+                self._on_step(record)
 
     def _event(self, event: SafetyEvent) -> None:
         self.events.append(event)
@@ -708,6 +743,7 @@ class RealTimeLoop:
             lateness_max_us=h.max_s * 1e6,
             controller=self.controller.kind,
             controller_params=dict(self.controller_params),
+            assistance_scale=self.assistance_scale,
         )
 
     def handle(self, command: Command) -> CommandReply:
@@ -755,7 +791,20 @@ class RealTimeLoop:
             return self._update_controller({"alpha": command.alpha, "beta": command.beta})
         if isinstance(command, SetControllerParams):
             return self._update_controller(dict(command.params), command.kind)
+        if isinstance(command, SetAssistance):
+            return self._set_assistance(command.scale, command.ramp_s)
         raise ExotutorError(f"unknown command {command!r}")
+
+    def _set_assistance(self, scale: float, ramp_s: float) -> str:
+        if not (isinstance(scale, int | float) and 0.0 <= scale <= 1.0):
+            raise ConfigError(f"assistance.scale = {scale!r}: allowed range is 0-1")
+        if not (isinstance(ramp_s, int | float) and 0.0 <= ramp_s <= 600.0):
+            raise ConfigError(f"assistance.ramp_s = {ramp_s!r}: allowed range is 0-600 s")
+        self._assistance_target = float(scale)
+        gap = abs(self._assistance_target - self.assistance_scale)
+        ticks = ramp_s / self.dt_s
+        self._assistance_per_tick = gap / ticks if ticks >= 1.0 and gap > 0.0 else math.inf
+        return f"assistance ramping to {scale:g} over {ramp_s:g} s"
 
 
 # -- a simulated session through the loop ------------------------------------------------------

@@ -25,10 +25,11 @@ import logging
 import math
 import multiprocessing as mp
 import os
+import queue
 import sys
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from typing import Any
@@ -56,6 +57,7 @@ from controller.plant import make_plant
 from controller.safety import EVENT_KINDS, SAFETY_STATES, SafetyEvent, SafetyLimits
 from controller.simulator import SimulationSetup
 from controller.telemetry import PACKED_COLUMNS, TelemetryFrame
+from controller.types import StepRecord
 
 LOG = logging.getLogger(__name__)
 
@@ -71,6 +73,7 @@ STATUS_FIELDS: tuple[str, ...] = (
     "lateness_p99_us",
     "lateness_max_us",
     "updated_unix_s",
+    "assistance_scale",
 )
 EVENT_FIELDS: tuple[str, ...] = ("t_s", "tick", "kind", "joint", "value", "limit")
 PERCENTILE_EVERY_TICKS = 200
@@ -162,6 +165,7 @@ class StateChannel:
             b[6:8] = (status.lateness_p50_us, status.lateness_p99_us)
         b[8] = status.lateness_max_us
         b[9] = time.time()
+        b[10] = status.assistance_scale
 
     # -- readers -----------------------------------------------------------------------------
 
@@ -180,6 +184,7 @@ class StateChannel:
             lateness_max_us=float(b[8]),
             controller=controller,
             controller_params=dict(params or {}),
+            assistance_scale=float(b[10]),
         )
 
     def latest_frame(self) -> TelemetryFrame | None:
@@ -302,7 +307,11 @@ class LoopConfig:
                 f"loop.realtime_priority = {self.realtime_priority}: allowed range is 1-99"
             )
 
-    def build(self, channel: StateChannel | None = None) -> RealTimeLoop:
+    def build(
+        self,
+        channel: StateChannel | None = None,
+        on_step: Callable[[StepRecord], None] | None = None,
+    ) -> RealTimeLoop:
         """The loop this configuration describes (in the calling process).
 
         Raises:
@@ -318,6 +327,7 @@ class LoopConfig:
             clock=MonotonicClock(self.spin_s),
             publish=channel.write_frame if channel is not None else None,
             on_event=channel.write_event if channel is not None else None,
+            on_step=on_step,
             controller_params=self.controller_params,
         )
         if self.estimator is not None:
@@ -373,13 +383,23 @@ class _Server:
         self.channel.write_status(loop.status(percentiles=fresh), keep_percentiles=not fresh)
 
 
-def _serve(config: LoopConfig, conn: Connection, channel: StateChannel) -> None:
+def _offer(steps: Any) -> Callable[[StepRecord], None]:
+    """Hand step records to the parent without ever waiting (a full queue drops the record)."""
+
+    def put(record: StepRecord) -> None:
+        with contextlib.suppress(queue.Full):
+            steps.put_nowait(record)
+
+    return put
+
+
+def _serve(config: LoopConfig, conn: Connection, channel: StateChannel, steps: Any) -> None:
     """The loop process: build, report ready, then tick and answer commands until Stop."""
     sys.setswitchinterval(config.switch_interval_s)
     if config.realtime_priority is not None:
         set_realtime_priority(config.realtime_priority)
     try:
-        loop = config.build(channel)
+        loop = config.build(channel, _offer(steps) if steps is not None else None)
     except Exception as err:  # report any set-up failure to the parent, then exit
         conn.send(CommandReply(False, f"loop set-up failed: {err}"))
         return
@@ -398,6 +418,8 @@ def _serve(config: LoopConfig, conn: Connection, channel: StateChannel) -> None:
     finally:
         loop.stop(finished=loop.run_state is RunState.FINISHED)
         channel.write_status(loop.status())
+        if steps is not None:  # exit even if the parent stopped reading step records
+            steps.cancel_join_thread()
 
 
 class LoopProcess:
@@ -414,16 +436,20 @@ class LoopProcess:
     Args:
         config: what the process builds.
         start_timeout_s: how long to wait for the process to report ready.
+        step_records: also pass each finished step's record back (:meth:`step_records`).
 
     Raises:
         LoopProcessError: (from :meth:`start`) the process failed to build its session.
     """
 
-    def __init__(self, config: LoopConfig, start_timeout_s: float = 60.0) -> None:
+    def __init__(
+        self, config: LoopConfig, start_timeout_s: float = 60.0, step_records: bool = False
+    ) -> None:
         self.config = config
         self.start_timeout_s = start_timeout_s
         self._ctx = mp.get_context("spawn")
         self.channel = StateChannel(self._ctx, config.frame_capacity, config.event_capacity)
+        self._steps: Any = self._ctx.Queue(maxsize=64) if step_records else None
         self._conn: Connection | None = None
         self._process: Any = None
         self._lock = threading.Lock()
@@ -434,7 +460,7 @@ class LoopProcess:
         parent, child = self._ctx.Pipe(duplex=True)
         self._process = self._ctx.Process(
             target=_serve,
-            args=(self.config, child, self.channel),
+            args=(self.config, child, self.channel, self._steps),
             name="exotutor-loop",
             daemon=True,
         )
@@ -500,6 +526,17 @@ class LoopProcess:
     def reader(self, from_start: bool = False) -> TelemetryReader:
         """A new telemetry/event cursor for one consumer."""
         return TelemetryReader(self.channel, from_start)
+
+    def step_records(self) -> list[StepRecord]:
+        """The step records the loop finished since the last call (empty unless asked for)."""
+        out: list[StepRecord] = []
+        if self._steps is None:
+            return out
+        while True:
+            try:
+                out.append(self._steps.get_nowait())
+            except (queue.Empty, OSError, EOFError):
+                return out
 
     def wait_for(self, run_state: str, timeout_s: float) -> bool:
         """Poll the shared status until ``run_state`` (e.g. ``finished``) or the timeout."""

@@ -6,6 +6,7 @@
 * ``exotutor progress PATIENT_CODE [--json]``
 * ``exotutor patients add|list|delete``, ``exotutor sessions list|simulate``
 * ``exotutor db info|upgrade``
+* ``exotutor users add NAME --role therapist|researcher|admin [--password-stdin]``, ``users list``
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ from sessions.errors import StoreConfigError
 patients_app = typer.Typer(no_args_is_help=True, help="Patients (pseudonymous codes).")
 sessions_app = typer.Typer(no_args_is_help=True, help="Recorded sessions.")
 db_app = typer.Typer(no_args_is_help=True, help="The session store's database.")
+users_app = typer.Typer(no_args_is_help=True, help="People who log in to the server.")
+app.add_typer(users_app, name="users")
 app.add_typer(patients_app, name="patients")
 app.add_typer(sessions_app, name="sessions")
 app.add_typer(db_app, name="db")
@@ -337,3 +340,44 @@ def db_upgrade() -> None:
     """Upgrade the database to the newest schema (also done at every start)."""
     with _store() as database:
         typer.echo(f"{_safe_url(database)} is at revision {current_revision(database.engine)}")
+
+
+@users_app.command("add")
+def users_add(
+    name: Annotated[str, typer.Argument(help="Log-in name: letters, digits or _ . @ -.")],
+    role: Annotated[str, typer.Option(help="therapist, researcher or admin.")] = "therapist",
+    password_stdin: Annotated[
+        bool, typer.Option("--password-stdin", help="Read the password from standard input.")
+    ] = False,
+) -> None:
+    """Add a user; the password is asked for (twice) or read from standard input."""
+    from sessions.repository import create_user
+
+    if password_stdin:
+        password = sys.stdin.readline().rstrip("\r\n")
+    else:
+        password = getpass.getpass("password: ")
+        if getpass.getpass("again: ") != password:
+            raise fail(StoreConfigError("user.password: the two entries differ"))
+    with _store() as database:
+        try:
+            with database.transaction() as db:
+                user = create_user(db, name, role, password)
+                user_id = user.id
+        except ExotutorError as err:
+            raise fail(err) from None
+    ERR_CONSOLE.print(f"user {name!r} ({role}) added with id {user_id}", highlight=False)
+
+
+@users_app.command("list")
+def users_list() -> None:
+    """Every user: id, name, role, when added."""
+    from sqlalchemy import select
+
+    from sessions.models import User
+
+    with _store() as database, database.session() as db:
+        table = Table("id", "username", "role", "created")
+        for user in db.scalars(select(User).order_by(User.id)):
+            table.add_row(str(user.id), user.username, user.role, user.created_at.isoformat())
+    Console().print(table)

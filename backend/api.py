@@ -1,0 +1,403 @@
+"""The REST API under ``/api`` (OpenAPI at ``/docs``): thin handlers over the manager and store.
+
+Handlers are plain ``def`` (FastAPI runs them in its thread pool): starting a session spawns
+a process and report rendering takes seconds, and neither may hold up the event loop that
+streams telemetry.
+"""
+
+from __future__ import annotations
+
+import io
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path as FilePath
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body, Depends, Path, Query, Request, Response
+from fastapi.security import OAuth2PasswordRequestForm
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from backend.manager import ConflictError, SessionManager
+from backend.schemas import (
+    CLINICAL_ALPHA_RANGE,
+    CLINICAL_BETA_RANGE,
+    DURATION_RANGE_S,
+    ControllerOut,
+    EStopOut,
+    Me,
+    PatientIn,
+    PatientOut,
+    PatientPatch,
+    SessionIn,
+    SessionOut,
+    Token,
+    UserIn,
+    UserOut,
+    ViewerOut,
+    WeightsIn,
+    WeightsOut,
+)
+from backend.security import Admin, CurrentUser, Researcher, Therapist, issue_token, unauthorized
+from controller.controllers import CONTROLLER_KINDS
+from controller.exoskeleton import CONFIGURATIONS, RANGE_OF_MOTION_DEG
+from controller.gait import SPEED_RANGE_KMH
+from controller.patient import DEFAULT_PRESET, PRESETS
+from sessions.db import Database
+from sessions.errors import NotFoundError
+from sessions.models import Patient, TherapySession, User
+from sessions.passwords import hash_password, needs_rehash, verify_password
+from sessions.progress import patient_progress
+from sessions.reports import write_json, write_metrics_csv, write_pdf, write_telemetry_csv
+from sessions.repository import create_patient, create_user, effective_parameters, get_session
+
+router = APIRouter(prefix="/api")
+
+
+def _database(request: Request) -> Database:
+    return request.app.state.database
+
+
+def _manager(request: Request) -> SessionManager:
+    return request.app.state.manager
+
+
+def _db(database: Annotated[Database, Depends(_database)]) -> Iterator[Session]:
+    with database.transaction() as db:
+        yield db
+
+
+DB = Annotated[Session, Depends(_db)]
+SessionId = Annotated[int, Path(ge=1, le=2**31 - 1, description="A session's id")]
+PatientId = Annotated[int, Path(ge=1, le=2**31 - 1, description="A patient's id")]
+Manager = Annotated[SessionManager, Depends(_manager)]
+
+
+# -- health and auth ------------------------------------------------------------------------
+
+
+@router.get("/health", tags=["server"])
+def health(request: Request) -> dict[str, Any]:
+    """Whether the server is up (no token needed): plant, running sessions, e-stop latch."""
+    manager: SessionManager = request.app.state.manager
+    return {
+        "status": "ok",
+        "plant": request.app.state.settings.plant,
+        "running_sessions": len(manager.running_ids()),
+        "estop_latched": manager.estop_latched,
+    }
+
+
+@router.post("/auth/token", response_model=Token, tags=["auth"])
+def login(request: Request, form: Annotated[OAuth2PasswordRequestForm, Depends()], db: DB) -> Token:
+    """OAuth2 password flow: a bearer token for a user name and password."""
+    user = db.scalar(select(User).where(User.username == form.username))
+    if user is None or not verify_password(form.password, user.password_hash):
+        raise unauthorized("wrong user name or password")
+    if needs_rehash(user.password_hash):
+        user.password_hash = hash_password(form.password)
+    settings = request.app.state.settings
+    token = issue_token(
+        settings.secret_key, user.id, user.username, user.role, settings.token_expiry_s
+    )
+    return Token(
+        access_token=token,
+        expires_in=int(settings.token_expiry_s),
+        username=user.username,
+        role=user.role,
+    )
+
+
+@router.get("/auth/me", response_model=Me, tags=["auth"])
+def me(principal: CurrentUser) -> Me:
+    return Me(username=principal.username, role=principal.role)
+
+
+@router.get("/users", response_model=list[UserOut], tags=["users"])
+def list_users(_: Admin, db: DB) -> list[UserOut]:
+    return [
+        UserOut(id=u.id, username=u.username, role=u.role, created_at=u.created_at)
+        for u in db.scalars(select(User).order_by(User.id))
+    ]
+
+
+@router.post("/users", response_model=UserOut, status_code=201, tags=["users"])
+def add_user(body: UserIn, _: Admin, db: DB) -> UserOut:
+    if db.scalar(select(User.id).where(User.username == body.username)) is not None:
+        raise ConflictError(f"user.username = {body.username!r}: already taken")
+    u = create_user(db, body.username, body.role, body.password)
+    return UserOut(id=u.id, username=u.username, role=u.role, created_at=u.created_at)
+
+
+# -- presets --------------------------------------------------------------------------------
+
+
+@router.get("/presets", tags=["presets"])
+def presets(_: CurrentUser) -> dict[str, Any]:
+    """Impairment presets, exoskeleton configurations, controllers, and the allowed ranges."""
+    return {
+        "presets": {
+            name: {
+                joint: {
+                    "stiffness_nm_per_rad": [list(r) for r in imp.stiffness_nm_per_rad],
+                    "damping_nms_per_rad": [list(r) for r in imp.damping_nms_per_rad],
+                }
+                for joint, imp in joints.items()
+            }
+            for name, joints in PRESETS.items()
+        },
+        "exoskeletons": {
+            name: {
+                joint: mode.value
+                for joint, mode in zip(("hip", "knee", "ankle"), modes, strict=True)
+            }
+            for name, modes in CONFIGURATIONS.items()
+        },
+        "range_of_motion_deg": {
+            task: {j: list(r) for j, r in joints.items()}
+            for task, joints in RANGE_OF_MOTION_DEG.items()
+        },
+        "controllers": list(CONTROLLER_KINDS),
+        "controller_defaults": {kind: effective_parameters(kind, {}) for kind in CONTROLLER_KINDS},
+        "bounds": {
+            "alpha": {"therapist": list(CLINICAL_ALPHA_RANGE), "researcher": [0.0, 1e9]},
+            "beta": {"therapist": list(CLINICAL_BETA_RANGE), "researcher": [0.0, 1e9]},
+            "speed_kmh": list(SPEED_RANGE_KMH),
+            "duration_s": list(DURATION_RANGE_S),
+        },
+        "defaults": {
+            "alpha": effective_parameters("mpc", {})["alpha"],
+            "beta": effective_parameters("mpc", {})["beta"],
+            "speed_kmh": 1.9,
+            "duration_s": 300.0,
+            "preset": DEFAULT_PRESET,
+            "exoskeleton": "knee",
+            "controller": "mpc",
+        },
+    }
+
+
+# -- patients -------------------------------------------------------------------------------
+
+
+def _patient_out(p: Patient) -> PatientOut:
+    return PatientOut(
+        id=p.id,
+        code=p.code,
+        birth_year=p.birth_year,
+        height_m=p.height_m,
+        mass_kg=p.mass_kg,
+        affected_side=p.affected_side,
+        notes=p.impairment_notes,
+        created_at=p.created_at,
+    )
+
+
+def _get_patient(db: Session, patient_id: int) -> Patient:
+    patient = db.get(Patient, patient_id)
+    if patient is None:
+        raise NotFoundError(f"patient {patient_id} does not exist")
+    return patient
+
+
+@router.get("/patients", response_model=list[PatientOut], tags=["patients"])
+def list_patients(_: Therapist, db: DB) -> list[PatientOut]:
+    return [_patient_out(p) for p in db.scalars(select(Patient).order_by(Patient.id))]
+
+
+@router.post("/patients", response_model=PatientOut, status_code=201, tags=["patients"])
+def add_patient(body: PatientIn, _: Therapist, db: DB) -> PatientOut:
+    if db.scalar(select(Patient.id).where(Patient.code == body.code)) is not None:
+        raise ConflictError(f"patient.code = {body.code!r}: already in use")
+    patient = create_patient(
+        db,
+        body.code,
+        birth_year=body.birth_year,
+        affected_side=body.affected_side,
+        impairment_notes=body.notes,
+        height_m=body.height_m,
+        mass_kg=body.mass_kg,
+    )
+    return _patient_out(patient)
+
+
+@router.get("/patients/{patient_id}", response_model=PatientOut, tags=["patients"])
+def read_patient(patient_id: PatientId, _: Therapist, db: DB) -> PatientOut:
+    return _patient_out(_get_patient(db, patient_id))
+
+
+@router.patch("/patients/{patient_id}", response_model=PatientOut, tags=["patients"])
+def edit_patient(patient_id: PatientId, body: PatientPatch, _: Therapist, db: DB) -> PatientOut:
+    patient = _get_patient(db, patient_id)
+    for name, value in body.model_dump(exclude_unset=True).items():
+        setattr(patient, "impairment_notes" if name == "notes" else name, value)
+    db.flush()
+    return _patient_out(patient)
+
+
+@router.get("/patients/{patient_id}/progress", tags=["patients"])
+def read_progress(patient_id: PatientId, _: Therapist, db: DB) -> dict[str, Any]:
+    """Per-session summaries, trends per week and the change since the previous session."""
+    return patient_progress(db, _get_patient(db, patient_id)).as_dict()
+
+
+# -- sessions -------------------------------------------------------------------------------
+
+
+@router.post("/sessions", response_model=SessionOut, status_code=201, tags=["sessions"])
+def add_session(body: SessionIn, principal: Therapist, db: DB, manager: Manager) -> SessionOut:
+    return manager.describe(manager.create(db, body, principal))
+
+
+@router.get("/sessions", response_model=list[SessionOut], tags=["sessions"])
+def list_sessions(
+    _: Therapist,
+    db: DB,
+    manager: Manager,
+    patient_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
+) -> list[SessionOut]:
+    stmt = select(TherapySession).order_by(TherapySession.id)
+    if patient_id is not None:
+        stmt = stmt.where(TherapySession.patient_id == patient_id)
+    return [manager.describe(s) for s in db.scalars(stmt)]
+
+
+def _session_out(manager: SessionManager, session_id: int) -> SessionOut:
+    with manager.database.transaction() as db:
+        return manager.describe(get_session(db, session_id))
+
+
+@router.get("/sessions/{session_id}", response_model=SessionOut, tags=["sessions"])
+def read_session(session_id: SessionId, _: Therapist, manager: Manager) -> SessionOut:
+    return _session_out(manager, session_id)
+
+
+@router.post("/sessions/{session_id}/start", response_model=SessionOut, tags=["control"])
+def start_session(session_id: SessionId, principal: Therapist, manager: Manager) -> SessionOut:
+    manager.start(session_id, principal)
+    return _session_out(manager, session_id)
+
+
+@router.post("/sessions/{session_id}/pause", response_model=SessionOut, tags=["control"])
+def pause_session(session_id: SessionId, principal: Therapist, manager: Manager) -> SessionOut:
+    manager.pause(session_id, principal)
+    return _session_out(manager, session_id)
+
+
+@router.post("/sessions/{session_id}/resume", response_model=SessionOut, tags=["control"])
+def resume_session(session_id: SessionId, principal: Therapist, manager: Manager) -> SessionOut:
+    manager.resume(session_id, principal)
+    return _session_out(manager, session_id)
+
+
+@router.post("/sessions/{session_id}/stop", response_model=SessionOut, tags=["control"])
+def stop_session(session_id: SessionId, principal: Therapist, manager: Manager) -> SessionOut:
+    manager.stop(session_id, principal)
+    return _session_out(manager, session_id)
+
+
+@router.patch("/sessions/{session_id}/weights", response_model=WeightsOut, tags=["control"])
+def patch_weights(
+    session_id: SessionId, body: WeightsIn, principal: Therapist, manager: Manager
+) -> WeightsOut:
+    """New α (tracking) and β (robot torque) weights, applied at the next tick boundary."""
+    return WeightsOut(**manager.set_weights(session_id, body.alpha, body.beta, principal))
+
+
+@router.patch("/sessions/{session_id}/controller", response_model=ControllerOut, tags=["control"])
+def patch_controller(
+    session_id: SessionId,
+    principal: Researcher,
+    manager: Manager,
+    body: Annotated[
+        dict[str, Any],
+        Body(
+            examples=[{"stiffness_max_nm_per_rad": 90, "horizon": 10, "learning_rate": 0.5}],
+            description="Any keys of a scenario file's [controller] table (kind included).",
+        ),
+    ],
+) -> ControllerOut:
+    kind, params = manager.set_controller(session_id, body, principal)
+    return ControllerOut(kind=kind, params=params)
+
+
+@router.post("/estop", response_model=EStopOut, tags=["control"])
+def estop(principal: CurrentUser, manager: Manager) -> EStopOut:
+    """Zero torque on every running session from its next tick; latched until reset."""
+    ticks = manager.estop(principal)
+    return EStopOut(latched=True, sessions=sorted(int(k) for k in ticks), ticks=ticks)
+
+
+@router.get("/estop", response_model=EStopOut, tags=["control"])
+def estop_state(_: CurrentUser, manager: Manager) -> EStopOut:
+    return EStopOut(latched=manager.estop_latched)
+
+
+@router.post("/estop/reset", response_model=EStopOut, tags=["control"])
+def estop_reset(principal: Therapist, manager: Manager) -> EStopOut:
+    manager.estop_reset(principal)
+    return EStopOut(latched=False, sessions=manager.running_ids())
+
+
+# -- reports --------------------------------------------------------------------------------
+
+
+def _text(write: Any, db: Session, session_id: SessionId, media: str, name: str) -> Response:
+    get_session(db, session_id)
+    buffer = io.StringIO()
+    write(db, session_id, buffer)
+    return Response(
+        buffer.getvalue(),
+        media_type=media,
+        headers={"Content-Disposition": f'attachment; filename="{name}"'},
+    )
+
+
+@router.get("/sessions/{session_id}/report.json", tags=["reports"])
+def report_json(session_id: SessionId, _: Therapist, db: DB) -> Response:
+    return _text(write_json, db, session_id, "application/json", f"session-{session_id}.json")
+
+
+@router.get("/sessions/{session_id}/report.csv", tags=["reports"])
+def report_csv(session_id: SessionId, _: Therapist, db: DB) -> Response:
+    return _text(write_metrics_csv, db, session_id, "text/csv", f"session-{session_id}-metrics.csv")
+
+
+@router.get("/sessions/{session_id}/telemetry.csv", tags=["reports"])
+def telemetry_csv(session_id: SessionId, _: Therapist, db: DB) -> Response:
+    return _text(
+        write_telemetry_csv, db, session_id, "text/csv", f"session-{session_id}-telemetry.csv"
+    )
+
+
+@router.get("/sessions/{session_id}/report.pdf", tags=["reports"])
+def report_pdf(session_id: SessionId, _: Therapist, db: DB) -> Response:
+    get_session(db, session_id)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = FilePath(tmp) / "report.pdf"
+        write_pdf(db, session_id, path)
+        data = path.read_bytes()
+    return Response(
+        data,
+        media_type="application/pdf",
+        headers={"Content-Disposition": f'attachment; filename="session-{session_id}.pdf"'},
+    )
+
+
+# -- the 3D view ----------------------------------------------------------------------------
+
+
+@router.get("/viewer", response_model=ViewerOut, tags=["server"])
+def viewer(request: Request, _: CurrentUser) -> ViewerOut:
+    """Where the 3D leg view is served (its own port), for the dashboard's iframe."""
+    view = getattr(request.app.state, "viewer", None)
+    if view is None:
+        return ViewerOut(enabled=False)
+    host = request.url.hostname or request.app.state.settings.viser_host
+    port = view.port
+    return ViewerOut(
+        enabled=True,
+        port=port,
+        url=f"http://{host}:{port}/?websocket=ws://{host}:{port}&hideViserLogo",
+        session_id=request.app.state.manager.viewed_session(),
+    )

@@ -1,0 +1,157 @@
+"""The application factory: settings → store, session manager, 3D view, routes, dashboard.
+
+``create_app(Settings())`` is what ``exotutor serve`` runs under uvicorn. The lifespan opens
+the store (migrating it), marks sessions a dead server left running as ``interrupted``,
+starts the 3D leg view on its own port, and on shutdown stops every loop (zero torque)
+before anything else closes.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.responses import JSONResponse
+from fastapi.staticfiles import StaticFiles
+
+from backend import api, ws
+from backend.manager import ConflictError, SessionManager
+from backend.plans import ForbiddenError
+from backend.settings import Settings
+from controller.errors import ConfigError, ExotutorError
+from sessions.db import open_database
+from sessions.errors import (
+    ConfirmationError,
+    IllegalTransitionError,
+    NotFoundError,
+    SessionClosedError,
+)
+
+LOG = logging.getLogger(__name__)
+FRONTEND_DIR = Path(__file__).resolve().parent.parent / "frontend"
+
+STATUS_OF: tuple[tuple[type[Exception], int], ...] = (
+    (NotFoundError, 404),
+    (ForbiddenError, 403),
+    (ConflictError, 409),
+    (IllegalTransitionError, 409),
+    (SessionClosedError, 409),
+    (ConfirmationError, 409),
+    (ConfigError, 422),
+    (ExotutorError, 409),
+)
+"""HTTP status of each domain error (first match): what a client can fix, never a 500."""
+
+
+def _domain_error(_request: Request, exc: Exception) -> JSONResponse:
+    for cls, code in STATUS_OF:
+        if isinstance(exc, cls):
+            return JSONResponse({"detail": str(exc)}, status_code=code)
+    return JSONResponse({"detail": str(exc)}, status_code=409)
+
+
+def _validation_error(_request: Request, exc: Exception) -> JSONResponse:
+    """422 with, per error, the field's path, the value sent and what is allowed."""
+    assert isinstance(exc, RequestValidationError)
+    detail = []
+    for err in exc.errors():
+        loc = [str(p) for p in err.get("loc", ())]
+        field = ".".join(p for p in loc if p not in ("body", "query", "path")) or ".".join(loc)
+        msg = str(err.get("msg", "")).removeprefix("Value error, ")
+        if "input" in err and not msg.startswith(repr(err["input"])):
+            shown = repr(err["input"])
+            msg = f"{shown[:60]}: {msg}" if len(shown) <= 60 else msg
+        detail.append({"loc": loc, "msg": f"{field} = {msg}", "type": err.get("type")})
+    return JSONResponse(jsonable_encoder({"detail": detail}), status_code=422)
+
+
+def _view_source(app: FastAPI) -> Any:
+    """What the 3D view shows: the newest running session's latest frame, or nothing."""
+    from backend.viewer import snapshot_from_frame
+
+    def source() -> Any:
+        manager: SessionManager = app.state.manager
+        session_id = manager.viewed_session()
+        runtime = manager.runtime(session_id) if session_id is not None else None
+        frame = runtime.latest_frame() if runtime is not None else None
+        if runtime is None or frame is None:
+            return None
+        exo = runtime.setup.exoskeleton
+        return snapshot_from_frame(
+            frame,
+            runtime.setup.gait,
+            tuple(bool(a) for a in exo.active_mask),
+            runtime.setup.torque_limit_nm,
+            runtime.status().safety_state,
+        )
+
+    return source
+
+
+def _start_viewer(app: FastAPI, settings: Settings) -> tuple[Any, Any] | None:
+    if not settings.viser_enabled:
+        return None
+    from backend.viewer import LegViewer, ViewerFeed
+    from controller.anthropometry import Subject, human_segments
+
+    lengths = human_segments(Subject()).length_m
+    viewer = LegViewer(lengths, host=settings.viser_host, port=settings.viser_port)
+    feed = ViewerFeed(viewer, _view_source(app), settings.viewer_rate_hz).start()
+    LOG.info("3D leg view on http://%s:%d/", settings.viser_host, viewer.port)
+    return viewer, feed
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The exotutor server (REST, WebSocket, dashboard) configured by ``settings``.
+
+    Raises:
+        ConfigError: settings that are unsafe to serve (see :meth:`Settings.check_deployable`).
+    """
+    settings = settings if settings is not None else Settings()
+    settings.check_deployable()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        database = open_database(settings.database_url)
+        app.state.database = database
+        app.state.manager = SessionManager(settings, database)
+        view = _start_viewer(app, settings)
+        app.state.viewer = view[0] if view else None
+        try:
+            yield
+        finally:
+            app.state.manager.close()
+            if view is not None:
+                view[1].stop()
+                view[0].close()
+            database.close()
+
+    app = FastAPI(
+        title="exotutor",
+        version="0.1.0",
+        description="Assist-as-needed lower-limb exoskeleton: sessions, live control, telemetry.",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    for cls, _code in STATUS_OF:
+        app.add_exception_handler(cls, _domain_error)
+    app.add_exception_handler(RequestValidationError, _validation_error)
+    if settings.allowed_origins:
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=settings.allowed_origins,
+            allow_methods=["*"],
+            allow_headers=["Authorization", "Content-Type"],
+        )
+    app.include_router(api.router)
+    app.include_router(ws.router)
+    if FRONTEND_DIR.is_dir():
+        app.mount("/", StaticFiles(directory=FRONTEND_DIR, html=True), name="dashboard")
+    return app

@@ -1,0 +1,126 @@
+"""Telemetry rows of the loop as the dashboard's frames (the WebSocket contract).
+
+A frame (JSON form)::
+
+    {"t": s, "sent_at": unix s, "tick": n, "step": n, "phase_pct": float, "run_state": str,
+     "safety": {"state": "ok"|"warning"|"stopped"|"estop", "events": [str, ...]},
+     "cost": {"tracking": α Σ e², "torque": β Σ τ²},
+     "assistance_scale": 0-1,
+     "joints": {"knee": {"q_deg", "q_ref_deg", "tau_robot_nm", "tau_user_est_nm",
+                         "k_robot_nm_per_rad", "k_user_est_nm_per_rad"}, ...}}
+
+Angles are clinical degrees (:mod:`controller.conventions`), torques N m in the model
+convention. ``cost`` is the stage cost of the tick, the integrand of the assist-as-needed
+objective (SPEC): tracking error and robot torque weighted by α and β over the actuated
+joints. Values that are unknown (no estimator yet, no measurement) are ``null``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.conventions import JOINTS, model_rad_to_clinical_deg
+from controller.telemetry import PACKED_COLUMNS
+
+_COL = {name: i for i, name in enumerate(PACKED_COLUMNS)}
+
+
+def _cols(field_name: str) -> list[int]:
+    return [_COL[f"{field_name}[{j}]"] for j in JOINTS]
+
+
+_Q, _QREF = _cols("q_rad"), _cols("q_desired_rad")
+_TAU, _TAU_CMD = _cols("tau_robot_nm"), _cols("tau_command_nm")
+_TAU_USER, _K_ROBOT = _cols("tau_user_estimate_nm"), _cols("robot_stiffness_nm_per_rad")
+_T, _STEP, _TICK = _COL["t_s"], _COL["step"], _COL["tick"]
+_PHASE, _SUB = _COL["phase"], _COL["subphase"]
+
+
+def _number(x: float, digits: int = 4) -> float | None:
+    return round(float(x), digits) if math.isfinite(x) else None
+
+
+@dataclass
+class FrameContext:
+    """What a frame needs besides the row: the session's joints, weights, estimates, safety."""
+
+    present: Sequence[str]
+    active: NDArray[np.bool_]
+    alpha: float = 0.0
+    beta: float = 0.0
+    k_user_est_nm_per_rad: NDArray[np.float64] | None = None
+    """Latest per-step estimate of the patient's stiffness, (3, 2): joint x sub-phase."""
+    run_state: str = "running"
+    safety_state: str = "ok"
+    assistance_scale: float = 1.0
+    events: list[str] = field(default_factory=list)
+
+
+def stage_cost(
+    row: NDArray[np.floating], active: NDArray[np.bool_], alpha: float, beta: float
+) -> tuple[float, float]:
+    """(α Σ e², β Σ τ²) over the actuated joints of one row (rad, N m)."""
+    e = np.asarray(row[_Q], float) - np.asarray(row[_QREF], float)
+    tau = np.asarray(row[_TAU_CMD], float)
+    return (
+        float(alpha * np.sum(np.where(active, e * e, 0.0))),
+        float(beta * np.sum(np.where(active, tau * tau, 0.0))),
+    )
+
+
+def frame_json(row: NDArray[np.floating], ctx: FrameContext, sent_at: float) -> dict[str, Any]:
+    """One packed telemetry row (:data:`controller.telemetry.PACKED_COLUMNS`) as a frame."""
+    q_deg = model_rad_to_clinical_deg(np.asarray(row[_Q], float))
+    q_ref_deg = model_rad_to_clinical_deg(np.asarray(row[_QREF], float))
+    sub = min(max(int(row[_SUB]), 1), 2) - 1
+    joints: dict[str, dict[str, float | None]] = {}
+    for j in ctx.present:
+        i = JOINTS.index(j)
+        k_user = None
+        if ctx.k_user_est_nm_per_rad is not None:
+            k_user = _number(ctx.k_user_est_nm_per_rad[i, sub], 2)
+        joints[j] = {
+            "q_deg": _number(q_deg[i], 3),
+            "q_ref_deg": _number(q_ref_deg[i], 3),
+            "tau_robot_nm": _number(row[_TAU[i]], 3),
+            "tau_command_nm": _number(row[_TAU_CMD[i]], 3),
+            "tau_user_est_nm": _number(row[_TAU_USER[i]], 3),
+            "k_robot_nm_per_rad": _number(row[_K_ROBOT[i]], 2),
+            "k_user_est_nm_per_rad": k_user,
+        }
+    tracking, torque = stage_cost(row, ctx.active, ctx.alpha, ctx.beta)
+    return {
+        "t": _number(row[_T], 4),
+        "sent_at": sent_at,
+        "tick": int(row[_TICK]),
+        "step": int(row[_STEP]),
+        "phase_pct": _number(100.0 * row[_PHASE], 2),
+        "run_state": ctx.run_state,
+        "safety": {"state": ctx.safety_state, "events": list(ctx.events)},
+        "cost": {"tracking": _number(tracking, 6), "torque": _number(torque, 6)},
+        "assistance_scale": _number(ctx.assistance_scale, 3),
+        "joints": joints,
+    }
+
+
+def decimate(
+    rows: NDArray[np.float32], next_t_s: float, period_s: float
+) -> tuple[NDArray[np.float32], float]:
+    """The rows on a client's frame grid (one per ``period_s`` of loop time) and the next slot.
+
+    Decimating by loop time, not by row count, keeps the rate a client asked for whatever
+    batches the reads happen to return.
+    """
+    keep: list[int] = []
+    t_next = next_t_s
+    for i, t in enumerate(rows[:, _T]):
+        if t + 1e-9 >= t_next:
+            keep.append(i)
+            t_next = max(t_next + period_s, float(t) + 0.5 * period_s)
+    return rows[keep], t_next

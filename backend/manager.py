@@ -1,0 +1,577 @@
+"""The server's sessions: the store's records and the live loops, kept in step.
+
+Every action of the API that touches a session goes through :class:`SessionManager`, which
+changes the loop first (where a loop runs) and the store second, so the store never says
+something the loop refused. It also holds the global e-stop latch and the link-loss
+watchdog.
+
+Link loss: a session's *controlling clients* are the dashboard WebSockets open on it. Each
+must send a message (a heartbeat will do) at least every ``timeout_s``. Once a session has
+had a controlling client, and every one of them has been silent or gone for longer than
+``timeout_s``, the session's policy runs and is logged in its safety record: ``hold`` keeps
+the assistance as it is, ``ramp`` scales the robot's torque and stiffness down to zero
+(transparent) over ``ramp_s`` and back up over ``ramp_s`` when a client returns, ``stop``
+ends the session (aborted). A session driven only by REST calls (scripts) never arms it.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from sqlalchemy.orm import Session
+
+from backend.plans import (
+    check_request,
+    check_weights_for_role,
+    plan_for,
+    scenario_document,
+    takes_weights,
+)
+from backend.runtime import SessionRuntime, SessionRuntimeError
+from backend.schemas import LinkLossIn, LiveStatus, SessionIn, SessionOut
+from backend.security import Principal
+from backend.settings import Settings
+from controller.errors import ConfigError, ExotutorError
+from controller.loop import (
+    Command,
+    CommandReply,
+    EStop,
+    Pause,
+    ResetSafety,
+    Resume,
+    SetAssistance,
+    SetControllerParams,
+    SetWeights,
+)
+from controller.scenario import build_scenario
+from sessions.db import Database
+from sessions.errors import NotFoundError
+from sessions.models import AuditRecord, ParameterChange, Patient, TherapySession, User
+from sessions.repository import (
+    change_parameter,
+    create_session,
+    effective_parameters,
+    get_session,
+    mark_interrupted,
+    transition,
+)
+from sessions.state import SessionState
+
+LOG = logging.getLogger(__name__)
+WATCHDOG_PERIOD_S = 0.1
+
+
+class ConflictError(ExotutorError):
+    """The request is well-formed but the session's state does not allow it (HTTP 409)."""
+
+
+@dataclass
+class _Client:
+    session_id: int
+    username: str
+    last_seen: float
+
+
+@dataclass
+class _LinkState:
+    policy: LinkLossIn
+    armed: bool = False
+    lost: bool = False
+    last_seen: float = field(default_factory=time.monotonic)
+
+
+class SessionManager:
+    """Sessions of one server process (create it in the app's lifespan; :meth:`close` it)."""
+
+    def __init__(self, settings: Settings, database: Database) -> None:
+        self.settings = settings
+        self.database = database
+        self._runtimes: dict[int, SessionRuntime] = {}
+        self._links: dict[int, _LinkState] = {}
+        self._clients: dict[int, _Client] = {}
+        self._client_ids = itertools.count(1)
+        self._lock = threading.RLock()
+        self.estop_latched = False
+        self._stop = threading.Event()
+        with database.transaction() as db:
+            found = mark_interrupted(db)
+        if found:
+            LOG.warning("sessions left running by a dead server marked interrupted: %s", found)
+        self._watchdog = threading.Thread(target=self._watch, name="link-loss", daemon=True)
+        self._watchdog.start()
+
+    # -- reading ----------------------------------------------------------------------------
+
+    def runtime(self, session_id: int) -> SessionRuntime | None:
+        with self._lock:
+            return self._runtimes.get(session_id)
+
+    def running_ids(self) -> list[int]:
+        with self._lock:
+            return sorted(self._runtimes)
+
+    def require_session(self, session_id: int) -> None:
+        """Raises NotFoundError for an unknown session id."""
+        with self.database.transaction() as db:
+            get_session(db, session_id)
+
+    def viewed_session(self) -> int | None:
+        """The session the 3D view shows: the most recently started one still running."""
+        with self._lock:
+            return max(self._runtimes, default=None)
+
+    def live(self, session_id: int) -> LiveStatus | None:
+        rt = self.runtime(session_id)
+        if rt is None:
+            return None
+        s = rt.status()
+        link = self._links.get(session_id)
+        return LiveStatus(
+            run_state=s.run_state,
+            safety_state=s.safety_state,
+            tick=s.tick,
+            step=s.step,
+            misses=s.misses,
+            assistance_scale=s.assistance_scale,
+            link_loss=None if link is None else ("lost" if link.lost else "ok"),
+        )
+
+    def describe(self, session: TherapySession) -> SessionOut:
+        stored = dict(session.scenario or {})
+        params = dict(session.controller_params)
+        return SessionOut(
+            id=session.id,
+            patient_id=session.patient_id,
+            state=session.state,
+            plant=session.plant,
+            preset=session.preset,
+            exoskeleton=session.exoskeleton_configuration,
+            controller={"kind": session.controller_kind, **params},
+            alpha=params.get("alpha"),
+            beta=params.get("beta"),
+            speed_kmh=stored.get("speed_kmh"),
+            duration_s=stored.get("duration_s"),
+            created_at=session.created_at,
+            started_at=session.started_at,
+            ended_at=session.ended_at,
+            end_reason=session.end_reason,
+            recorded_frames=session.recorded_frames,
+            dropped_frames=session.dropped_frames,
+            live=self.live(session.id),
+        )
+
+    # -- creating ---------------------------------------------------------------------------
+
+    def create(self, db: Session, body: SessionIn, principal: Principal) -> TherapySession:
+        """A ``created`` session from an API request (validated through the core).
+
+        Raises:
+            NotFoundError: no such patient.
+            ForbiddenError: a therapist asking for what only a researcher may set.
+            ConfigError: anything the scenario or the controller refuses.
+        """
+        patient = db.get(Patient, body.patient_id)
+        if patient is None:
+            raise NotFoundError(f"patient {body.patient_id} does not exist")
+        check_request(body, principal)
+        raw = scenario_document(body, patient, self.settings)
+        scenario = build_scenario(raw)
+        link = body.link_loss or LinkLossIn(
+            policy=self.settings.link_loss_policy,
+            timeout_s=self.settings.link_loss_timeout_s,
+            ramp_s=self.settings.link_loss_ramp_s,
+        )
+        raw.pop("controller", None)
+        return create_session(
+            db,
+            patient,
+            controller_kind=scenario.controller_kind,
+            controller_params=dict(scenario.controller_params),
+            exoskeleton_configuration=body.exoskeleton,
+            plant="sim" if self.settings.plant == "sim" else "can",
+            therapist=db.get(User, principal.user_id),
+            preset=body.preset,
+            scenario={
+                "raw": raw,
+                "duration_s": body.duration_s,
+                "speed_kmh": body.speed_kmh,
+                "participation": body.participation,
+                "seed": body.seed,
+                "link_loss": link.model_dump(),
+            },
+        )
+
+    # -- lifecycle --------------------------------------------------------------------------
+
+    def start(self, session_id: int, principal: Principal) -> None:
+        """Start a created session's loop (seconds: the loop process is spawned).
+
+        Raises:
+            ConflictError: the e-stop is latched, too many sessions run, or not ``created``.
+            NotFoundError: no such session.
+        """
+        if self.estop_latched:
+            raise ConflictError("the e-stop is latched: a therapist must reset it first")
+        with self.database.transaction() as db:
+            session = get_session(db, session_id)
+            if session.state != SessionState.CREATED.value:
+                raise ConflictError(
+                    f"session {session_id} is {session.state}: only a created session can start"
+                )
+            plan = plan_for(session, self.settings)
+            link = LinkLossIn.model_validate(dict(session.scenario or {}).get("link_loss", {}))
+        with self._lock:
+            if session_id in self._runtimes:
+                raise ConflictError(f"session {session_id} is already starting")
+            if len(self._runtimes) >= self.settings.max_running_sessions:
+                raise ConflictError(
+                    f"{len(self._runtimes)} sessions are running: at most "
+                    f"{self.settings.max_running_sessions} may run at once"
+                )
+            runtime = SessionRuntime(session_id, plan, self.database, on_end=self._ended)
+            self._runtimes[session_id] = runtime
+            self._links[session_id] = _LinkState(link)
+        try:
+            with self.database.transaction() as db:
+                transition(db, session_id, SessionState.RUNNING)
+            runtime.start()
+        except (SessionRuntimeError, ExotutorError) as err:
+            self._forget(session_id)
+            runtime.end()
+            with self.database.transaction() as db:
+                session = get_session(db, session_id)
+                if session.state == SessionState.RUNNING.value:
+                    transition(db, session_id, SessionState.ABORTED, reason=str(err))
+            raise ConflictError(str(err)) from err
+        self._audit(principal, "start", session_id, {})
+
+    def pause(self, session_id: int, principal: Principal) -> None:
+        self._command_and_transition(session_id, Pause(), SessionState.PAUSED)
+
+    def resume(self, session_id: int, principal: Principal) -> None:
+        if self.estop_latched:
+            raise ConflictError("the e-stop is latched: a therapist must reset it first")
+        self._command_and_transition(session_id, Resume(), SessionState.RUNNING)
+
+    def stop(
+        self,
+        session_id: int,
+        principal: Principal,
+        reason: str | None = None,
+        state: SessionState = SessionState.COMPLETED,
+    ) -> None:
+        """End a session: zero torque, the rest of its telemetry stored, ``state``
+        (``aborted`` if it never started).
+
+        Raises:
+            ConflictError: the session has already ended.
+        """
+        with self.database.transaction() as db:
+            session = get_session(db, session_id)
+            current = session.state
+        if current == SessionState.CREATED.value:
+            with self.database.transaction() as db:
+                transition(
+                    db,
+                    session_id,
+                    SessionState.ABORTED,
+                    reason=reason or f"cancelled by {principal.username}",
+                )
+            return
+        runtime = self._forget(session_id)
+        if runtime is None:
+            raise ConflictError(f"session {session_id} is {current}: it has already ended")
+        runtime.end()
+        self._end_in_store(session_id, state, reason or f"stopped by {principal.username}")
+
+    def _command_and_transition(
+        self, session_id: int, command: Command, target: SessionState
+    ) -> None:
+        runtime = self._require_runtime(session_id)
+        with self.database.transaction() as db:  # refuse an illegal change before the loop acts
+            session = get_session(db, session_id)
+            if target.value == session.state:
+                raise ConflictError(f"session {session_id} is already {session.state}")
+        reply = self._send(runtime, command)
+        if not reply.ok:
+            raise ConflictError(reply.message)
+        with self.database.transaction() as db:
+            transition(db, session_id, target)
+
+    def _ended(self, session_id: int, how: str, _reason: str) -> None:
+        """A loop ended by itself (from the runtime's thread)."""
+        runtime = self._forget(session_id)
+        if runtime is None:
+            return
+        if how == "finished":
+            duration = runtime.plan.duration_s
+            self._end_in_store(
+                session_id, SessionState.COMPLETED, f"planned duration of {duration:g} s reached"
+            )
+        else:
+            self._end_in_store(
+                session_id, SessionState.INTERRUPTED, "the loop process ended unexpectedly"
+            )
+
+    def _end_in_store(self, session_id: int, state: SessionState, reason: str) -> None:
+        with self.database.transaction() as db:
+            session = get_session(db, session_id)
+            if session.state in (SessionState.RUNNING.value, SessionState.PAUSED.value):
+                transition(db, session_id, state, reason=reason)
+
+    def _forget(self, session_id: int) -> SessionRuntime | None:
+        with self._lock:
+            self._links.pop(session_id, None)
+            return self._runtimes.pop(session_id, None)
+
+    def _require_runtime(self, session_id: int) -> SessionRuntime:
+        runtime = self.runtime(session_id)
+        if runtime is None:
+            with self.database.transaction() as db:
+                state = get_session(db, session_id).state  # NotFoundError for an unknown id
+            raise ConflictError(f"session {session_id} is {state}: its loop is not running")
+        return runtime
+
+    @staticmethod
+    def _send(runtime: SessionRuntime, command: Command) -> CommandReply:
+        try:
+            return runtime.command(command)
+        except SessionRuntimeError as err:
+            raise ConflictError(str(err)) from err
+
+    # -- parameters -------------------------------------------------------------------------
+
+    def set_weights(
+        self, session_id: int, alpha: float, beta: float, principal: Principal
+    ) -> dict[str, float]:
+        """New α and β: the loop's controller first (at a tick boundary), then the record.
+
+        Raises:
+            ConfigError: out of the caller's bounds, or refused by the controller.
+            ConflictError: the session has ended, or its controller has no weights.
+        """
+        check_weights_for_role(principal, alpha, beta)
+        with self.database.transaction() as db:
+            session = get_session(db, session_id)
+            kind = session.controller_kind
+            self._require_open(session)
+        if not takes_weights(kind):
+            raise ConflictError(
+                f"session {session_id} runs controller {kind!r}, which has no cost weights "
+                "(mpc and optimal have)"
+            )
+        t_s = self._apply_live(session_id, SetWeights(alpha, beta))
+        with self.database.transaction() as db:
+            user = db.get(User, principal.user_id)
+            for name, value in (("alpha", alpha), ("beta", beta)):
+                change_parameter(db, session_id, name, value, user=user, reason="weights", t_s=t_s)
+        return {"alpha": alpha, "beta": beta}
+
+    def set_controller(
+        self, session_id: int, changes: dict[str, Any], principal: Principal
+    ) -> tuple[str, dict[str, Any]]:
+        """Researchers' live tuning: any ``[controller]`` key, ``kind`` included.
+
+        Raises:
+            ConfigError: a parameter the controller does not take or a value it refuses.
+            ConflictError: the session has ended.
+        """
+        if not changes:
+            raise ConfigError("controller: give at least one parameter to change")
+        changes = dict(changes)
+        new_kind = changes.pop("kind", None)
+        with self.database.transaction() as db:
+            session = get_session(db, session_id)
+            self._require_open(session)
+            kind = new_kind or session.controller_kind
+            base = dict(session.controller_params) if kind == session.controller_kind else {}
+            merged = effective_parameters(kind, {**base, **changes})  # validates, or raises
+        t_s = self._apply_live(
+            session_id,
+            SetControllerParams(changes if new_kind is None else merged, new_kind),
+        )
+        with self.database.transaction() as db:
+            user = db.get(User, principal.user_id)
+            session = get_session(db, session_id, lock=True)
+            if new_kind is not None and new_kind != session.controller_kind:
+                db.add(
+                    ParameterChange(
+                        session_id=session_id,
+                        user_id=principal.user_id,
+                        parameter="kind",
+                        old_value=session.controller_kind,
+                        new_value=new_kind,
+                        reason="controller",
+                        t_s=t_s,
+                    )
+                )
+                session.controller_kind = new_kind
+                session.controller_params = merged
+            else:
+                for name, value in changes.items():
+                    change_parameter(
+                        db, session_id, name, value, user=user, reason="controller", t_s=t_s
+                    )
+            db.flush()
+            return session.controller_kind, dict(session.controller_params)
+
+    def _apply_live(self, session_id: int, command: Command) -> float | None:
+        """Send a parameter change to the session's loop, if it runs; the loop time it acted."""
+        runtime = self.runtime(session_id)
+        if runtime is None:
+            return None
+        reply = self._send(runtime, command)
+        if not reply.ok:
+            raise ConfigError(reply.message)
+        tick = reply.status.tick if reply.status is not None else 0
+        return tick * runtime.setup.dt_s
+
+    @staticmethod
+    def _require_open(session: TherapySession) -> None:
+        if session.state in (
+            s.value
+            for s in (SessionState.COMPLETED, SessionState.ABORTED, SessionState.INTERRUPTED)
+        ):
+            raise ConflictError(f"session {session.id} is {session.state}: it can no longer change")
+
+    # -- e-stop -----------------------------------------------------------------------------
+
+    def estop(self, principal: Principal) -> dict[str, int]:
+        """Zero torque on every running session at its next tick, latched; returns, per
+        session, the tick from which its torque is zero."""
+        self.estop_latched = True
+        ticks: dict[str, int] = {}
+        with self._lock:
+            runtimes = list(self._runtimes.values())
+        for runtime in runtimes:
+            try:
+                reply = runtime.command(EStop(), timeout_s=1.0)
+            except SessionRuntimeError as err:  # a dead loop already gives no torque
+                LOG.error("e-stop of session %s: %s", runtime.session_id, err)
+                continue
+            if reply.status is not None:
+                ticks[str(runtime.session_id)] = reply.status.tick
+        self._audit(principal, "estop", None, {"sessions": sorted(int(k) for k in ticks)})
+        return ticks
+
+    def estop_reset(self, principal: Principal) -> None:
+        """Clear the latch and the loops' e-stops (a therapist, after checking the patient)."""
+        with self._lock:
+            runtimes = list(self._runtimes.values())
+        for runtime in runtimes:
+            reply = self._send(runtime, ResetSafety())
+            if not reply.ok:
+                raise ConflictError(reply.message)
+        self.estop_latched = False
+        self._audit(principal, "estop_reset", None, {"sessions": [r.session_id for r in runtimes]})
+
+    def _audit(
+        self, principal: Principal, action: str, session_id: int | None, details: dict[str, Any]
+    ) -> None:
+        with self.database.transaction() as db:
+            db.add(
+                AuditRecord(
+                    actor=principal.username,
+                    action=action,
+                    subject="all sessions" if session_id is None else f"session {session_id}",
+                    details=details,
+                )
+            )
+
+    # -- link loss --------------------------------------------------------------------------
+
+    def connect(self, session_id: int, principal: Principal) -> int:
+        """A controlling client opened a socket on a session; its id for :meth:`seen`."""
+        now = time.monotonic()
+        with self._lock:
+            client_id = next(self._client_ids)
+            self._clients[client_id] = _Client(session_id, principal.username, now)
+            link = self._links.get(session_id)
+            if link is not None:
+                link.armed = True
+                link.last_seen = now
+        return client_id
+
+    def seen(self, client_id: int) -> None:
+        """The client sent something: it is there."""
+        now = time.monotonic()
+        with self._lock:
+            client = self._clients.get(client_id)
+            if client is None:
+                return
+            client.last_seen = now
+            link = self._links.get(client.session_id)
+            if link is not None:
+                link.last_seen = now
+
+    def disconnect(self, client_id: int) -> None:
+        with self._lock:
+            self._clients.pop(client_id, None)
+
+    def _watch(self) -> None:
+        while not self._stop.wait(WATCHDOG_PERIOD_S):
+            try:
+                self._check_links()
+            except Exception:
+                LOG.exception("link-loss watchdog failed")
+
+    def _check_links(self) -> None:
+        now = time.monotonic()
+        actions: list[tuple[int, str]] = []
+        with self._lock:
+            for session_id, link in self._links.items():
+                if not link.armed:
+                    continue
+                timeout = link.policy.timeout_s
+                present = any(
+                    c.session_id == session_id and now - c.last_seen <= timeout
+                    for c in self._clients.values()
+                )
+                if not present and not link.lost and now - link.last_seen > timeout:
+                    link.lost = True
+                    actions.append((session_id, "lost"))
+                elif present and link.lost:
+                    link.lost = False
+                    actions.append((session_id, "restored"))
+        for session_id, what in actions:
+            self._on_link(session_id, what)
+
+    def _on_link(self, session_id: int, what: str) -> None:
+        runtime = self.runtime(session_id)
+        link = self._links.get(session_id)
+        if runtime is None or link is None:
+            return
+        policy, ramp_s, timeout_s = link.policy.policy, link.policy.ramp_s, link.policy.timeout_s
+        if what == "lost":
+            message = f"link lost: no controlling client for {timeout_s:g} s; policy {policy}"
+            if policy == "ramp":
+                message += f": robot stiffness to transparent over {ramp_s:g} s"
+            runtime.log_event("link_loss", message)
+            if policy == "ramp":
+                self._send(runtime, SetAssistance(0.0, ramp_s))
+            elif policy == "stop":
+                system = Principal(0, "link-loss watchdog", "admin")
+                self.stop(session_id, system, reason=message, state=SessionState.ABORTED)
+        else:
+            runtime.log_event("link_restored", f"link restored; policy {policy}")
+            if policy == "ramp":
+                self._send(runtime, SetAssistance(1.0, ramp_s))
+
+    # -- shutdown ---------------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Stop every loop (zero torque) and mark its session interrupted."""
+        self._stop.set()
+        for session_id in self.running_ids():
+            runtime = self._forget(session_id)
+            if runtime is None:
+                continue
+            runtime.end()
+            self._end_in_store(
+                session_id, SessionState.INTERRUPTED, "the server shut down while it ran"
+            )

@@ -1,0 +1,248 @@
+"""One running session in the server: its loop process, its recorder, and the pump between.
+
+The loop runs in its own process (:class:`controller.loop_process.LoopProcess`): nothing the
+web side does can delay a tick. The server's side of a session is one *pump* thread that,
+every 20 ms, moves the new telemetry rows and safety events from the loop's shared memory
+into the recorder, turns each finished step into an estimate of the patient's impedance
+(off the loop, here), and notices when the loop has ended by itself (planned duration
+reached, or the process died). Dashboard clients do not go through the pump: each reads the
+shared memory with its own cursor (:meth:`SessionRuntime.reader`), so a slow client only
+ever delays itself.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.errors import ExotutorError
+from controller.estimation import estimate_step_impedance
+from controller.loop import Command, CommandReply, LoopStatus, Start, Stop
+from controller.loop_process import LoopConfig, LoopProcess, LoopProcessError, TelemetryReader
+from controller.scenario import Scenario
+from controller.simulator import SimulatedLeg
+from controller.telemetry import TelemetryFrame
+from controller.types import StepRecord
+from sessions.db import Database
+from sessions.recorder import Recorder
+
+LOG = logging.getLogger(__name__)
+
+PUMP_PERIOD_S = 0.02
+RECENT_EVENTS = 50
+
+
+@dataclass(frozen=True, slots=True)
+class SessionPlan:
+    """What a session's loop is built from (stored with the session, rebuilt at start)."""
+
+    scenario: Scenario
+    duration_s: float
+    plant: str
+    plant_options: Mapping[str, Any]
+    estimator: str = "augmented"
+
+    @property
+    def max_ticks(self) -> int:
+        return max(1, round(self.duration_s * self.scenario.setup.control_rate_hz))
+
+
+class SessionRuntimeError(ExotutorError):
+    """A session's loop could not be started or refused a command."""
+
+
+class SessionRuntime:
+    """A live session: start it, send it commands, read it, end it.
+
+    Args:
+        session_id: the stored session.
+        plan: what to run.
+        database: where the recorder writes.
+        on_end: called once, from any thread, with ``(session_id, run_state, reason)``
+            when the loop has ended by itself (``finished``: the planned duration is done;
+            ``died``: the loop process is gone).
+    """
+
+    def __init__(
+        self,
+        session_id: int,
+        plan: SessionPlan,
+        database: Database,
+        on_end: Callable[[int, str, str], None] | None = None,
+    ) -> None:
+        self.session_id = session_id
+        self.plan = plan
+        self.database = database
+        self._on_end = on_end
+        setup = plan.scenario.setup
+        self.setup = setup
+        self._model = SimulatedLeg(setup).model
+        self.process = LoopProcess(
+            LoopConfig(
+                setup=setup,
+                plant=plan.plant,
+                plant_options=dict(plan.plant_options),
+                controller=plan.scenario.controller_kind,
+                controller_params=dict(plan.scenario.controller_params),
+                estimator=plan.estimator,
+                max_ticks=plan.max_ticks,
+            ),
+            step_records=True,
+        )
+        self.recorder: Recorder | None = None
+        self._reader: TelemetryReader | None = None
+        self._pump: threading.Thread | None = None
+        self._stop_pump = threading.Event()
+        self._end_lock = threading.Lock()
+        self.ended = False
+        self.k_user_est_nm_per_rad: NDArray[np.float64] | None = None
+        self.recent_events: deque[tuple[int, str]] = deque(maxlen=RECENT_EVENTS)
+        """(event number, message) of the latest safety events, for the dashboard."""
+        self._event_number = 0
+
+    # -- lifecycle ---------------------------------------------------------------------------
+
+    def start(self) -> CommandReply:
+        """Spawn the loop, start recording, start ticking (blocking: seconds).
+
+        Raises:
+            SessionRuntimeError: the loop process or its plant did not come up (nothing runs then).
+        """
+        try:
+            self.process.start()
+        except LoopProcessError as err:
+            raise SessionRuntimeError(
+                f"session {self.session_id}: the loop did not start: {err}"
+            ) from err
+        self._reader = self.process.reader(from_start=True)
+        self.recorder = Recorder(self.database, self.session_id).start()
+        self._pump = threading.Thread(
+            target=self._run_pump, name=f"pump-{self.session_id}", daemon=True
+        )
+        self._pump.start()
+        reply = self.command(Start())
+        if not reply.ok:
+            self.end()
+            raise SessionRuntimeError(f"session {self.session_id}: {reply.message}")
+        return reply
+
+    def command(self, command: Command, timeout_s: float = 5.0) -> CommandReply:
+        """Send a command to the loop (it acts at the next tick boundary).
+
+        Raises:
+            SessionRuntimeError: the loop process is gone or did not answer.
+        """
+        try:
+            return self.process.command(command, timeout_s)
+        except LoopProcessError as err:
+            raise SessionRuntimeError(f"session {self.session_id}: {err}") from err
+
+    def status(self) -> LoopStatus:
+        return self.process.status()
+
+    def reader(self) -> TelemetryReader:
+        """A cursor of one's own on the live telemetry (starting now)."""
+        return self.process.reader()
+
+    def latest_frame(self) -> TelemetryFrame | None:
+        return self.process.channel.latest_frame()
+
+    def end(self) -> None:
+        """Stop the loop (zero torque), store what is left, release everything (idempotent)."""
+        with self._end_lock:
+            if self.ended:
+                return
+            self.ended = True
+        try:
+            if self.process.alive:
+                self.command(Stop())
+        except SessionRuntimeError as err:
+            LOG.warning("%s", err)
+        self.process.close()
+        self._stop_pump.set()
+        if self._pump is not None and self._pump is not threading.current_thread():
+            self._pump.join(10.0)
+        self._drain()
+        if self.recorder is not None:
+            try:
+                self.recorder.close()
+            except ExotutorError:
+                LOG.exception("session %s: the recorder lost data", self.session_id)
+
+    # -- the pump ---------------------------------------------------------------------------
+
+    def _run_pump(self) -> None:
+        while not self._stop_pump.wait(PUMP_PERIOD_S):
+            try:
+                self._drain()
+            except Exception:  # never let one bad batch stop the recording
+                LOG.exception("session %s: pump failed", self.session_id)
+            state = self.process.channel.status().run_state
+            if state == "finished" or not self.process.alive:
+                reason = "finished" if state == "finished" else "died"
+                threading.Thread(target=self._ended_by_itself, args=(reason,), daemon=True).start()
+                return
+
+    def _ended_by_itself(self, reason: str) -> None:
+        if self.ended:
+            return
+        self.end()
+        if self._on_end is not None:
+            self._on_end(self.session_id, reason, "")
+
+    def _drain(self) -> None:
+        if self._reader is None or self.recorder is None:
+            return
+        for row in self._reader.read():
+            self.recorder.submit(TelemetryFrame.unpack(row))
+        for event in self._reader.events():
+            self._event_number += 1
+            self.recent_events.append((self._event_number, event.message))
+            self.recorder.submit_safety_event(
+                event.kind,
+                event.t_s,
+                joint=event.joint or None,
+                value=event.value if np.isfinite(event.value) else None,
+                limit=event.limit if np.isfinite(event.limit) else None,
+                message=event.message,
+            )
+        for record in self.process.step_records():
+            self._estimate(record)
+
+    def _estimate(self, record: StepRecord) -> None:
+        """The patient's impedance from one finished step, stored with that step."""
+        try:
+            est = estimate_step_impedance(record, self._model, self.setup.exoskeleton)
+        except ExotutorError as err:
+            LOG.warning("session %s step %s: no estimate: %s", self.session_id, record.index, err)
+            return
+        k = np.asarray(est.stiffness_nm_per_rad, float)
+        b = np.asarray(est.damping_nms_per_rad, float)
+        self.k_user_est_nm_per_rad = k
+        if self.recorder is not None:
+            self.recorder.submit_patient_estimate(record.index, np.nan_to_num(k), np.nan_to_num(b))
+
+    def log_event(self, kind: str, message: str) -> None:
+        """A server-side event (link loss ...) into the session's safety record."""
+        t_s = self.status().tick * self.setup.dt_s
+        self._event_number += 1
+        self.recent_events.append((self._event_number, message))
+        if self.recorder is not None:
+            self.recorder.submit_safety_event(kind, t_s, message=message)
+        LOG.warning("session %s: %s", self.session_id, message)
+
+    def wait_started(self, timeout_s: float = 5.0) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.status().tick > 0:
+                return True
+            time.sleep(0.01)
+        return False

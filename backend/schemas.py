@@ -1,0 +1,214 @@
+"""Request and response bodies of the REST API (the contract other tools are written against).
+
+Numeric fields carry their allowed range twice: in the OpenAPI schema (``minimum``/
+``maximum``, so clients and schemathesis know it) and in a validator whose message states
+the whole range with its unit, so a 422 names the field, the value and what is allowed.
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+
+from controller.controllers import CONTROLLER_KINDS
+from controller.exoskeleton import CONFIGURATIONS
+from controller.gait import SPEED_RANGE_KMH
+from controller.patient import PRESETS
+
+SIDES = ("left", "right", "both", "none")
+MAX_NOTES_CHARS = 2000
+
+
+def ranged(low: float, high: float, unit: str = "", *, integer: bool = False) -> Any:
+    """A number type allowed in ``[low, high]``, with a message that states the range."""
+    suffix = f" {unit}" if unit else ""
+
+    def check(value: float) -> float:
+        if not (low <= value <= high):
+            raise ValueError(f"{value!r}: allowed range is {low:g}-{high:g}{suffix}")
+        return value
+
+    base = int if integer else float
+    return Annotated[
+        base,
+        Field(json_schema_extra={"minimum": low, "maximum": high}),
+        AfterValidator(check),
+    ]
+
+
+def one_of(values: tuple[str, ...]) -> Any:
+    """A string allowed to be one of ``values`` (listed in the schema and in the message)."""
+
+    def check(value: str) -> str:
+        if value not in values:
+            raise ValueError(f"{value!r}: allowed values are {', '.join(values)}")
+        return value
+
+    return Annotated[str, Field(json_schema_extra={"enum": list(values)}), AfterValidator(check)]
+
+
+ALPHA_RANGE = (0.0, 1e9)
+BETA_RANGE = (0.0, 1e9)
+CLINICAL_ALPHA_RANGE = (1e2, 1e5)
+"""α a therapist may set: around both optimising controllers' defaults (1e3 and 1.5e4)."""
+CLINICAL_BETA_RANGE = (0.1, 10.0)
+"""β a therapist may set (both controllers default to 1)."""
+DURATION_RANGE_S = (5.0, 3600.0)
+
+Alpha = ranged(*ALPHA_RANGE)
+Beta = ranged(*BETA_RANGE)
+
+
+class _Body(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Token(BaseModel):
+    access_token: str
+    token_type: Literal["bearer"] = "bearer"
+    expires_in: int
+    username: str
+    role: str
+
+
+class Me(BaseModel):
+    username: str
+    role: str
+
+
+class UserIn(_Body):
+    username: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.@-]+$")]
+    role: one_of(("therapist", "researcher", "admin"))
+    password: Annotated[str, Field(min_length=8, max_length=256)]
+
+
+class UserOut(BaseModel):
+    id: int
+    username: str
+    role: str
+    created_at: datetime
+
+
+class PatientIn(_Body):
+    code: Annotated[
+        str, Field(min_length=1, max_length=32, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+    ]
+    birth_year: ranged(1900, datetime.now(UTC).year, integer=True) | None = None
+    height_m: ranged(0.5, 2.5, "m") | None = None
+    mass_kg: ranged(10.0, 300.0, "kg") | None = None
+    affected_side: one_of(SIDES) = "none"
+    notes: Annotated[str, Field(max_length=MAX_NOTES_CHARS)] = ""
+
+
+class PatientPatch(_Body):
+    birth_year: ranged(1900, datetime.now(UTC).year, integer=True) | None = None
+    height_m: ranged(0.5, 2.5, "m") | None = None
+    mass_kg: ranged(10.0, 300.0, "kg") | None = None
+    affected_side: one_of(SIDES) | None = None
+    notes: Annotated[str, Field(max_length=MAX_NOTES_CHARS)] | None = None
+
+
+class PatientOut(BaseModel):
+    id: int
+    code: str
+    birth_year: int | None
+    height_m: float | None
+    mass_kg: float | None
+    affected_side: str
+    notes: str
+    created_at: datetime
+
+
+class ControllerIn(BaseModel):
+    """``kind`` plus the kind's own parameters (checked by the controller's constructor)."""
+
+    model_config = ConfigDict(extra="allow")
+    kind: one_of(tuple(CONTROLLER_KINDS)) = "mpc"
+
+
+class LinkLossIn(_Body):
+    policy: one_of(("hold", "ramp", "stop")) = "ramp"
+    timeout_s: ranged(0.5, 120.0, "s") = 3.0
+    ramp_s: ranged(0.0, 120.0, "s") = 5.0
+
+
+class SessionIn(_Body):
+    patient_id: Annotated[int, Field(ge=1, le=2**31 - 1)]
+    preset: one_of(tuple(PRESETS)) = "moderate"
+    exoskeleton: one_of(tuple(CONFIGURATIONS)) = "knee"
+    controller: ControllerIn = Field(default_factory=ControllerIn)
+    alpha: Alpha | None = None
+    beta: Beta | None = None
+    speed_kmh: ranged(*SPEED_RANGE_KMH, "km/h") = 1.9
+    duration_s: ranged(*DURATION_RANGE_S, "s") = 300.0
+    participation: one_of(("active", "passive")) = "active"
+    seed: ranged(0, 2**31 - 1, integer=True) = 0
+    link_loss: LinkLossIn | None = None
+    scenario: dict[str, Any] | None = Field(
+        None,
+        description="Researchers: scenario-file tables (as in scenarios/*.toml) under the "
+        "fields above, e.g. {'sensors': {'angle_noise_std_deg': 0.05}}.",
+    )
+
+
+class LiveStatus(BaseModel):
+    run_state: str
+    safety_state: str
+    tick: int
+    step: int
+    misses: int
+    assistance_scale: float
+    link_loss: str | None = None
+
+
+class SessionOut(BaseModel):
+    id: int
+    patient_id: int
+    state: str
+    plant: str
+    preset: str | None
+    exoskeleton: str
+    controller: dict[str, Any]
+    alpha: float | None
+    beta: float | None
+    speed_kmh: float | None
+    duration_s: float | None
+    created_at: datetime
+    started_at: datetime | None
+    ended_at: datetime | None
+    end_reason: str | None
+    recorded_frames: int
+    dropped_frames: int
+    live: LiveStatus | None = None
+
+
+class WeightsIn(_Body):
+    alpha: Alpha
+    beta: Beta
+
+
+class WeightsOut(BaseModel):
+    alpha: float
+    beta: float
+
+
+class ControllerOut(BaseModel):
+    kind: str
+    params: dict[str, Any]
+
+
+class EStopOut(BaseModel):
+    latched: bool
+    sessions: list[int] = Field(default_factory=list)
+    ticks: dict[str, int] = Field(
+        default_factory=dict, description="Per session: the tick from which torque is zero."
+    )
+
+
+class ViewerOut(BaseModel):
+    enabled: bool
+    port: int | None = None
+    url: str | None = None
+    session_id: int | None = None

@@ -1,0 +1,225 @@
+"""The live telemetry socket: ``/ws/sessions/{id}/telemetry?token=…``.
+
+Each connection has its own cursor on the loop's shared memory and two tasks: a *sender*
+that wakes at the client's message rate, reads what is new, keeps the frames on the
+client's time grid (``rate_hz``, default 50, up to the loop rate) and sends them (one frame
+per message, or ``{"frames": [...]}`` when more than one is due), and a *receiver* for the
+client's messages. A sender waits for its own client only: a client that stops reading
+blocks its own sender, which on waking reads only the newest frames (at most
+``MAX_BATCH``), so nothing queues without bound and no other client, nor the loop, ever
+waits for it.
+
+Client messages (JSON): ``{"type": "heartbeat"}``, ``{"type": "set_weights", "alpha",
+"beta"}``, ``{"type": "estop"}``; answered ``{"type": "ack", ...}`` or ``{"type": "error",
+"detail"}``. Any message counts as a heartbeat for the link-loss policy.
+
+Close codes: 4401 bad or missing token, 4404 unknown session, 4409 session not running,
+4422 bad query parameter.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import time
+from typing import Any
+
+import msgpack
+from fastapi import APIRouter, HTTPException, WebSocket, WebSocketDisconnect
+
+from backend.frames import FrameContext, decimate, frame_json
+from backend.manager import ConflictError, SessionManager
+from backend.runtime import SessionRuntime
+from backend.security import Principal, read_token
+from controller.errors import ExotutorError
+
+LOG = logging.getLogger(__name__)
+router = APIRouter()
+
+DEFAULT_RATE_HZ = 50.0
+MAX_BATCH = 20
+"""Most frames in one message: a client that fell behind gets the newest ones."""
+
+
+def _query_float(ws: WebSocket, name: str, default: float, low: float, high: float) -> float:
+    raw = ws.query_params.get(name)
+    if raw is None:
+        return default
+    try:
+        value = float(raw)
+    except ValueError:
+        value = math.nan
+    if not (low <= value <= high):
+        raise ValueError(f"{name} = {raw!r}: allowed range is {low:g}-{high:g}")
+    return value
+
+
+class _Connection:
+    def __init__(
+        self,
+        ws: WebSocket,
+        manager: SessionManager,
+        runtime: SessionRuntime,
+        principal: Principal,
+        rate_hz: float,
+        batch: int,
+        binary: bool,
+    ) -> None:
+        self.ws = ws
+        self.manager = manager
+        self.runtime = runtime
+        self.principal = principal
+        self.period_s = 1.0 / rate_hz
+        self.batch = batch
+        self.binary = binary
+        self.reader = runtime.reader()
+        self.send_lock = asyncio.Lock()
+        exo = runtime.setup.exoskeleton
+        self.context = FrameContext(present=exo.present_joints, active=exo.active_mask)
+        self.event_seen = runtime.recent_events[-1][0] if runtime.recent_events else 0
+
+    async def send(self, message: dict[str, Any]) -> None:
+        async with self.send_lock:
+            if self.binary:
+                await self.ws.send_bytes(msgpack.packb(message))
+            else:
+                await self.ws.send_text(json.dumps(message, allow_nan=False))
+
+    def _refresh_context(self) -> None:
+        rt, ctx = self.runtime, self.context
+        status = rt.status()
+        params = status.controller_params or {}
+        ctx.alpha = float(params.get("alpha", 0.0) or 0.0)
+        ctx.beta = float(params.get("beta", 0.0) or 0.0)
+        ctx.run_state = status.run_state
+        ctx.safety_state = status.safety_state
+        ctx.assistance_scale = status.assistance_scale
+        ctx.k_user_est_nm_per_rad = rt.k_user_est_nm_per_rad
+        ctx.events = [m for n, m in list(rt.recent_events) if n > self.event_seen]
+        if rt.recent_events:
+            self.event_seen = rt.recent_events[-1][0]
+
+    async def run_sender(self) -> None:
+        loop = asyncio.get_running_loop()
+        wake_every = self.period_s * self.batch
+        next_wake = loop.time()
+        next_t = -math.inf
+        while True:
+            next_wake += wake_every
+            delay = next_wake - loop.time()
+            if delay < 0:  # we were held up (a slow client): start a fresh schedule
+                next_wake = loop.time()
+                delay = 0.0
+            await asyncio.sleep(delay)
+            rows = self.reader.read()
+            if self.runtime.ended and len(rows) == 0:
+                await self.send({"type": "end", "detail": "the session's loop has ended"})
+                return
+            if len(rows) == 0:
+                continue
+            picked, next_t = decimate(rows, next_t, self.period_s)
+            if len(picked) == 0:
+                continue
+            picked = picked[-MAX_BATCH:]
+            self._refresh_context()
+            now = time.time()
+            frames = [frame_json(row, self.context, now) for row in picked]
+            self.context.events = []
+            await self.send(frames[0] if len(frames) == 1 else {"frames": frames})
+
+    async def run_receiver(self, client_id: int | None) -> None:
+        while True:
+            text = await self.ws.receive_text()
+            if client_id is not None:
+                self.manager.seen(client_id)
+            await self.send(await self._answer(text))
+
+    async def _answer(self, text: str) -> dict[str, Any]:
+        try:
+            message = json.loads(text)
+            kind = message.get("type") if isinstance(message, dict) else None
+        except ValueError:
+            return {"type": "error", "detail": "messages are JSON objects with a 'type'"}
+        try:
+            if kind == "heartbeat":
+                return {"type": "ack", "of": "heartbeat"}
+            if kind == "estop":
+                ticks = await asyncio.to_thread(self.manager.estop, self.principal)
+                return {"type": "ack", "of": "estop", "latched": True, "ticks": ticks}
+            if kind == "set_weights":
+                alpha, beta = message.get("alpha"), message.get("beta")
+                for name, value in (("alpha", alpha), ("beta", beta)):
+                    if isinstance(value, bool) or not isinstance(value, int | float):
+                        return {"type": "error", "detail": f"{name}: a number is required"}
+                if not self.principal.may("therapist"):
+                    return {
+                        "type": "error",
+                        "detail": f"role {self.principal.role!r} may not set weights",
+                    }
+                values = await asyncio.to_thread(
+                    self.manager.set_weights,
+                    self.runtime.session_id,
+                    float(alpha),
+                    float(beta),
+                    self.principal,
+                )
+                return {"type": "ack", "of": "set_weights", **values}
+        except (ExotutorError, ValueError) as err:
+            return {"type": "error", "detail": str(err)}
+        return {
+            "type": "error",
+            "detail": f"type = {kind!r}: allowed values are heartbeat, set_weights, estop",
+        }
+
+
+@router.websocket("/ws/sessions/{session_id}/telemetry")
+async def telemetry(ws: WebSocket, session_id: int) -> None:
+    """Live frames of a running session (see the module docstring for the protocol)."""
+    await ws.accept()
+    app = ws.app
+    manager: SessionManager = app.state.manager
+    try:
+        principal = read_token(app.state.settings.secret_key, ws.query_params.get("token", ""))
+    except HTTPException as err:
+        await ws.close(code=4401, reason=str(err.detail)[:120])
+        return
+    try:
+        loop_rate = manager.settings.loop_rate_hz
+        rate_hz = _query_float(ws, "rate_hz", DEFAULT_RATE_HZ, 1.0, loop_rate)
+        batch = int(_query_float(ws, "batch", 1, 1, MAX_BATCH))
+        fmt = ws.query_params.get("format", "json")
+        if fmt not in ("json", "msgpack"):
+            raise ValueError(f"format = {fmt!r}: allowed values are json, msgpack")
+        control = ws.query_params.get("control", "true").lower() != "false"
+    except ValueError as err:
+        await ws.close(code=4422, reason=str(err)[:120])
+        return
+    runtime = manager.runtime(session_id)
+    if runtime is None:
+        try:
+            await asyncio.to_thread(manager.require_session, session_id)
+        except ExotutorError:
+            await ws.close(code=4404, reason=f"session {session_id} does not exist")
+            return
+        await ws.close(code=4409, reason=f"session {session_id} is not running")
+        return
+    conn = _Connection(ws, manager, runtime, principal, rate_hz, batch, fmt == "msgpack")
+    client_id = manager.connect(session_id, principal) if control else None
+    sender = asyncio.create_task(conn.run_sender())
+    receiver = asyncio.create_task(conn.run_receiver(client_id))
+    try:
+        done, _pending = await asyncio.wait({sender, receiver}, return_when=asyncio.FIRST_COMPLETED)
+        for task in done:
+            if task.exception() is not None and not isinstance(
+                task.exception(), WebSocketDisconnect | ConflictError | RuntimeError
+            ):
+                LOG.error("telemetry socket of session %s: %r", session_id, task.exception())
+    finally:
+        sender.cancel()
+        receiver.cancel()
+        if client_id is not None:
+            manager.disconnect(client_id)
+    if sender.done() and not sender.cancelled() and sender.exception() is None:
+        await ws.close(code=1000, reason="session ended")

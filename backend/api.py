@@ -67,7 +67,8 @@ def _db(database: Annotated[Database, Depends(_database)]) -> Iterator[Session]:
         yield db
 
 
-DB = Annotated[Session, Depends(_db)]
+# "function": commit before the response leaves, so a client never reads ahead of its write.
+DB = Annotated[Session, Depends(_db, scope="function")]
 SessionId = Annotated[int, Path(ge=1, le=2**31 - 1, description="A session's id")]
 PatientId = Annotated[int, Path(ge=1, le=2**31 - 1, description="A patient's id")]
 Manager = Annotated[SessionManager, Depends(_manager)]

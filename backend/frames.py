@@ -122,5 +122,6 @@ def decimate(
     for i, t in enumerate(rows[:, _T]):
         if t + 1e-9 >= t_next:
             keep.append(i)
-            t_next = max(t_next + period_s, float(t) + 0.5 * period_s)
+            # On the grid while in step; a reader that fell behind restarts it from this row.
+            t_next = t_next + period_s if t - t_next < period_s else float(t) + period_s
     return rows[keep], t_next

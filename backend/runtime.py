@@ -49,6 +49,7 @@ class SessionPlan:
     plant: str
     plant_options: Mapping[str, Any]
     estimator: str = "augmented"
+    realtime_priority: int | None = None
 
     @property
     def max_ticks(self) -> int:
@@ -94,6 +95,7 @@ class SessionRuntime:
                 controller_params=dict(plan.scenario.controller_params),
                 estimator=plan.estimator,
                 max_ticks=plan.max_ticks,
+                realtime_priority=plan.realtime_priority,
             ),
             step_records=True,
         )

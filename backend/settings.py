@@ -66,6 +66,11 @@ class Settings(BaseSettings):
     link_loss_ramp_s: float = Field(5.0, ge=0.0, le=120.0)
     """Ramp time of the ``ramp`` policy, s (robot stiffness to transparent)."""
     loop_rate_hz: float = Field(200.0, ge=50.0, le=1000.0)
+    loop_realtime_priority: int | None = Field(50, ge=1, le=99)
+    """SCHED_FIFO priority of each loop process (Linux, needs CAP_SYS_NICE; where it is not
+    allowed the loop runs under the normal scheduler and says so in the log). A loop that
+    preempts the web server keeps its deadlines on a busy machine; it sleeps most of each
+    tick, so it cannot starve the rest."""
     max_running_sessions: int = Field(4, ge=1, le=32)
     """Sessions whose loops may run at once (each is a process on its own core, ideally)."""
 

@@ -651,10 +651,10 @@ class RealTimeLoop:
 
     def _ramp_assistance(self) -> None:
         gap = self._assistance_target - self.assistance_scale
-        if gap != 0.0:
-            self.assistance_scale += float(
-                np.clip(gap, -self._assistance_per_tick, self._assistance_per_tick)
-            )
+        if abs(gap) <= self._assistance_per_tick:
+            self.assistance_scale = self._assistance_target
+        else:
+            self.assistance_scale += math.copysign(self._assistance_per_tick, gap)
 
     def _estimate(self, phase: PhaseSample, m: PlantMeasurement | None) -> NDArray[np.float64]:
         if self.estimator is None or m is None:

@@ -1,0 +1,77 @@
+"""Telemetry fan-out: a client that never reads slows neither the loop nor other clients."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import time
+
+import msgpack
+
+from tests.backend.conftest import LiveServer, new_patient, new_session
+from tests.backend.wsclient import StalledClient, frames_of, open_socket, telemetry_url
+
+WINDOW_S = 8.0
+
+
+def _live(api, sid: int) -> dict:
+    return api.get(f"/api/sessions/{sid}").json()["live"]
+
+
+def test_a_stalled_client_slows_nobody(live_server: LiveServer) -> None:
+    api = live_server.client("thera")
+    sid = new_session(api, new_patient(api), duration_s=120.0)["id"]
+    assert api.post(f"/api/sessions/{sid}/start").status_code == 200
+    token = live_server.token("thera")
+    stalled = StalledClient(telemetry_url(live_server, sid, token, rate_hz=200, control="false"))
+    try:
+        with open_socket(telemetry_url(live_server, sid, token, rate_hz=50)) as ws:
+            time.sleep(2.0)  # the stalled client's buffers fill meanwhile
+            before = _live(api, sid)
+            ts: list[float] = []
+            latencies: list[float] = []
+            end = time.monotonic() + WINDOW_S
+            while time.monotonic() < end:
+                message = ws.recv(timeout=5)
+                for f in frames_of(message):
+                    ts.append(f["t"])
+                    latencies.append(time.time() - f["sent_at"])
+            after = _live(api, sid)
+    finally:
+        stalled.close()
+        api.post(f"/api/sessions/{sid}/stop")
+    span = ts[-1] - ts[0]
+    rate = (len(ts) - 1) / span
+    assert rate >= 45.0, f"the reading client got {rate:.1f} frames/s of loop time"
+    assert (len(ts) - 1) / WINDOW_S >= 45.0, f"{len(ts)} frames in {WINDOW_S} s of wall time"
+    assert all(b > a for a, b in itertools.pairwise(ts)), "frames out of order"
+    ticks = after["tick"] - before["tick"]
+    assert ticks >= 0.9 * 200 * WINDOW_S, f"the loop ran {ticks} ticks in {WINDOW_S} s"
+    misses = after["misses"] - before["misses"]
+    assert misses <= 0.01 * ticks, f"{misses} deadline misses in {ticks} ticks"
+    latencies.sort()
+    assert latencies[len(latencies) // 2] < 0.1
+
+
+def test_msgpack_and_a_chosen_rate(live_server: LiveServer) -> None:
+    api = live_server.client("thera")
+    sid = new_session(api, new_patient(api), duration_s=60.0)["id"]
+    assert api.post(f"/api/sessions/{sid}/start").status_code == 200
+    try:
+        url = telemetry_url(
+            live_server, sid, live_server.token("thera"), rate_hz=20, format="msgpack"
+        )
+        with open_socket(url) as ws:
+            frames = []
+            end = time.monotonic() + 3.0
+            while time.monotonic() < end:
+                message = ws.recv(timeout=5)
+                assert isinstance(message, bytes)
+                frames += frames_of(msgpack.unpackb(message))
+    finally:
+        api.post(f"/api/sessions/{sid}/stop")
+    spacing = [b["t"] - a["t"] for a, b in itertools.pairwise(frames)]
+    assert len(frames) >= 40
+    assert min(spacing) >= 0.045, "frames closer than the 20 Hz grid"
+    assert abs(sum(spacing) / len(spacing) - 0.05) < 0.01
+    assert json.dumps(frames[-1])  # the same frame as the JSON form

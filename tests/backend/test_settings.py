@@ -1,0 +1,60 @@
+"""Server settings: environment, defaults, and refusing to serve with the default secret."""
+
+from __future__ import annotations
+
+import subprocess
+
+import pytest
+
+from backend.settings import DEVELOPMENT_SECRET, Settings
+from controller.errors import ConfigError
+from tests.backend.conftest import EXOTUTOR
+
+
+def test_defaults_are_a_loopback_development_server(monkeypatch: pytest.MonkeyPatch) -> None:
+    for name in ("EXOTUTOR_HOST", "EXOTUTOR_PORT", "EXOTUTOR_PLANT", "EXOTUTOR_SECRET_KEY"):
+        monkeypatch.delenv(name, raising=False)
+    settings = Settings()
+    assert (settings.host, settings.port, settings.plant) == ("127.0.0.1", 8000, "sim")
+    assert settings.database_url is None  # SQLite in the data directory
+    settings.check_deployable()
+
+
+def test_environment_sets_every_field(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("EXOTUTOR_PLANT", "can")
+    monkeypatch.setenv("EXOTUTOR_CAN_CHANNEL", "can1")
+    monkeypatch.setenv("EXOTUTOR_CAN_NODE_IDS", '{"knee": 3}')
+    monkeypatch.setenv("EXOTUTOR_VISER_PORT", "8090")
+    s = Settings()
+    assert s.plant == "can" and s.viser_port == 8090
+    assert s.can_plant_options() == {
+        "interface": "virtual",
+        "channel": "can1",
+        "bitrate": 500_000,
+        "node_ids": {"knee": 3},
+    }
+
+
+@pytest.mark.parametrize("overrides", [{"mode": "production"}, {"host": "0.0.0.0"}])
+def test_the_default_secret_is_refused_off_a_laptop(overrides: dict[str, str]) -> None:
+    with pytest.raises(ConfigError, match="EXOTUTOR_SECRET_KEY"):
+        Settings(**overrides).check_deployable()
+    Settings(**overrides, secret_key="a" * 32).check_deployable()
+    assert Settings().secret_key == DEVELOPMENT_SECRET
+
+
+def test_serve_refuses_to_start_and_says_why(tmp_path) -> None:
+    env = {"EXOTUTOR_DATA_DIR": str(tmp_path), "PATH": "/usr/bin:/bin"}
+    done = subprocess.run(
+        [EXOTUTOR, "serve", "--host", "0.0.0.0"], env=env, capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 2
+    assert "EXOTUTOR_SECRET_KEY" in done.stderr
+    done = subprocess.run(
+        [EXOTUTOR, "serve", "--port", "8001"],
+        env={**env, "EXOTUTOR_PLANT": "bicycle"},
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 2 and "EXOTUTOR_PLANT" in done.stderr

@@ -10,6 +10,7 @@ from benchmarks.bench_estimation import bench_estimation
 from benchmarks.bench_loop import bench_loop
 from benchmarks.bench_simulation import bench_simulation
 from benchmarks.bench_tick import bench_ticks
+from benchmarks.bench_websocket import bench_websocket
 
 
 def main() -> None:
@@ -21,6 +22,10 @@ def main() -> None:
         default=1.5,
         help="seconds per real-time loop run (the issue's 60 s: exotutor bench loop)",
     )
+    parser.add_argument(
+        "--ws-duration", type=float, default=5.0, help="seconds per WebSocket fan-out window"
+    )
+    parser.add_argument("--ws-clients", type=int, default=10, help="WebSocket clients at 50 Hz")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
     results = {
@@ -29,6 +34,7 @@ def main() -> None:
         "estimation": bench_estimation(),
         "mpc_tick": bench_ticks(),
         "realtime_loop": bench_loop(args.loop_duration),
+        "websocket_fan_out": bench_websocket(args.ws_duration, args.ws_clients),
     }
     if args.json:
         print(json.dumps(results, indent=2))

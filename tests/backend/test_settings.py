@@ -46,7 +46,11 @@ def test_the_default_secret_is_refused_off_a_laptop(overrides: dict[str, str]) -
 def test_serve_refuses_to_start_and_says_why(tmp_path) -> None:
     env = {"EXOTUTOR_DATA_DIR": str(tmp_path), "PATH": "/usr/bin:/bin"}
     done = subprocess.run(
-        [EXOTUTOR, "serve", "--host", "0.0.0.0"], env=env, capture_output=True, text=True, timeout=60
+        [EXOTUTOR, "serve", "--host", "0.0.0.0"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert done.returncode == 2
     assert "EXOTUTOR_SECRET_KEY" in done.stderr

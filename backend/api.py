@@ -68,7 +68,14 @@ def _db(database: Annotated[Database, Depends(_database)]) -> Iterator[Session]:
 
 
 # "function": commit before the response leaves, so a client never reads ahead of its write.
+def _read_db(database: Annotated[Database, Depends(_database)]) -> Iterator[Session]:
+    with database.session() as db:
+        yield db
+
+
 DB = Annotated[Session, Depends(_db, scope="function")]
+ReadDB = Annotated[Session, Depends(_read_db, scope="function")]
+"""Reads (lists, reports) do not take SQLite's write lock: the recorder keeps writing."""
 SessionId = Annotated[int, Path(ge=1, le=2**31 - 1, description="A session's id")]
 PatientId = Annotated[int, Path(ge=1, le=2**31 - 1, description="A patient's id")]
 Manager = Annotated[SessionManager, Depends(_manager)]
@@ -115,7 +122,7 @@ def me(principal: CurrentUser) -> Me:
 
 
 @router.get("/users", response_model=list[UserOut], tags=["users"])
-def list_users(_: Admin, db: DB) -> list[UserOut]:
+def list_users(_: Admin, db: ReadDB) -> list[UserOut]:
     return [
         UserOut(id=u.id, username=u.username, role=u.role, created_at=u.created_at)
         for u in db.scalars(select(User).order_by(User.id))
@@ -202,7 +209,7 @@ def _get_patient(db: Session, patient_id: int) -> Patient:
 
 
 @router.get("/patients", response_model=list[PatientOut], tags=["patients"])
-def list_patients(_: Therapist, db: DB) -> list[PatientOut]:
+def list_patients(_: Therapist, db: ReadDB) -> list[PatientOut]:
     return [_patient_out(p) for p in db.scalars(select(Patient).order_by(Patient.id))]
 
 
@@ -223,7 +230,7 @@ def add_patient(body: PatientIn, _: Therapist, db: DB) -> PatientOut:
 
 
 @router.get("/patients/{patient_id}", response_model=PatientOut, tags=["patients"])
-def read_patient(patient_id: PatientId, _: Therapist, db: DB) -> PatientOut:
+def read_patient(patient_id: PatientId, _: Therapist, db: ReadDB) -> PatientOut:
     return _patient_out(_get_patient(db, patient_id))
 
 
@@ -237,7 +244,7 @@ def edit_patient(patient_id: PatientId, body: PatientPatch, _: Therapist, db: DB
 
 
 @router.get("/patients/{patient_id}/progress", tags=["patients"])
-def read_progress(patient_id: PatientId, _: Therapist, db: DB) -> dict[str, Any]:
+def read_progress(patient_id: PatientId, _: Therapist, db: ReadDB) -> dict[str, Any]:
     """Per-session summaries, trends per week and the change since the previous session."""
     return patient_progress(db, _get_patient(db, patient_id)).as_dict()
 
@@ -253,7 +260,7 @@ def add_session(body: SessionIn, principal: Therapist, db: DB, manager: Manager)
 @router.get("/sessions", response_model=list[SessionOut], tags=["sessions"])
 def list_sessions(
     _: Therapist,
-    db: DB,
+    db: ReadDB,
     manager: Manager,
     patient_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
 ) -> list[SessionOut]:
@@ -355,24 +362,24 @@ def _text(write: Any, db: Session, session_id: SessionId, media: str, name: str)
 
 
 @router.get("/sessions/{session_id}/report.json", tags=["reports"])
-def report_json(session_id: SessionId, _: Therapist, db: DB) -> Response:
+def report_json(session_id: SessionId, _: Therapist, db: ReadDB) -> Response:
     return _text(write_json, db, session_id, "application/json", f"session-{session_id}.json")
 
 
 @router.get("/sessions/{session_id}/report.csv", tags=["reports"])
-def report_csv(session_id: SessionId, _: Therapist, db: DB) -> Response:
+def report_csv(session_id: SessionId, _: Therapist, db: ReadDB) -> Response:
     return _text(write_metrics_csv, db, session_id, "text/csv", f"session-{session_id}-metrics.csv")
 
 
 @router.get("/sessions/{session_id}/telemetry.csv", tags=["reports"])
-def telemetry_csv(session_id: SessionId, _: Therapist, db: DB) -> Response:
+def telemetry_csv(session_id: SessionId, _: Therapist, db: ReadDB) -> Response:
     return _text(
         write_telemetry_csv, db, session_id, "text/csv", f"session-{session_id}-telemetry.csv"
     )
 
 
 @router.get("/sessions/{session_id}/report.pdf", tags=["reports"])
-def report_pdf(session_id: SessionId, _: Therapist, db: DB) -> Response:
+def report_pdf(session_id: SessionId, _: Therapist, db: ReadDB) -> Response:
     get_session(db, session_id)
     with tempfile.TemporaryDirectory() as tmp:
         path = FilePath(tmp) / "report.pdf"

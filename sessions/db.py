@@ -75,6 +75,10 @@ def database_url(url: str | URL | None = None) -> URL:
     return parsed
 
 
+IMMEDIATE_OPTION = "exotutor_begin_immediate"
+"""Execution option: on SQLite, begin with ``BEGIN IMMEDIATE`` (see :meth:`Database.transaction`)."""
+
+
 def _configure_sqlite(engine: Engine) -> None:
     """WAL, foreign keys, busy timeout; and transactions SQLAlchemy controls (BEGIN itself).
 
@@ -95,7 +99,8 @@ def _configure_sqlite(engine: Engine) -> None:
 
     @event.listens_for(engine, "begin")
     def _on_begin(conn: Connection) -> None:
-        conn.exec_driver_sql("BEGIN")
+        immediate = conn.get_execution_options().get(IMMEDIATE_OPTION, False)
+        conn.exec_driver_sql("BEGIN IMMEDIATE" if immediate else "BEGIN")
 
 
 def make_engine(url: str | URL | None = None, **kwargs: Any) -> Engine:
@@ -173,8 +178,16 @@ class Database:
 
     @contextmanager
     def transaction(self) -> Iterator[Session]:
-        """An ORM session whose work is committed on success and rolled back on error."""
-        with self.sessionmaker.begin() as db:
+        """An ORM session whose work is committed on success and rolled back on error.
+
+        On SQLite it takes the write lock at the start (``BEGIN IMMEDIATE``, waiting up to the
+        busy timeout): a transaction that reads and then writes would otherwise fail at once
+        with "database is locked" whenever another writer (the recorder) committed in between.
+        Long reads (reports) belong in :meth:`session`, which does not lock out the writer.
+        """
+        with self.sessionmaker() as db, db.begin():
+            if self.engine.dialect.name == "sqlite":
+                db.connection(execution_options={IMMEDIATE_OPTION: True})
             yield db
 
     def close(self) -> None:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import itertools
 import os
-import shutil
 from collections.abc import Iterator
 
 import httpx
@@ -38,8 +37,7 @@ def live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer
     try:
         yield server
     finally:
-        stop_server(server)
-        shutil.rmtree(tmp, ignore_errors=True)
+        stop_server(server)  # its log stays in pytest's temporary directory
 
 
 def new_patient(client: httpx.Client, **overrides: object) -> int:

@@ -23,6 +23,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 from sqlalchemy.orm import Session
 
 from backend.plans import (
@@ -391,6 +392,9 @@ class SessionManager:
             kind = new_kind or session.controller_kind
             base = dict(session.controller_params) if kind == session.controller_kind else {}
             merged = effective_parameters(kind, {**base, **changes})  # validates, or raises
+        live_learning = kind == "mpc" and new_kind is None  # the MPC rate-limits itself
+        if "stiffness_nm_per_rad" in merged and not live_learning:
+            self._check_stiffness_step(session_id, merged["stiffness_nm_per_rad"])
         t_s = self._apply_live(
             session_id,
             SetControllerParams(changes if new_kind is None else merged, new_kind),
@@ -419,6 +423,27 @@ class SessionManager:
                     )
             db.flush()
             return session.controller_kind, dict(session.controller_params)
+
+    def _check_stiffness_step(self, session_id: int, new_k: Any) -> None:
+        """Refuse a live stiffness increase above the per-change limit (a decrease is safe).
+
+        Raises:
+            ConfigError: naming ``stiffness_nm_per_rad``, the step and the limit.
+        """
+        runtime = self.runtime(session_id)
+        frame = runtime.latest_frame() if runtime is not None else None
+        if runtime is None or frame is None:
+            return
+        active = runtime.setup.exoskeleton.active_mask
+        target = np.broadcast_to(np.asarray(new_k, dtype=float), (3,))
+        step = np.where(active, target - frame.robot_stiffness_nm_per_rad, 0.0)
+        limit = self.settings.stiffness_step_limit_nm_per_rad
+        if float(np.max(step)) > limit:
+            raise ConfigError(
+                f"stiffness_nm_per_rad = {new_k}: a step of {float(np.max(step)):.1f} N m/rad "
+                f"above the live stiffness; allowed step is 0-{limit:g} N m/rad per change "
+                "(raise it in smaller steps)"
+            )
 
     def _apply_live(self, session_id: int, command: Command) -> float | None:
         """Send a parameter change to the session's loop, if it runs; the loop time it acted."""

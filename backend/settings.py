@@ -66,6 +66,9 @@ class Settings(BaseSettings):
     link_loss_ramp_s: float = Field(5.0, ge=0.0, le=120.0)
     """Ramp time of the ``ramp`` policy, s (robot stiffness to transparent)."""
     loop_rate_hz: float = Field(200.0, ge=50.0, le=1000.0)
+    stiffness_step_limit_nm_per_rad: float = Field(20.0, ge=0.0, le=500.0)
+    """Largest live increase of a controller's stiffness in one change (MPC: its own rate
+    limit applies instead); a researcher raises it in steps."""
     loop_realtime_priority: int | None = Field(50, ge=1, le=99)
     """SCHED_FIFO priority of each loop process (Linux, needs CAP_SYS_NICE; where it is not
     allowed the loop runs under the normal scheduler and says so in the log). A loop that

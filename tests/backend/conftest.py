@@ -67,6 +67,7 @@ def new_session(client: httpx.Client, patient_id: int, **overrides: object) -> d
         "duration_s": 120.0,
         **overrides,
     }
+    body = {k: v for k, v in body.items() if v is not None}
     r = client.post("/api/sessions", json=body)
     assert r.status_code == 201, r.text
     return r.json()

@@ -175,3 +175,37 @@ def test_socket_refuses_bad_tokens_and_sessions_not_running(live_server: LiveSer
         with open_socket(url) as ws, pytest.raises(ConnectionClosed) as closed:
             ws.recv(timeout=10)
         assert closed.value.rcvd is not None and closed.value.rcvd.code == code, url
+
+
+def test_live_stiffness_increases_are_bounded(live_server: LiveServer) -> None:
+    thera, resa = live_server.client("thera"), live_server.client("resa")
+    sid = new_session(
+        resa,
+        new_patient(thera),
+        controller={"kind": "fixed", "stiffness_nm_per_rad": 30, "damping_nms_per_rad": 2},
+        alpha=None,
+        beta=None,
+    )["id"]
+    assert thera.post(f"/api/sessions/{sid}/start").status_code == 200
+    try:
+        time.sleep(0.5)
+        r = resa.patch(f"/api/sessions/{sid}/controller", json={"stiffness_nm_per_rad": 80})
+        assert r.status_code == 422, r.text
+        assert "stiffness_nm_per_rad" in r.json()["detail"] and "0-20 N m/rad" in r.json()["detail"]
+        assert (
+            resa.patch(
+                f"/api/sessions/{sid}/controller", json={"stiffness_nm_per_rad": 45}
+            ).status_code
+            == 200
+        )
+        time.sleep(0.2)
+        assert (
+            resa.patch(
+                f"/api/sessions/{sid}/controller", json={"stiffness_nm_per_rad": 5}
+            ).status_code
+            == 200
+        )
+        params = thera.get(f"/api/sessions/{sid}").json()["controller"]
+        assert params["stiffness_nm_per_rad"] == 5
+    finally:
+        thera.post(f"/api/sessions/{sid}/stop")

@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/exotutor simulate scenarios/default.toml
+	$(BIN)/exotutor serve --demo
 
 test: $(STAMP)
 	$(BIN)/ruff check controller backend sessions tests benchmarks

@@ -19,6 +19,13 @@ def serve(
         int | None, typer.Option(help="Port (default EXOTUTOR_PORT or 8000).", min=1, max=65535)
     ] = None,
     log_level: Annotated[str, typer.Option(help="uvicorn log level.")] = "info",
+    demo: Annotated[
+        bool,
+        typer.Option(
+            help="Development on loopback only: if nobody can log in yet, add the users "
+            "therapist, researcher and admin with the password 'exotutor-demo'."
+        ),
+    ] = False,
 ) -> None:
     """Serve the dashboard and the API; settings come from EXOTUTOR_* variables."""
     import uvicorn
@@ -41,6 +48,11 @@ def serve(
         raise fail(ConfigError(f"EXOTUTOR_{field.upper()}: {first['msg']}")) from None
     except ConfigError as err:
         raise fail(err) from None
+    if demo:
+        try:
+            _add_demo_users(settings)
+        except ConfigError as err:
+            raise fail(err) from None
     ERR_CONSOLE.print(
         f"exotutor on http://{settings.host}:{settings.port}/ (plant {settings.plant}; "
         f"3D view on port {settings.viser_port if settings.viser_enabled else 'off'})",
@@ -54,4 +66,38 @@ def serve(
         ws="websockets",
         ws_ping_interval=5.0,
         ws_ping_timeout=10.0,
+    )
+
+
+DEMO_PASSWORD = "exotutor-demo"
+
+
+def _add_demo_users(settings: object) -> None:
+    """One user per role on an empty store (development on loopback only).
+
+    Raises:
+        ConfigError: outside development mode or on a non-loopback host.
+    """
+    from sqlalchemy import func, select
+
+    from backend.settings import Settings, is_loopback
+    from sessions.db import open_database
+    from sessions.models import User
+    from sessions.repository import create_user
+
+    assert isinstance(settings, Settings)
+    if settings.mode != "development" or not is_loopback(settings.host):
+        raise ConfigError("--demo: only in development mode on a loopback host")
+    database = open_database(settings.database_url)
+    try:
+        with database.transaction() as db:
+            if db.scalar(select(func.count()).select_from(User)):
+                return
+            for role in ("therapist", "researcher", "admin"):
+                create_user(db, role, role, DEMO_PASSWORD)
+    finally:
+        database.close()
+    ERR_CONSOLE.print(
+        f"demo users therapist, researcher, admin added (password {DEMO_PASSWORD!r})",
+        highlight=False,
     )

@@ -62,3 +62,28 @@ def test_serve_refuses_to_start_and_says_why(tmp_path) -> None:
         timeout=60,
     )
     assert done.returncode == 2 and "EXOTUTOR_PLANT" in done.stderr
+
+
+def test_demo_users_only_on_an_empty_store_and_only_on_a_laptop(tmp_path) -> None:
+    from sqlalchemy import select
+
+    from backend.commands import DEMO_PASSWORD, _add_demo_users
+    from sessions.db import open_database
+    from sessions.models import User
+    from sessions.passwords import verify_password
+
+    url = f"sqlite:///{tmp_path / 'store.sqlite'}"
+    _add_demo_users(Settings(database_url=url))
+    _add_demo_users(Settings(database_url=url))  # nothing added twice
+    database = open_database(url)
+    with database.session() as db:
+        users = {u.username: u for u in db.scalars(select(User))}
+    database.close()
+    assert {n: u.role for n, u in users.items()} == {
+        "therapist": "therapist",
+        "researcher": "researcher",
+        "admin": "admin",
+    }
+    assert verify_password(DEMO_PASSWORD, users["admin"].password_hash)
+    with pytest.raises(ConfigError, match="--demo"):
+        _add_demo_users(Settings(database_url=url, mode="production", secret_key="x" * 32))

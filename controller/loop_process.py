@@ -250,7 +250,8 @@ class TelemetryReader:
                     name,
                     float(value),
                     float(limit),
-                    f"{kind_name}{where}: {value:g}{limit_text}",
+                    f"{kind_name}{where}"
+                    + ("" if math.isnan(value) else f": {value:g}{limit_text}"),
                 )
             )
         self.event_cursor = end

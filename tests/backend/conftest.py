@@ -1,20 +1,11 @@
-"""A real exotutor server for the backend tests: ``exotutor serve`` under uvicorn on loopback.
-
-One server per test module's request (``live_server``, session-scoped: starting it and its
-loops takes seconds), on a free port, with its own SQLite database in a temporary data
-directory and the 3D view on a free port. Users are added with the real CLI
-(``exotutor users add --password-stdin``), clients are real HTTP (httpx) and WebSocket
-(websockets) clients.
-"""
+"""Helpers of the backend tests; the server itself is ``live_server`` (tests/conftest.py)."""
 
 from __future__ import annotations
 
 import itertools
 import os
-from collections.abc import Iterator
 
 import httpx
-import pytest
 
 from backend.devserver import EXOTUTOR, LiveServer, start_server, stop_server
 
@@ -26,18 +17,6 @@ _codes = itertools.count(1)
 def unique_code(prefix: str = "P") -> str:
     """A patient code no other test uses (the server is shared)."""
     return f"{prefix}{os.getpid()}-{next(_codes)}"
-
-
-@pytest.fixture(scope="session")
-def live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
-    tmp = tmp_path_factory.mktemp("server")
-    server = start_server(tmp)
-    for name, role in (("thera", "therapist"), ("resa", "researcher"), ("admin", "admin")):
-        server.add_user(name, role)
-    try:
-        yield server
-    finally:
-        stop_server(server)  # its log stays in pytest's temporary directory
 
 
 def new_patient(client: httpx.Client, **overrides: object) -> int:

@@ -1,0 +1,728 @@
+// exotutor dashboard: wires the REST client, the telemetry socket and the views together.
+//
+// Plain ES modules, no build step and no network fetch beyond our own backend (the clinic
+// machine reaches no CDN). Every control and live value carries a data-testid, which the
+// browser test (tests/frontend/test_dashboard_browser.py) drives.
+//
+// The E-STOP button is always on screen, also on the login form, and the Escape key presses
+// it from anywhere on the page: a stray Escape costs a restart of the session, a missed stop
+// could cost an injury. It goes out on the live socket (fastest) and on REST (the reply
+// confirms the latch); if neither reaches the server the page says so and asks for the
+// hardware stop.
+
+import { Api, ApiError } from "./js/api.js";
+import { byTestId, fillSelect, showError } from "./js/dom.js";
+import { formatNumber } from "./js/chart.js";
+import { KeyValueEditor } from "./js/kveditor.js";
+import { LivePanel } from "./js/live.js";
+import { renderProgress } from "./js/progress.js";
+import { STEPS, sliderScale } from "./js/scale.js";
+import { TelemetryClient, telemetryUrl } from "./js/telemetry.js";
+
+const TOKEN_KEY = "exotutor.token";
+const TERMINAL = new Set(["completed", "aborted", "interrupted"]);
+const LIVE = new Set(["running", "paused"]);
+const POLL_MS = 1000;
+/** Controllers with the α/β cost weights, where /api/presets has no controller_defaults. */
+const WEIGHTED_CONTROLLERS = ["mpc", "optimal"];
+
+const $ = (id) => byTestId(id);
+
+const state = {
+  /** @type {{username: string, role: string} | null} */
+  user: null,
+  presets: null,
+  patients: [],
+  /** @type {number | null} */
+  patientId: null,
+  /** @type {object | null} the selected session as the server last reported it */
+  session: null,
+  /** @type {TelemetryClient | null} */
+  telemetry: null,
+  telemetryStatus: "offline",
+  latched: false,
+  pollTimer: null,
+  /** @type {Record<string, ReturnType<typeof sliderScale>>} α and β slider scales */
+  scales: {},
+};
+
+const api = new Api({ onUnauthorized: () => showLogin("Your login has expired: log in again.") });
+const live = new LivePanel();
+const sessionParams = new KeyValueEditor($("session-param-rows"), $("session-param-add"), "session-param");
+const controllerParams = new KeyValueEditor($("controller-param-rows"), $("controller-param-add"), "controller-param");
+
+// ---------------------------------------------------------------- messages
+
+let messageTimer = null;
+const MESSAGE_MS = 8000;
+
+/**
+ * Show a line under the top bar. Confirmations fade after MESSAGE_MS; anything about the
+ * e-stop or an error stays (`sticky`) until the next message replaces it.
+ */
+function message(text, { sticky = false } = {}) {
+  const node = $("message");
+  clearTimeout(messageTimer);
+  node.textContent = text ?? "";
+  node.hidden = !text;
+  if (text && !sticky) messageTimer = setTimeout(() => message(null), MESSAGE_MS);
+}
+
+/**
+ * Run an action, showing its error in `errorNode` (cleared first) or, with null, in the page
+ * message (left as it is unless there is an error: it may be the e-stop's) instead of throwing.
+ */
+async function guarded(errorNode, action) {
+  if (errorNode) showError(errorNode, null);
+  try {
+    return await action();
+  } catch (err) {
+    if (err instanceof ApiError && err.handled) return undefined;
+    if (errorNode) showError(errorNode, err);
+    else message(err.message ?? String(err), { sticky: true });
+    return undefined;
+  }
+}
+
+// ---------------------------------------------------------------- login
+
+function showLogin(reason) {
+  sessionStorage.removeItem(TOKEN_KEY);
+  api.token = null;
+  state.user = null;
+  // The telemetry socket (authorised when it opened) stays: it still carries the e-stop.
+  $("workspace").hidden = true;
+  $("login-panel").hidden = false;
+  $("current-user").hidden = true;
+  $("logout").hidden = true;
+  showError($("login-error"), reason ? new Error(reason) : null);
+  $("login-username").focus();
+}
+
+async function enterWorkspace(user) {
+  state.user = user;
+  $("current-user").textContent = `${user.username} (${user.role})`;
+  $("current-user").hidden = false;
+  $("logout").hidden = false;
+  $("login-panel").hidden = true;
+  $("workspace").hidden = false;
+  for (const node of document.querySelectorAll(".researcher-only")) node.hidden = user.role !== "researcher";
+  await guarded(null, loadPresets);
+  await guarded(null, loadPatients);
+  await guarded(null, refreshEstop);
+  guarded(null, loadViewer);
+  if (state.session) await guarded(null, () => refreshSession(true));
+  startPolling();
+}
+
+$("login-form").addEventListener("submit", async (event) => {
+  event.preventDefault();
+  const form = event.currentTarget;
+  await guarded($("login-error"), async () => {
+    const reply = await api.login(form.username.value, form.password.value);
+    sessionStorage.setItem(TOKEN_KEY, reply.access_token);
+    form.password.value = "";
+    await enterWorkspace({ username: reply.username, role: reply.role });
+  });
+});
+
+$("logout").addEventListener("click", () => {
+  stopTelemetry();
+  stopPolling();
+  state.session = null;
+  renderSession();
+  showLogin(null);
+});
+
+// ---------------------------------------------------------------- presets and bounds
+
+/** The [lo, hi] bounds of a value for the logged-in role (an admin gets the therapist's). */
+function boundsOf(name) {
+  const bounds = state.presets?.bounds?.[name];
+  if (Array.isArray(bounds)) return { range: bounds, who: "" };
+  if (bounds && typeof bounds === "object") {
+    const who = state.user?.role === "researcher" && bounds.researcher ? "researcher" : "therapist";
+    const range = bounds[who];
+    return Array.isArray(range) ? { range, who } : null;
+  }
+  return null;
+}
+
+function applyBounds(input, hint, name) {
+  const bounds = boundsOf(name);
+  if (!bounds) {
+    hint.textContent = "";
+    return;
+  }
+  const [lo, hi] = bounds.range;
+  input.min = String(lo);
+  input.max = String(hi);
+  hint.textContent = `allowed ${formatNumber(lo)} – ${formatNumber(hi)}${bounds.who ? ` (${bounds.who})` : ""}`;
+}
+
+async function loadPresets() {
+  const presets = await api.get("/presets");
+  state.presets = presets;
+  const defaults = presets.defaults ?? {};
+  fillSelect($("session-preset"), Object.keys(presets.presets ?? {}).map((k) => [k, k]), defaults.preset);
+  fillSelect($("session-exoskeleton"), Object.keys(presets.exoskeletons ?? {}).map((k) => [k, k]), defaults.exoskeleton);
+  fillSelect($("session-controller"), (presets.controllers ?? []).map((k) => [k, k]), defaults.controller);
+  const fields = [
+    ["session-alpha", "alpha-bounds", "alpha"],
+    ["session-beta", "beta-bounds", "beta"],
+    ["session-speed", "speed-bounds", "speed_kmh"],
+    ["session-duration", "duration-bounds", "duration_s"],
+  ];
+  for (const [inputId, hintId, name] of fields) {
+    applyBounds($(inputId), $(hintId), name);
+    if (!$(inputId).value && defaults[name] !== undefined) $(inputId).value = String(defaults[name]);
+  }
+  for (const name of ["alpha", "beta"]) {
+    const slider = $(`${name}-slider`);
+    const bounds = boundsOf(name);
+    slider.min = "0";
+    slider.max = String(STEPS);
+    slider.step = "1";
+    if (bounds) state.scales[name] = sliderScale(bounds.range);
+    else delete state.scales[name];
+  }
+  syncWeightInputs();
+}
+
+/** Whether a controller kind has the α/β weights (its defaults list them). */
+function takesWeights(kind) {
+  const defaults = state.presets?.controller_defaults?.[kind];
+  if (defaults && typeof defaults === "object") return "alpha" in defaults && "beta" in defaults;
+  return WEIGHTED_CONTROLLERS.includes(kind);
+}
+
+/** α and β only mean something to the optimising controllers: disable them for the others. */
+function syncWeightInputs() {
+  const kind = $("session-controller").value;
+  const weighted = takesWeights(kind);
+  for (const id of ["session-alpha", "session-beta"]) $(id).disabled = !weighted;
+  // researchers see the kind's defaults; only the rows they change are sent
+  const defaults = { ...(state.presets?.controller_defaults?.[kind] ?? {}) };
+  delete defaults.alpha;
+  delete defaults.beta;
+  sessionParams.set(defaults);
+}
+
+$("session-controller").addEventListener("change", syncWeightInputs);
+
+// ---------------------------------------------------------------- patients
+
+function patientLabel(p) {
+  return [p.code, p.birth_year ? `born ${p.birth_year}` : null, p.affected_side !== "none" ? `${p.affected_side} side` : null]
+    .filter(Boolean)
+    .join(" · ");
+}
+
+function patientDetail(p) {
+  return [
+    p.height_m ? `${p.height_m} m` : null,
+    p.mass_kg ? `${p.mass_kg} kg` : null,
+    `affected side: ${p.affected_side}`,
+    p.notes || null,
+  ]
+    .filter(Boolean)
+    .join(" · ");
+}
+
+async function loadPatients(preferred) {
+  const patients = await api.get("/patients");
+  state.patients = Array.isArray(patients) ? patients : (patients?.patients ?? []);
+  const select = $("patient-select");
+  fillSelect(
+    select,
+    [["", state.patients.length ? "— choose a patient —" : "— no patient yet —"], ...state.patients.map((p) => [p.id, patientLabel(p)])],
+    preferred ?? state.patientId,
+  );
+  await selectPatient(select.value ? Number(select.value) : null);
+}
+
+async function selectPatient(id) {
+  const changed = id !== state.patientId;
+  state.patientId = id;
+  const patient = state.patients.find((p) => p.id === id);
+  $("patient-detail").textContent = patient ? patientDetail(patient) : "";
+  $("session-create").disabled = id === null;
+  if (changed) $("progress").replaceChildren();
+  await loadSessions();
+  if ($("progress-panel").open) await guarded($("progress-error"), loadProgress);
+}
+
+$("patient-select").addEventListener("change", (event) => {
+  const value = event.currentTarget.value;
+  guarded(null, () => selectPatient(value ? Number(value) : null));
+});
+
+function togglePatientForm(open) {
+  $("patient-form").hidden = !open;
+  $("patient-new").setAttribute("aria-expanded", String(open));
+  if (open) $("patient-code").focus();
+}
+
+$("patient-new").addEventListener("click", () => togglePatientForm($("patient-form").hidden));
+$("patient-cancel").addEventListener("click", () => togglePatientForm(false));
+
+$("patient-form").addEventListener("submit", async (event) => {
+  event.preventDefault();
+  const form = event.currentTarget;
+  await guarded($("patient-error"), async () => {
+    const created = await api.post("/patients", {
+      code: form.code.value.trim(),
+      birth_year: number(form.birth_year),
+      height_m: number(form.height_m),
+      mass_kg: number(form.mass_kg),
+      affected_side: form.affected_side.value,
+      notes: form.notes.value,
+    });
+    form.reset();
+    togglePatientForm(false);
+    await loadPatients(created.id);
+    message(`Patient ${created.code} created.`);
+  });
+});
+
+async function loadProgress() {
+  if (state.patientId === null) {
+    $("progress").replaceChildren();
+    return;
+  }
+  renderProgress($("progress"), await api.get(`/patients/${state.patientId}/progress`));
+}
+
+$("progress-panel").addEventListener("toggle", () => {
+  if ($("progress-panel").open) guarded($("progress-error"), loadProgress);
+});
+$("progress-refresh").addEventListener("click", () => guarded($("progress-error"), loadProgress));
+
+// ---------------------------------------------------------------- sessions
+
+async function loadSessions() {
+  const list = $("session-list");
+  if (state.patientId === null) {
+    list.replaceChildren();
+    return;
+  }
+  const reply = await api.get(`/sessions?patient_id=${encodeURIComponent(state.patientId)}`);
+  const sessions = Array.isArray(reply) ? reply : (reply?.sessions ?? []);
+  list.replaceChildren(
+    ...sessions
+      .slice()
+      .sort((a, b) => b.id - a.id)
+      .map((s) => {
+        const button = document.createElement("button");
+        button.type = "button";
+        button.dataset.testid = `session-item-${s.id}`;
+        button.setAttribute("aria-current", String(state.session?.id === s.id));
+        const when = s.created_at ? new Date(s.created_at).toLocaleString() : "";
+        button.textContent = `#${s.id} · ${s.controller?.kind ?? "?"} · ${s.preset} · ${s.state} · ${when}`;
+        // the list may be a few seconds old: show the session as it is now
+        button.addEventListener("click", () => guarded(null, async () => selectSession(await api.get(`/sessions/${s.id}`))));
+        const item = document.createElement("li");
+        item.append(button);
+        return item;
+      }),
+  );
+}
+
+function number(input) {
+  return input.value.trim() === "" ? null : Number(input.value);
+}
+
+$("session-form").addEventListener("submit", async (event) => {
+  event.preventDefault();
+  await guarded($("session-error"), async () => {
+    if (state.patientId === null) throw new Error("Choose or create a patient first.");
+    const extra = state.user?.role === "researcher" ? sessionParams.changed() : {};
+    const kind = $("session-controller").value;
+    const weighted = takesWeights(kind);
+    const body = {
+      patient_id: state.patientId,
+      preset: $("session-preset").value,
+      exoskeleton: $("session-exoskeleton").value,
+      controller: { ...extra, kind },
+      alpha: weighted ? number($("session-alpha")) : null,
+      beta: weighted ? number($("session-beta")) : null,
+      speed_kmh: number($("session-speed")),
+      duration_s: number($("session-duration")),
+    };
+    const policy = $("session-link-loss").value;
+    if (policy) body.link_loss = { policy };
+    const created = await api.post("/sessions", body);
+    await selectSession(created);
+    await loadSessions();
+  });
+});
+
+/** Make `session` the one the live panel shows and controls. */
+async function selectSession(session) {
+  const other = state.session?.id !== session.id;
+  state.session = session;
+  if (other) {
+    stopTelemetry();
+    live.reset();
+    showError($("control-error"), null);
+    showError($("report-error"), null);
+    $("weights-status").textContent = "";
+    controllerParams.set(controllerParamsOf(session.controller));
+    $("controller-result").textContent = "";
+    for (const item of document.querySelectorAll('[data-testid^="session-item-"]')) {
+      item.setAttribute("aria-current", String(item.dataset.testid === `session-item-${session.id}`));
+    }
+  }
+  renderSession();
+  ensureTelemetry();
+}
+
+function controllerParamsOf(controller) {
+  const params = { ...(controller?.params ?? controller ?? {}) };
+  delete params.kind;
+  return params;
+}
+
+function renderSession() {
+  const s = state.session;
+  const st = s?.state ?? null;
+  $("session-id").textContent = s ? String(s.id) : "–";
+  $("session-state").textContent = st ?? "no session selected";
+  $("session-summary").textContent = s
+    ? `${s.controller?.kind ?? "?"} controller · preset ${s.preset} · ${s.exoskeleton} exoskeleton · ` +
+      `${formatNumber(s.speed_kmh)} km/h · ${formatNumber(s.duration_s)} s planned` +
+      (s.end_reason ? ` · ended: ${s.end_reason}` : "") +
+      (s.live?.link_loss ? ` · dashboard link lost: ${s.live.link_loss}` : "")
+    : "";
+  $("session-start").disabled = st !== "created";
+  $("session-pause").disabled = st !== "running";
+  $("session-resume").disabled = st !== "paused";
+  $("session-stop").disabled = !LIVE.has(st);
+  $("reports").hidden = !TERMINAL.has(st);
+  $("controller-apply").disabled = !s || TERMINAL.has(st);
+  const weighted = Boolean(s) && takesWeights(s.controller?.kind);
+  $("weights-panel").disabled = !weighted;
+  for (const name of ["alpha", "beta"]) {
+    const slider = $(`${name}-slider`);
+    const scale = state.scales[name];
+    slider.disabled = !LIVE.has(st) || !weighted || !scale;
+    const value = s ? (s[name] ?? state.presets?.defaults?.[name]) : null;
+    if (scale && typeof value === "number" && !slider.matches(":active, :focus")) {
+      slider.value = String(scale.toSlider(value));
+      $(`${name}-slider-value`).textContent = formatNumber(value);
+    }
+    if (typeof s?.[name] === "number" && !weights.inFlight && !weights.dirty) {
+      $(`${name}-value`).textContent = formatNumber(s[name]);
+    }
+  }
+  live.setFallback(s?.live ?? null, TERMINAL.has(st));
+}
+
+async function refreshSession(force = false) {
+  if (!state.session || !api.token) return;
+  if (!force && TERMINAL.has(state.session.state)) return; // an ended session changes no more
+  const before = state.session.state;
+  const fresh = await api.get(`/sessions/${state.session.id}`);
+  if (state.session?.id !== fresh.id) return;
+  state.session = fresh;
+  renderSession();
+  if (force || fresh.state !== before) {
+    ensureTelemetry();
+    await loadSessions();
+  }
+}
+
+for (const action of ["start", "pause", "resume", "stop"]) {
+  $(`session-${action}`).addEventListener("click", () =>
+    guarded($("control-error"), async () => {
+      if (!state.session) return;
+      const reply = await api.post(`/sessions/${state.session.id}/${action}`);
+      state.session = reply;
+      renderSession();
+      ensureTelemetry();
+      await loadSessions();
+    }),
+  );
+}
+
+// ---------------------------------------------------------------- telemetry
+
+function setConnection(status, info) {
+  const node = $("connection");
+  const text = {
+    offline: "offline",
+    connecting: "connecting…",
+    live: "live",
+    stale: "connected, no data",
+    closed: "disconnected",
+    refused: `refused${info ? `: ${info}` : ""}`,
+  }[status];
+  if (node.textContent !== text) node.textContent = text;
+  node.className = `conn conn-${status}`;
+}
+
+/** Open the socket while the selected session runs (or is paused), close it once it ended. */
+function ensureTelemetry() {
+  const s = state.session;
+  if (!s || !LIVE.has(s.state)) {
+    // let the last frames arrive, then close
+    if (state.telemetry) setTimeout(() => { if (!state.session || !LIVE.has(state.session.state)) stopTelemetry(); }, 1500);
+    return;
+  }
+  if (state.telemetry && (state.telemetry.open || state.telemetryStatus === "connecting")) return;
+  if (!api.token) return;
+  const id = s.id;
+  const client = state.telemetry ?? new TelemetryClient({
+    url: () => telemetryUrl(id, api.token ?? sessionStorage.getItem(TOKEN_KEY) ?? ""),
+    onFrame: (frame) => live.onFrame(frame),
+    onReply: onSocketReply,
+    // the loop has ended (duration reached, a fault): the REST state says how
+    onNotice: (notice) => notice.type === "end" && guarded(null, () => refreshSession()),
+    onStatus: (status, info) => {
+      state.telemetryStatus = status;
+      if (status === "refused") setConnection("refused", info);
+      else if (status !== "open") setConnection(status);
+    },
+    shouldReconnect: () => Boolean(api.token) && state.session?.id === id && LIVE.has(state.session.state),
+  });
+  state.telemetry = client;
+  client.connect();
+}
+
+function stopTelemetry() {
+  if (state.telemetry) state.telemetry.close();
+  state.telemetry = null;
+  state.telemetryStatus = "offline";
+  setConnection("offline");
+}
+
+function onSocketReply(reply, request) {
+  if (request?.type === "set_weights") {
+    showWeightsReply(reply.type === "ack", reply.type === "ack" ? reply : reply.detail);
+  } else if (request?.type === "estop") {
+    if (reply.type === "error") message(`E-stop on the live socket refused: ${formatDetailShort(reply.detail)}`, { sticky: true });
+  } else if (reply.type === "error") {
+    message(`Server: ${formatDetailShort(reply.detail)}`, { sticky: true });
+  }
+}
+
+function formatDetailShort(detail) {
+  return typeof detail === "string" ? detail : JSON.stringify(detail);
+}
+
+// ---------------------------------------------------------------- live weights
+
+// One set_weights in flight at a time: while the server works on one, slider moves only
+// update the wanted values, and the newest is sent when the answer comes. Dragging a slider
+// thus never queues a backlog of stale weights on the server, and "acknowledged" is shown
+// only once the values the slider shows are the values in force.
+const weights = { inFlight: false, dirty: false, sentAt: 0, watchdog: null };
+const WEIGHTS_REPLY_TIMEOUT_MS = 3000;
+
+function showWeightsReply(ok, detail) {
+  clearTimeout(weights.watchdog);
+  weights.inFlight = false;
+  const status = $("weights-status");
+  if (ok) {
+    const values = detail && typeof detail === "object" ? detail : {};
+    for (const name of ["alpha", "beta"]) {
+      if (typeof values[name] === "number") $(`${name}-value`).textContent = formatNumber(values[name]);
+    }
+    status.textContent = weights.dirty ? "sending…" : "acknowledged";
+    status.className = weights.dirty ? "" : "ok";
+  } else {
+    status.textContent = `refused: ${formatDetailShort(detail)}`;
+    status.className = "error";
+  }
+  if (weights.dirty) sendWeights();
+}
+
+function wantWeights() {
+  weights.dirty = true;
+  $("weights-status").textContent = "sending…";
+  $("weights-status").className = "";
+  if (!weights.inFlight) sendWeights();
+}
+
+async function sendWeights() {
+  if (!state.session || weights.inFlight) return;
+  const wanted = {};
+  for (const name of ["alpha", "beta"]) {
+    const scale = state.scales[name];
+    if (!scale) return;
+    wanted[name] = scale.fromSlider(Number($(`${name}-slider`).value));
+  }
+  weights.dirty = false;
+  weights.inFlight = true;
+  weights.sentAt = performance.now();
+  // a reply lost with a dropped socket must not block the sliders for good
+  weights.watchdog = setTimeout(() => showWeightsReply(false, "no answer from the server"), WEIGHTS_REPLY_TIMEOUT_MS);
+  if (state.telemetry?.send({ type: "set_weights", ...wanted })) return;
+  // no live socket: the REST route applies the same bounds at the same tick boundary
+  try {
+    showWeightsReply(true, await api.patch(`/sessions/${state.session.id}/weights`, wanted));
+  } catch (err) {
+    showWeightsReply(false, err.message);
+  }
+}
+
+for (const name of ["alpha", "beta"]) {
+  const slider = $(`${name}-slider`);
+  slider.addEventListener("input", () => {
+    const scale = state.scales[name];
+    if (scale) $(`${name}-slider-value`).textContent = formatNumber(scale.fromSlider(Number(slider.value)));
+    wantWeights();
+  });
+}
+
+// ---------------------------------------------------------------- researcher: controller
+
+$("controller-apply").addEventListener("click", () =>
+  guarded($("controller-error"), async () => {
+    if (!state.session) return;
+    const params = controllerParams.changed();
+    if (!Object.keys(params).length) throw new Error("Nothing changed: edit a value or add a parameter.");
+    const reply = await api.patch(`/sessions/${state.session.id}/controller`, params);
+    $("controller-result").textContent = `In force (${reply.kind}): ${JSON.stringify(reply.params)}`;
+    controllerParams.set(reply.params ?? {});
+  }),
+);
+
+// ---------------------------------------------------------------- e-stop
+
+function setLatched(latched) {
+  state.latched = Boolean(latched);
+  $("estop-latched").hidden = !state.latched;
+}
+
+async function estop() {
+  const viaSocket = state.telemetry?.send({ type: "estop" }) ?? false;
+  if (!api.token) {
+    message(
+      viaSocket
+        ? "E-STOP sent on the live socket. Log in to confirm the latch."
+        : "E-STOP NOT SENT: not logged in. Use the hardware emergency stop.",
+      { sticky: true },
+    );
+    return;
+  }
+  try {
+    const reply = await api.post("/estop");
+    setLatched(reply.latched);
+    const ids = Array.isArray(reply.sessions) && reply.sessions.length ? ` (sessions ${reply.sessions.join(", ")})` : "";
+    message(`E-STOP latched${ids}. Reset it before starting again.`, { sticky: true });
+  } catch (err) {
+    message(
+      `E-STOP NOT CONFIRMED by the server: ${err.message}.` +
+        (viaSocket ? " It was also sent on the live socket." : "") +
+        " Use the hardware emergency stop.",
+      { sticky: true },
+    );
+  }
+  await guarded(null, () => refreshSession());
+}
+
+async function refreshEstop() {
+  const reply = await api.get("/estop");
+  setLatched(reply.latched);
+}
+
+$("estop").addEventListener("click", estop);
+document.addEventListener("keydown", (event) => {
+  if (event.key === "Escape" && !event.repeat) {
+    event.preventDefault();
+    estop();
+  }
+});
+
+$("estop-reset").addEventListener("click", () =>
+  guarded(null, async () => {
+    const reply = await api.post("/estop/reset");
+    setLatched(reply.latched);
+    message(reply.latched ? "E-stop still latched." : "E-stop reset.");
+    await refreshSession();
+  }),
+);
+
+// ---------------------------------------------------------------- reports
+
+for (const link of document.querySelectorAll("[data-path]")) {
+  link.addEventListener("click", (event) => {
+    event.preventDefault();
+    guarded($("report-error"), async () => {
+      if (!state.session) return;
+      const id = state.session.id;
+      const { blob, filename } = await api.download(`/sessions/${id}/${link.dataset.path}`);
+      const url = URL.createObjectURL(blob);
+      const anchor = document.createElement("a");
+      anchor.href = url;
+      anchor.download = filename ?? `session-${id}-${link.dataset.path}`;
+      document.body.append(anchor);
+      anchor.click();
+      anchor.remove();
+      setTimeout(() => URL.revokeObjectURL(url), 60_000);
+    });
+  });
+}
+
+// ---------------------------------------------------------------- viewer
+
+async function loadViewer() {
+  const reply = await api.get("/viewer");
+  const frame = $("viewer");
+  if (reply?.enabled && reply.url) {
+    if (frame.src !== reply.url) frame.src = reply.url;
+    $("viewer-box").hidden = false;
+  } else {
+    $("viewer-box").hidden = true;
+  }
+}
+
+// ---------------------------------------------------------------- polling and drawing
+
+function startPolling() {
+  stopPolling();
+  state.pollTimer = setInterval(() => {
+    if (!api.token) return;
+    // a failed poll is retried next second; a 401 has already shown the login form
+    refreshSession().catch(() => {});
+    api.get("/estop").then((r) => setLatched(r.latched), () => {});
+  }, POLL_MS);
+}
+
+function stopPolling() {
+  clearInterval(state.pollTimer);
+  state.pollTimer = null;
+}
+
+setInterval(() => {
+  const client = state.telemetry;
+  const fps = client ? client.fps : 0;
+  const fpsText = String(Math.round(fps));
+  if ($("fps").textContent !== fpsText) $("fps").textContent = fpsText;
+  $("latency").textContent = client?.latencyMs != null && fps > 0 ? formatNumber(client.latencyMs, 2) : "–";
+  if (client && state.telemetryStatus === "open") setConnection(fps > 0 ? "live" : "stale");
+}, 250);
+
+function frameLoop() {
+  live.render();
+  requestAnimationFrame(frameLoop);
+}
+requestAnimationFrame(frameLoop);
+
+// ---------------------------------------------------------------- start
+
+(async () => {
+  setConnection("offline");
+  const token = sessionStorage.getItem(TOKEN_KEY);
+  if (!token) {
+    showLogin(null);
+    return;
+  }
+  api.token = token;
+  try {
+    await enterWorkspace(await api.get("/auth/me"));
+  } catch (err) {
+    if (!(err instanceof ApiError && err.handled)) showLogin(err.message);
+  }
+})();

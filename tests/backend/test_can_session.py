@@ -1,0 +1,53 @@
+"""A session through the server on the CAN path: CANopen drive emulator on python-can's
+virtual bus, the real CiA 402 stack in the loop process, frames streamed as on the simulator."""
+
+from __future__ import annotations
+
+import time
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from tests.backend.conftest import LiveServer, new_patient, new_session, start_server, stop_server
+from tests.backend.wsclient import collect, frames_of, open_socket, telemetry_url
+
+
+@pytest.fixture(scope="module")
+def can_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+    env = {
+        "EXOTUTOR_PLANT": "can-emulator",
+        "EXOTUTOR_CAN_CHANNEL": f"srv-{uuid.uuid4().hex[:8]}",
+        "EXOTUTOR_VISER_ENABLED": "false",
+    }
+    server = start_server(Path(tmp_path_factory.mktemp("can")), env)
+    server.add_user("thera", "therapist")
+    try:
+        yield server
+    finally:
+        stop_server(server)
+
+
+def test_a_session_runs_over_canopen(can_server: LiveServer) -> None:
+    api = can_server.client("thera")
+    assert api.get("/api/health").json()["plant"] == "can-emulator"
+    session = new_session(api, new_patient(api), duration_s=60.0)
+    assert session["plant"] == "can"
+    sid = session["id"]
+    started = api.post(f"/api/sessions/{sid}/start")
+    assert started.status_code == 200, started.text
+    try:
+        with open_socket(telemetry_url(can_server, sid, can_server.token("thera"))) as ws:
+            frames = [f for m in collect(ws, 3.0) for f in frames_of(m)]
+        live = api.get(f"/api/sessions/{sid}").json()["live"]
+    finally:
+        api.post(f"/api/sessions/{sid}/stop")
+    assert live["safety_state"] in ("ok", "warning"), live
+    assert len(frames) >= 60
+    knee = [f["joints"]["knee"] for f in frames]
+    assert all(k["tau_robot_nm"] is not None for k in knee), "the drive reports its torque"
+    assert max(abs(k["tau_robot_nm"]) for k in knee) > 0.1
+    time.sleep(0.5)
+    summary = api.get(f"/api/sessions/{sid}/report.json").json()
+    assert summary["session"]["recorded_frames"] > 0 and summary["session"]["plant"] == "can"

@@ -280,28 +280,32 @@ def read_session(session_id: SessionId, _: Therapist, manager: Manager) -> Sessi
     return _session_out(manager, session_id)
 
 
-@router.post("/sessions/{session_id}/start", response_model=SessionOut, tags=["control"])
-def start_session(session_id: SessionId, principal: Therapist, manager: Manager) -> SessionOut:
-    manager.start(session_id, principal)
-    return _session_out(manager, session_id)
+def _lifecycle_route(action: str, doc: str) -> None:
+    """``POST /api/sessions/{id}/<action>``: one manager call, then the session as it is now."""
+
+    def handler(session_id: SessionId, principal: Therapist, manager: Manager) -> SessionOut:
+        getattr(manager, action)(session_id, principal)
+        return _session_out(manager, session_id)
+
+    handler.__doc__ = doc
+    router.add_api_route(
+        f"/sessions/{{session_id}}/{action}",
+        handler,
+        methods=["POST"],
+        response_model=SessionOut,
+        tags=["control"],
+        name=f"{action}_session",
+        summary=f"{action.capitalize()} a session",
+    )
 
 
-@router.post("/sessions/{session_id}/pause", response_model=SessionOut, tags=["control"])
-def pause_session(session_id: SessionId, principal: Therapist, manager: Manager) -> SessionOut:
-    manager.pause(session_id, principal)
-    return _session_out(manager, session_id)
-
-
-@router.post("/sessions/{session_id}/resume", response_model=SessionOut, tags=["control"])
-def resume_session(session_id: SessionId, principal: Therapist, manager: Manager) -> SessionOut:
-    manager.resume(session_id, principal)
-    return _session_out(manager, session_id)
-
-
-@router.post("/sessions/{session_id}/stop", response_model=SessionOut, tags=["control"])
-def stop_session(session_id: SessionId, principal: Therapist, manager: Manager) -> SessionOut:
-    manager.stop(session_id, principal)
-    return _session_out(manager, session_id)
+for _action, _doc in (
+    ("start", "Spawn the session's loop and start assisting (created → running)."),
+    ("pause", "Zero torque, keep ticking and recording (running → paused)."),
+    ("resume", "Assist again (paused → running); refused while the e-stop is latched."),
+    ("stop", "Zero torque, store the rest, end the session (completed; aborted if not started)."),
+):
+    _lifecycle_route(_action, _doc)
 
 
 @router.patch("/sessions/{session_id}/weights", response_model=WeightsOut, tags=["control"])

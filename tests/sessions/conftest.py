@@ -14,7 +14,6 @@ import itertools
 import os
 import pwd
 import shutil
-import socket
 import subprocess
 import tempfile
 from collections.abc import Iterator
@@ -25,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from backend.devserver import free_port
 from controller.controllers import FixedImpedance
 from controller.simulator import SimulationResult, SimulationSetup, Simulator
 from sessions.db import Database, make_engine, open_database, upgrade
@@ -48,12 +48,6 @@ def _pg_bindir() -> Path | None:
         return Path(found[-1]).parent
     pg_ctl = shutil.which("pg_ctl")
     return Path(pg_ctl).parent if pg_ctl else None
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @dataclass
@@ -170,7 +164,7 @@ def postgres_server() -> Iterator[PostgresServer]:
     if as_root:
         entry = pwd.getpwnam(PG_USER)
         os.chown(root, entry.pw_uid, entry.pw_gid)
-    server = PostgresServer(bindir, root, _free_port(), as_root, itertools.count())
+    server = PostgresServer(bindir, root, free_port(), as_root, itertools.count())
     try:
         server.start()
     except (RuntimeError, OSError, subprocess.TimeoutExpired) as err:

@@ -39,7 +39,7 @@ lint: $(STAMP)
 	$(MAKE) typecheck
 
 typecheck: $(STAMP)
-	$(BIN)/mypy controller sessions
+	$(BIN)/mypy controller sessions backend
 
 clean:
 	rm -rf $(VENV) build *.egg-info

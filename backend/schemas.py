@@ -7,10 +7,12 @@ the whole range with its unit, so a 422 names the field, the value and what is a
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, GetCoreSchemaHandler, GetJsonSchemaHandler
+from pydantic_core import core_schema
 
 from controller.controllers import CONTROLLER_KINDS
 from controller.exoskeleton import CONFIGURATIONS
@@ -18,35 +20,55 @@ from controller.gait import SPEED_RANGE_KMH
 from controller.patient import PRESETS
 
 SIDES = ("left", "right", "both", "none")
+THIS_YEAR = datetime.now(UTC).year
 MAX_NOTES_CHARS = 2000
 
 
-def ranged(low: float, high: float, unit: str = "", *, integer: bool = False) -> Any:
-    """A number type allowed in ``[low, high]``, with a message that states the range."""
-    suffix = f" {unit}" if unit else ""
+@dataclass(frozen=True, slots=True)
+class Range:
+    """``Annotated`` metadata: the number must lie in ``[low, high]`` (``unit`` for the message).
 
-    def check(value: float) -> float:
-        if not (low <= value <= high):
-            raise ValueError(f"{value!r}: allowed range is {low:g}-{high:g}{suffix}")
+    It adds ``minimum``/``maximum`` to the JSON schema and a validator whose message states
+    the whole range, where pydantic's own ``ge``/``le`` would name one bound only.
+    """
+
+    low: float
+    high: float
+    unit: str = ""
+
+    def check(self, value: float) -> float:
+        if not (self.low <= value <= self.high):
+            suffix = f" {self.unit}" if self.unit else ""
+            raise ValueError(f"{value!r}: allowed range is {self.low:g}-{self.high:g}{suffix}")
         return value
 
-    base = int if integer else float
-    return Annotated[
-        base,
-        Field(json_schema_extra={"minimum": low, "maximum": high}),
-        AfterValidator(check),
-    ]
+    def __get_pydantic_core_schema__(self, source: Any, handler: GetCoreSchemaHandler) -> Any:
+        return core_schema.no_info_after_validator_function(self.check, handler(source))
+
+    def __get_pydantic_json_schema__(self, schema: Any, handler: GetJsonSchemaHandler) -> Any:
+        out = handler(schema)
+        out.update(minimum=self.low, maximum=self.high)
+        return out
 
 
-def one_of(values: tuple[str, ...]) -> Any:
-    """A string allowed to be one of ``values`` (listed in the schema and in the message)."""
+@dataclass(frozen=True, slots=True)
+class OneOf:
+    """``Annotated`` metadata: the string must be one of ``values`` (listed in schema and message)."""
 
-    def check(value: str) -> str:
-        if value not in values:
-            raise ValueError(f"{value!r}: allowed values are {', '.join(values)}")
+    values: tuple[str, ...]
+
+    def check(self, value: str) -> str:
+        if value not in self.values:
+            raise ValueError(f"{value!r}: allowed values are {', '.join(self.values)}")
         return value
 
-    return Annotated[str, Field(json_schema_extra={"enum": list(values)}), AfterValidator(check)]
+    def __get_pydantic_core_schema__(self, source: Any, handler: GetCoreSchemaHandler) -> Any:
+        return core_schema.no_info_after_validator_function(self.check, handler(source))
+
+    def __get_pydantic_json_schema__(self, schema: Any, handler: GetJsonSchemaHandler) -> Any:
+        out = handler(schema)
+        out["enum"] = list(self.values)
+        return out
 
 
 ALPHA_RANGE = (0.0, 1e9)
@@ -57,8 +79,8 @@ CLINICAL_BETA_RANGE = (0.1, 10.0)
 """β a therapist may set (both controllers default to 1)."""
 DURATION_RANGE_S = (5.0, 3600.0)
 
-Alpha = ranged(*ALPHA_RANGE)
-Beta = ranged(*BETA_RANGE)
+Alpha = Annotated[float, Range(*ALPHA_RANGE)]
+Beta = Annotated[float, Range(*BETA_RANGE)]
 
 
 class _Body(BaseModel):
@@ -80,7 +102,7 @@ class Me(BaseModel):
 
 class UserIn(_Body):
     username: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.@-]+$")]
-    role: one_of(("therapist", "researcher", "admin"))
+    role: Annotated[str, OneOf(("therapist", "researcher", "admin"))]
     password: Annotated[str, Field(min_length=8, max_length=256)]
 
 
@@ -95,18 +117,18 @@ class PatientIn(_Body):
     code: Annotated[
         str, Field(min_length=1, max_length=32, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
     ]
-    birth_year: ranged(1900, datetime.now(UTC).year, integer=True) | None = None
-    height_m: ranged(0.5, 2.5, "m") | None = None
-    mass_kg: ranged(10.0, 300.0, "kg") | None = None
-    affected_side: one_of(SIDES) = "none"
+    birth_year: Annotated[int, Range(1900, THIS_YEAR)] | None = None
+    height_m: Annotated[float, Range(0.5, 2.5, "m")] | None = None
+    mass_kg: Annotated[float, Range(10.0, 300.0, "kg")] | None = None
+    affected_side: Annotated[str, OneOf(SIDES)] = "none"
     notes: Annotated[str, Field(max_length=MAX_NOTES_CHARS)] = ""
 
 
 class PatientPatch(_Body):
-    birth_year: ranged(1900, datetime.now(UTC).year, integer=True) | None = None
-    height_m: ranged(0.5, 2.5, "m") | None = None
-    mass_kg: ranged(10.0, 300.0, "kg") | None = None
-    affected_side: one_of(SIDES) | None = None
+    birth_year: Annotated[int, Range(1900, THIS_YEAR)] | None = None
+    height_m: Annotated[float, Range(0.5, 2.5, "m")] | None = None
+    mass_kg: Annotated[float, Range(10.0, 300.0, "kg")] | None = None
+    affected_side: Annotated[str, OneOf(SIDES)] | None = None
     notes: Annotated[str, Field(max_length=MAX_NOTES_CHARS)] | None = None
 
 
@@ -125,26 +147,26 @@ class ControllerIn(BaseModel):
     """``kind`` plus the kind's own parameters (checked by the controller's constructor)."""
 
     model_config = ConfigDict(extra="allow")
-    kind: one_of(tuple(CONTROLLER_KINDS)) = "mpc"
+    kind: Annotated[str, OneOf(tuple(CONTROLLER_KINDS))] = "mpc"
 
 
 class LinkLossIn(_Body):
-    policy: one_of(("hold", "ramp", "stop")) = "ramp"
-    timeout_s: ranged(0.5, 120.0, "s") = 3.0
-    ramp_s: ranged(0.0, 120.0, "s") = 5.0
+    policy: Annotated[str, OneOf(("hold", "ramp", "stop"))] = "ramp"
+    timeout_s: Annotated[float, Range(0.5, 120.0, "s")] = 3.0
+    ramp_s: Annotated[float, Range(0.0, 120.0, "s")] = 5.0
 
 
 class SessionIn(_Body):
     patient_id: Annotated[int, Field(ge=1, le=2**31 - 1)]
-    preset: one_of(tuple(PRESETS)) = "moderate"
-    exoskeleton: one_of(tuple(CONFIGURATIONS)) = "knee"
+    preset: Annotated[str, OneOf(tuple(PRESETS))] = "moderate"
+    exoskeleton: Annotated[str, OneOf(tuple(CONFIGURATIONS))] = "knee"
     controller: ControllerIn = Field(default_factory=ControllerIn)
     alpha: Alpha | None = None
     beta: Beta | None = None
-    speed_kmh: ranged(*SPEED_RANGE_KMH, "km/h") = 1.9
-    duration_s: ranged(*DURATION_RANGE_S, "s") = 300.0
-    participation: one_of(("active", "passive")) = "active"
-    seed: ranged(0, 2**31 - 1, integer=True) = 0
+    speed_kmh: Annotated[float, Range(*SPEED_RANGE_KMH, "km/h")] = 1.9
+    duration_s: Annotated[float, Range(*DURATION_RANGE_S, "s")] = 300.0
+    participation: Annotated[str, OneOf(("active", "passive"))] = "active"
+    seed: Annotated[int, Range(0, 2**31 - 1)] = 0
     link_loss: LinkLossIn | None = None
     scenario: dict[str, Any] | None = Field(
         None,

@@ -48,33 +48,33 @@ class Settings(BaseSettings):
     can_node_ids: dict[str, int] = Field(default_factory=dict)
     """Drive node id per actuated joint, e.g. ``{"knee": 2}`` (empty: the drive defaults)."""
     host: str = "127.0.0.1"
-    port: int = Field(8000, ge=1, le=65535)
+    port: int = Field(default=8000, ge=1, le=65535)
     secret_key: str = DEVELOPMENT_SECRET
-    token_expiry_s: float = Field(8 * 3600.0, ge=60.0, le=7 * 24 * 3600.0)
+    token_expiry_s: float = Field(default=8 * 3600.0, ge=60.0, le=7 * 24 * 3600.0)
     """Lifetime of a login token (default: a clinic shift)."""
     allowed_origins: list[str] = Field(default_factory=list)
     """Browser origins allowed by CORS besides the server's own (the dashboard is same-origin)."""
     viser_enabled: bool = True
     viser_host: str = "127.0.0.1"
-    viser_port: int = Field(8080, ge=0, le=65535)
+    viser_port: int = Field(default=8080, ge=0, le=65535)
     """Port of the 3D leg view (0: any free port); viser steps to the next port if busy."""
-    viewer_rate_hz: float = Field(30.0, ge=30.0, le=60.0)
+    viewer_rate_hz: float = Field(default=30.0, ge=30.0, le=60.0)
     link_loss_policy: Literal["hold", "ramp", "stop"] = "ramp"
     """What a session does when its controlling clients are gone (default per session)."""
-    link_loss_timeout_s: float = Field(3.0, ge=0.5, le=120.0)
+    link_loss_timeout_s: float = Field(default=3.0, ge=0.5, le=120.0)
     """How long every controlling client may be silent before the policy runs."""
-    link_loss_ramp_s: float = Field(5.0, ge=0.0, le=120.0)
+    link_loss_ramp_s: float = Field(default=5.0, ge=0.0, le=120.0)
     """Ramp time of the ``ramp`` policy, s (robot stiffness to transparent)."""
-    loop_rate_hz: float = Field(200.0, ge=50.0, le=1000.0)
-    stiffness_step_limit_nm_per_rad: float = Field(20.0, ge=0.0, le=500.0)
+    loop_rate_hz: float = Field(default=200.0, ge=50.0, le=1000.0)
+    stiffness_step_limit_nm_per_rad: float = Field(default=20.0, ge=0.0, le=500.0)
     """Largest live increase of a controller's stiffness in one change (MPC: its own rate
     limit applies instead); a researcher raises it in steps."""
-    loop_realtime_priority: int | None = Field(50, ge=1, le=99)
+    loop_realtime_priority: int | None = Field(default=50, ge=1, le=99)
     """SCHED_FIFO priority of each loop process (Linux, needs CAP_SYS_NICE; where it is not
     allowed the loop runs under the normal scheduler and says so in the log). A loop that
     preempts the web server keeps its deadlines on a busy machine; it sleeps most of each
     tick, so it cannot starve the rest."""
-    max_running_sessions: int = Field(4, ge=1, le=32)
+    max_running_sessions: int = Field(default=4, ge=1, le=32)
     """Sessions whose loops may run at once (each is a process on its own core, ideally)."""
 
     @field_validator("secret_key")

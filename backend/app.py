@@ -102,7 +102,9 @@ def _start_viewer(app: FastAPI, settings: Settings) -> tuple[Any, Any] | None:
     from controller.anthropometry import Subject, human_segments
 
     lengths = human_segments(Subject()).length_m
-    viewer = LegViewer(tuple(float(x) for x in lengths), host=settings.viser_host, port=settings.viser_port)
+    viewer = LegViewer(
+        tuple(float(x) for x in lengths), host=settings.viser_host, port=settings.viser_port
+    )
     feed = ViewerFeed(viewer, _view_source(app), settings.viewer_rate_hz).start()
     LOG.info("3D leg view on http://%s:%d/", settings.viser_host, viewer.port)
     return viewer, feed

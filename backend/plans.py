@@ -112,5 +112,5 @@ def plan_for(session: TherapySession, settings: Settings) -> SessionPlan:
         duration_s=float(stored.get("duration_s", 300.0)),
         plant=settings.plant,
         plant_options=settings.can_plant_options(),
-        realtime_priority=settings.loop_realtime_priority,
+        realtime_priority=settings.loop_realtime_priority or None,
     )

@@ -37,6 +37,8 @@ from sessions.recorder import Recorder
 LOG = logging.getLogger(__name__)
 
 PUMP_PERIOD_S = 0.02
+START_TIMEOUT_S = 180.0
+"""A first session on a fresh install compiles the numba kernels in its warm-up."""
 RECENT_EVENTS = 50
 
 
@@ -97,6 +99,7 @@ class SessionRuntime:
                 max_ticks=plan.max_ticks,
                 realtime_priority=plan.realtime_priority,
             ),
+            start_timeout_s=START_TIMEOUT_S,
             step_records=True,
         )
         self.recorder: Recorder | None = None

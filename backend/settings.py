@@ -69,8 +69,8 @@ class Settings(BaseSettings):
     stiffness_step_limit_nm_per_rad: float = Field(default=20.0, ge=0.0, le=500.0)
     """Largest live increase of a controller's stiffness in one change (MPC: its own rate
     limit applies instead); a researcher raises it in steps."""
-    loop_realtime_priority: int | None = Field(default=50, ge=1, le=99)
-    """SCHED_FIFO priority of each loop process (Linux, needs CAP_SYS_NICE; where it is not
+    loop_realtime_priority: int = Field(default=50, ge=0, le=99)
+    """SCHED_FIFO priority of each loop process, 0: off (Linux, needs CAP_SYS_NICE; where it is not
     allowed the loop runs under the normal scheduler and says so in the log). A loop that
     preempts the web server keeps its deadlines on a busy machine; it sleeps most of each
     tick, so it cannot starve the rest."""

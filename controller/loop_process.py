@@ -55,7 +55,7 @@ from controller.loop import (
 )
 from controller.plant import make_plant
 from controller.safety import EVENT_KINDS, SAFETY_STATES, SafetyEvent, SafetyLimits
-from controller.simulator import SimulationSetup
+from controller.simulator import SimulatedLeg, SimulationSetup, Simulator
 from controller.telemetry import PACKED_COLUMNS, TelemetryFrame
 from controller.types import StepRecord
 
@@ -384,6 +384,30 @@ class _Server:
         self.channel.write_status(loop.status(percentiles=fresh), keep_percentiles=not fresh)
 
 
+def warm_up(config: LoopConfig) -> float:
+    """Compile (numba) and touch everything the loop will run, before the plant is up.
+
+    A fresh install has no compiled kernels yet: the first call of the leg's dynamics, the
+    MPC's rollout or an estimator compiles for seconds, which inside a tick would miss
+    hundreds of deadlines and, on a CAN plant, starve the heartbeat threads until the drive
+    trips. One simulated step of a throw-away controller of the same kind (and one estimator
+    update) takes that cost here; with numba's cache warm it is tens of milliseconds.
+
+    Returns:
+        The time it took, s.
+    """
+    started = time.perf_counter()
+    twin = make_controller(config.controller, dict(config.controller_params))
+    Simulator(config.setup, twin).run(1)
+    if config.estimator is not None:
+        model = SimulatedLeg(config.setup).model
+        estimator = make_estimator_stage(config.estimator, model)
+        q = np.asarray(config.setup.gait.sample(config.setup.gait.toe_off_phase).q_rad)
+        estimator.reset(q, np.zeros(3))
+        estimator.update(q, np.zeros(3), np.zeros(3), config.setup.dt_s)
+    return time.perf_counter() - started
+
+
 def _offer(steps: Any) -> Callable[[StepRecord], None]:
     """Hand step records to the parent without ever waiting (a full queue drops the record)."""
 
@@ -400,6 +424,7 @@ def _serve(config: LoopConfig, conn: Connection, channel: StateChannel, steps: A
     if config.realtime_priority is not None:
         set_realtime_priority(config.realtime_priority)
     try:
+        LOG.info("loop warm-up took %.2f s", warm_up(config))
         loop = config.build(channel, _offer(steps) if steps is not None else None)
     except Exception as err:  # report any set-up failure to the parent, then exit
         conn.send(CommandReply(False, f"loop set-up failed: {err}"))

@@ -77,3 +77,11 @@ def test_each_finished_step_is_handed_on(setup: SimulationSetup) -> None:
     loop.stop()
     assert [r.index for r in records] == [0, 1]
     assert records[0].q_rad.shape == (n, 3)
+
+
+@pytest.mark.parametrize("kind", ["transparent", "fixed", "mpc", "optimal", "oscillator"])
+def test_warm_up_runs_every_controller_kind_before_the_plant(kind: str) -> None:
+    from controller.loop_process import LoopConfig, warm_up
+
+    config = LoopConfig(setup=SimulationSetup(seed=1), controller=kind, estimator="augmented")
+    assert warm_up(config) > 0.0

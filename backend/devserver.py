@@ -7,6 +7,7 @@ server a clinic would run, started the way a person starts it.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import subprocess
@@ -78,11 +79,9 @@ def _wait_healthy(server: LiveServer, timeout_s: float) -> None:
             raise RuntimeError(
                 f"the server exited with {server.process.returncode}:\n{server.log()}"
             )
-        try:
+        with contextlib.suppress(httpx.HTTPError):  # not listening yet: try again
             if httpx.get(f"{server.base_url}/api/health", timeout=2).status_code == 200:
                 return
-        except httpx.HTTPError:
-            pass
         time.sleep(0.2)
     raise RuntimeError(f"the server did not come up in {timeout_s} s:\n{server.log()}")
 

@@ -207,7 +207,7 @@ class SessionRuntime:
         if self._reader is None or self.recorder is None:
             return
         for row in self._reader.read():
-            self.recorder.submit(TelemetryFrame.unpack(row))
+            self.recorder.submit_packed(row)
         for event in self._reader.events():
             self._event_number += 1
             self.recent_events.append((self._event_number, event.message))

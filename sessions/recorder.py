@@ -19,7 +19,7 @@ Guarantees:
 * **a dead owner is found**: each commit refreshes the session's heartbeat; the next start
   marks a session whose process died ``interrupted`` (:func:`sessions.repository.mark_interrupted`).
 
-``submit`` must be called from one thread (the loop's); the other ``submit_*`` methods from
+``submit``/``submit_packed`` must be called from one thread (the loop's, or its pump's); the other ``submit_*`` methods from
 any thread. A frame's arrays must not be modified after it is submitted (frames are
 immutable by contract).
 """
@@ -173,6 +173,14 @@ class Recorder:
 
         Never blocks and never raises for a full queue.
         """
+        return self._offer(frame)
+
+    def submit_packed(self, row: NDArray[np.float32]) -> bool:
+        """:meth:`submit` for a frame already packed (a row of the loop's shared memory, in
+        :data:`~controller.telemetry.PACKED_COLUMNS` order): no unpacking and repacking."""
+        return self._offer(np.asarray(row, dtype=np.float32))
+
+    def _offer(self, item: TelemetryFrame | NDArray[np.float32]) -> bool:
         if not self._accepting:
             return False
         if self._submitted - self._dropped - self._taken >= self.capacity_frames:
@@ -180,7 +188,7 @@ class Recorder:
             self._dropped += 1
             return False
         self._submitted += 1
-        self._queue.put(frame)
+        self._queue.put(item)
         return True
 
     def submit_patient_estimate(
@@ -323,6 +331,9 @@ class Recorder:
                 elif isinstance(item, TelemetryFrame):
                     self._taken += 1
                     self._take_row(w, item.pack())
+                elif isinstance(item, np.ndarray):
+                    self._taken += 1
+                    self._take_row(w, item)
                 elif isinstance(item, _Safety):
                     w.safety.append(item.values)
                 elif isinstance(item, _Estimate):

@@ -106,6 +106,23 @@ class _WriteLock:
         self.engine.dispose()
 
 
+def test_packed_rows_are_stored_as_frames_are(database: Database, sim_runs) -> None:
+    """The server's pump hands over shared-memory rows: the same store, the same metrics."""
+    frames = list(frames_from_result(sim_runs[40.0]))[:500]
+    rows = np.stack([f.pack() for f in frames])
+    by_frame, by_row = _running_session(database, "P-F"), _running_session(database, "P-R")
+    with Recorder(database, by_frame, capacity_frames=len(frames)) as rec:
+        for frame in frames:
+            assert rec.submit(frame)
+    with Recorder(database, by_row, capacity_frames=len(frames)) as rec:
+        for row in rows:
+            assert rec.submit_packed(row)
+    with database.session() as db:
+        np.testing.assert_array_equal(read_telemetry(db, by_row).rows, rows)
+        a, b = step_series(db, by_frame), step_series(db, by_row)
+        np.testing.assert_array_equal(a["knee"].e_rms_deg, b["knee"].e_rms_deg)
+
+
 def test_slow_writer_drops_are_counted_and_the_loop_never_blocks(
     database: Database, db_url: str, sim_runs
 ) -> None:

@@ -87,17 +87,21 @@ def _wait_healthy(server: LiveServer, timeout_s: float) -> None:
 
 
 def start_server(tmp: Path, extra_env: dict[str, str] | None = None) -> LiveServer:
-    """Start ``exotutor serve`` with its data in ``tmp`` and wait until it answers."""
+    """Start ``exotutor serve`` with its data in ``tmp`` and wait until it answers.
+
+    The server gets SQLite in ``tmp`` unless ``extra_env`` names ``EXOTUTOR_DATABASE_URL``
+    (the caller's own is never inherited).
+    """
     port = free_port()
+    inherited = {k: v for k, v in os.environ.items() if k != "EXOTUTOR_DATABASE_URL"}
     env = {
-        **os.environ,
+        **inherited,
         "EXOTUTOR_DATA_DIR": str(tmp / "data"),
         "EXOTUTOR_PORT": str(port),
         "EXOTUTOR_VISER_PORT": "0",
         "EXOTUTOR_LINK_LOSS_POLICY": "hold",
         **(extra_env or {}),
     }
-    env.pop("EXOTUTOR_DATABASE_URL", None)
     log = tmp / "server.log"
     with log.open("wb") as out:
         process = subprocess.Popen(

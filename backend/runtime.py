@@ -127,6 +127,9 @@ class SessionRuntime:
             raise SessionRuntimeError(
                 f"session {self.session_id}: the loop did not start: {err}"
             ) from err
+        if self.ended:  # stopped while its process was starting
+            self.process.close()
+            raise SessionRuntimeError(f"session {self.session_id}: stopped while starting")
         self._reader = self.process.reader(from_start=True)
         self.recorder = Recorder(self.database, self.session_id).start()
         self._pump = threading.Thread(

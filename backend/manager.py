@@ -1,5 +1,8 @@
 """The server's sessions: the store's records and the live loops, kept in step.
 
+(Sessions a dead server left running are marked ``interrupted`` when the store is opened,
+:func:`sessions.db.open_database`.)
+
 Every action of the API that touches a session goes through :class:`SessionManager`, which
 changes the loop first (where a loop runs) and the store second, so the store never says
 something the loop refused. It also holds the global e-stop latch and the link-loss
@@ -58,7 +61,6 @@ from sessions.repository import (
     create_session,
     effective_parameters,
     get_session,
-    mark_interrupted,
     transition,
 )
 from sessions.state import SessionState
@@ -99,10 +101,6 @@ class SessionManager:
         self._lock = threading.RLock()
         self.estop_latched = False
         self._stop = threading.Event()
-        with database.transaction() as db:
-            found = mark_interrupted(db)
-        if found:
-            LOG.warning("sessions left running by a dead server marked interrupted: %s", found)
         self._watchdog = threading.Thread(target=self._watch, name="link-loss", daemon=True)
         self._watchdog.start()
 
@@ -579,9 +577,16 @@ class SessionManager:
             runtime.log_event("link_loss", message)
             if policy == "ramp":
                 self._send(runtime, SetAssistance(0.0, ramp_s))
-            elif policy == "stop":
+            elif policy == "stop":  # seconds of work: not in the watchdog's own thread
                 system = Principal(0, "link-loss watchdog", "admin")
-                self.stop(session_id, system, reason=message, state=SessionState.ABORTED)
+
+                def stop() -> None:
+                    try:
+                        self.stop(session_id, system, reason=message, state=SessionState.ABORTED)
+                    except ExotutorError as err:  # it ended meanwhile
+                        LOG.info("link-loss stop of session %s: %s", session_id, err)
+
+                threading.Thread(target=stop, name=f"link-loss-{session_id}", daemon=True).start()
         else:
             runtime.log_event("link_restored", f"link restored; policy {policy}")
             if policy == "ramp":

@@ -58,8 +58,11 @@ def serve(
         f"3D view on port {settings.viser_port if settings.viser_enabled else 'off'})",
         highlight=False,
     )
+    from backend.logs import log_config
+
     uvicorn.run(
         application,
+        log_config=log_config(),
         host=settings.host,
         port=settings.port,
         log_level=log_level,

@@ -86,7 +86,9 @@ def _wait_healthy(server: LiveServer, timeout_s: float) -> None:
     raise RuntimeError(f"the server did not come up in {timeout_s} s:\n{server.log()}")
 
 
-def start_server(tmp: Path, extra_env: dict[str, str] | None = None) -> LiveServer:
+def start_server(
+    tmp: Path, extra_env: dict[str, str] | None = None, log_level: str = "warning"
+) -> LiveServer:
     """Start ``exotutor serve`` with its data in ``tmp`` and wait until it answers.
 
     The server gets SQLite in ``tmp`` unless ``extra_env`` names ``EXOTUTOR_DATABASE_URL``
@@ -113,7 +115,7 @@ def start_server(tmp: Path, extra_env: dict[str, str] | None = None) -> LiveServ
                 "--port",
                 str(port),
                 "--log-level",
-                "warning",
+                log_level,
             ],
             env=env,
             stdout=out,

@@ -66,7 +66,7 @@ def serve(
         host=settings.host,
         port=settings.port,
         log_level=log_level,
-        ws="websockets",
+        ws="websockets-sansio",  # sends wait while the socket is paused (backpressure)
         ws_ping_interval=5.0,
         ws_ping_timeout=10.0,
     )

@@ -390,8 +390,11 @@ class SessionManager:
             kind = new_kind or session.controller_kind
             base = dict(session.controller_params) if kind == session.controller_kind else {}
             merged = effective_parameters(kind, {**base, **changes})  # validates, or raises
-        live_learning = kind == "mpc" and new_kind is None  # the MPC rate-limits itself
-        if "stiffness_nm_per_rad" in merged and not live_learning:
+        # The loop keeps the stiffness in force across a rebuild of the same kind; a new
+        # kind, or a new stiffness asked for, starts from the value given.
+        if "stiffness_nm_per_rad" in merged and (
+            new_kind is not None or "stiffness_nm_per_rad" in changes
+        ):
             self._check_stiffness_step(session_id, merged["stiffness_nm_per_rad"])
         t_s = self._apply_live(
             session_id,

@@ -67,8 +67,8 @@ class Settings(BaseSettings):
     """Ramp time of the ``ramp`` policy, s (robot stiffness to transparent)."""
     loop_rate_hz: float = Field(default=200.0, ge=50.0, le=1000.0)
     stiffness_step_limit_nm_per_rad: float = Field(default=20.0, ge=0.0, le=500.0)
-    """Largest live increase of a controller's stiffness in one change (MPC: its own rate
-    limit applies instead); a researcher raises it in steps."""
+    """Largest live increase of a controller's stiffness in one change (a new kind's, or one
+    asked for); a researcher raises it in steps. The MPC's own changes obey its rate limit."""
     loop_realtime_priority: int = Field(default=50, ge=0, le=99)
     """SCHED_FIFO priority of each loop process, 0: off (Linux, needs CAP_SYS_NICE; where it is not
     allowed the loop runs under the normal scheduler and says so in the log). A loop that

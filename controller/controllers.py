@@ -181,11 +181,11 @@ CONTROLLER_KINDS: dict[str, str] = {
 }
 
 
-def make_controller(kind: str, params: Mapping[str, Any] | None = None) -> Controller:
-    """Build a controller by name with keyword parameters.
+def controller_class(kind: str) -> type[Any]:
+    """The class of controller ``kind`` (imported now).
 
     Raises:
-        ConfigError: an unknown kind, or parameters the kind does not take or accept.
+        ConfigError: an unknown kind.
     """
     try:
         target = CONTROLLER_KINDS[kind]
@@ -194,7 +194,17 @@ def make_controller(kind: str, params: Mapping[str, Any] | None = None) -> Contr
             f"controller.kind = {kind!r}: allowed values are {', '.join(CONTROLLER_KINDS)}"
         ) from err
     module_name, class_name = target.split(":")
-    cls = getattr(importlib.import_module(module_name), class_name)
+    cls: type[Any] = getattr(importlib.import_module(module_name), class_name)
+    return cls
+
+
+def make_controller(kind: str, params: Mapping[str, Any] | None = None) -> Controller:
+    """Build a controller by name with keyword parameters.
+
+    Raises:
+        ConfigError: an unknown kind, or parameters the kind does not take or accept.
+    """
+    cls = controller_class(kind)
     accepted = [p for p in inspect.signature(cls).parameters if p != "self"]
     unknown = sorted(set(params or {}) - set(accepted))
     if unknown:

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import gc
 import importlib
+import inspect
 import logging
 import math
 import time
@@ -43,7 +44,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.controllers import ControlContext, Controller, make_controller
+from controller.controllers import ControlContext, Controller, controller_class, make_controller
 from controller.errors import ConfigError, ExotutorError
 from controller.gait import ReferenceSample
 from controller.plant import (
@@ -496,24 +497,36 @@ class RealTimeLoop:
         self.controller = controller
 
     def _update_controller(self, params: Mapping[str, Any], kind: str | None = None) -> str:
-        """Apply new parameters: the controller's live ``set_parameters`` when it has one
-        (the MPC: weights and limits change, the learned stiffness stays), else rebuild it.
+        """Apply new parameters between ticks.
+
+        Parameters the controller takes live (its ``live_parameters``: the MPC's weights and
+        limits) go through ``set_parameters`` and its learned state stays. Anything else
+        rebuilds the controller; a rebuild of the same kind starts from the stiffness in
+        force, so changing, say, the MPC's estimator does not make the stiffness jump.
 
         Raises:
             ConfigError: a parameter the controller does not take or accept (the old one stays).
         """
         kind = kind or self.controller.kind
-        if kind == self.controller.kind and hasattr(self.controller, "set_parameters"):
-            self.controller.set_parameters(**params)
+        same = kind == self.controller.kind
+        live: frozenset[str] = getattr(self.controller, "live_parameters", frozenset())
+        if same and params and set(params) <= live:
+            self.controller.set_parameters(**params)  # type: ignore[attr-defined]
             self.controller_params.update(params)
             return f"controller {kind!r}: {', '.join(sorted(params))} updated"
-        merged = {**(self.controller_params if kind == self.controller.kind else {}), **params}
+        merged = {**(self.controller_params if same else {}), **params}
+        if same and "stiffness_nm_per_rad" not in params and self._takes_stiffness(kind):
+            merged["stiffness_nm_per_rad"] = self.controller.stiffness_nm_per_rad.tolist()
         new = make_controller(kind, merged)
         self._set_controller(new)
         new.reset()
         new.begin_step(self.step_index)
         self.controller_params = merged
         return f"controller {kind!r} rebuilt with {', '.join(sorted(merged)) or 'defaults'}"
+
+    @staticmethod
+    def _takes_stiffness(kind: str) -> bool:
+        return "stiffness_nm_per_rad" in inspect.signature(controller_class(kind)).parameters
 
     # -- lifecycle ---------------------------------------------------------------------------
 

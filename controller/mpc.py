@@ -169,6 +169,9 @@ class StiffnessMPC(BaseController):
         self._beta = np.where(self._active, p.beta, 0.0)
         self._damping = np.where(self._active, p.damping_nms_per_rad, 0.0)
 
+    live_parameters: frozenset[str] = frozenset(MpcParameters.__dataclass_fields__)
+    """What :meth:`set_parameters` changes between ticks (the loop rebuilds for the rest)."""
+
     def set_parameters(self, **changes: Any) -> MpcParameters:
         """Change weights or limits between ticks (the API's live tuning).
 

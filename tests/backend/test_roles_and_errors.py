@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import time
 
 import httpx
@@ -11,7 +12,7 @@ from websockets.exceptions import ConnectionClosed
 
 from backend.settings import DEVELOPMENT_SECRET
 from tests.backend.conftest import LiveServer, new_patient, new_session, unique_code
-from tests.backend.wsclient import open_socket, telemetry_url
+from tests.backend.wsclient import collect, frames_of, open_socket, telemetry_url
 
 PROTECTED = [
     ("GET", "/api/presets"),
@@ -209,3 +210,29 @@ def test_live_stiffness_increases_are_bounded(live_server: LiveServer) -> None:
         assert params["stiffness_nm_per_rad"] == 5
     finally:
         thera.post(f"/api/sessions/{sid}/stop")
+
+
+def test_a_researcher_switches_the_mpc_estimator_live_without_a_stiffness_jump(
+    live_server: LiveServer,
+) -> None:
+    thera, resa = live_server.client("thera"), live_server.client("resa")
+    sid = new_session(thera, new_patient(thera))["id"]
+    assert thera.post(f"/api/sessions/{sid}/start").status_code == 200
+    url = telemetry_url(live_server, sid, live_server.token("resa"), rate_hz=200, control="false")
+    try:
+        with open_socket(url) as ws:
+            before = [f for m in collect(ws, 2.0) for f in frames_of(m)]
+            r = resa.patch(f"/api/sessions/{sid}/controller", json={"estimator": "kalman"})
+            assert r.status_code == 200, r.text
+            assert r.json()["kind"] == "mpc" and r.json()["params"]["estimator"] == "kalman"
+            after = [f for m in collect(ws, 1.0) for f in frames_of(m)]
+    finally:
+        thera.post(f"/api/sessions/{sid}/stop")
+    frames = before + after
+    rate_limit = 200.0  # N m/rad/s, the MPC's default stiffness rate limit
+    rates = [
+        abs(b["joints"]["knee"]["k_robot_nm_per_rad"] - a["joints"]["knee"]["k_robot_nm_per_rad"])
+        / (b["t"] - a["t"])
+        for a, b in itertools.pairwise(frames)
+    ]
+    assert len(after) > 20 and max(rates) <= 1.05 * rate_limit, "the stiffness jumped"

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from sqlalchemy import insert, update
+from sqlalchemy.exc import DataError, IntegrityError
 
 from controller.conventions import JOINTS
 from controller.telemetry import PACKED_COLUMNS, TelemetryFrame
@@ -440,6 +441,18 @@ class Recorder:
                         heartbeat_at=utcnow(),
                     )
                 )
+        except (IntegrityError, DataError) as err:  # rows the database will never take
+            self._failed_commits += 1
+            self._error = err
+            log.error(
+                "recorder of session %s: the database refused %d metric rows (%s); they are "
+                "dropped so that the telemetry can be stored",
+                self.session_id,
+                len(w.metrics),
+                err.orig,
+            )
+            w.metrics.clear()  # computed here from the frames: the frames themselves are kept
+            return False
         except Exception as err:  # the loop must go on: keep the data, retry, count losses
             self._failed_commits += 1
             self._error = err

@@ -5,7 +5,9 @@ The same function serves a simulated session (the simulator's true signals) and 
 
 * ``e_rms_deg``, ``tau_user_rms_nm``, ``tau_robot_rms_nm``: RMS over the sub-phase's ticks
   (SPEC eqs. 5.1-5.3 restricted to the sub-phase; :func:`combine_rms` recovers the whole
-  swing phase exactly);
+  swing phase exactly). ``samples`` counts the ticks whose measurement arrived; a tick
+  without a measurement (a live loop's missing sample) is left out of every RMS, and a
+  torque value missing on a tick (the estimator's first tick of a step) out of its own;
 * robot stiffness and damping: means over the sub-phase;
 * patient stiffness and damping: given (an estimator's or the simulator's draw) or None.
 """
@@ -46,6 +48,20 @@ def _value(x: float) -> float | None:
 def _rms(x: NDArray[np.float64]) -> NDArray[np.float64]:
     """RMS over the ticks of (ticks, 3): the core's per-step RMS of a single step."""
     return rms_per_step(x[np.newaxis])[0]
+
+
+def _finite_rms(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """RMS over the ticks with a value, per joint; NaN where a joint has none.
+
+    A live loop has ticks without a value: a measurement that did not arrive (the safety
+    supervisor tolerates a few), the estimator's first tick of a step. They are left out
+    rather than making the whole sub-phase unknown.
+    """
+    finite = np.isfinite(x)
+    n = finite.sum(axis=0)
+    total = np.where(finite, x * x, 0.0).sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, np.sqrt(total / np.maximum(n, 1)), np.nan)
 
 
 def subphase_metrics(
@@ -97,12 +113,13 @@ def subphase_metrics(
         else np.asarray(patient_damping_nms_per_rad, dtype=float)
     )
     rows: list[dict[str, Any]] = []
+    measured = np.all(np.isfinite(e) & np.isfinite(tau_r), axis=1)  # the measurement arrived
     for s in SUBPHASES:
-        mask = sub == s
+        mask = (sub == s) & measured
         n = int(mask.sum())
-        if n == 0:
+        if n == 0:  # nothing measured in this sub-phase: no row rather than a made-up one
             continue
-        e_rms, tu_rms, tr_rms = _rms(e[mask]), _rms(tau_u[mask]), _rms(tau_r[mask])
+        e_rms, tu_rms, tr_rms = _rms(e[mask]), _finite_rms(tau_u[mask]), _rms(tau_r[mask])
         k_mean, b_mean = k_r[mask].mean(axis=0), b_r[mask].mean(axis=0)
         for i, joint in enumerate(JOINTS):
             rows.append(

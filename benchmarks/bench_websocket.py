@@ -111,8 +111,25 @@ def bench_websocket(duration_s: float = 5.0, clients: int = 10) -> dict[str, Any
     return out
 
 
-if __name__ == "__main__":
-    for key, value in bench_websocket().items():
+def print_table(result: dict[str, Any]) -> None:
+    """The fan-out as a table: one row per client count, then the ratios."""
+    counts = sorted({int(k.split("_")[0]) for k in result if k[0].isdigit()})
+    print(
+        f"{'clients':>7} {'loop misses':>13} {'min Hz':>7} {'median Hz':>9} "
+        f"{'p50 ms':>7} {'p99 ms':>7}"
+    )
+    for n in counts:
+        r = {k.split(".", 1)[1]: v for k, v in result.items() if k.startswith(f"{n}_clients.")}
+        misses = f"{r['loop_misses']}/{r['loop_ticks']}"
         print(
-            f"{key:<40} {value:>10.4g}" if isinstance(value, float) else f"{key:<40} {value!s:>10}"
+            f"{n:>7} {misses:>13} {r['rate_min_hz']:>7.1f} {r['rate_median_hz']:>9.1f} "
+            f"{r['latency_p50_ms']:>7.2f} {r['latency_p99_ms']:>7.2f}"
         )
+    print(
+        f"p99 latency vs 1 client: x{result['latency_p99_vs_1']:.2f}; "
+        f"slowest rate vs 1 client: x{result['rate_vs_1']:.2f}"
+    )
+
+
+if __name__ == "__main__":
+    print_table(bench_websocket())

@@ -432,13 +432,32 @@ async function refreshSession(force = false) {
   }
 }
 
+/** What the page says while a lifecycle call is under way (a start spawns the loop: seconds). */
+const BUSY_TEXT = {
+  start: "Starting the control loop…",
+  pause: "Pausing…",
+  resume: "Resuming…",
+  stop: "Stopping: zero torque, storing the rest of the session…",
+};
+
 for (const action of ["start", "pause", "resume", "stop"]) {
-  $(`session-${action}`).addEventListener("click", () =>
+  const button = $(`session-${action}`);
+  button.addEventListener("click", () =>
     guarded($("control-error"), async () => {
       if (!state.session) return;
-      const reply = await api.post(`/sessions/${state.session.id}/${action}`);
-      state.session = reply;
-      renderSession();
+      button.disabled = true;
+      button.setAttribute("aria-busy", "true");
+      $("session-state").dataset.busy = action;
+      message(BUSY_TEXT[action], { sticky: true });
+      try {
+        const reply = await api.post(`/sessions/${state.session.id}/${action}`);
+        state.session = reply;
+      } finally {
+        button.removeAttribute("aria-busy");
+        delete $("session-state").dataset.busy;
+        if ($("message").textContent === BUSY_TEXT[action]) message(null);
+        renderSession();
+      }
       ensureTelemetry();
       await loadSessions();
     }),

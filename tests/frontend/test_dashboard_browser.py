@@ -1,7 +1,7 @@
 """The dashboard in a real browser: headless Chromium driving the real server.
 
 A therapist logs in, creates a patient and an MPC session, starts it, watches the live
-stream (safety badge "ok", frames arriving), moves the α slider until the server
+stream (safety badge "ok" or "warning", frames arriving), moves the α slider until the server
 acknowledges, presses E-STOP (the badge turns "estop", the latch shows), resets the latch,
 stops the session and downloads a report through the page. A second test checks that the
 server's range message for a bad α is shown next to the form, and a third that a researcher
@@ -185,8 +185,14 @@ def test_therapist_runs_a_session_end_to_end(
     session_id = create_session(page, "mpc")
 
     page.click(tid("session-start"))
+    # Spawning the loop takes a second or more: the page says that it is working on it.
+    expect(page.locator(tid("message"))).to_have_text("Starting the control loop…")
     expect(page.locator(tid("session-state"))).to_have_text("running")
-    expect(page.locator(tid("safety-state"))).to_have_text("ok", timeout=TIMEOUT_MS)
+    expect(page.locator(tid("session-start"))).not_to_have_attribute("aria-busy", "true")
+    # ok or warning: the default walk brushes Table 1's range of motion at every step (ankle
+    # at toe-off, knee at peak flexion), a warning the supervisor reports but does not act on.
+    assisting = re.compile(r"^\s*(ok|warning)\s*$")
+    expect(page.locator(tid("safety-state"))).to_have_text(assisting, timeout=TIMEOUT_MS)
     page.wait_for_function(
         "() => Number(document.querySelector('[data-testid=\"fps\"]').textContent) > 0"
     )

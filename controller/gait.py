@@ -15,6 +15,13 @@ with their notices (``NOTICE.md``):
 Both give 100 samples per cycle, phase 0 = heel strike of the same (right) leg, clinical
 degrees (hip flexion +, knee flexion +, ankle dorsiflexion +).
 
+One more subject gives only its angles, so it serves the gait-phase calibration
+(:func:`reference_hip_curve`) and not the trajectories:
+
+* ``opensim-normal-gait``: the averaged "normal gait" cycle of OpenSim's Tutorial 4
+  (repository opensim-org/opensim-core, ``normal_gait.mot``), 51 samples, both legs' angles,
+  no stride time. Apache-2.0 licence.
+
 Fit. Each joint's mean curve is fitted, by least squares, with a truncated Fourier series in
 phase (period 1), so the reference is smooth and exactly periodic and its velocity and
 acceleration are analytic. Angles are handed to controllers in the model convention of
@@ -104,6 +111,14 @@ _SOURCES: dict[str, _Source] = {
 
 DATASETS: tuple[str, ...] = tuple(_SOURCES)
 """Names accepted by :func:`load_normative_cycle` and :meth:`GaitReference.from_dataset`."""
+
+_ANGLE_ONLY_SOURCES: dict[str, tuple[str, str]] = {
+    "opensim-normal-gait": ("opensim_normal_gait_tutorial4.csv", "hip_flexion_r_deg"),
+}
+"""Subjects with angles only (file, hip column): no stride time, speed or GRF."""
+
+HIP_CURVE_DATASETS: tuple[str, ...] = DATASETS + tuple(_ANGLE_ONLY_SOURCES)
+"""Every packaged reference subject's hip curve (:func:`reference_hip_curve`)."""
 
 DEFAULT_DATASET = "falisse2019"
 
@@ -236,11 +251,7 @@ def load_normative_cycle(dataset: str = DEFAULT_DATASET) -> NormativeCycle:
         DataError: when the packaged file is missing, malformed or lacks a needed column.
     """
     src = _check_dataset(dataset)
-    try:
-        text = resources.files("controller").joinpath("data", src.filename).read_text("utf-8")
-    except OSError as err:
-        raise DataError(f"packaged gait data {src.filename} cannot be read") from err
-    columns = _read_csv_columns(text, src.filename)
+    columns = _read_packaged(src.filename)
     wanted = ("gait_cycle_pct", *src.angle_mean_columns, *src.angle_sd_columns)
     missing = [c for c in (*wanted, src.vertical_grf_column) if c not in columns]
     if missing:
@@ -255,6 +266,62 @@ def load_normative_cycle(dataset: str = DEFAULT_DATASET) -> NormativeCycle:
         stride_time_s=src.stride_time_s,
         vertical_grf_unit=src.vertical_grf_unit,
     )
+
+
+def _read_packaged(filename: str) -> dict[str, NDArray]:
+    try:
+        text = resources.files("controller").joinpath("data", filename).read_text("utf-8")
+    except OSError as err:
+        raise DataError(f"packaged gait data {filename} cannot be read") from err
+    return _read_csv_columns(text, filename)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class HipCurve:
+    """One reference subject's hip flexion over a closed phase grid, Fourier-smoothed.
+
+    Attributes:
+        dataset: one of :data:`HIP_CURVE_DATASETS`.
+        phase: the grid, fraction of the cycle, 0 to 1 inclusive.
+        hip_deg: clinical hip flexion on it, degrees.
+        slope_deg: its derivative in phase, degrees per cycle.
+        stride_time_s: the subject's stride time, s; None where the source gives none.
+    """
+
+    dataset: str
+    phase: NDArray
+    hip_deg: NDArray
+    slope_deg: NDArray
+    stride_time_s: float | None
+
+
+def reference_hip_curve(dataset: str, samples: int = 1000, harmonics: int = 8) -> HipCurve:
+    """A packaged subject's hip curve, fitted as :meth:`GaitReference.from_dataset` fits it.
+
+    Raises:
+        ConfigError: an unknown dataset (the message lists :data:`HIP_CURVE_DATASETS`).
+        DataError: the packaged file cannot be read or lacks the hip column.
+    """
+    if dataset in _SOURCES:
+        cycle = load_normative_cycle(dataset)
+        phase, hip, stride = cycle.phase, cycle.angles_deg[:, 0], cycle.stride_time_s
+    elif dataset in _ANGLE_ONLY_SOURCES:
+        filename, column = _ANGLE_ONLY_SOURCES[dataset]
+        columns = _read_packaged(filename)
+        if column not in columns or "gait_cycle_pct" not in columns:
+            raise DataError(f"{filename}: missing column(s) gait_cycle_pct or {column}")
+        phase, hip, stride = columns["gait_cycle_pct"] / 100.0, columns[column], None
+    else:
+        raise ConfigError(
+            f"gait.dataset must be one of {', '.join(HIP_CURVE_DATASETS)}; got {dataset!r}"
+        )
+    mean, cos_a, sin_a = _fit_fourier(phase, hip[:, None], harmonics)
+    k = np.arange(1, harmonics + 1)
+    grid = np.arange(samples + 1) / samples
+    angle = _TWO_PI * np.outer(grid, k)
+    curve = mean[0] + np.cos(angle) @ cos_a[:, 0] + np.sin(angle) @ sin_a[:, 0]
+    slope = _TWO_PI * (np.cos(angle) @ (k * sin_a[:, 0]) - np.sin(angle) @ (k * cos_a[:, 0]))
+    return HipCurve(dataset, grid, curve, slope, stride)
 
 
 def stride_time_from_speed(speed_kmh: float, cycle: NormativeCycle) -> float:

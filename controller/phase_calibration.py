@@ -8,8 +8,9 @@ and needs to know which gait phase each ψ is: the portrait angle of the referen
 at heel strike (the phase offset) and, more generally, the reference's whole map ψ → gait %
 (hip curves are not sinusoids: the map is monotone but not linear). The adaptive frequency
 oscillator (:mod:`controller.afo`) needs the reference's harmonic amplitudes (its priors) and
-the phase of its fundamental at 0 %. Both come from here, built from the packaged normative
-data (:func:`controller.gait.load_normative_cycle`), never from a trial being analysed.
+the phase of its fundamental at 0 %. Both come from here, built from the packaged reference
+subjects' hip curves (:func:`controller.gait.reference_hip_curve`; by default their population
+mean, :data:`POPULATION`), never from a trial being analysed.
 
 :meth:`PhaseCalibration.reversed` gives the calibration of the same walk played backwards
 (phase ``1 − p``), which is what lets the offline analysis (:mod:`controller.phase_tracking`)
@@ -18,7 +19,6 @@ run the unchanged estimators backwards in time.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -26,9 +26,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.errors import ConfigError, DataError
-from controller.gait import DATASETS, DEFAULT_DATASET, GaitReference, load_normative_cycle
+from controller.gait import HIP_CURVE_DATASETS, reference_hip_curve
 from controller.phase_events import TWO_PI
 from controller.phase_front_end import FrontEnd, front_end_lag_s
+
+POPULATION: tuple[str, ...] = HIP_CURVE_DATASETS
+"""The default calibration: every packaged reference subject, averaged. No one subject stands
+for a patient whose own curve is unknown: Falisse's hip reaches each portrait angle of
+mid-stance about 5 % of the cycle later than the other two, and on leave-one-subject-out
+runs (synthetic walks of one reference curve, calibrated on the others) the mean of two
+subjects has a heel-strike bias between those of either alone, never the worse one."""
+
+PRIOR_STRIDE_TIME_S = 1.1
+"""Stride-time prior for a calibration whose subjects give none, s (Falisse's 1.11 s)."""
 
 WALK_HARMONICS = 8
 """Fourier terms of a walker's own curve: as the gait module's fit of the packaged references
@@ -107,15 +117,16 @@ class PhaseCalibration:
     @classmethod
     def from_reference(
         cls,
-        datasets: str | Sequence[str] = DEFAULT_DATASET,
+        datasets: str | Sequence[str] = POPULATION,
         samples: int = 1000,
         harmonics: int = 3,
     ) -> PhaseCalibration:
-        """Calibrate from packaged normative cycles (Fourier-smoothed by the gait module).
+        """Calibrate from packaged reference subjects (Fourier-smoothed by the gait module).
 
-        With several datasets the hip curves are averaged in phase (and the stride times in
-        time): a population mean subject, since the estimator must serve users whose own
-        curve is unknown; one dataset calibrates to that subject alone.
+        With several subjects (the default: all of them, :data:`POPULATION`) the hip curves
+        are averaged in phase and the stride times, where known, in time: a population mean
+        subject, since the estimator must serve users whose own curve is unknown. One
+        dataset calibrates to that subject alone.
 
         Raises:
             ConfigError: unknown dataset, or ``samples`` below 100.
@@ -125,21 +136,14 @@ class PhaseCalibration:
             raise ConfigError(f"samples = {samples}: allowed range is >= 100")
         names = (datasets,) if isinstance(datasets, str) else tuple(datasets)
         if not names:
-            raise ConfigError(f"datasets: name at least one of {', '.join(DATASETS)}")
-        phase = np.arange(samples + 1) / samples
-        curves, slopes, periods = [], [], []
-        for name in names:
-            cycle = load_normative_cycle(name)
-            ref = GaitReference.from_dataset(name, stride_time_s=cycle.stride_time_s)
-            q, qd, _ = ref.sample_many(phase)
-            curves.append(np.rad2deg(q[:, 0] + 0.5 * math.pi))  # θ_H = clinical hip − π/2
-            slopes.append(np.rad2deg(qd[:, 0]) * ref.stride_time_s)  # deg per unit phase
-            periods.append(ref.stride_time_s)
+            raise ConfigError(f"datasets: name at least one of {', '.join(HIP_CURVE_DATASETS)}")
+        curves = [reference_hip_curve(name, samples) for name in names]
+        periods = [c.stride_time_s for c in curves if c.stride_time_s is not None]
         return cls._from_curve(
             "+".join(names),
-            np.mean(curves, axis=0),
-            np.mean(slopes, axis=0),
-            float(np.mean(periods)),
+            np.mean([c.hip_deg for c in curves], axis=0),
+            np.mean([c.slope_deg for c in curves], axis=0),
+            float(np.mean(periods)) if periods else PRIOR_STRIDE_TIME_S,
             harmonics,
         )
 

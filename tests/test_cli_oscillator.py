@@ -130,13 +130,14 @@ def test_hip_assist_json_and_plot(tmp_path: Path) -> None:
 def test_phase_reads_a_holdout_trial(tmp_path: Path) -> None:
     plot = tmp_path / "phase.png"
     out = _json("phase", str(OPENSIM), "--angle-column", "hip_flexion_r_deg", "--plot", str(plot))
-    assert set(out) == {"heel_strikes_s", "cadence_steps_per_min", "phase_pct"}
+    assert set(out) == {"heel_strikes_s", "cadence_steps_per_min", "phase_pct", "calibration"}
+    assert out["calibration"] == "falisse2019+dorschky2019+opensim-normal-gait"
     with OPENSIM.open() as fh:
         rows = list(csv.DictReader(fh))
     assert len(out["phase_pct"]) == len(rows)
     assert all(0.0 <= p < 100.0 for p in out["phase_pct"])
     # Force plates: right heel strikes at 0.6183 and 1.8533 s, stride 1.235 s. Offline (the
-    # default) both within 5 % (measured −3.1 and −3.6 %).
+    # default) both within 5 % (measured −2.7 and −2.1 %).
     assert len(out["heel_strikes_s"]) == 2
     for detected, plate in zip(out["heel_strikes_s"], (0.6183, 1.8533), strict=True):
         assert abs(detected - plate) < 0.05 * 1.235
@@ -144,7 +145,7 @@ def test_phase_reads_a_holdout_trial(tmp_path: Path) -> None:
     assert plot.read_bytes()[:8] == PNG_MAGIC
     code, text = _invoke("phase", str(OPENSIM), "--angle-column", "hip_flexion_l_deg")
     assert code == 0 and "heel strikes (s, portrait, offline)" in text
-    # Live, the causal estimator as the controller runs it: the first within 10 % (−5.5 %).
+    # Live, the causal estimator as the controller runs it: the first within 10 % (−6.0 %).
     live = _json_in_process(
         "phase", str(OPENSIM), "--angle-column", "hip_flexion_r_deg", "--mode", "live"
     )
@@ -155,12 +156,20 @@ def test_phase_reads_a_holdout_trial(tmp_path: Path) -> None:
         "phase", str(OPENSIM), "--angle-column", "hip_flexion_r_deg", "--estimator", "afo"
     )
     for detected, plate in zip(afo["heel_strikes_s"], (0.6183, 1.8533), strict=True):
-        assert abs(detected - plate) < 0.05 * 1.235  # measured −1.6 and −2.2 %
+        assert abs(detected - plate) < 0.05 * 1.235  # measured +0.3 and +0.2 %
+    # One subject's calibration instead of the population: Falisse's curve alone (−3.1, −3.6).
+    falisse = _json_in_process(
+        "phase", str(OPENSIM), "--angle-column", "hip_flexion_r_deg", "--calibration", "falisse2019"
+    )
+    assert falisse["calibration"] == "falisse2019"
+    assert falisse["heel_strikes_s"] != out["heel_strikes_s"]
+    for detected, plate in zip(falisse["heel_strikes_s"], (0.6183, 1.8533), strict=True):
+        assert abs(detected - plate) < 0.05 * 1.235
 
 
 def test_phase_reads_the_time_normalised_strides(tmp_path: Path) -> None:
     """The 11 Falisse strides (100 rows each, no time column) laid end to end at 1.11 s: all
-    11 heel strikes, each within 5 % of its stride's first row (measured −2.4…+1.6 %); rows
+    11 heel strikes, each within 5 % of its stride's first row (measured −1.6…+4.2 %); rows
     at 100/1.11 Hz give the same times."""
     plot = tmp_path / "strides.png"
     args = ("phase", str(ELEVEN), "--angle-column", "hip_flexion_deg")
@@ -186,6 +195,11 @@ def test_bad_input_exits_2_naming_the_field(tmp_path: Path) -> None:
     code, output = _invoke("phase", str(OPENSIM), "--angle-column", "hip_deg")
     assert code == 2 and "no column 'hip_deg'" in output
     assert "hip_flexion_r_deg" in output  # the columns the file has
+    code, output = _invoke(
+        "phase", str(OPENSIM), "--angle-column", "hip_flexion_r_deg", "--calibration", "winter"
+    )
+    words = " ".join(output.split())
+    assert code == 2 and "--calibration 'winter'" in words and "opensim-normal-gait" in words
     for args, needle in (
         (
             (

@@ -12,9 +12,11 @@ from controller.errors import ConfigError, DataError
 from controller.gait import (
     DATASETS,
     DEFAULT_DATASET,
+    HIP_CURVE_DATASETS,
     GaitReference,
     NormativeCycle,
     load_normative_cycle,
+    reference_hip_curve,
     stride_time_from_speed,
 )
 
@@ -97,6 +99,44 @@ def test_notice_ships_with_the_data() -> None:
     for entry in data.iterdir():
         if entry.name.endswith(".csv"):
             assert entry.name in notice
+
+
+# --- hip curves of every reference subject (the phase calibration's data) -------------------
+
+
+@pytest.mark.parametrize("name", HIP_CURVE_DATASETS)
+def test_hip_curve_fits_the_file_and_its_slope_is_its_derivative(name: str) -> None:
+    """Each subject's hip curve reproduces the packaged samples within 1° RMS (the gait fit's
+    tolerance) and its slope is the curve's derivative in phase (central differences)."""
+    curve = reference_hip_curve(name)
+    assert curve.phase[0] == 0.0 and curve.phase[-1] == 1.0
+    assert curve.hip_deg[0] == pytest.approx(curve.hip_deg[-1])  # closed and periodic
+    if name in DATASETS:
+        cycle = load_normative_cycle(name)
+        raw_phase, raw_hip = cycle.phase, cycle.angles_deg[:, 0]
+        assert curve.stride_time_s == cycle.stride_time_s
+    else:  # angles only: read the file itself
+        text = resources.files("controller").joinpath("data", "opensim_normal_gait_tutorial4.csv")
+        rows = np.loadtxt(text.open(), delimiter=",", skiprows=1)
+        raw_phase, raw_hip = rows[:, 0] / 100.0, rows[:, 1]
+        assert curve.stride_time_s is None
+    fitted = np.interp(raw_phase, curve.phase, curve.hip_deg)
+    assert np.sqrt(np.mean((fitted - raw_hip) ** 2)) < FIT_RMS_TOLERANCE_DEG
+    h = curve.phase[1]
+    central = (curve.hip_deg[2:] - curve.hip_deg[:-2]) / (2 * h)
+    assert np.max(np.abs(central - curve.slope_deg[1:-1])) < 1e-3 * np.max(np.abs(central))
+
+
+def test_hip_curve_agrees_with_the_trajectory_fit() -> None:
+    """For a dataset with trajectories it is the same fit as :class:`GaitReference`'s."""
+    curve = reference_hip_curve("dorschky2019")
+    ref = GaitReference.from_dataset("dorschky2019", stride_time_s=1.2135)
+    assert curve.hip_deg == pytest.approx(ref.clinical_deg(curve.phase)[:, 0], abs=1e-9)
+
+
+def test_unknown_hip_curve_lists_every_subject() -> None:
+    with pytest.raises(ConfigError, match=r"gait\.dataset .*opensim-normal-gait"):
+        reference_hip_curve("winter1991")
 
 
 # --- Fourier fit ------------------------------------------------------------------------------

@@ -33,7 +33,7 @@ from controller.analysis import (
     select_strides,
 )
 from controller.analysis.emg import SEED_LOWPASS_HZ
-from controller.gait import load_normative_cycle
+from controller.phase_calibration import PhaseCalibration
 
 STRIDE_S = 1.0
 ANGLE_RATE_HZ = 100.0
@@ -153,11 +153,10 @@ def test_discard_and_stride_time_bounds() -> None:
 
 
 def test_heel_strikes_from_the_hip_angle_count_the_known_strides() -> None:
-    # the packaged Falisse hip curve walked at 1.2 s, starting at 30 % of a stride: true
+    # the tracker's own calibration curve walked at 1.2 s, starting at 30 % of a stride: true
     # heel strikes at (k + 0.7) · 1.2 s; 20 of them inside 20.5 strides, so 19 strides
-    cycle = load_normative_cycle("falisse2019")
-    phase = np.r_[cycle.phase, 1.0 + cycle.phase[0]]
-    hip_curve = np.r_[cycle.angles_deg[:, 0], cycle.angles_deg[0, 0]]
+    calibration = PhaseCalibration.from_reference()  # the tracker's default: the population
+    phase, hip_curve = calibration.phase, calibration.curve_deg
     stride_s = 1.2
     for rate_hz in (100.0, 1000.0):  # 1 kHz is thinned to 200 Hz for the tracker
         t = np.arange(0.0, 20.5 * stride_s, 1.0 / rate_hz)
@@ -166,7 +165,7 @@ def test_heel_strikes_from_the_hip_angle_count_the_known_strides() -> None:
         true = (np.arange(20) + 0.7) * stride_s
         assert strikes.size == 20
         # the tracker's heel strikes on its own calibration curve: within 0.5 % of the stride
-        # (measured 0.02 % at 100 Hz, 0.01 % at 1 kHz)
+        # (measured 0.03 % at 100 Hz, 0.02 % at 1 kHz)
         assert np.max(np.abs(strikes - true)) < 0.005 * stride_s
         sel = select_strides(strikes, t[0], t[-1], discard=2)
         assert (sel.found, sel.kept) == (19, 15)

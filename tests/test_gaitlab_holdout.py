@@ -128,7 +128,9 @@ def test_time_series_trials_from_events_and_from_the_hip_are_physiological(
     assert code == 0, output
     doc = json.loads(output)
     strides = {name: c["strides"] for name, c in doc["conditions"].items()}
-    assert strides == {"OpenSim, events": 2, "OpenSim, hip": 2, "Falisse trial, hip": 1}
+    # From the hip, the OpenSim left leg has one more stride than its events file: the heel
+    # strike at the first sample (its plate already reads 20.5 N there) is found too.
+    assert strides == {"OpenSim, events": 2, "OpenSim, hip": 3, "Falisse trial, hip": 1}
     for cond in doc["conditions"].values():
         _physiological(cond["variables"])
     assert doc["conditions"]["Falisse trial, hip"]["variables"]["knee"]["sd"][0] is None

@@ -8,10 +8,17 @@ import numpy as np
 import pytest
 
 from controller.errors import ConfigError, DataError
-from controller.gait import GaitReference, load_normative_cycle
-from controller.phase_calibration import PhaseCalibration
+from controller.gait import (
+    HIP_CURVE_DATASETS,
+    GaitReference,
+    load_normative_cycle,
+    reference_hip_curve,
+)
+from controller.phase_calibration import PRIOR_STRIDE_TIME_S, PhaseCalibration
 from controller.phase_estimation import GaitPhaseEstimator
+from controller.phase_tracking import track_phase
 from controller.trials import compare_events
+from tests.walks import hip_walk
 
 
 def _reference_walk(dataset: str, stride_s: float, seconds: float, seed: int = 0):
@@ -64,7 +71,7 @@ def test_the_afo_offset_is_the_reference_fundamentals_phase() -> None:
 
 
 def test_reversed_is_the_walk_played_backwards() -> None:
-    cal = PhaseCalibration.from_reference()
+    cal = PhaseCalibration.from_reference("falisse2019")
     rev = cal.reversed()
     assert rev.dataset == "falisse2019-reversed" and rev.reversed().dataset == "falisse2019"
     assert rev.curve_deg == pytest.approx(cal.curve_deg[::-1])
@@ -82,7 +89,8 @@ def test_the_live_estimator_runs_backwards_with_the_reversed_calibration() -> No
     """On Falisse's curve played backwards, the reversed phase wraps at the heel strikes:
     after its warm-up all within 1.5 % of the stride (measured ≤ 0.72 %)."""
     t, hip, _, strikes = _reference_walk("falisse2019", 1.11, 8.0)
-    est = GaitPhaseEstimator(0.01, calibration=PhaseCalibration.from_reference().reversed())
+    falisse = PhaseCalibration.from_reference("falisse2019")
+    est = GaitPhaseEstimator(0.01, calibration=falisse.reversed())
     t_back = t[-1] - t[::-1]
     for ti, yi in zip(t_back, hip[::-1], strict=True):
         est.update(float(ti), float(yi))
@@ -106,3 +114,54 @@ def test_from_walk_recovers_the_walkers_own_curve() -> None:
         PhaseCalibration.from_walk(phase[phase < 0.5], hip[phase < 0.5], 1.2)
     with pytest.raises(ConfigError, match="harmonics"):
         PhaseCalibration.from_walk(phase, hip, 1.2, harmonics=0)
+
+
+def test_the_default_calibration_is_the_population_of_every_reference_subject() -> None:
+    """Hip curves averaged in phase; the stride-time prior is the mean of the subjects that
+    give one (Falisse 1.11 s, Dorschky 1.2135 s; the OpenSim cycle has none)."""
+    cal = PhaseCalibration.from_reference()
+    assert cal.dataset == "+".join(HIP_CURVE_DATASETS)
+    assert cal.stride_time_s == pytest.approx(0.5 * (1.11 + 1.2135))
+    curves = [reference_hip_curve(name).hip_deg for name in HIP_CURVE_DATASETS]
+    assert cal.curve_deg == pytest.approx(np.mean(curves, axis=0))
+    alone = PhaseCalibration.from_reference("opensim-normal-gait")
+    assert alone.stride_time_s == PRIOR_STRIDE_TIME_S
+    with pytest.raises(ConfigError, match="name at least one of"):
+        PhaseCalibration.from_reference(())
+
+
+def _loso_biases(walker: str, calibrations: dict[str, PhaseCalibration]) -> dict[str, list]:
+    """Offline heel-strike errors (% of stride) on walks of ``walker``'s curve: two cadences
+    (100 Hz, 8 strides; 60 Hz, 3 strides) from four starting phases, per calibration."""
+    errors: dict[str, list] = {name: [] for name in calibrations}
+    for stride_s, dt_s, strides in ((1.1, 0.01, 8), (1.25, 1 / 60, 3)):
+        for start in (0.0, 0.3, 0.6, 0.9):
+            walk = hip_walk(walker, stride_s, strides, dt_s, seed=1, start=start)
+            truth = walk.heel_strikes_s[:-1]
+            for name, cal in calibrations.items():
+                detected = track_phase(walk.t_s, walk.hip_deg, calibration=cal).heel_strikes_s
+                found = compare_events(detected, truth, stride_s).errors_pct
+                assert all(e is not None for e in found), (walker, name, stride_s, start)
+                errors[name] += found
+    return errors
+
+
+@pytest.mark.parametrize("walker", HIP_CURVE_DATASETS)
+def test_leave_one_subject_out_the_population_hedges(walker: str) -> None:
+    """Why the default is a population: a walker with one reference subject's hip, the
+    calibration built from the other two, alone or averaged. Offline, every heel strike is
+    found within 6 % of the stride (measured worst 5.3 %, Falisse's curve, on the heel
+    strike a tenth of a stride into a recording), and the averaged pair's mean bias lies
+    between those of its two subjects alone (measured: Falisse walker +0.53 / +1.20 → +0.82;
+    Dorschky −1.36 / −0.69 → −0.97; OpenSim −1.41 / −1.07 → −1.38 %)."""
+    first, second = (name for name in HIP_CURVE_DATASETS if name != walker)
+    calibrations = {
+        "first": PhaseCalibration.from_reference(first),
+        "second": PhaseCalibration.from_reference(second),
+        "pair": PhaseCalibration.from_reference((first, second)),
+    }
+    errors = _loso_biases(walker, calibrations)
+    assert max(abs(e) for found in errors.values() for e in found) < 6.0
+    bias = {name: float(np.mean(found)) for name, found in errors.items()}
+    low, high = sorted((bias["first"], bias["second"]))
+    assert low - 0.05 <= bias["pair"] <= high + 0.05, bias

@@ -18,15 +18,17 @@ import pytest
 
 from controller.afo import AdaptiveFrequencyOscillator, AfoState
 from controller.errors import ConfigError, DataError
-from controller.gait import GaitReference, load_normative_cycle
+from controller.gait import GaitReference
 from controller.phase_calibration import PhaseCalibration
 from controller.phase_estimation import GaitPhaseEstimator, WarmStart
 from controller.phase_events import heel_strikes_of
 from controller.phase_tracking import track_phase
 from controller.trials import compare_events, read_trial
+from tests.walks import hip_walk
 
 HOLDOUT = Path(__file__).resolve().parents[2] / "shared" / "data" / "holdout"
 FALISSE_STRIDE_S = 1.11  # the data README: stride time of Falisse subject 1
+FALISSE = PhaseCalibration.from_reference("falisse2019")  # one subject: the synthetic tests
 
 
 def _walk(
@@ -39,23 +41,12 @@ def _walk(
     start: float = 0.3,
     with_end: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A synthetic walk from a *reference* hip curve: strides varying ±3 % around
-    ``stride_s``, encoder noise 0.2°, a constant offset, starting at phase ``start``.
-
-    Returns (t, hip_deg, true heel-strike times), with t = 0 at the first sample; the heel
-    strike that ends the walk, less than a sample after the last one, only ``with_end``.
-    """
-    rng = np.random.default_rng(seed)
-    ref = GaitReference.from_dataset(
-        dataset, stride_time_s=load_normative_cycle(dataset).stride_time_s
-    )
-    periods = stride_s * (1.0 + 0.03 * rng.uniform(-1.0, 1.0, strides))
-    strikes = np.concatenate([[0.0], np.cumsum(periods)])
-    t = np.arange(start * periods[0], strikes[-1], dt_s)
-    k = np.searchsorted(strikes, t, side="right") - 1
-    hip = ref.clinical_deg((t - strikes[k]) / periods[k])[:, 0]
-    hip = hip + offset_deg + rng.normal(0.0, 0.2, t.size)
-    return t - t[0], hip, (strikes[1:] if with_end else strikes[1:-1]) - t[0]
+    """A synthetic walk (:func:`tests.walks.hip_walk`): (t, hip_deg, true heel-strike
+    times); the heel strike that ends the walk, less than a sample after the last one, only
+    ``with_end``."""
+    walk = hip_walk(dataset, stride_s, strides, dt_s, seed, offset_deg, start)
+    strikes = walk.heel_strikes_s if with_end else walk.heel_strikes_s[:-1]
+    return walk.t_s, walk.hip_deg, strikes
 
 
 def _errors_pct(detected, truth, stride_s: float) -> list[float | None]:
@@ -67,7 +58,7 @@ def _errors_pct(detected, truth, stride_s: float) -> list[float | None]:
 
 def test_on_the_calibration_subject_phase_cadence_and_heel_strikes_are_accurate() -> None:
     t, hip, strikes = _walk("falisse2019", 1.11, offset_deg=-10.0)  # offset: another sensor
-    track = track_phase(t, hip, mode="live")
+    track = track_phase(t, hip, mode="live", calibration=FALISSE)
     errors = _errors_pct(track.heel_strikes_s, strikes, 1.11)
     assert all(e is not None for e in errors)
     assert abs(errors[0]) < 3.0  # the first stride learns the cadence (measured 2.1 %)
@@ -84,7 +75,7 @@ def test_live_on_another_subject_at_another_cadence(stride_s: float, start: floa
     all are within 3 % of the stride (measured ≤ 2.7 %); the first one, while the cadence is
     still being learnt, within 10 % (measured ≤ 7.9 %, starting at toe-off 31 % too slow)."""
     t, hip, strikes = _walk("dorschky2019", stride_s, seed=2, start=start)
-    track = track_phase(t, hip, mode="live")
+    track = track_phase(t, hip, mode="live", calibration=FALISSE)
     errors = [e for e in _errors_pct(track.heel_strikes_s, strikes, stride_s) if e is not None]
     assert len(errors) >= len(strikes) - 1  # at most the first, too early to see, is missed
     assert abs(errors[0]) < 10.0
@@ -93,9 +84,9 @@ def test_live_on_another_subject_at_another_cadence(stride_s: float, start: floa
 
 
 def test_measured_velocity_uses_the_exact_map_and_must_be_given_always() -> None:
-    cal = PhaseCalibration.from_reference()
-    ref = GaitReference.from_dataset(stride_time_s=cal.stride_time_s)
-    est = GaitPhaseEstimator(0.005)
+    cal = FALISSE
+    ref = GaitReference.from_dataset("falisse2019", stride_time_s=cal.stride_time_s)
+    est = GaitPhaseEstimator(0.005, calibration=cal)
     phases = np.arange(0.0, 3.0, 0.005 / cal.stride_time_s)
     errors = []
     for i, p in enumerate(phases):
@@ -116,12 +107,12 @@ def test_a_warm_start_skips_the_warm_up_and_learnt_times_the_whole_pass() -> Non
     walk learnt (and the true phase at the first sample) it is as good as the rest (all
     within 3 %, measured ≤ 2.3 %), and the pass's stride time is the walk's (1.442 s)."""
     t, hip, strikes = _walk("dorschky2019", 1.45, seed=2, start=0.6)
-    first = GaitPhaseEstimator(0.01)
+    first = GaitPhaseEstimator(0.01, calibration=FALISSE)
     for ti, yi in zip(t, hip, strict=True):
         first.update(float(ti), float(yi))
     learnt = first.learnt()
     assert learnt.stride_time_s == pytest.approx(1.45, rel=0.02)  # the line through the pass
-    warm = GaitPhaseEstimator(0.01, warm_start=replace(learnt, phase=0.6))
+    warm = GaitPhaseEstimator(0.01, calibration=FALISSE, warm_start=replace(learnt, phase=0.6))
     assert warm.stride_time_s == learnt.stride_time_s
     for ti, yi in zip(t, hip, strict=True):
         warm.update(float(ti), float(yi))
@@ -156,12 +147,13 @@ def test_offline_finds_every_heel_strike_with_no_warm_up(
     t, hip, strikes = _walk(
         "dorschky2019", stride_s, strides=strides, seed=2, start=start, with_end=True
     )
-    track = track_phase(t, hip)
+    track = track_phase(t, hip, calibration=FALISSE)
     assert track.mode == "offline"
     errors = _errors_pct(track.heel_strikes_s, strikes[:-1], stride_s)
     assert all(e is not None for e in errors)
     assert max(abs(e) for e in errors) < 4.0
-    live = _errors_pct(track_phase(t, hip, mode="live").heel_strikes_s, strikes[:-1], stride_s)
+    live = track_phase(t, hip, mode="live", calibration=FALISSE).heel_strikes_s
+    live = _errors_pct(live, strikes[:-1], stride_s)
     if live[0] is not None:
         assert abs(errors[0]) < abs(live[0])
     # Nothing else: each detection is one of the walk's heel strikes (the last may be the
@@ -177,7 +169,7 @@ def test_offline_on_the_calibration_subject_is_within_1_percent(start: float) ->
     """Falisse's own curve, 2.1-3 strides at 60 Hz: every heel strike within 1 % (measured
     ≤ 0.82 %; live misses the one 0.11 s in when starting at 90 %)."""
     t, hip, strikes = _walk("falisse2019", 1.11, strides=3, dt_s=1 / 60, start=start)
-    errors = _errors_pct(track_phase(t, hip).heel_strikes_s, strikes, 1.11)
+    errors = _errors_pct(track_phase(t, hip, calibration=FALISSE).heel_strikes_s, strikes, 1.11)
     assert len(errors) == 2 and all(e is not None and abs(e) < 1.0 for e in errors)
 
 
@@ -260,13 +252,6 @@ def _plate_events() -> list[tuple[str, str, float, float]]:
 
 
 PLATE_EVENTS = _plate_events()
-KNOWN_MISS = {
-    ("opensim_gait10dof18musc_subject01_walk", "l", 1.2467): (
-        "issue 3's 5 % is not met here: measured −5.5 % offline (live −7.3 %). This walker's "
-        "hip differs from the Falisse calibration: its other heel strikes are −3.1, −3.6 "
-        "(right) and −4.0 % (left) offline, −3.6 and −4.1 % in the live steady state"
-    )
-}
 
 
 @pytest.fixture(scope="module")
@@ -295,31 +280,40 @@ def _error_pct(detected, event_s: float, stride_s: float) -> float | None:
 
 @pytest.mark.parametrize(
     ("trial", "side", "event_s", "stride_s"),
-    [
-        pytest.param(
-            *e,
-            id=f"{e[0].split('_')[0]}-{e[1]}-{e[2]}s",
-            marks=[pytest.mark.xfail(strict=True, reason=KNOWN_MISS[e[:3]])]
-            if e[:3] in KNOWN_MISS
-            else [],
-        )
-        for e in PLATE_EVENTS
-    ],
+    [pytest.param(*e, id=f"{e[0].split('_')[0]}-{e[1]}-{e[2]}s") for e in PLATE_EVENTS],
 )
 def test_holdout_offline_heel_strike_within_5_percent_of_the_stride(
     holdout_tracks, trial: str, side: str, event_s: float, stride_s: float
 ) -> None:
-    """The done-when of issue 3, for every force-plate heel strike, offline. Measured (% of
-    stride): Falisse right −0.8, left +0.7 (0.145 s into the recording; live misses it);
-    OpenSim right −3.1, −3.6, left −5.5 (not met: a strict xfail, see KNOWN_MISS), −4.0."""
+    """The done-when of issue 3, for every force-plate heel strike, offline, with the default
+    (population) calibration. Measured (% of stride): Falisse right −0.2, left +4.5 (0.145 s
+    into the recording; live misses it); OpenSim right −2.7, −2.1, left −4.7, −3.0. (With
+    Falisse's curve alone, the earlier default: −0.8, +0.7; −3.1, −3.6, −5.5, −4.0.)"""
     error = _error_pct(holdout_tracks[trial, side, "portrait", "offline"], event_s, stride_s)
     assert error is not None and abs(error) < 5.0
 
 
+def test_holdout_offline_finds_the_opensim_left_contact_at_the_first_sample(
+    holdout_tracks,
+) -> None:
+    """The OpenSim left foot lands as the recording starts: its plate reads 20.5 N at the
+    first sample (the events' threshold is 20 N, so contact is at 0 s or just before) and no
+    event is on file. Offline, the population calibration finds it 0.031 s in: +2.5 % of the
+    stride from 0 s, within issue 3's 5 %. (Falisse's curve alone did not see it.)"""
+    trial = "opensim_gait10dof18musc_subject01_walk"
+    with (HOLDOUT / f"{trial}_timeseries.csv").open() as fh:
+        rows = csv.DictReader(fh)
+        grf = [float(next(rows)["grf_l_vertical_N"]) for _ in range(2)]
+    assert 20.0 <= grf[0] < 40.0 and grf[1] > grf[0]  # loading starts at the first sample
+    stride_s = next(e[3] for e in PLATE_EVENTS if e[:2] == (trial, "l"))
+    first = min(holdout_tracks[trial, "l", "portrait", "offline"])
+    assert 0.0 <= first < 0.05 * stride_s
+
+
 def test_holdout_offline_eleven_strides_within_5_percent(holdout_tracks) -> None:
     """All 11 heel strikes of the time-normalised strides laid end to end (1.11 s each), the
-    one at the first sample included: measured −2.4…+1.6 % (live: the first missed, the
-    rest −2.4…+1.6 %)."""
+    one at the first sample included: measured −1.6…+4.2 %, the first the worst (live: the
+    first missed, the rest −1.6…+1.7 %)."""
     strikes = holdout_tracks["eleven strikes"]
     assert len(strikes) == 11
     errors = _errors_pct(holdout_tracks[ELEVEN, "r", "portrait", "offline"], strikes, 1.11)
@@ -329,9 +323,9 @@ def test_holdout_offline_eleven_strides_within_5_percent(holdout_tracks) -> None
 
 def test_holdout_live_estimator_honestly(holdout_tracks) -> None:
     """The causal estimator the controller runs, on the same events: its first stride is the
-    warm-up. Measured: Falisse right +0.4, left missed (0.145 s in, before any hip extremum);
-    OpenSim right −5.5 (first), −3.6, left −7.3 (first), −4.1; 11 strides: the first (at
-    the first sample) missed, then −2.4…+1.6. After a recording's first detection all are
+    warm-up. Measured: Falisse right +0.3, left missed (0.145 s in, before any hip extremum);
+    OpenSim right −6.0 (first), −2.2, left −7.1 (first), −2.8; 11 strides: the first (at
+    the first sample) missed, then −1.6…+1.7. After a recording's first detection all are
     within 5 %; the first within 10 %; only the Falisse left one is missed."""
     missed = []
     for trial, side, event_s, stride_s in PLATE_EVENTS:
@@ -350,10 +344,11 @@ def test_holdout_live_estimator_honestly(holdout_tracks) -> None:
 
 
 def test_holdout_afo_baseline(holdout_tracks) -> None:
-    """The AFO on the same data. Offline (the same six passes): Falisse right −2.0, left
-    −4.4; OpenSim right −1.6, −2.2, left −3.6, −3.1; 11 strides −2.8…+1.9: all within 5 %.
-    Live it misses 3 of the 6 recorded heel strikes (Falisse both, OpenSim right first; then
-    +0.4, −6.0, −3.3) and the first of the 11 strides (then −4.9…+7.5). Offline finds all."""
+    """The AFO on the same data, same calibration. Offline (the same six passes): Falisse
+    right +0.6, left −4.9; OpenSim right +0.3, +0.2, left −1.0, −0.5; 11 strides −0.9…+3.8:
+    all within 5 %. Live it misses the Falisse left one (0.145 s in) and is far off on its
+    warm-up (Falisse right −10.6, OpenSim right −22.6 then +8.4; left −0.8, −0.1), and misses
+    the first of the 11 strides (then −2.4…+13.5). Offline finds all."""
     live_missed = 0
     for trial, side, event_s, stride_s in PLATE_EVENTS:
         offline = _error_pct(holdout_tracks[trial, side, "afo", "offline"], event_s, stride_s)
@@ -361,7 +356,7 @@ def test_holdout_afo_baseline(holdout_tracks) -> None:
         live_missed += (
             _error_pct(holdout_tracks[trial, side, "afo", "live"], event_s, stride_s) is None
         )
-    assert live_missed == 3
+    assert live_missed == 1
     strikes = holdout_tracks["eleven strikes"]
     errors = _errors_pct(holdout_tracks[ELEVEN, "r", "afo", "offline"], strikes, 1.11)
     assert all(e is not None and abs(e) < 5.0 for e in errors)

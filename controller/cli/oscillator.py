@@ -28,6 +28,7 @@ from rich.table import Table
 
 from controller.cli._app import ERR_CONSOLE, app, fail
 from controller.errors import ConfigError, DataError, ExotutorError
+from controller.gait import HIP_CURVE_DATASETS
 from controller.hip_assist import SEED_C_A_NM, SEED_D_A_NM, HipAssistResult, hip_assistance
 from controller.oscillator import (
     SEED_OMEGA_N_RAD_S,
@@ -47,6 +48,7 @@ from controller.oscillator_analysis import (
     radial_spread,
     settling_time,
 )
+from controller.phase_calibration import POPULATION, PhaseCalibration
 from controller.phase_tracking import ESTIMATORS, MODES, PhaseTrack, track_phase
 from controller.trials import Trial, read_trial
 
@@ -360,6 +362,20 @@ def _plot_phase(trial: Trial, track: PhaseTrack, path: Path, name: str, title: s
     plt.close(fig)
 
 
+def _calibration_subjects(option: str | None) -> tuple[str, ...]:
+    """The reference subjects named by ``--calibration`` (all of them when not given)."""
+    if option is None:
+        return POPULATION
+    names = tuple(name.strip() for name in option.split(",") if name.strip())
+    unknown = [name for name in names if name not in HIP_CURVE_DATASETS]
+    if unknown or not names:
+        raise ConfigError(
+            f"--calibration {option!r}: allowed values are {', '.join(HIP_CURVE_DATASETS)}, "
+            "comma-separated"
+        )
+    return names
+
+
 @app.command()
 def phase(
     trial: Annotated[Path, typer.Argument(help="CSV of a recorded trial, angles in degrees.")],
@@ -383,6 +399,13 @@ def phase(
     estimator: Annotated[
         str, typer.Option(help="portrait: the phase-portrait estimator; afo: the baseline.")
     ] = "portrait",
+    calibration: Annotated[
+        str | None,
+        typer.Option(
+            help="Reference subjects to calibrate on, comma-separated, from "
+            f"{', '.join(HIP_CURVE_DATASETS)}; default: all of them (their population mean)."
+        ),
+    ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     plot: Annotated[
         Path | None, typer.Option(help="Write the angle, phase and heel strikes to FILE.png.")
@@ -397,10 +420,12 @@ def phase(
             raise ConfigError(
                 f"--estimator {estimator}: allowed values are {', '.join(ESTIMATORS)}"
             )
+        subjects = _calibration_subjects(calibration)
         recorded = read_trial(
             trial, angle_column, time_column, sample_rate_hz=sample_rate, stride_time_s=stride_time
         )
-        track = track_phase(recorded.t_s, recorded.angle_deg, estimator, mode)
+        cal = PhaseCalibration.from_reference(subjects)
+        track = track_phase(recorded.t_s, recorded.angle_deg, estimator, mode, calibration=cal)
         if plot is not None:
             title = f"{trial.name}: {estimator} estimator, {mode}; detected heel strikes"
             _plot_phase(recorded, track, plot, angle_column, title)
@@ -410,6 +435,7 @@ def phase(
         "heel_strikes_s": [round(h, 4) for h in track.heel_strikes_s],
         "cadence_steps_per_min": track.cadence_steps_per_min,
         "phase_pct": [round(100.0 * p, 3) for p in track.phase],
+        "calibration": cal.dataset,
     }
     if as_json:
         typer.echo(json.dumps(summary))

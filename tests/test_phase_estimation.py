@@ -12,6 +12,7 @@ import csv
 import math
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -32,19 +33,12 @@ FALISSE = PhaseCalibration.from_reference("falisse2019")  # one subject: the syn
 
 
 def _walk(
-    dataset: str,
-    stride_s: float,
-    strides: int = 8,
-    dt_s: float = 0.01,
-    seed: int = 0,
-    offset_deg: float = 0.0,
-    start: float = 0.3,
-    with_end: bool = False,
+    *args: Any, with_end: bool = False, **kwargs: Any
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A synthetic walk (:func:`tests.walks.hip_walk`): (t, hip_deg, true heel-strike
-    times); the heel strike that ends the walk, less than a sample after the last one, only
-    ``with_end``."""
-    walk = hip_walk(dataset, stride_s, strides, dt_s, seed, offset_deg, start)
+    """A synthetic walk (:func:`tests.walks.hip_walk`, same arguments): (t, hip_deg, true
+    heel-strike times); the heel strike that ends the walk, less than a sample after the
+    last one, only ``with_end``."""
+    walk = hip_walk(*args, **kwargs)
     strikes = walk.heel_strikes_s if with_end else walk.heel_strikes_s[:-1]
     return walk.t_s, walk.hip_deg, strikes
 

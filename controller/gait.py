@@ -269,6 +269,7 @@ def load_normative_cycle(dataset: str = DEFAULT_DATASET) -> NormativeCycle:
 
 
 def _read_packaged(filename: str) -> dict[str, NDArray]:
+    """A packaged CSV's columns, read through importlib.resources (found in a wheel too)."""
     try:
         text = resources.files("controller").joinpath("data", filename).read_text("utf-8")
     except OSError as err:

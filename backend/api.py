@@ -39,10 +39,10 @@ from backend.schemas import (
     WeightsOut,
 )
 from backend.security import Admin, CurrentUser, Researcher, Therapist, issue_token, unauthorized
-from controller.controllers import CONTROLLER_KINDS
-from controller.exoskeleton import CONFIGURATIONS, RANGE_OF_MOTION_DEG
-from controller.gait import SPEED_RANGE_KMH
-from controller.patient import DEFAULT_PRESET, PRESETS
+from controller.control.base import CONTROLLER_KINDS
+from controller.model.exoskeleton import CONFIGURATIONS, RANGE_OF_MOTION_DEG
+from controller.model.gait import SPEED_RANGE_KMH
+from controller.sim.patient import DEFAULT_PRESET, PRESETS
 from sessions.db import Database
 from sessions.errors import NotFoundError
 from sessions.models import Patient, TherapySession, User

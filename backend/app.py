@@ -99,7 +99,7 @@ def _start_viewer(app: FastAPI, settings: Settings) -> tuple[Any, Any] | None:
     if not settings.viser_enabled:
         return None
     from backend.viewer import LegViewer, ViewerFeed
-    from controller.anthropometry import Subject, human_segments
+    from controller.model.anthropometry import Subject, human_segments
 
     lengths = human_segments(Subject()).length_m
     viewer = LegViewer(

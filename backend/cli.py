@@ -1,16 +1,30 @@
-"""The installed ``exotutor`` command: the core's commands plus those of sessions and server.
+"""The installed ``exotutor`` command (``[project.scripts]`` points here): the composition root.
 
-This is the composition root: ``controller`` must not import ``sessions`` or ``backend``, so
-the commands that need them are added here, on the same Typer application.
+``controller`` must not import ``sessions`` or ``backend``, so the whole command line is put
+together here: the core's commands, then the session store's, then the server's. Each group
+imports its heavy modules inside its commands, so ``exotutor --help`` imports no numerical
+kernel, web framework or database driver.
 """
 
 from __future__ import annotations
 
-from backend import commands as _server_commands  # noqa: F401  (registers serve)
-from controller.cli import app
-from sessions import cli as _sessions_cli  # noqa: F401  (registers report, progress, patients, sessions, db, users)
+import typer
+
+import controller.cli
+from backend import commands as server_commands
+from controller.cli._app import new_app
+from sessions import cli as sessions_commands
+
+
+def build_app() -> typer.Typer:
+    """Every ``exotutor`` command on one application."""
+    app = new_app()
+    controller.cli.register(app)
+    sessions_commands.register(app)
+    server_commands.register(app)
+    return app
 
 
 def main() -> None:
     """Console-script entry point."""
-    app(prog_name="exotutor")
+    build_app()(prog_name="exotutor")

@@ -6,11 +6,10 @@ from typing import Annotated
 
 import typer
 
-from controller.cli._app import ERR_CONSOLE, app, fail
+from controller.cli._app import ERR_CONSOLE, fail
 from controller.errors import ConfigError
 
 
-@app.command()
 def serve(
     host: Annotated[
         str | None, typer.Option(help="Address to listen on (default EXOTUTOR_HOST or 127.0.0.1).")
@@ -104,3 +103,8 @@ def _add_demo_users(settings: object) -> None:
         f"demo users therapist, researcher, admin added (password {DEMO_PASSWORD!r})",
         highlight=False,
     )
+
+
+def register(app: typer.Typer) -> None:
+    """Add `serve` (called by the composition root, never on import)."""
+    app.command()(serve)

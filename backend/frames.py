@@ -9,7 +9,7 @@ A frame (JSON form)::
      "joints": {"knee": {"q_deg", "q_ref_deg", "tau_robot_nm", "tau_user_est_nm",
                          "k_robot_nm_per_rad", "k_user_est_nm_per_rad"}, ...}}
 
-Angles are clinical degrees (:mod:`controller.conventions`), torques N m in the model
+Angles are clinical degrees (:mod:`controller.model.conventions`), torques N m in the model
 convention. ``cost`` is the stage cost of the tick, the integrand of the assist-as-needed
 objective (SPEC): tracking error and robot torque weighted by α and β over the actuated
 joints. Values that are unknown (no estimator yet, no measurement) are ``null``.
@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.conventions import JOINTS, model_rad_to_clinical_deg
-from controller.telemetry import PACKED_COLUMNS
+from controller.model.conventions import JOINTS, model_rad_to_clinical_deg
+from controller.runtime.telemetry import PACKED_COLUMNS
 
 _COL = {name: i for i, name in enumerate(PACKED_COLUMNS)}
 
@@ -75,7 +75,7 @@ def stage_cost(
 
 
 def frame_json(row: NDArray[np.floating], ctx: FrameContext, sent_at: float) -> dict[str, Any]:
-    """One packed telemetry row (:data:`controller.telemetry.PACKED_COLUMNS`) as a frame."""
+    """One packed telemetry row (:data:`controller.runtime.telemetry.PACKED_COLUMNS`) as a frame."""
     q_deg = model_rad_to_clinical_deg(np.asarray(row[_Q], float))
     q_ref_deg = model_rad_to_clinical_deg(np.asarray(row[_QREF], float))
     sub = min(max(int(row[_SUB]), 1), 2) - 1

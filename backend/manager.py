@@ -41,7 +41,7 @@ from backend.schemas import LinkLossIn, LiveStatus, SessionIn, SessionOut
 from backend.security import Principal
 from backend.settings import Settings
 from controller.errors import ConfigError, ExotutorError
-from controller.loop import (
+from controller.runtime.commands import (
     Command,
     CommandReply,
     EStop,
@@ -52,7 +52,7 @@ from controller.loop import (
     SetControllerParams,
     SetWeights,
 )
-from controller.scenario import build_scenario
+from controller.sim.scenario import build_scenario
 from sessions.db import Database
 from sessions.errors import NotFoundError
 from sessions.models import AuditRecord, ParameterChange, Patient, TherapySession, User

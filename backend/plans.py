@@ -15,9 +15,9 @@ from backend.runtime import SessionPlan
 from backend.schemas import CLINICAL_ALPHA_RANGE, CLINICAL_BETA_RANGE, SessionIn
 from backend.security import Principal
 from backend.settings import Settings
-from controller.controllers import make_controller
+from controller.control.base import make_controller
 from controller.errors import ConfigError
-from controller.scenario import apply_overrides, build_scenario
+from controller.sim.scenario import apply_overrides, build_scenario
 from sessions.models import Patient, TherapySession
 from sessions.repository import effective_parameters
 

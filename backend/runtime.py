@@ -1,6 +1,6 @@
 """One running session in the server: its loop process, its recorder, and the pump between.
 
-The loop runs in its own process (:class:`controller.loop_process.LoopProcess`): nothing the
+The loop runs in its own process (:class:`controller.runtime.loop_process.LoopProcess`): nothing the
 web side does can delay a tick. The server's side of a session is one *pump* thread that,
 every 20 ms, moves the new telemetry rows and safety events from the loop's shared memory
 into the recorder, turns each finished step into an estimate of the patient's impedance
@@ -24,12 +24,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.errors import ExotutorError
-from controller.estimation import estimate_step_impedance
-from controller.loop import Command, CommandReply, LoopStatus, Start, Stop
-from controller.loop_process import LoopConfig, LoopProcess, LoopProcessError, TelemetryReader
-from controller.scenario import Scenario
-from controller.simulator import SimulatedLeg
-from controller.telemetry import TelemetryFrame
+from controller.estimation.impedance_ls import estimate_step_impedance
+from controller.runtime.channel import TelemetryReader
+from controller.runtime.commands import Command, CommandReply, LoopStatus, Start, Stop
+from controller.runtime.loop_process import LoopConfig, LoopProcess, LoopProcessError
+from controller.runtime.telemetry import TelemetryFrame
+from controller.sim.scenario import Scenario
+from controller.sim.simulator import SimulatedLeg
 from controller.types import StepRecord
 from sessions.db import Database
 from sessions.recorder import Recorder

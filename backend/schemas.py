@@ -14,10 +14,10 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, GetCoreSchemaHandler, GetJsonSchemaHandler
 from pydantic_core import core_schema
 
-from controller.controllers import CONTROLLER_KINDS
-from controller.exoskeleton import CONFIGURATIONS
-from controller.gait import SPEED_RANGE_KMH
-from controller.patient import PRESETS
+from controller.control.base import CONTROLLER_KINDS
+from controller.model.exoskeleton import CONFIGURATIONS
+from controller.model.gait import SPEED_RANGE_KMH
+from controller.sim.patient import PRESETS
 
 SIDES = ("left", "right", "both", "none")
 THIS_YEAR = datetime.now(UTC).year

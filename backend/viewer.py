@@ -40,12 +40,13 @@ import numpy as np
 import viser
 from numpy.typing import ArrayLike, NDArray
 
-from controller.conventions import clinical_deg_to_model_rad
 from controller.errors import ConfigError
-from controller.gait import GaitReference, wrap_phase
+from controller.model.conventions import clinical_deg_to_model_rad
+from controller.model.gait import GaitReference, wrap_phase
+from controller.model.kinematics import chain_points
 
 if TYPE_CHECKING:
-    from controller.telemetry import TelemetryFrame
+    from controller.runtime.telemetry import TelemetryFrame
 
 logger = logging.getLogger(__name__)
 
@@ -115,7 +116,7 @@ _Q_LATERAL = np.array([math.cos(-math.pi / 4.0), math.sin(-math.pi / 4.0), 0.0, 
 class ViewSnapshot:
     """What the view shows at one instant; built by the feed, never by the control loop.
 
-    Angles are in the model convention of :mod:`controller.conventions` (rad). A
+    Angles are in the model convention of :mod:`controller.model.conventions` (rad). A
     non-finite angle vector keeps that leg's last pose; a non-finite torque draws as zero.
 
     Attributes:
@@ -193,11 +194,7 @@ def _check_lengths(lengths_m: ArrayLike) -> NDArray[np.float64]:
 def _chain(
     q_rad: NDArray[np.float64], lengths_m: NDArray[np.float64], hip_xyz: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Forward kinematics of one or more legs, without checks.
-
-    The model's theta_H is the thigh's angle from the forward horizontal; theta_K and
-    theta_A are relative, so the absolute link angles are a cumulative sum. A link at
-    absolute angle phi points along ``(cos phi, 0, sin phi)`` in the x-z plane.
+    """The model's forward kinematics placed in the world: the sagittal plane is x-z.
 
     Args:
         q_rad: ``(..., 3)`` model angles, rad.
@@ -207,13 +204,13 @@ def _chain(
     Returns:
         ``(points (..., 4, 3), phi (..., 3), cos phi, sin phi)``.
     """
-    phi = np.cumsum(q_rad, axis=-1)
-    cos, sin = np.cos(phi), np.sin(phi)
-    points = np.zeros((*phi.shape[:-1], 4, 3))
-    points[..., 0, :] = hip_xyz
-    points[..., 1:, 0] = lengths_m * cos
-    points[..., 1:, 2] = lengths_m * sin
-    return np.cumsum(points, axis=-2), phi, cos, sin
+    planar, phi = chain_points(q_rad, lengths_m)
+    points = np.empty((*planar.shape[:-1], 3))
+    hip = np.asarray(hip_xyz, dtype=float)[..., None, :]
+    points[..., 0] = planar[..., 0] + hip[..., 0]
+    points[..., 1] = hip[..., 1]
+    points[..., 2] = planar[..., 1] + hip[..., 2]
+    return points, phi, np.cos(phi), np.sin(phi)
 
 
 def sagittal_points(
@@ -259,7 +256,7 @@ def snapshot_from_frame(
     """The view of one telemetry frame: the other leg is the reference half a cycle on.
 
     In symmetric walking the contralateral leg repeats the same cycle shifted by half a
-    stride, which is also how :mod:`controller.gait` splits the swing sub-phases.
+    stride, which is also how :mod:`controller.model.gait` splits the swing sub-phases.
 
     Args:
         frame: the latest frame of the live loop.
@@ -317,7 +314,7 @@ class LegViewer:
 
     Args:
         segment_lengths_m: thigh, shank and foot lengths, m (e.g.
-            ``controller.anthropometry.human_segments(subject).length_m``).
+            ``controller.model.anthropometry.human_segments(subject).length_m``).
         host: interface to bind; ``"0.0.0.0"`` serves every interface.
         port: port to bind, 0 for any free one; viser steps to the next port when it is busy
             (read :attr:`port`).

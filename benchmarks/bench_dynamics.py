@@ -6,8 +6,8 @@ import timeit
 
 import numpy as np
 
-from controller.anthropometry import ExoskeletonLinks, Subject, leg_parameters
-from controller.dynamics import LegModel
+from controller.model.anthropometry import ExoskeletonLinks, Subject, leg_parameters
+from controller.model.dynamics import LegModel
 
 
 def bench_forward_dynamics(number: int = 20_000) -> dict[str, float]:

@@ -12,16 +12,11 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from controller.conventions import JOINTS
-from controller.estimation import (
-    ESTIMATORS,
-    estimate_impedance,
-    make_estimator,
-    torque_rms_error_nm,
-)
-from controller.estimation.impedance_ls import leg_model
-from controller.scenario import load_scenario
-from controller.simulator import SimulationResult, Simulator
+from controller.estimation.impedance_ls import estimate_impedance, leg_model, torque_rms_error_nm
+from controller.estimation.registry import ESTIMATORS, make_estimator
+from controller.model.conventions import JOINTS
+from controller.sim.scenario import load_scenario
+from controller.sim.simulator import SimulationResult, Simulator
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "seed-table-3.toml"
 NOISE_LEVELS_DEG = (0.005, 0.02, 0.08)

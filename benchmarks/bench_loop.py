@@ -18,12 +18,12 @@ import uuid
 import can
 import numpy as np
 
+from controller.bench.loop import benchmark_loop
 from controller.hardware.busload import frame_bits, heartbeat_load, load_table, tick_traffic
 from controller.hardware.emulator import DriveEmulator
 from controller.hardware.settings import CanSettings
-from controller.loop_process import benchmark_loop
-from controller.plant import make_plant
-from controller.simulator import SimulationSetup
+from controller.runtime.plant import make_plant
+from controller.sim.simulator import SimulationSetup
 
 
 def measured_bits_per_tick(ticks: int = 200) -> tuple[float, float]:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import time
 
-from controller.controllers import FixedImpedance
-from controller.simulator import SimulationSetup, Simulator
+from controller.control.base import FixedImpedance
+from controller.sim.simulator import SimulationSetup, Simulator
 
 
 def _timed_run(steps: int, **setup: object) -> tuple[float, float, int]:

@@ -1,8 +1,8 @@
-"""The MPC tick budget (see controller/tick_bench.py): knee only and all three joints."""
+"""The MPC tick budget (see controller/bench/tick.py): knee only and all three joints."""
 
 from __future__ import annotations
 
-from controller.tick_bench import bench_tick
+from controller.bench.tick import bench_tick
 
 
 def bench_ticks(steps: int = 20) -> dict[str, float]:

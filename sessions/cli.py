@@ -17,31 +17,26 @@ import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
-from rich.table import Table
-from sqlalchemy.exc import SQLAlchemyError
 
-from controller.cli._app import ERR_CONSOLE, app, fail
+from controller.cli._app import ERR_CONSOLE, fail
 from controller.errors import ExotutorError
-from sessions.db import Database, current_revision, data_dir, head_revision, open_database
-from sessions.errors import StoreConfigError
 
-patients_app = typer.Typer(no_args_is_help=True, help="Patients (pseudonymous codes).")
-sessions_app = typer.Typer(no_args_is_help=True, help="Recorded sessions.")
-db_app = typer.Typer(no_args_is_help=True, help="The session store's database.")
-users_app = typer.Typer(no_args_is_help=True, help="People who log in to the server.")
-app.add_typer(users_app, name="users")
-app.add_typer(patients_app, name="patients")
-app.add_typer(sessions_app, name="sessions")
-app.add_typer(db_app, name="db")
+if TYPE_CHECKING:
+    from sessions.db import Database
 
 
 @contextmanager
 def _store() -> Iterator[Database]:
     """The store as the application opens it (migrated, dead sessions marked); errors exit 2."""
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from sessions.db import open_database
+    from sessions.errors import StoreConfigError
+
     try:
         database = open_database()
     except ExotutorError as err:
@@ -63,7 +58,6 @@ def _safe_url(database: Database | None) -> str:
     return url.render_as_string(hide_password=True)
 
 
-@app.command()
 def report(
     session_id: Annotated[
         int, typer.Argument(help="The session's id (see `exotutor sessions list`).")
@@ -87,6 +81,7 @@ def report(
 ) -> None:
     """Report one session: a PDF with plots, a CSV of metrics or telemetry, or a JSON summary."""
     from sessions import reports
+    from sessions.errors import StoreConfigError
     from sessions.repository import get_session
 
     try:
@@ -124,12 +119,13 @@ def report(
             raise fail(err) from None
 
 
-@app.command()
 def progress(
     patient: Annotated[str, typer.Argument(help="The patient's pseudonymous code.")],
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """A patient's progress: per-session means per joint, trend per week, last vs previous."""
+    from rich.table import Table
+
     from sessions.progress import patient_progress
     from sessions.repository import get_patient
 
@@ -180,7 +176,6 @@ def progress(
             console.print(f"{joint} trend: {slopes}", highlight=False)
 
 
-@patients_app.command("add")
 def patients_add(
     code: Annotated[str, typer.Argument(help="Pseudonymous code (never a name).")],
     birth_year: Annotated[int | None, typer.Option(help="Year of birth.")] = None,
@@ -210,9 +205,9 @@ def patients_add(
     typer.echo(f"patient {code} added (id {pid})")
 
 
-@patients_app.command("list")
 def patients_list() -> None:
     """List patients by code with their number of sessions."""
+    from rich.table import Table
     from sqlalchemy import select
 
     from sessions.models import Patient
@@ -226,7 +221,6 @@ def patients_list() -> None:
     Console().print(table)
 
 
-@patients_app.command("delete")
 def patients_delete(
     code: Annotated[str, typer.Argument(help="The patient's code.")],
     confirm: Annotated[
@@ -235,6 +229,7 @@ def patients_delete(
     actor: Annotated[str | None, typer.Option(help="Who deletes (default: the OS user).")] = None,
 ) -> None:
     """Delete a patient and all their sessions (asks for confirmation; keeps an audit record)."""
+    from sessions.errors import StoreConfigError
     from sessions.repository import delete_patient
 
     if confirm is None:
@@ -257,11 +252,12 @@ def patients_delete(
     typer.echo(f"patient {code} deleted with {details['sessions']} session(s); audit record kept")
 
 
-@sessions_app.command("list")
 def sessions_list(
     patient: Annotated[str | None, typer.Option(help="Only this patient's sessions.")] = None,
 ) -> None:
     """List sessions: id, patient, state, start, controller, frames."""
+    from rich.table import Table
+
     from sessions.repository import get_patient, list_sessions
 
     with _store() as database, database.session() as db:
@@ -285,7 +281,6 @@ def sessions_list(
     Console().print(table)
 
 
-@sessions_app.command("simulate")
 def sessions_simulate(
     scenario: Annotated[
         Path | None, typer.Argument(help="Scenario TOML file; defaults without one.")
@@ -296,8 +291,8 @@ def sessions_simulate(
 ) -> None:
     """Simulate a session for a patient and store it (telemetry, metrics), completed."""
     from controller.cli.simulate import run_with_progress
-    from controller.scenario import load_scenario
-    from controller.simulator import Simulator
+    from controller.sim.scenario import load_scenario
+    from controller.sim.simulator import Simulator
     from sessions.repository import get_patient, transition
     from sessions.simulation import create_simulated_session, record_simulation
 
@@ -326,23 +321,24 @@ def sessions_simulate(
     typer.echo(f"session {session_id} recorded: {result.steps} steps, {frames} frames")
 
 
-@db_app.command("info")
 def db_info() -> None:
     """Where the database is and which schema revision it has."""
+    from sessions.db import current_revision, data_dir, head_revision
+
     with _store() as database:
         typer.echo(f"url: {_safe_url(database)}")
         typer.echo(f"data directory (default SQLite): {data_dir()}")
         typer.echo(f"revision: {current_revision(database.engine)} (newest: {head_revision()})")
 
 
-@db_app.command("upgrade")
 def db_upgrade() -> None:
     """Upgrade the database to the newest schema (also done at every start)."""
+    from sessions.db import current_revision
+
     with _store() as database:
         typer.echo(f"{_safe_url(database)} is at revision {current_revision(database.engine)}")
 
 
-@users_app.command("add")
 def users_add(
     name: Annotated[str, typer.Argument(help="Log-in name: letters, digits or _ . @ -.")],
     role: Annotated[str, typer.Option(help="therapist, researcher or admin.")] = "therapist",
@@ -351,6 +347,7 @@ def users_add(
     ] = False,
 ) -> None:
     """Add a user; the password is asked for (twice) or read from standard input."""
+    from sessions.errors import StoreConfigError
     from sessions.repository import create_user
 
     if password_stdin:
@@ -369,9 +366,9 @@ def users_add(
     ERR_CONSOLE.print(f"user {name!r} ({role}) added with id {user_id}", highlight=False)
 
 
-@users_app.command("list")
 def users_list() -> None:
     """Every user: id, name, role, when added."""
+    from rich.table import Table
     from sqlalchemy import select
 
     from sessions.models import User
@@ -381,3 +378,26 @@ def users_list() -> None:
         for user in db.scalars(select(User).order_by(User.id)):
             table.add_row(str(user.id), user.username, user.role, user.created_at.isoformat())
     Console().print(table)
+
+
+def register(app: typer.Typer) -> None:
+    """Add `report`, `progress` and the `patients`, `sessions`, `db` and `users` groups."""
+    patients_app = typer.Typer(no_args_is_help=True, help="Patients (pseudonymous codes).")
+    sessions_app = typer.Typer(no_args_is_help=True, help="Recorded sessions.")
+    db_app = typer.Typer(no_args_is_help=True, help="The session store's database.")
+    users_app = typer.Typer(no_args_is_help=True, help="People who log in to the server.")
+    app.add_typer(users_app, name="users")
+    app.add_typer(patients_app, name="patients")
+    app.add_typer(sessions_app, name="sessions")
+    app.add_typer(db_app, name="db")
+    app.command()(report)
+    app.command()(progress)
+    patients_app.command("add")(patients_add)
+    patients_app.command("list")(patients_list)
+    patients_app.command("delete")(patients_delete)
+    sessions_app.command("list")(sessions_list)
+    sessions_app.command("simulate")(sessions_simulate)
+    db_app.command("info")(db_info)
+    db_app.command("upgrade")(db_upgrade)
+    users_app.command("add")(users_add)
+    users_app.command("list")(users_list)

@@ -1,7 +1,7 @@
 """The tables of the session store (SQLAlchemy 2.0 typed declarative models).
 
 Units follow the column names (``_deg``, ``_nm``, ``_nm_per_rad``, ``_s``); angles and torques
-are in the control core's model convention (:mod:`controller.conventions`). Times of day are
+are in the control core's model convention (:mod:`controller.model.conventions`). Times of day are
 timezone-aware UTC; ``t_s`` columns are seconds of session time as the loop counts it.
 
 Every child row of a session is deleted with it (``ON DELETE CASCADE``, which SQLite honours
@@ -252,7 +252,7 @@ class TelemetryChunk(Base):
 
     ``data`` holds ``frames × columns`` little-endian float32 values (``encoding`` ``f4le``),
     row-major, in the order of the session's ``telemetry_columns``
-    (:data:`controller.telemetry.PACKED_COLUMNS` when it was recorded). One chunk is what the
+    (:data:`controller.runtime.telemetry.PACKED_COLUMNS` when it was recorded). One chunk is what the
     recorder committed at once: at most about a second at 200 Hz.
     """
 

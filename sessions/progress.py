@@ -22,8 +22,8 @@ from numpy.typing import NDArray
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from controller.conventions import JOINTS
-from controller.exoskeleton import CONFIGURATIONS, JointMode
+from controller.model.conventions import JOINTS
+from controller.model.exoskeleton import CONFIGURATIONS, JointMode
 from sessions.models import Patient, StepMetric, TherapySession
 from sessions.repository import get_session
 from sessions.stepmetrics import METRIC_FIELDS

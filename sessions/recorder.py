@@ -40,8 +40,8 @@ from numpy.typing import ArrayLike, NDArray
 from sqlalchemy import insert, update
 from sqlalchemy.exc import DataError, IntegrityError
 
-from controller.conventions import JOINTS
-from controller.telemetry import PACKED_COLUMNS, TelemetryFrame
+from controller.model.conventions import JOINTS
+from controller.runtime.telemetry import PACKED_COLUMNS, TelemetryFrame
 from sessions.db import Database
 from sessions.errors import RecorderError, SessionClosedError, StoreConfigError
 from sessions.models import SafetyEvent, StepMetric, TelemetryChunk, TherapySession, utcnow
@@ -178,7 +178,7 @@ class Recorder:
 
     def submit_packed(self, row: NDArray[np.float32]) -> bool:
         """:meth:`submit` for a frame already packed (a row of the loop's shared memory, in
-        :data:`~controller.telemetry.PACKED_COLUMNS` order): no unpacking and repacking."""
+        :data:`~controller.runtime.telemetry.PACKED_COLUMNS` order): no unpacking and repacking."""
         return self._offer(np.asarray(row, dtype=np.float32))
 
     def _offer(self, item: TelemetryFrame | NDArray[np.float32]) -> bool:

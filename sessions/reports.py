@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 from sqlalchemy.orm import Session
 
-from controller.conventions import JOINTS, model_rad_to_clinical_deg, model_rate_to_clinical
+from controller.model.conventions import JOINTS, model_rad_to_clinical_deg, model_rate_to_clinical
 from sessions.models import StepMetric, TherapySession
 from sessions.progress import (
     active_joints,

@@ -21,8 +21,8 @@ from typing import Any, cast
 from sqlalchemy import CursorResult, delete, func, insert, select, update
 from sqlalchemy.orm import Session
 
-from controller.controllers import make_controller
-from controller.exoskeleton import CONFIGURATIONS
+from controller.control.base import make_controller
+from controller.model.exoskeleton import CONFIGURATIONS
 from sessions.errors import (
     ConfirmationError,
     NotFoundError,

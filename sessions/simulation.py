@@ -1,7 +1,7 @@
-"""Simulated sessions: a whole :class:`~controller.simulator.SimulationResult` into the store.
+"""Simulated sessions: a whole :class:`~controller.sim.simulator.SimulationResult` into the store.
 
 Tests, benchmarks and the API's "simulate" button build realistic sessions this way: the
-telemetry frames the loop would have streamed (:func:`controller.telemetry.frames_from_result`)
+telemetry frames the loop would have streamed (:func:`controller.runtime.telemetry.frames_from_result`)
 go into chunks exactly as the recorder stores them, and the per-step metrics come from the
 simulator's true signals, so they equal what ``exotutor simulate`` reports (SPEC eqs.
 5.1-5.3). The patient's impedance stored per step is the one the simulator drew: a
@@ -16,10 +16,10 @@ import numpy as np
 from numpy.typing import ArrayLike
 from sqlalchemy.orm import Session
 
-from controller.scenario import Scenario
-from controller.simulator import SimulationResult
-from controller.summary import summarize
-from controller.telemetry import PACKED_COLUMNS, frames_from_result
+from controller.runtime.telemetry import PACKED_COLUMNS, frames_from_result
+from controller.sim.scenario import Scenario
+from controller.sim.simulator import SimulationResult
+from controller.sim.summary import summarize
 from sessions.models import Patient, TherapySession, User
 from sessions.repository import (
     CUSTOM_CONFIGURATION,

@@ -20,9 +20,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from controller.conventions import JOINTS
-from controller.metrics import rms_per_step
-from controller.telemetry import PACKED_COLUMNS
+from controller.model.conventions import JOINTS
+from controller.runtime.telemetry import PACKED_COLUMNS
+from controller.sim.metrics import rms_per_step
 
 SUBPHASES = (1, 2)
 

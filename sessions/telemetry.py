@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 from sqlalchemy import func, insert, select
 from sqlalchemy.orm import Session
 
-from controller.telemetry import PACKED_COLUMNS, TelemetryFrame
+from controller.runtime.telemetry import PACKED_COLUMNS, TelemetryFrame
 from sessions.errors import StoreConfigError
 from sessions.models import TelemetryChunk, TherapySession
 

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from backend.devserver import LiveServer, start_server, stop_server
-from controller.anthropometry import ExoskeletonLinks, Subject, leg_parameters
-from controller.dynamics import LegModel
+from controller.model.anthropometry import ExoskeletonLinks, Subject, leg_parameters
+from controller.model.dynamics import LegModel
 from tests.postgres import postgres_server  # noqa: F401  (the fixture, for every test dir)
 
 

@@ -12,7 +12,9 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from controller.cli import app
+from controller.cli import build_core_app
+
+app = build_core_app()
 
 EXE = shutil.which("exotutor") or str(Path(sys.executable).with_name("exotutor"))
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"

@@ -18,8 +18,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from controller.cli import app
-from controller.oscillator import design
+from controller.cli import build_core_app
+from controller.phase.oscillator import design
+
+app = build_core_app()
 
 EXE = shutil.which("exotutor") or str(Path(sys.executable).with_name("exotutor"))
 HOLDOUT = Path(__file__).resolve().parents[2] / "shared" / "data" / "holdout"

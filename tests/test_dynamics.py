@@ -7,17 +7,17 @@ import math
 import numpy as np
 import pytest
 
-from controller.anthropometry import (
+from controller.errors import ConfigError
+from controller.model.anthropometry import (
     ExoskeletonLinks,
     LegParameters,
     Subject,
     human_segments,
     leg_parameters,
 )
-from controller.conventions import HANGING_MODEL_RAD
-from controller.dynamics import LegModel
-from controller.errors import ConfigError
-from controller.integrators import rk4_integrate
+from controller.model.conventions import HANGING_MODEL_RAD
+from controller.model.dynamics import LegModel
+from controller.model.integrators import rk4_integrate
 
 
 def random_states(rng: np.random.Generator, n: int = 20) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -29,7 +29,7 @@ def random_states(rng: np.random.Generator, n: int = 20) -> list[tuple[np.ndarra
 def appendix_a(p: LegParameters, q: np.ndarray, qd: np.ndarray):
     """Seed 002 Appendix A written term by term as printed, with its two misprints fixed.
 
-    Fixes (see controller/dynamics.py): H12 has m2 (lc2^2 + l1 lc2 cos thK); C31 ends in thK'.
+    Fixes (see controller/model/dynamics.py): H12 has m2 (lc2^2 + l1 lc2 cos thK); C31 ends in thK'.
     """
     m1, m2, m3 = p.mass_kg
     l1, l2, _ = p.length_m

@@ -8,23 +8,17 @@ import math
 import numpy as np
 import pytest
 
-from controller.controllers import Transparent
-from controller.dynamics import LegModel
+from controller.control.base import Transparent
 from controller.errors import ConfigError
-from controller.estimation import (
-    ESTIMATORS,
-    AugmentedKalmanEstimator,
-    MomentumObserver,
-    PatientTorqueEstimator,
-    SeedKalmanEstimator,
-    estimate_impedance,
-    make_estimator,
-)
-from controller.estimation.base import _front_terms
-from controller.estimation.impedance_ls import leg_model
-from controller.exoskeleton import Exoskeleton
-from controller.patient import JointImpedance, Patient
-from controller.simulator import Sensors, SimulationResult, SimulationSetup, Simulator
+from controller.estimation.base import PatientTorqueEstimator, _front_terms
+from controller.estimation.impedance_ls import estimate_impedance, leg_model
+from controller.estimation.kalman import AugmentedKalmanEstimator, SeedKalmanEstimator
+from controller.estimation.observer import MomentumObserver
+from controller.estimation.registry import ESTIMATORS, make_estimator
+from controller.model.dynamics import LegModel
+from controller.model.exoskeleton import Exoskeleton
+from controller.sim.patient import JointImpedance, Patient
+from controller.sim.simulator import Sensors, SimulationResult, SimulationSetup, Simulator
 
 DT_S = 0.005
 

@@ -8,20 +8,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.controllers import Transparent
+from controller.control.base import Transparent
 from controller.errors import ConfigError
-from controller.estimation import (
+from controller.estimation.impedance_ls import (
     ImpedanceEstimate,
+    ImpedanceTracker,
     RecursiveLeastSquares,
     estimate_impedance,
     estimate_step_impedance,
+    leg_model,
+    regressors,
     torque_rms_error_nm,
 )
-from controller.estimation.impedance_ls import ImpedanceTracker, leg_model, regressors
 from controller.estimation.observer import MomentumObserver
-from controller.exoskeleton import Exoskeleton
-from controller.scenario import load_scenario
-from controller.simulator import SimulationResult, Simulator
+from controller.model.exoskeleton import Exoskeleton
+from controller.sim.scenario import load_scenario
+from controller.sim.simulator import SimulationResult, Simulator
 from controller.types import StepRecord
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"

@@ -7,9 +7,9 @@ from importlib import resources
 import numpy as np
 import pytest
 
-from controller.conventions import clinical_deg_to_model_rad
 from controller.errors import ConfigError, DataError
-from controller.gait import (
+from controller.model.conventions import clinical_deg_to_model_rad
+from controller.model.gait import (
     DATASETS,
     DEFAULT_DATASET,
     HIP_CURVE_DATASETS,

@@ -33,7 +33,7 @@ from controller.analysis import (
     select_strides,
 )
 from controller.analysis.emg import SEED_LOWPASS_HZ
-from controller.phase_calibration import PhaseCalibration
+from controller.phase.calibration import PhaseCalibration
 
 STRIDE_S = 1.0
 ANGLE_RATE_HZ = 100.0

@@ -19,8 +19,10 @@ import pytest
 from typer.testing import CliRunner
 
 from controller.analysis import CYCLE_PCT, analyse, load_experiment
-from controller.cli import app
+from controller.cli import build_core_app
 from tests.test_gaitlab import emg_trial, write_experiment
+
+app = build_core_app()
 
 EXE = shutil.which("exotutor") or str(Path(sys.executable).with_name("exotutor"))
 ROOT = Path(__file__).resolve().parents[1]

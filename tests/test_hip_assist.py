@@ -8,12 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.anthropometry import Subject
-from controller.controllers import make_controller
-from controller.errors import ConfigError
-from controller.exoskeleton import Exoskeleton
-from controller.gait import GaitReference
-from controller.hip_assist import (
+from controller.control.base import make_controller
+from controller.control.hip_assist import (
     SEED_C_A_NM,
     SEED_D_A_NM,
     OscillatorController,
@@ -22,9 +18,13 @@ from controller.hip_assist import (
     hip_torque_model_nm,
     hip_trajectory,
 )
-from controller.patient import Patient
-from controller.scenario import load_scenario
-from controller.simulator import SimulationSetup, Simulator
+from controller.errors import ConfigError
+from controller.model.anthropometry import Subject
+from controller.model.exoskeleton import Exoskeleton
+from controller.model.gait import GaitReference
+from controller.sim.patient import Patient
+from controller.sim.scenario import load_scenario
+from controller.sim.simulator import SimulationSetup, Simulator
 from controller.types import JointState
 
 

@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.controllers import FixedImpedance, make_controller
+from controller.control.base import FixedImpedance, make_controller
+from controller.control.mpc import StiffnessMPC
 from controller.errors import ConfigError
-from controller.exoskeleton import Exoskeleton
-from controller.metrics import joint_metrics
-from controller.mpc import StiffnessMPC
-from controller.patient import Patient
-from controller.simulator import SimulationSetup, Simulator
+from controller.model.exoskeleton import Exoskeleton
+from controller.sim.metrics import joint_metrics
+from controller.sim.patient import Patient
+from controller.sim.simulator import SimulationSetup, Simulator
 
 STEPS = 30
 

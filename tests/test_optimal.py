@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from controller.control.optimal import PerStepOptimal
 from controller.errors import ConfigError
-from controller.exoskeleton import Exoskeleton
-from controller.metrics import average, joint_metrics
-from controller.optimal import PerStepOptimal
-from controller.patient import Patient
-from controller.simulator import SimulationSetup, Simulator
+from controller.model.exoskeleton import Exoskeleton
+from controller.sim.metrics import average, joint_metrics
+from controller.sim.patient import Patient
+from controller.sim.simulator import SimulationSetup, Simulator
 
 STEPS = 14
 

@@ -9,7 +9,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from controller.errors import ConfigError
-from controller.oscillator import (
+from controller.phase.oscillator import (
     SEED_OMEGA_N_RAD_S,
     SEED_ZETA,
     BoundedNoise,
@@ -28,7 +28,7 @@ from controller.oscillator import (
     simulate_oscillator,
     steady_radius,
 )
-from controller.oscillator_analysis import measure_cycles, radial_spread
+from controller.phase.oscillator_analysis import measure_cycles, radial_spread
 
 SEED_PLANT = SecondOrderPlant(SEED_ZETA, SEED_OMEGA_N_RAD_S)
 SEED_TOLERANCE = 0.005  # the done-when: within 0.5 % (the seed's hardware: 1.6-13.7 %)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from controller.errors import ConfigError, DataError
-from controller.oscillator import (
+from controller.phase.oscillator import (
     SEED_GAIN,
     SEED_OMEGA_N_RAD_S,
     SEED_ZETA,
@@ -17,7 +17,7 @@ from controller.oscillator import (
     simulate_oscillator,
     simulate_step_response,
 )
-from controller.oscillator_analysis import (
+from controller.phase.oscillator_analysis import (
     annulus_check,
     equilibria_rad,
     find_annulus,

@@ -5,19 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.conventions import (
+from controller.errors import ConfigError
+from controller.model.conventions import (
     HANGING_MODEL_RAD,
     clinical_deg_to_model_rad,
     model_rad_to_clinical_deg,
 )
-from controller.errors import ConfigError
-from controller.exoskeleton import (
-    CONFIGURATIONS,
-    Exoskeleton,
-    JointMode,
-    range_of_motion_deg,
-)
-from controller.patient import PRESETS, JointImpedance, Participation, Patient
+from controller.model.exoskeleton import CONFIGURATIONS, Exoskeleton, JointMode, range_of_motion_deg
+from controller.sim.patient import PRESETS, JointImpedance, Participation, Patient
 
 # SPEC Table 6 (seed 002): stiffness ranges, sub-phase 1 / sub-phase 2.
 TABLE_6 = {

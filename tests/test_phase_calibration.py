@@ -8,16 +8,16 @@ import numpy as np
 import pytest
 
 from controller.errors import ConfigError, DataError
-from controller.gait import (
+from controller.model.gait import (
     HIP_CURVE_DATASETS,
     GaitReference,
     load_normative_cycle,
     reference_hip_curve,
 )
-from controller.phase_calibration import PRIOR_STRIDE_TIME_S, PhaseCalibration
-from controller.phase_estimation import GaitPhaseEstimator
-from controller.phase_tracking import track_phase
-from controller.trials import compare_events
+from controller.phase.calibration import PRIOR_STRIDE_TIME_S, PhaseCalibration
+from controller.phase.estimation import GaitPhaseEstimator
+from controller.phase.tracking import track_phase
+from controller.phase.trials import compare_events
 from tests.walks import hip_walk
 
 

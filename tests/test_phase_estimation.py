@@ -17,14 +17,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from controller.afo import AdaptiveFrequencyOscillator, AfoState
 from controller.errors import ConfigError, DataError
-from controller.gait import GaitReference
-from controller.phase_calibration import PhaseCalibration
-from controller.phase_estimation import GaitPhaseEstimator, WarmStart
-from controller.phase_events import heel_strikes_of
-from controller.phase_tracking import track_phase
-from controller.trials import compare_events, read_trial
+from controller.model.gait import GaitReference
+from controller.phase.afo import AdaptiveFrequencyOscillator, AfoState
+from controller.phase.calibration import PhaseCalibration
+from controller.phase.estimation import GaitPhaseEstimator, WarmStart
+from controller.phase.events import heel_strikes_of
+from controller.phase.tracking import track_phase
+from controller.phase.trials import compare_events, read_trial
 from tests.walks import hip_walk
 
 HOLDOUT = Path(__file__).resolve().parents[2] / "shared" / "data" / "holdout"

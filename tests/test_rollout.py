@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 from scipy.optimize import approx_fprime, minimize
 
-from controller.conventions import OFFSET_RAD
-from controller.rollout import (
+from controller.control.rollout import (
     constant_stiffness_cost_and_gradient,
     projected_gradient_descent,
     rollout_cost,
 )
-from controller.simulator import SimulatedLeg, SimulationSetup
+from controller.model.conventions import OFFSET_RAD
+from controller.sim.simulator import SimulatedLeg, SimulationSetup
 
 DT, SUB = 0.005, 2
 ACTIVE = np.array([False, True, False])

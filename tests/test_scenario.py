@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.exoskeleton import JointMode
-from controller.scenario import ScenarioError, load_scenario
+from controller.model.exoskeleton import JointMode
+from controller.sim.scenario import ScenarioError, load_scenario
 
 ISSUE_EXAMPLE = """
 seed = 7

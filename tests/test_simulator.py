@@ -7,18 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from controller.actuator import SeaParameters, SeriesElasticActuator
-from controller.controllers import FixedImpedance, Transparent
-from controller.exoskeleton import Exoskeleton, PassiveJoint
-from controller.gait import ReferenceSample
-from controller.metrics import joint_metrics
-from controller.patient import Participation, Patient
-from controller.simulator import (
-    ControllerOutputError,
-    Sensors,
-    SimulationSetup,
-    Simulator,
-)
+from controller.control.base import FixedImpedance, Transparent
+from controller.model.exoskeleton import Exoskeleton, PassiveJoint
+from controller.model.gait import ReferenceSample
+from controller.sim.actuator import SeaParameters, SeriesElasticActuator
+from controller.sim.metrics import joint_metrics
+from controller.sim.patient import Participation, Patient
+from controller.sim.simulator import ControllerOutputError, Sensors, SimulationSetup, Simulator
 from controller.types import JointState
 
 
@@ -96,7 +91,7 @@ def test_robot_torque_only_at_active_joints_and_springs_at_passive_ones() -> Non
     result = run(FixedImpedance(80.0, 2.0), steps=2, exoskeleton=exo)
     assert np.all(result.tau_command_nm[..., [0, 2]] == 0.0)
     # Passive joints: exactly the spring and damper about the clinical zero.
-    from controller.conventions import OFFSET_RAD
+    from controller.model.conventions import OFFSET_RAD
 
     expected = -3.0 * (result.q_rad - OFFSET_RAD) - 0.5 * result.qd_rad_s
     np.testing.assert_allclose(result.tau_robot_nm[..., 0], expected[..., 0], atol=1e-9)

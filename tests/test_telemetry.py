@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.controllers import FixedImpedance
-from controller.simulator import SimulationSetup, Simulator
-from controller.telemetry import PACKED_COLUMNS, TelemetryFrame, frames_from_result
+from controller.control.base import FixedImpedance
+from controller.runtime.telemetry import PACKED_COLUMNS, TelemetryFrame, frames_from_result
+from controller.sim.simulator import SimulationSetup, Simulator
 
 
 def test_frames_round_trip_and_cover_every_tick() -> None:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from controller.errors import ConfigError, DataError
-from controller.trials import check_samples, compare_events, read_trial
+from controller.phase.trials import check_samples, compare_events, read_trial
 
 
 def test_a_time_series_names_the_missing_column(tmp_path: Path) -> None:

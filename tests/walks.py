@@ -2,7 +2,7 @@
 
 A walk is a reference subject's hip curve laid stride after stride, each stride ±3 % around a
 stride time, with 0.2° of encoder noise: what a walker with exactly that subject's hip would
-record. Built from :func:`controller.gait.reference_hip_curve` only (never from a holdout trial).
+record. Built from :func:`controller.model.gait.reference_hip_curve` only (never from a holdout trial).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.gait import reference_hip_curve
+from controller.model.gait import reference_hip_curve
 
 
 @dataclass(frozen=True)

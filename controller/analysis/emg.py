@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.signal import butter, sosfiltfilt
 
 from controller.errors import ConfigError, DataError
-from controller.phase_events import check_ranges
+from controller.phase.events import check_ranges
 
 SEED_LOWPASS_HZ = 2.0
 """Cut-off of the envelope's low-pass filter, Hz (seed 002 §3.3)."""

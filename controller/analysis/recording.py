@@ -1,7 +1,7 @@
 """Import of one gait-lab trial: joint angles, EMG at its own rate, and heel-strike events.
 
-A trial is a CSV (read with :func:`controller.trials.read_columns`, or
-:func:`controller.trials.read_trial` for time-normalised strides) whose columns are named by
+A trial is a CSV (read with :func:`controller.phase.trials.read_columns`, or
+:func:`controller.phase.trials.read_trial` for time-normalised strides) whose columns are named by
 a :class:`TrialSpec`:
 
 * joint angles in degrees, one row per sample, on a time column (s) or at a stated rate;
@@ -31,8 +31,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.errors import ConfigError, DataError
-from controller.phase_events import check_ranges
-from controller.trials import check_samples, read_columns, read_trial
+from controller.phase.events import check_ranges
+from controller.phase.trials import check_samples, read_columns, read_trial
 
 EVENT_COLUMNS = ("side", "event", "time_s")
 HEEL_STRIKE = "heel_strike"

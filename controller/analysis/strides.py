@@ -3,9 +3,9 @@
 
 A stride runs from one heel strike of the analysed leg to the next. Heel strikes come from
 the trial's events (force plates, foot switches) when it has them, else from its hip angle
-with the offline phase tracker (:func:`controller.phase_tracking.track_phase`). As in seed
+with the offline phase tracker (:func:`controller.phase.tracking.track_phase`). As in seed
 002 §3.3 the first and last N strides of each trial are discarded (the walker speeding up
-and slowing down); strides outside :data:`~controller.phase_events.STRIDE_TIME_BOUNDS_S`
+and slowing down); strides outside :data:`~controller.phase.events.STRIDE_TIME_BOUNDS_S`
 (a missed or doubled event) are rejected and counted. Each stride kept is resampled, by
 linear interpolation, at :data:`CYCLE_PCT`: 101 points, 0 % and 100 % being its two heel
 strikes.
@@ -20,9 +20,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from controller.errors import ConfigError
-from controller.phase_events import STRIDE_TIME_BOUNDS_S
-from controller.phase_tracking import track_phase
-from controller.trials import check_samples
+from controller.phase.events import STRIDE_TIME_BOUNDS_S
+from controller.phase.tracking import track_phase
+from controller.phase.trials import check_samples
 
 CYCLE_POINTS = 101
 CYCLE_PCT = np.linspace(0.0, 100.0, CYCLE_POINTS)

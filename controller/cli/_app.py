@@ -1,4 +1,8 @@
-"""The one Typer application every ``exotutor`` command registers on."""
+"""The Typer application of ``exotutor`` and what its commands share (options, errors).
+
+Nothing registers on import: :func:`new_app` makes an empty application and
+:func:`controller.cli.register` (then ``backend.cli.build_app``) adds the commands.
+"""
 
 from __future__ import annotations
 
@@ -8,16 +12,22 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-app = typer.Typer(
-    add_completion=False,
-    no_args_is_help=True,
-    help="exotutor: assist-as-needed control of a lower-limb rehabilitation exoskeleton.",
-)
+
+def new_app() -> typer.Typer:
+    """An ``exotutor`` application without commands."""
+    app = typer.Typer(
+        add_completion=False,
+        no_args_is_help=True,
+        help="exotutor: assist-as-needed control of a lower-limb rehabilitation exoskeleton.",
+    )
+    app.callback()(_root)
+    return app
+
+
 ERR_CONSOLE = Console(stderr=True)
 """Progress bars and errors go to stderr, so ``--json`` output on stdout stays clean."""
 
 
-@app.callback()
 def _root() -> None:
     """exotutor: assist-as-needed control of a lower-limb rehabilitation exoskeleton."""
 

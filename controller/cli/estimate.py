@@ -4,27 +4,22 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
-import numpy as np
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn
-from rich.table import Table
 
-from controller.cli._app import ERR_CONSOLE, JsonOption, PresetOption, ScenarioArgument, app, fail
-from controller.conventions import JOINTS
+from controller.cli._app import ERR_CONSOLE, JsonOption, PresetOption, ScenarioArgument, fail
 from controller.errors import ConfigError, ExotutorError
-from controller.estimation import DEFAULT_ESTIMATOR, ESTIMATORS, estimate_impedance
-from controller.estimation.impedance_ls import ImpedanceEstimate
-from controller.estimation.report import estimation_report
-from controller.scenario import load_scenario
-from controller.simulator import SimulationResult, Simulator
+from controller.estimation.registry import DEFAULT_ESTIMATOR
+
+if TYPE_CHECKING:
+    from controller.estimation.impedance_ls import ImpedanceEstimate
+    from controller.sim.simulator import SimulationResult, Simulator
 
 PLOT_SUFFIXES = (".png", ".svg", ".pdf")
 
 
-@app.command()
 def estimate(
     scenario: ScenarioArgument = None,
     preset: PresetOption = None,
@@ -39,6 +34,11 @@ def estimate(
 ) -> None:
     """Estimate the patient's torque, stiffness and damping (seed 002 §4.1-4.2) and compare
     them with what the simulator drew."""
+    from controller.estimation.registry import ESTIMATORS
+    from controller.estimation.report import estimation_report
+    from controller.sim.scenario import load_scenario
+    from controller.sim.simulator import Simulator
+
     try:
         if estimator not in ESTIMATORS:
             raise ConfigError(
@@ -61,6 +61,10 @@ def estimate(
 
 def _run(sim: Simulator, steps: int, estimator: str) -> tuple[SimulationResult, ImpedanceEstimate]:
     """Simulate, then estimate, with one progress bar each on a terminal (stderr)."""
+    from rich.progress import BarColumn, Progress, TextColumn
+
+    from controller.estimation.impedance_ls import estimate_impedance
+
     if not ERR_CONSOLE.is_terminal:
         result = sim.run(steps)
         return result, estimate_impedance(result, estimator)
@@ -89,6 +93,8 @@ def _error_pct(estimated: float | None, true: float) -> str:
 
 
 def _print(report: dict[str, Any], steps: int, plot: Path | None) -> None:
+    from rich.table import Table
+
     console = Console()
     table = Table(
         title=f"patient estimation, {report['estimator']} estimator, mean of {steps} steps"
@@ -120,7 +126,10 @@ def _print(report: dict[str, Any], steps: int, plot: Path | None) -> None:
 
 def _plot(result: SimulationResult, found: ImpedanceEstimate, path: Path) -> None:
     """True and estimated patient torque over the last step, one panel per present joint."""
+    import numpy as np
     from matplotlib.figure import Figure  # Agg canvas: no display needed
+
+    from controller.model.conventions import JOINTS
 
     joints = [(i, j) for i, j in enumerate(JOINTS) if j in result.setup.exoskeleton.present_joints]
     phase_pct = 100.0 * result.phase
@@ -141,3 +150,8 @@ def _plot(result: SimulationResult, found: ImpedanceEstimate, path: Path) -> Non
     )
     axes[-1].set_xlabel("gait cycle (%)")
     fig.savefig(path, dpi=120)
+
+
+def register(app: typer.Typer) -> None:
+    """Add `estimate`."""
+    app.command()(estimate)

@@ -13,36 +13,27 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn
-from rich.table import Table
 
-from controller.analysis.gaitlab import (
-    ANGLES,
-    EMG,
-    Experiment,
-    GaitLabResult,
-    analyse,
-    load_experiment,
-)
-from controller.analysis.plots import plot_group
-from controller.analysis.report import (
-    difference_rows,
-    summary,
-    summary_rows,
-    write_differences_csv,
-    write_profiles_csv,
-    write_summary_csv,
-)
-from controller.cli._app import ERR_CONSOLE, JsonOption, app, fail
+from controller.cli._app import ERR_CONSOLE, JsonOption, fail
 from controller.errors import ConfigError, ExotutorError
+
+if TYPE_CHECKING:
+    from controller.analysis.gaitlab import (
+        Experiment,
+        GaitLabResult,
+    )
 
 
 def _run(experiment: Experiment) -> GaitLabResult:
     """Analyse, with a progress bar over the trials on a terminal (stderr)."""
+    from rich.progress import BarColumn, Progress, TextColumn
+
+    from controller.analysis.gaitlab import analyse
+
     if not ERR_CONSOLE.is_terminal:
         return analyse(experiment)
     with Progress(
@@ -58,6 +49,14 @@ def _run(experiment: Experiment) -> GaitLabResult:
 
 def _write(result: GaitLabResult, out: Path) -> dict[str, str]:
     """Every file of the analysis into ``out``: name -> path."""
+    from controller.analysis.gaitlab import ANGLES, EMG
+    from controller.analysis.plots import plot_group
+    from controller.analysis.report import (
+        write_differences_csv,
+        write_profiles_csv,
+        write_summary_csv,
+    )
+
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
@@ -75,7 +74,6 @@ def _write(result: GaitLabResult, out: Path) -> dict[str, str]:
     return files
 
 
-@app.command()
 def gaitlab(
     trials: Annotated[
         Path,
@@ -88,6 +86,9 @@ def gaitlab(
     as_json: JsonOption = False,
 ) -> None:
     """Mean ± SD gait-cycle profiles of joint angles and EMG per condition (seed 002 §3.3)."""
+    from controller.analysis.gaitlab import load_experiment
+    from controller.analysis.report import summary
+
     folder = Path(f"{trials.stem}_gaitlab") if out is None else out
     try:
         result = _run(load_experiment(trials))
@@ -105,6 +106,10 @@ def _fmt(x: float, spec: str = ".2f") -> str:
 
 
 def _print(result: GaitLabResult, files: dict[str, str]) -> None:
+    from rich.table import Table
+
+    from controller.analysis.report import difference_rows, summary_rows
+
     console = Console()
     trials = Table(title="strides per trial (heel strikes from events, the file or the hip)")
     for col in ("trial", "condition", "from", "found", "discarded", "rejected", "kept"):
@@ -154,3 +159,8 @@ def _cells(row: dict[str, Any]) -> list[str]:
         _fmt(row["rom"]),
         _fmt(row["variability"]),
     ]
+
+
+def register(app: typer.Typer) -> None:
+    """Add `gaitlab`."""
+    app.command()(gaitlab)

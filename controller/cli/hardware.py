@@ -6,16 +6,16 @@ import contextlib
 import json
 import threading
 from collections.abc import Callable, Iterator
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-from rich.table import Table
 
-from controller.cli._app import ERR_CONSOLE, app, fail
-from controller.cli.bench import bench_app
+from controller.cli._app import ERR_CONSOLE, fail
 from controller.errors import ConfigError, ExotutorError
+
+if TYPE_CHECKING:
+    pass
 
 SIMULATE_PLANTS = ("sim", "can-emulator")
 
@@ -23,6 +23,8 @@ SIMULATE_PLANTS = ("sim", "can-emulator")
 @contextlib.contextmanager
 def _progress(label: str, total: int, unit: str) -> Iterator[Callable[[int, int], None] | None]:
     """A progress bar on stderr when it is a terminal; yields its update callback (or None)."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
     if not ERR_CONSOLE.is_terminal:
         yield None
         return
@@ -47,7 +49,7 @@ def simulate_on_plant(plant: str, setup: Any, controller: Any, steps: int) -> An
         ConfigError: an unknown plant name.
         PlantError: the plant did not come up.
     """
-    from controller.loop import simulate_through_loop
+    from controller.runtime.loop import simulate_through_loop
 
     if plant not in SIMULATE_PLANTS:
         raise ConfigError(f"--plant {plant!r}: allowed values are {', '.join(SIMULATE_PLANTS)}")
@@ -74,14 +76,14 @@ def can_check(
         ConfigError: bad settings.
         PlantError: the drive did not answer, refused a setting or did not enable.
     """
-    from controller.exoskeleton import Exoskeleton
     from controller.hardware.can_plant import load_object_dictionary
     from controller.hardware.drive import CanDrive
     from controller.hardware.emulator import DriveEmulator
     from controller.hardware.network import CanNetwork
     from controller.hardware.profiles import drive_profile
     from controller.hardware.settings import CanSettings
-    from controller.simulator import SimulationSetup
+    from controller.model.exoskeleton import Exoskeleton
+    from controller.sim.simulator import SimulationSetup
 
     settings = CanSettings(
         interface=interface,
@@ -139,7 +141,6 @@ def can_check(
     }
 
 
-@app.command("can-check")
 def can_check_command(
     interface: Annotated[
         str, typer.Option(help="python-can interface: socketcan, pcan, kvaser, virtual ...")
@@ -157,6 +158,8 @@ def can_check_command(
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Commission a drive: bring it to operation enabled at zero torque and back down."""
+    from rich.table import Table
+
     try:
         found = can_check(interface, channel, node_id, bitrate, profile, eds, emulate)
     except ExotutorError as err:
@@ -175,7 +178,6 @@ def can_check_command(
     Console().print(table)
 
 
-@bench_app.command("loop")
 def bench_loop_command(
     rate: Annotated[float, typer.Option(help="Loop rate, Hz (50-2000).")] = 200.0,
     duration: Annotated[float, typer.Option(help="Run length, s.")] = 30.0,
@@ -194,7 +196,9 @@ def bench_loop_command(
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Time the real-time loop in its own process: lateness p50/p99 and deadline misses."""
-    from controller.loop_process import benchmark_loop
+    from rich.table import Table
+
+    from controller.bench.loop import benchmark_loop
 
     try:
         with _progress(f"loop at {rate:g} Hz", round(rate * duration), "ticks") as update:
@@ -226,3 +230,9 @@ def bench_loop_command(
         str(result["misses"]),
     )
     Console().print(table)
+
+
+def register(app: typer.Typer, bench_app: typer.Typer) -> None:
+    """Add `can-check`, `loop`."""
+    app.command("can-check")(can_check_command)
+    bench_app.command("loop")(bench_loop_command)

@@ -6,7 +6,7 @@
 * ``hip-assist``: the seed's hip study (eqs. 30–36): human hip torque with and without the
   phase-based assistance.
 * ``phase``: gait phase, cadence and heel strikes of a recorded trial (CSV, degrees): by
-  default the offline analysis of the whole recording (:mod:`controller.phase_tracking`),
+  default the offline analysis of the whole recording (:mod:`controller.phase.tracking`),
   or ``--mode live`` for the causal estimator replayed sample by sample as the controller
   runs it; ``--estimator afo`` for the baseline.
 
@@ -18,39 +18,26 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
-import numpy as np
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-from rich.table import Table
 
-from controller.cli._app import ERR_CONSOLE, app, fail
+from controller.cli._app import ERR_CONSOLE, fail
 from controller.errors import ConfigError, DataError, ExotutorError
-from controller.gait import HIP_CURVE_DATASETS
-from controller.hip_assist import SEED_C_A_NM, SEED_D_A_NM, HipAssistResult, hip_assistance
-from controller.oscillator import (
-    SEED_OMEGA_N_RAD_S,
-    SEED_ZETA,
-    BoundedNoise,
-    OscillatorRun,
-    OscillatorSetting,
-    Redesign,
-    SecondOrderPlant,
-    frequency,
-    simulate_oscillator,
-)
-from controller.oscillator_analysis import (
-    DEFAULT_CYCLES,
-    CycleMeasurement,
-    measure_cycles,
-    radial_spread,
-    settling_time,
-)
-from controller.phase_calibration import POPULATION, PhaseCalibration
-from controller.phase_tracking import ESTIMATORS, MODES, PhaseTrack, track_phase
-from controller.trials import Trial, read_trial
+from controller.model.gait import HIP_CURVE_DATASETS
+from controller.phase.oscillator import SEED_C_A_NM, SEED_D_A_NM, SEED_OMEGA_N_RAD_S, SEED_ZETA
+
+if TYPE_CHECKING:
+    from controller.control.hip_assist import HipAssistResult
+    from controller.phase.oscillator import (
+        OscillatorRun,
+    )
+    from controller.phase.oscillator_analysis import (
+        CycleMeasurement,
+    )
+    from controller.phase.tracking import PhaseTrack
+    from controller.phase.trials import Trial
 
 PLOT_SUFFIXES = (".png", ".svg", ".pdf")
 DEFAULT_DURATION_S = 60.0
@@ -78,6 +65,8 @@ def _figure():
 
 def _steady(run: OscillatorRun, k: int) -> tuple[CycleMeasurement, slice]:
     """Measure setting ``k`` over the last (up to 10) whole cycles of its second half."""
+    from controller.phase.oscillator_analysis import DEFAULT_CYCLES, measure_cycles
+
     seg = run.segment(k)
     start = seg.start + (seg.stop - seg.start) // 2
     window = slice(start, seg.stop)
@@ -94,6 +83,10 @@ def _steady(run: OscillatorRun, k: int) -> tuple[CycleMeasurement, slice]:
 
 
 def _run_with_progress(**kwargs: Any) -> OscillatorRun:
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from controller.phase.oscillator import simulate_oscillator
+
     if not ERR_CONSOLE.is_terminal:
         return simulate_oscillator(**kwargs)
     with Progress(
@@ -139,7 +132,6 @@ def _measurement_dict(m: CycleMeasurement) -> dict[str, float]:
     return {"amplitude_rad": m.amplitude_rad, "omega_rad_s": m.omega_rad_s}
 
 
-@app.command()
 def oscillator(
     amplitude: Annotated[float, typer.Option(help="Desired amplitude A, rad.")],
     omega: Annotated[float, typer.Option(help="Desired frequency ω, rad/s.")],
@@ -172,6 +164,15 @@ def oscillator(
     ] = None,
 ) -> None:
     """Design the phase oscillator for (A, ω), simulate it and measure what it does."""
+    from controller.phase.oscillator import (
+        BoundedNoise,
+        OscillatorSetting,
+        Redesign,
+        SecondOrderPlant,
+        frequency,
+    )
+    from controller.phase.oscillator_analysis import radial_spread, settling_time
+
     try:
         _check_plot_path(plot)
         plant = SecondOrderPlant(zeta, omega_n, gain)
@@ -233,6 +234,8 @@ def oscillator(
 def _print_oscillator(
     summary: dict[str, Any], desired: list[tuple[float, float]], plot: Path | None
 ) -> None:
+    from rich.table import Table
+
     console = Console()
     console.print(
         f"commands c = {summary['c']:.5g}, d = {summary['d']:.5g}; eq. (28) predicts "
@@ -264,6 +267,8 @@ def _print_oscillator(
 
 
 def _plot_hip(result: HipAssistResult, path: Path, c_a: float, d_a: float) -> None:
+    import numpy as np
+
     plt = _figure()
     fig, (ax_p, ax_t) = plt.subplots(
         1, 2, figsize=(11, 4.5), gridspec_kw={"width_ratios": [1, 1.6]}
@@ -303,7 +308,6 @@ def _plot_hip(result: HipAssistResult, path: Path, c_a: float, d_a: float) -> No
     plt.close(fig)
 
 
-@app.command("hip-assist")
 def hip_assist(
     c_a: Annotated[float, typer.Option(help="Sine component c_a, N m.")] = SEED_C_A_NM,
     d_a: Annotated[float, typer.Option(help="Cosine component d_a, N m.")] = SEED_D_A_NM,
@@ -313,6 +317,10 @@ def hip_assist(
     ] = None,
 ) -> None:
     """Human hip torque over a normal gait cycle, with and without phase-based assistance."""
+    from rich.table import Table
+
+    from controller.control.hip_assist import hip_assistance
+
     try:
         _check_plot_path(plot)
         result = hip_assistance(c_a, d_a)
@@ -364,6 +372,8 @@ def _plot_phase(trial: Trial, track: PhaseTrack, path: Path, name: str, title: s
 
 def _calibration_subjects(option: str | None) -> tuple[str, ...]:
     """The reference subjects named by ``--calibration`` (all of them when not given)."""
+    from controller.phase.calibration import POPULATION
+
     if option is None:
         return POPULATION
     names = tuple(name.strip() for name in option.split(",") if name.strip())
@@ -376,7 +386,6 @@ def _calibration_subjects(option: str | None) -> tuple[str, ...]:
     return names
 
 
-@app.command()
 def phase(
     trial: Annotated[Path, typer.Argument(help="CSV of a recorded trial, angles in degrees.")],
     angle_column: Annotated[str, typer.Option(help="Column of the hip flexion angle, degrees.")],
@@ -412,6 +421,10 @@ def phase(
     ] = None,
 ) -> None:
     """Gait phase, cadence and heel strikes of a recorded trial."""
+    from controller.phase.calibration import PhaseCalibration
+    from controller.phase.tracking import ESTIMATORS, MODES, track_phase
+    from controller.phase.trials import read_trial
+
     try:
         _check_plot_path(plot)
         if mode not in MODES:
@@ -453,3 +466,10 @@ def phase(
     )
     if plot is not None:
         console.print(f"plot written to {plot}", highlight=False)
+
+
+def register(app: typer.Typer) -> None:
+    """Add `hip-assist`, `oscillator`, `phase`."""
+    app.command()(oscillator)
+    app.command("hip-assist")(hip_assist)
+    app.command()(phase)

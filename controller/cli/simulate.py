@@ -4,19 +4,16 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-from rich.table import Table
 
-from controller.cli._app import ERR_CONSOLE, JsonOption, PresetOption, ScenarioArgument, app, fail
+from controller.cli._app import ERR_CONSOLE, JsonOption, PresetOption, ScenarioArgument, fail
 from controller.errors import ExotutorError
-from controller.export import write_time_series
-from controller.scenario import load_scenario
-from controller.simulator import SimulationResult, Simulator
-from controller.summary import summarize
+
+if TYPE_CHECKING:
+    from controller.sim.simulator import SimulationResult, Simulator
 
 
 def _overrides(**flags: Any) -> dict[str, Any]:
@@ -48,7 +45,6 @@ def _overrides(**flags: Any) -> dict[str, Any]:
     return out
 
 
-@app.command()
 def simulate(
     scenario: ScenarioArgument = None,
     preset: PresetOption = None,
@@ -92,6 +88,11 @@ def simulate(
     ] = None,
 ) -> None:
     """Simulate a walking session: a patient preset against one controller."""
+    from controller.sim.export import write_time_series
+    from controller.sim.scenario import load_scenario
+    from controller.sim.simulator import Simulator
+    from controller.sim.summary import summarize
+
     try:
         sc = load_scenario(
             scenario,
@@ -132,6 +133,8 @@ def simulate(
 
 def run_with_progress(sim: Simulator, steps: int) -> SimulationResult:
     """Run ``sim``, with a progress bar on stderr when it is a terminal."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
     if not ERR_CONSOLE.is_terminal:
         return sim.run(steps)
     with Progress(
@@ -147,6 +150,8 @@ def run_with_progress(sim: Simulator, steps: int) -> SimulationResult:
 
 
 def _print_summary(summary: dict[str, Any], out: Path | None) -> None:
+    from rich.table import Table
+
     console = Console()
     exo = summary["exoskeleton"]
     console.print(
@@ -183,3 +188,8 @@ def _print_summary(summary: dict[str, Any], out: Path | None) -> None:
     )
     if out is not None:
         console.print(f"time series written to {out}", highlight=False)
+
+
+def register(app: typer.Typer) -> None:
+    """Add `simulate`."""
+    app.command()(simulate)

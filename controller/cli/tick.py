@@ -3,18 +3,18 @@
 from __future__ import annotations
 
 import json
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
-from rich.table import Table
 
 from controller.cli._app import ERR_CONSOLE, fail
-from controller.cli.bench import bench_app
 from controller.errors import ExotutorError
 
+if TYPE_CHECKING:
+    pass
 
-@bench_app.command("tick")
+
 def tick(
     steps: Annotated[int, typer.Option(min=2, max=500, help="Simulated steps to time.")] = 20,
     exoskeleton: Annotated[
@@ -23,7 +23,9 @@ def tick(
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Time the MPC tick in a closed-loop run, with scipy.optimize.minimize as the baseline."""
-    from controller.tick_bench import bench_tick
+    from rich.table import Table
+
+    from controller.bench.tick import bench_tick
 
     try:
         with ERR_CONSOLE.status("timing MPC ticks…"):
@@ -39,3 +41,8 @@ def tick(
     for key, value in out.items():
         table.add_row(key, f"{value:.4g}")
     Console().print(table)
+
+
+def register(bench_app: typer.Typer) -> None:
+    """Add `tick`."""
+    bench_app.command("tick")(tick)

@@ -42,8 +42,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
-from controller.dynamics import LegModel, coriolis_coefficients, gravity_terms, inertia_terms
 from controller.errors import ConfigError
+from controller.model.dynamics import LegModel, coriolis_coefficients, gravity_terms, inertia_terms
 
 Vector = NDArray[np.float64]
 

@@ -40,13 +40,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from controller.anthropometry import leg_parameters
-from controller.dynamics import LegModel
 from controller.errors import ConfigError
 from controller.estimation.base import MomentumEstimator
 from controller.estimation.registry import DEFAULT_ESTIMATOR, make_estimator
-from controller.exoskeleton import Exoskeleton
-from controller.simulator import SimulationResult
+from controller.model.anthropometry import leg_parameters
+from controller.model.dynamics import LegModel
+from controller.model.exoskeleton import Exoskeleton
+from controller.sim.simulator import SimulationResult
 from controller.types import StepRecord
 
 SUBPHASES = 2
@@ -368,7 +368,7 @@ def estimate_step_impedance(
 
     ``record.tau_robot_nm`` must be the torque at the joints (actuators plus passive springs at
     the measured angles)
-    over the tick that starts at each sample, as :class:`~controller.simulator.Simulator`
+    over the tick that starts at each sample, as :class:`~controller.sim.simulator.Simulator`
     records it. Joints ``exoskeleton`` does not have get NaN (no encoder there in reality).
 
     Raises:

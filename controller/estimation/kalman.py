@@ -33,9 +33,9 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 from numpy.typing import ArrayLike, NDArray
 
-from controller.dynamics import LegModel
 from controller.errors import ConfigError
 from controller.estimation.base import MomentumEstimator, Vector, check_positive
+from controller.model.dynamics import LegModel
 
 _EYE3 = np.eye(3)
 _INITIAL_MOMENTUM_VAR = 1e-4

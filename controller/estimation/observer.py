@@ -15,8 +15,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from controller.dynamics import LegModel
 from controller.estimation.base import MomentumEstimator, Vector, check_positive, discrete_pole
+from controller.model.dynamics import LegModel
 
 GAIN_MAX_PER_S = 10_000.0
 

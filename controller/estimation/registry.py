@@ -1,20 +1,25 @@
-"""Choosing a patient-torque estimator by name (lazily imported, like the controllers)."""
+"""Choosing a patient-torque estimator by name (:class:`~controller.registry.Registry`)."""
 
 from __future__ import annotations
 
-import importlib
-import inspect
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from controller.dynamics import LegModel
-from controller.errors import ConfigError
-from controller.estimation.base import MomentumEstimator
+from controller.registry import Registry
 
-ESTIMATORS: dict[str, str] = {
-    "observer": "controller.estimation.observer:MomentumObserver",
-    "kalman": "controller.estimation.kalman:SeedKalmanEstimator",
-    "augmented": "controller.estimation.kalman:AugmentedKalmanEstimator",
-}
+if TYPE_CHECKING:
+    from controller.estimation.base import MomentumEstimator
+    from controller.model.dynamics import LegModel
+
+ESTIMATORS = Registry(
+    "estimator",
+    {
+        "observer": "controller.estimation.observer:MomentumObserver",
+        "kalman": "controller.estimation.kalman:SeedKalmanEstimator",
+        "augmented": "controller.estimation.kalman:AugmentedKalmanEstimator",
+    },
+    param_prefix="estimator",
+    positional=("model",),
+)
 """Name -> "module:Class" of every patient-torque estimator."""
 DEFAULT_ESTIMATOR = "augmented"
 
@@ -25,18 +30,5 @@ def make_estimator(kind: str, model: LegModel, **params: Any) -> MomentumEstimat
     Raises:
         ConfigError: an unknown kind, or a parameter the kind does not take or accept.
     """
-    try:
-        module_name, class_name = ESTIMATORS[kind].split(":")
-    except KeyError:
-        raise ConfigError(
-            f"estimator = {kind!r}: allowed values are {', '.join(ESTIMATORS)}"
-        ) from None
-    cls = getattr(importlib.import_module(module_name), class_name)
-    accepted = [p for p in inspect.signature(cls).parameters if p != "model"]
-    unknown = sorted(set(params) - set(accepted))
-    if unknown:
-        raise ConfigError(
-            f"estimator.{unknown[0]}: not a parameter of estimator {kind!r}; "
-            f"allowed: {', '.join(accepted) or 'none'}"
-        )
-    return cls(model, **params)
+    estimator: MomentumEstimator = ESTIMATORS.build(kind, model, **params)
+    return estimator

@@ -9,14 +9,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.conventions import JOINTS
 from controller.estimation.impedance_ls import (
     ImpedanceEstimate,
     estimate_impedance,
     torque_rms_error_nm,
 )
 from controller.estimation.registry import DEFAULT_ESTIMATOR
-from controller.simulator import SimulationResult
+from controller.model.conventions import JOINTS
+from controller.sim.simulator import SimulationResult
 
 
 def _number(x: float) -> float | None:

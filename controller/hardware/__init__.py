@@ -16,6 +16,6 @@ Modules, one job each:
   with fault injection, and :class:`EmulatedCanPlant`;
 * :mod:`~controller.hardware.busload` — CAN bus load per tick.
 
-Nothing here is imported by ``controller`` at start-up: :func:`controller.plant.make_plant`
+Nothing here is imported by ``controller`` at start-up: :func:`controller.runtime.plant.make_plant`
 loads it on first use.
 """

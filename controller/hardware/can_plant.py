@@ -20,15 +20,15 @@ import canopen
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.conventions import JOINTS
 from controller.errors import ConfigError
 from controller.hardware.drive import CanDrive, DriveInfo
 from controller.hardware.encoders import JointEncoder
 from controller.hardware.network import CanNetwork
 from controller.hardware.profiles import drive_profile
 from controller.hardware.settings import CanSettings
-from controller.plant import Plant, PlantError, PlantMeasurement, PlantTimeoutError
-from controller.simulator import SimulationSetup
+from controller.model.conventions import JOINTS
+from controller.runtime.plant import Plant, PlantError, PlantMeasurement, PlantTimeoutError
+from controller.sim.simulator import SimulationSetup
 from controller.types import JointState
 
 LOG = logging.getLogger(__name__)

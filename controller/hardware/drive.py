@@ -62,7 +62,7 @@ from controller.hardware.pdo import (
 )
 from controller.hardware.profiles import EPOS4, DriveProfile, decode_supported_modes
 from controller.hardware.settings import CanSettings, Transmission
-from controller.plant import PlantConnectionError, PlantFaultError, PlantTimeoutError
+from controller.runtime.plant import PlantConnectionError, PlantFaultError, PlantTimeoutError
 
 LOG = logging.getLogger(__name__)
 

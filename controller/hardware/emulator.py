@@ -1,7 +1,7 @@
 """A drive emulator: ``canopen.LocalNode`` s that behave like maxon EPOS4s, on a simulated leg.
 
 Each active joint gets one emulated drive on the bus; together they drive one
-:class:`~controller.plant.WorldStepper` (the foundation simulator), so the CAN plant can be
+:class:`~controller.runtime.plant.WorldStepper` (the foundation simulator), so the CAN plant can be
 tested closed loop without hardware. What ``canopen.LocalNode`` gives (SDO server on the
 EDS, NMT state, heartbeat producer, EMCY producer) is completed with the wiring it lacks:
 
@@ -18,7 +18,7 @@ EDS, NMT state, heartbeat producer, EMCY producer) is completed with the wiring 
   send an EMCY alone, go bus-off.
 
 Timing: the world advances at each SYNC, except the very first, which only samples it — the
-same sequence as :class:`~controller.plant.SimPlant`, so both give the same closed loop up
+same sequence as :class:`~controller.runtime.plant.SimPlant`, so both give the same closed loop up
 to the drive's quantisation (‰ of rated torque, encoder increments, rpm).
 """
 
@@ -40,7 +40,6 @@ from canopen.objectdictionary import ODVariable
 from canopen.sdo import SdoAbortedError
 from numpy.typing import NDArray
 
-from controller.conventions import JOINTS
 from controller.hardware.can_plant import CanPlant
 from controller.hardware.cia402 import STATUSWORD, State402, apply_controlword
 from controller.hardware.drive import NMT_PRE_OPERATIONAL, NMT_START
@@ -57,8 +56,10 @@ from controller.hardware.pdo import (
 )
 from controller.hardware.profiles import EPOS4, DriveProfile, drive_profile
 from controller.hardware.settings import CanSettings, Transmission
-from controller.plant import PlantMeasurement, WorldLog, WorldStepper
-from controller.simulator import SimulationSetup
+from controller.model.conventions import JOINTS
+from controller.runtime.plant import PlantMeasurement
+from controller.runtime.sim_plant import WorldLog, WorldStepper
+from controller.sim.simulator import SimulationSetup
 from controller.types import JointState
 
 LOG = logging.getLogger(__name__)

@@ -15,7 +15,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from controller.errors import ConfigError
-from controller.filters import VelocityFilter
+from controller.sim.filters import VelocityFilter
 
 
 @runtime_checkable

@@ -15,7 +15,7 @@ import can
 import canopen
 
 from controller.hardware.settings import CanSettings
-from controller.plant import PlantConnectionError
+from controller.runtime.plant import PlantConnectionError
 
 LOG = logging.getLogger(__name__)
 

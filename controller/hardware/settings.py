@@ -12,8 +12,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any
 
-from controller.conventions import JOINTS
 from controller.errors import ConfigError
+from controller.model.conventions import JOINTS
 
 BITRATES: tuple[int, ...] = (500_000, 1_000_000)
 """Bit rates the bus-load budget was made for (SPEC §5: the seed ran 500 kbit/s)."""

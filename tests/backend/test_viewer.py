@@ -30,10 +30,10 @@ from backend.viewer import (
     sagittal_points,
     snapshot_from_frame,
 )
-from controller.conventions import clinical_deg_to_model_rad
 from controller.errors import ConfigError
-from controller.gait import GaitReference
-from controller.telemetry import TelemetryFrame
+from controller.model.conventions import clinical_deg_to_model_rad
+from controller.model.gait import GaitReference
+from controller.runtime.telemetry import TelemetryFrame
 
 LENGTHS_M = np.array([0.434, 0.435, 0.269])  # Winter's fractions of a 1.77 m subject
 

@@ -10,7 +10,6 @@ import can
 import canopen
 import pytest
 
-from controller.exoskeleton import Exoskeleton
 from controller.hardware.can_plant import load_object_dictionary
 from controller.hardware.cia402 import State402
 from controller.hardware.drive import CanDrive
@@ -18,8 +17,9 @@ from controller.hardware.emulator import EMCY_HEARTBEAT, DriveEmulator
 from controller.hardware.network import CanNetwork
 from controller.hardware.profiles import drive_profile
 from controller.hardware.settings import CanSettings
-from controller.plant import PlantFaultError, PlantTimeoutError
-from controller.simulator import SimulationSetup
+from controller.model.exoskeleton import Exoskeleton
+from controller.runtime.plant import PlantFaultError, PlantTimeoutError
+from controller.sim.simulator import SimulationSetup
 
 
 class Bench:

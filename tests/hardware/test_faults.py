@@ -15,15 +15,18 @@ import can
 import numpy as np
 import pytest
 
-from controller.controllers import FixedImpedance
+from controller.control.base import FixedImpedance
 from controller.hardware.cia402 import State402
 from controller.hardware.emulator import DriveEmulator
 from controller.hardware.settings import CanSettings
-from controller.loop import EStop, ManualClock, RealTimeLoop, ResetSafety
-from controller.plant import Plant, SimPlant, make_plant
-from controller.safety import SafetyEvent, SafetyLimits
-from controller.simulator import SimulationSetup
-from controller.telemetry import TelemetryFrame
+from controller.runtime.commands import EStop, ResetSafety
+from controller.runtime.loop import RealTimeLoop
+from controller.runtime.plant import Plant, make_plant
+from controller.runtime.safety import SafetyEvent, SafetyLimits
+from controller.runtime.sim_plant import SimPlant
+from controller.runtime.telemetry import TelemetryFrame
+from controller.runtime.timing import ManualClock
+from controller.sim.simulator import SimulationSetup
 from tests.hardware.conftest import ExpectedThreadErrors
 
 KNEE = 1

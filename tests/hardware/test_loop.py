@@ -8,26 +8,28 @@ import time
 import numpy as np
 import pytest
 
-from controller.controllers import FixedImpedance
+from controller.control.base import FixedImpedance
 from controller.errors import ConfigError
-from controller.loop import (
+from controller.runtime.commands import (
     GetStatus,
-    LatenessHistogram,
-    ManualClock,
-    MonotonicClock,
-    Pacer,
     Pause,
-    RealTimeLoop,
     Resume,
     SetControllerParams,
     SetWeights,
     Start,
     Stop,
+)
+from controller.runtime.loop import RealTimeLoop
+from controller.runtime.sim_plant import SimPlant
+from controller.runtime.telemetry import TelemetryFrame
+from controller.runtime.timing import (
+    LatenessHistogram,
+    ManualClock,
+    MonotonicClock,
+    Pacer,
     TimingSummary,
 )
-from controller.plant import SimPlant
-from controller.simulator import SimulationSetup
-from controller.telemetry import TelemetryFrame
+from controller.sim.simulator import SimulationSetup
 from controller.types import StepRecord
 
 
@@ -190,7 +192,7 @@ def test_real_clock_run_is_paced(setup: SimulationSetup) -> None:
 def test_weights_reach_a_live_mpc_without_losing_what_it_learned(
     setup: SimulationSetup,
 ) -> None:
-    from controller.controllers import make_controller
+    from controller.control.base import make_controller
 
     mpc = make_controller("mpc", {})
     loop = RealTimeLoop(SimPlant(setup), mpc, setup, clock=ManualClock())

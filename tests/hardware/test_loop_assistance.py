@@ -5,11 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.controllers import FixedImpedance
-from controller.loop import ManualClock, RealTimeLoop, SetAssistance
-from controller.plant import SimPlant
-from controller.simulator import SimulationSetup
-from controller.telemetry import TelemetryFrame
+from controller.control.base import FixedImpedance
+from controller.runtime.commands import SetAssistance
+from controller.runtime.loop import RealTimeLoop
+from controller.runtime.sim_plant import SimPlant
+from controller.runtime.telemetry import TelemetryFrame
+from controller.runtime.timing import ManualClock
+from controller.sim.simulator import SimulationSetup
 from controller.types import StepRecord
 
 
@@ -81,7 +83,7 @@ def test_each_finished_step_is_handed_on(setup: SimulationSetup) -> None:
 
 @pytest.mark.parametrize("kind", ["transparent", "fixed", "mpc", "optimal", "oscillator"])
 def test_warm_up_runs_every_controller_kind_before_the_plant(kind: str) -> None:
-    from controller.loop_process import LoopConfig, warm_up
+    from controller.runtime.loop_process import LoopConfig, warm_up
 
     config = LoopConfig(setup=SimulationSetup(seed=1), controller=kind, estimator="augmented")
     assert warm_up(config) > 0.0

@@ -7,7 +7,8 @@ import time
 import numpy as np
 import pytest
 
-from controller.loop import (
+from controller.runtime.channel import StateChannel, TelemetryReader
+from controller.runtime.commands import (
     EStop,
     GetStatus,
     Pause,
@@ -15,16 +16,10 @@ from controller.loop import (
     SetControllerParams,
     Start,
 )
-from controller.loop_process import (
-    LoopConfig,
-    LoopProcess,
-    LoopProcessError,
-    StateChannel,
-    TelemetryReader,
-)
-from controller.safety import SafetyEvent
-from controller.simulator import SimulationSetup
-from controller.telemetry import PACKED_COLUMNS, TelemetryFrame
+from controller.runtime.loop_process import LoopConfig, LoopProcess, LoopProcessError
+from controller.runtime.safety import SafetyEvent
+from controller.runtime.telemetry import PACKED_COLUMNS, TelemetryFrame
+from controller.sim.simulator import SimulationSetup
 
 
 def _frame(tick: int) -> TelemetryFrame:

@@ -5,22 +5,22 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.controllers import FixedImpedance
+from controller.control.base import FixedImpedance
 from controller.errors import ConfigError
-from controller.exoskeleton import Exoskeleton
-from controller.loop import simulate_through_loop
-from controller.patient import Patient
-from controller.plant import (
+from controller.model.exoskeleton import Exoskeleton
+from controller.runtime.loop import simulate_through_loop
+from controller.runtime.plant import (
     PLANT_KINDS,
     PlantCommandError,
     PlantError,
     PlantStateError,
-    SimPlant,
     make_plant,
     plant_class,
 )
-from controller.safety import SafetyLimits
-from controller.simulator import SimulationSetup, Simulator
+from controller.runtime.safety import SafetyLimits
+from controller.runtime.sim_plant import SimPlant
+from controller.sim.patient import Patient
+from controller.sim.simulator import SimulationSetup, Simulator
 
 
 def test_sim_plant_lifecycle_and_errors(setup: SimulationSetup) -> None:
@@ -62,7 +62,7 @@ def test_factory_refuses_unknown_names_and_options(setup: SimulationSetup) -> No
     with pytest.raises(ConfigError, match=r"can\.bitrate"):
         make_plant("can", setup, bitrate=125_000)
     assert set(PLANT_KINDS) == {"sim", "can", "can-emulator"}
-    from controller.plant import CanPlant
+    from controller.hardware.can_plant import CanPlant
 
     assert CanPlant is plant_class("can")
 
@@ -99,8 +99,8 @@ def test_controllers_that_learn_between_steps_see_the_same_steps_through_the_loo
     # The per-step optimum learns from each StepRecord: the loop must hand it the same
     # record as the simulator (torque over the tick that starts at each sample, passive
     # springs at the measured angles), or the estimate and the next stiffness drift apart.
-    from controller.exoskeleton import Exoskeleton
-    from controller.optimal import PerStepOptimal
+    from controller.control.optimal import PerStepOptimal
+    from controller.model.exoskeleton import Exoskeleton
 
     class Recording(PerStepOptimal):
         def __init__(self) -> None:

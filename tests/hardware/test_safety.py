@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from controller.conventions import clinical_deg_to_model_rad
 from controller.errors import ConfigError
-from controller.exoskeleton import Exoskeleton
-from controller.safety import SafetyLimits, SafetySupervisor
+from controller.model.conventions import clinical_deg_to_model_rad
+from controller.model.exoskeleton import Exoskeleton
+from controller.runtime.safety import SafetyLimits, SafetySupervisor
 from controller.types import JointState
 
 DT = 0.005
@@ -83,7 +83,7 @@ def test_rom_warns_fades_outward_torque_then_stops() -> None:
 def test_default_margins_let_the_normal_reference_gait_pass_without_fading() -> None:
     """The Falisse reference exceeds Table 1's walking range (knee 66 deg > 60, ankle -18.6 <
     -15): by default that warns, but never fades assistance or stops."""
-    from controller.gait import GaitReference
+    from controller.model.gait import GaitReference
 
     reference = GaitReference.from_dataset()
     s = supervisor(torque_rate_limit_nm_per_s=1e6)

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.controllers import FixedImpedance
-from controller.simulator import SimulationResult, SimulationSetup, Simulator
+from controller.control.base import FixedImpedance
+from controller.sim.simulator import SimulationResult, SimulationSetup, Simulator
 from sessions.db import Database, make_engine, open_database, upgrade
 from sessions.repository import create_patient, create_session, get_patient, transition
 from sessions.simulation import record_simulation

@@ -16,11 +16,13 @@ import pypdf
 import pytest
 from typer.testing import CliRunner
 
-from backend.cli import app
+from backend.cli import build_app
 from sessions.db import DATABASE_URL_ENV, Database, open_database
 from sessions.repository import audit_log, get_patient
 
 from .conftest import record_run
+
+app = build_app()
 
 EXE = shutil.which("exotutor") or str(Path(sys.executable).with_name("exotutor"))
 

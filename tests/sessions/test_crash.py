@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.telemetry import frames_from_result
+from controller.runtime.telemetry import frames_from_result
 from sessions.db import Database, open_database
 from sessions.models import utcnow
 from sessions.repository import (
@@ -37,9 +37,9 @@ KILL_AFTER_FRAMES = 400  # 2 s of recording
 CHILD = textwrap.dedent(
     f"""
     import sys, time
-    from controller.controllers import FixedImpedance
-    from controller.simulator import SimulationSetup, Simulator
-    from controller.telemetry import frames_from_result
+    from controller.control.base import FixedImpedance
+    from controller.sim.simulator import SimulationSetup, Simulator
+    from controller.runtime.telemetry import frames_from_result
     from sessions.db import open_database
     from sessions.recorder import Recorder
     from sessions.repository import create_patient, create_session, transition

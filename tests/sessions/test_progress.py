@@ -7,9 +7,9 @@ from datetime import UTC, datetime, timedelta
 import numpy as np
 import pytest
 
-from controller.conventions import JOINTS
-from controller.metrics import joint_metrics
-from controller.simulator import SimulationResult
+from controller.model.conventions import JOINTS
+from controller.sim.metrics import joint_metrics
+from controller.sim.simulator import SimulationResult
 from sessions.db import Database
 from sessions.progress import patient_progress, session_summary, step_series
 from sessions.repository import create_patient, create_session, get_patient

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from sqlalchemy import delete, text
 
-from controller.metrics import rms_per_step
-from controller.telemetry import TelemetryFrame, frames_from_result
+from controller.runtime.telemetry import TelemetryFrame, frames_from_result
+from controller.sim.metrics import rms_per_step
 from sessions.db import Database, make_engine
 from sessions.errors import RecorderError, SessionClosedError, StoreConfigError
 from sessions.models import TherapySession

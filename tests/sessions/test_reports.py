@@ -14,7 +14,7 @@ import pypdfium2
 import pypdfium2.raw as pdfium_c
 import pytest
 
-from controller.telemetry import PACKED_COLUMNS
+from controller.runtime.telemetry import PACKED_COLUMNS
 from sessions import reports
 from sessions.db import Database
 from sessions.errors import NotFoundError

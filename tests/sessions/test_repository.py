@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from sqlalchemy import func, select
 
-from controller.controllers import FixedImpedance
+from controller.control.base import FixedImpedance
 from controller.errors import ConfigError
 from sessions.db import Database
 from sessions.errors import ConfirmationError, NotFoundError, SessionClosedError, StoreConfigError

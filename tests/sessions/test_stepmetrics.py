@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.telemetry import PACKED_COLUMNS, frames_from_result
+from controller.runtime.telemetry import PACKED_COLUMNS, frames_from_result
 from sessions.db import Database
 from sessions.recorder import Recorder
 from sessions.repository import create_patient, create_session, step_metrics, transition

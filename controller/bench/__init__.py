@@ -1,0 +1,3 @@
+"""Benchmark harnesses that need the runtime's internals (run by python -m benchmarks and exotutor
+bench).
+"""

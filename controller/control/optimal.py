@@ -1,0 +1,260 @@
+"""Per-step optimal impedance (seed 002 §4.3, §5.2): after each step, the robot stiffness for
+the next one.
+
+After every swing phase the patient's impedance is estimated from what was measured during it
+(:mod:`controller.estimation`: torque estimator, then least squares per joint and sub-phase),
+and SciPy's SLSQP chooses the robot stiffness ``K_r`` (and, optionally, damping ``B_r``) per
+actuated joint and sub-phase that minimises the teacher-student cost over a predicted swing
+
+    J = (1/T) int_0^T (q~^T Q q~ + tau_a^T R tau_a) dt                (4.32)
+
+with the model, the reference and the patient impedance estimated so far (a running mean over
+the steps, as the seed's Table 7), under ``0 <= K_r <= K_max``. The prediction is the compiled
+rollout of :mod:`controller.control.rollout`.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import minimize
+
+from controller.control.base import BaseController, ControlContext, passive_impedance, per_joint
+from controller.control.rollout import rollout_cost
+from controller.errors import ConfigError
+from controller.model.conventions import OFFSET_RAD
+from controller.model.gait import ReferenceSample
+from controller.model.impedance import impedance_torque
+from controller.types import JointState, StepRecord
+from controller.validation import check_ranges
+
+Vector = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class OptimalParameters:
+    """Weights and bounds of the per-step optimum.
+
+    Raises:
+        ConfigError: a negative, non-finite or out-of-range value (the message names it).
+    """
+
+    alpha: float = 1.0e3
+    beta: float = 1.0
+    stiffness_max_nm_per_rad: float = 150.0
+    damping_nms_per_rad: float = 2.0
+    damping_max_nms_per_rad: float = 10.0
+    optimise_damping: bool = False
+    substeps: int = 4
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            "controller",
+            self,
+            {
+                "alpha": (0.0, 1e9),
+                "beta": (0.0, 1e9),
+                "stiffness_max_nm_per_rad": (1e-9, 500.0),
+                "damping_nms_per_rad": (0.0, 50.0),
+                "damping_max_nms_per_rad": (0.0, 50.0),
+                "substeps": (1, 20),
+            },
+        )
+        if self.alpha == 0.0 and self.beta == 0.0:
+            raise ConfigError("controller.alpha and controller.beta: at least one must be > 0")
+
+
+_DEFAULTS = OptimalParameters()
+
+
+class PerStepOptimal(BaseController):
+    """Robot impedance per sub-phase, re-optimised after every step (``kind = "optimal"``).
+
+    Args:
+        alpha, beta: weights of the squared error (1/rad^2) and robot torque (1/(N m)^2).
+        stiffness_nm_per_rad: robot stiffness of the first step, every sub-phase (N m/rad).
+        stiffness_max_nm_per_rad: the upper bound ``K_max``.
+        damping_nms_per_rad: robot damping (the start value when damping is optimised too).
+        optimise_damping: also choose ``B_r`` per joint and sub-phase in ``[0, B_max]``.
+        damping_max_nms_per_rad: ``B_max``.
+        estimator: patient-torque estimator kind used before the least squares.
+    """
+
+    kind = "optimal"
+
+    def __init__(
+        self,
+        alpha: float = _DEFAULTS.alpha,
+        beta: float = _DEFAULTS.beta,
+        stiffness_nm_per_rad: float | ArrayLike = 30.0,
+        stiffness_max_nm_per_rad: float = _DEFAULTS.stiffness_max_nm_per_rad,
+        damping_nms_per_rad: float = _DEFAULTS.damping_nms_per_rad,
+        optimise_damping: bool = _DEFAULTS.optimise_damping,
+        damping_max_nms_per_rad: float = _DEFAULTS.damping_max_nms_per_rad,
+        estimator: str = "augmented",
+    ) -> None:
+        self.params = OptimalParameters(
+            alpha=alpha,
+            beta=beta,
+            stiffness_max_nm_per_rad=stiffness_max_nm_per_rad,
+            damping_nms_per_rad=damping_nms_per_rad,
+            damping_max_nms_per_rad=damping_max_nms_per_rad,
+            optimise_damping=bool(optimise_damping),
+        )
+        initial = per_joint(
+            stiffness_nm_per_rad,
+            "stiffness_nm_per_rad",
+            self.params.stiffness_max_nm_per_rad,
+            "stiffness_max_nm_per_rad",
+        )
+        self._initial = initial
+        self.estimator_kind = estimator
+        self._active = np.ones(3, dtype=bool)
+        self.reset()
+
+    def attach(self, context: ControlContext) -> None:
+        super().attach(context)
+        exo = context.exoskeleton
+        self._active = exo.active_mask
+        self._k = np.ascontiguousarray(context.model.constants)
+        self._passive_k, self._passive_b = passive_impedance(exo)
+        self._estimation: Any = importlib.import_module("controller.estimation")
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the first step's impedance, with nothing learned of the patient."""
+        mask = self._active[:, None]
+        self._stiffness = np.where(mask, np.repeat(self._initial[:, None], 2, axis=1), 0.0)
+        self._damping = np.where(mask, self.params.damping_nms_per_rad, 0.0) * np.ones((3, 2))
+        self._estimates: list[tuple[Vector, Vector]] = []
+        self.history: list[Vector] = []  # the robot stiffness (3, 2) used at each step
+
+    @property
+    def stiffness_nm_per_rad(self) -> Vector:
+        """Sub-phase 1 stiffness (the value shown between steps); see :attr:`stiffness_table`."""
+        return self._stiffness[:, 0].copy()
+
+    @property
+    def stiffness_table(self) -> Vector:
+        """Robot stiffness (3 joints, 2 sub-phases) in force for the current step."""
+        return self._stiffness.copy()
+
+    @property
+    def patient_estimate(self) -> tuple[Vector, Vector] | None:
+        """Mean estimated patient (stiffness, damping), each (3, 2), over the steps so far."""
+        if not self._estimates:
+            return None
+        return (
+            np.mean([k for k, _ in self._estimates], axis=0),
+            np.mean([b for _, b in self._estimates], axis=0),
+        )
+
+    def begin_step(self, index: int) -> None:
+        self.history.append(self._stiffness.copy())
+
+    def step(self, state: JointState, reference: ReferenceSample, dt_s: float) -> Vector:
+        col = max(reference.subphase, 1) - 1
+        tau = impedance_torque(
+            self._stiffness[:, col],
+            self._damping[:, col],
+            reference.q_rad,
+            state.q_rad,
+            state.qd_rad_s,
+        )
+        return np.where(self._active, tau, 0.0)
+
+    # -- between steps -----------------------------------------------------------------------
+
+    def end_step(self, record: StepRecord) -> None:
+        """Estimate the patient from this step, then optimise the next step's impedance."""
+        if self.context is None:
+            raise RuntimeError("PerStepOptimal.end_step: attach() the controller first")
+        self._estimates.append(self._estimate_patient(record))
+        k_user, b_user = self.patient_estimate  # type: ignore[misc]
+        self._stiffness, self._damping = self.optimise(record, k_user, b_user)
+
+    def _estimate_patient(self, record: StepRecord) -> tuple[Vector, Vector]:
+        """Patient (stiffness, damping), each (3, 2), from one step's measured signals."""
+        ctx = self.context
+        assert ctx is not None
+        est = self._estimation.estimate_step_impedance(
+            record, ctx.model, ctx.exoskeleton, estimator=self.estimator_kind
+        )
+        # A joint without an encoder (absent) has no estimate: predict it without the patient.
+        return np.nan_to_num(est.stiffness_nm_per_rad), np.nan_to_num(est.damping_nms_per_rad)
+
+    def predicted_cost(
+        self,
+        record: StepRecord,
+        robot_k: Vector,
+        robot_b: Vector,
+        user_k: Vector,
+        user_b: Vector,
+    ) -> tuple[float, float, float]:
+        """(J, tracking, effort) of eq. 4.32 over a swing predicted from ``record``'s timing.
+
+        ``robot_k``, ``robot_b``, ``user_k``, ``user_b`` are (3, 2): joint x sub-phase.
+        """
+        ctx = self.context
+        assert ctx is not None
+        sub = np.clip(record.subphase.astype(int), 1, 2) - 1
+        n = len(sub)
+        q_ref = np.vstack([record.q_desired_rad, record.q_desired_rad[-1:]])
+        x0 = np.concatenate([record.q_desired_rad[0], self._initial_velocity(record)])
+        rk = robot_k[:, sub].T.copy()
+        uk = user_k[:, sub].T.copy()
+        ub = user_b[:, sub].T.copy()
+        rb = robot_b[:, sub].T.copy()
+        p = self.params
+        alpha = np.where(self._active, p.alpha, 0.0)
+        beta = np.where(self._active, p.beta, 0.0)
+        cost, track, effort = rollout_cost(
+            self._k, x0, q_ref, rk, rb, self._passive_k, self._passive_b, OFFSET_RAD,
+            uk, ub, np.zeros(3), alpha, beta, ctx.dt_s, p.substeps,
+        )  # fmt: skip
+        return cost / n, track / n, effort / n
+
+    def _initial_velocity(self, record: StepRecord) -> Vector:
+        ctx = self.context
+        assert ctx is not None
+        _, qd, _ = ctx.gait.sample_many(record.phase[:1])
+        return qd[0]
+
+    def optimise(self, record: StepRecord, user_k: Vector, user_b: Vector) -> tuple[Vector, Vector]:
+        """SLSQP over the actuated joints' stiffness (and damping) per sub-phase."""
+        p = self.params
+        joints = np.flatnonzero(self._active)
+        n = len(joints)
+
+        def unpack(x: Vector) -> tuple[Vector, Vector]:
+            k = np.zeros((3, 2))
+            b = self._damping.copy()
+            k[joints] = x[: 2 * n].reshape(n, 2)
+            if p.optimise_damping:
+                b[joints] = x[2 * n :].reshape(n, 2)
+            return k, b
+
+        def cost(x: Vector) -> float:
+            k, b = unpack(x)
+            return self.predicted_cost(record, k, b, user_k, user_b)[0]
+
+        x0 = self._stiffness[joints].ravel()
+        bounds = [(0.0, p.stiffness_max_nm_per_rad)] * (2 * n)
+        if p.optimise_damping:
+            x0 = np.concatenate([x0, self._damping[joints].ravel()])
+            bounds += [(0.0, p.damping_max_nms_per_rad)] * (2 * n)
+        scale = max(cost(x0), 1e-12)
+        result = minimize(
+            lambda x: cost(x) / scale,
+            x0,
+            method="SLSQP",
+            bounds=bounds,
+            options={"maxiter": 50, "ftol": 1e-9},
+        )
+        best = result.x if result.fun <= cost(x0) / scale else x0
+        k, b = unpack(np.clip(best, [lo for lo, _ in bounds], [hi for _, hi in bounds]))
+        return k, b

@@ -1,0 +1,216 @@
+"""Compiled prediction rollouts of the swing leg, the inner loop of the optimisers.
+
+Both assist-as-needed controllers predict the leg with the model (SPEC eq. 6.1) under the
+robot's impedance law (6.2) and score the prediction with the teacher-student cost
+
+    J = sum_j [ q~(j)^T Q q~(j) + tau_a(j)^T R tau_a(j) ]          (6.3; 4.32 as a time mean)
+
+with diagonal ``Q`` (weights ``alpha``) and ``R`` (``beta``). The MPC predicts 10 ticks with
+the current patient-torque estimate held; the per-step optimum predicts a whole swing with the
+patient's estimated impedance. One kernel serves both: the robot torque is computed at each
+tick and held (as the drive does), the patient torque and the passive springs act at every
+sub-step, and the leg advances by semi-implicit Euler sub-steps (symplectic, stable for the
+stiffness range of the product at 1.25 ms sub-steps).
+
+The gradient with respect to the robot stiffness is a central finite difference evaluated
+inside compiled code: 2n + 1 rollouts for n actuated joints cost a few microseconds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from controller.model.dynamics import forward_dynamics_terms
+
+Vector = NDArray[np.float64]
+
+
+@njit(cache=True)
+def rollout_cost(
+    k: Vector,
+    x0: Vector,
+    q_ref: NDArray[np.float64],
+    robot_k: NDArray[np.float64],
+    robot_b: NDArray[np.float64],
+    passive_k: Vector,
+    passive_b: Vector,
+    passive_rest: Vector,
+    user_k: NDArray[np.float64],
+    user_b: NDArray[np.float64],
+    user_tau: Vector,
+    alpha: Vector,
+    beta: Vector,
+    dt: float,
+    substeps: int,
+) -> tuple[float, float, float]:
+    """Predict ``q_ref.shape[0] - 1`` ticks from ``x0 = [q, q']``; returns (J, sum of alpha
+    terms, sum of beta terms).
+
+    Args:
+        k: leg constants (:attr:`controller.model.dynamics.LegModel.constants`).
+        q_ref: (N + 1, 3) reference at ticks 0..N (model angles, rad).
+        robot_k: (N, 3) robot stiffness applied during ticks 0..N-1 (zero at joints it lacks).
+        robot_b: (N, 3) robot damping per tick.
+        passive_k, passive_b, passive_rest: springs/dampers of passive joints about their rest.
+        user_k, user_b: (N, 3) patient impedance per tick (zeros when ``user_tau`` is used).
+        user_tau: (3,) patient torque held over the horizon (an estimate), added to the law.
+        alpha, beta: (3,) weights of squared error (1/rad^2) and squared torque (1/(N m)^2).
+        dt: tick, s; substeps: integration sub-steps per tick.
+
+    The cost sums ticks 1..N: the error the chosen stiffness leads to and the torque the
+    robot would apply there, as in eq. 6.3.
+    """
+    n = robot_k.shape[0]
+    h = dt / substeps
+    q0, q1, q2 = x0[0], x0[1], x0[2]
+    w0, w1, w2 = x0[3], x0[4], x0[5]
+    track = 0.0
+    effort = 0.0
+    for j in range(n):
+        # Robot torque for this tick, from the state at its start (zero-order hold).
+        ta0 = robot_k[j, 0] * (q_ref[j, 0] - q0) - robot_b[j, 0] * w0
+        ta1 = robot_k[j, 1] * (q_ref[j, 1] - q1) - robot_b[j, 1] * w1
+        ta2 = robot_k[j, 2] * (q_ref[j, 2] - q2) - robot_b[j, 2] * w2
+        for _ in range(substeps):
+            t0 = ta0 + user_tau[0] - passive_k[0] * (q0 - passive_rest[0]) - passive_b[0] * w0
+            t1 = ta1 + user_tau[1] - passive_k[1] * (q1 - passive_rest[1]) - passive_b[1] * w1
+            t2 = ta2 + user_tau[2] - passive_k[2] * (q2 - passive_rest[2]) - passive_b[2] * w2
+            t0 += user_k[j, 0] * (q_ref[j, 0] - q0) - user_b[j, 0] * w0
+            t1 += user_k[j, 1] * (q_ref[j, 1] - q1) - user_b[j, 1] * w1
+            t2 += user_k[j, 2] * (q_ref[j, 2] - q2) - user_b[j, 2] * w2
+            a0, a1, a2 = forward_dynamics_terms(k, q0, q1, q2, w0, w1, w2, t0, t1, t2)
+            w0 += h * a0
+            w1 += h * a1
+            w2 += h * a2
+            q0 += h * w0
+            q1 += h * w1
+            q2 += h * w2
+        # Score tick j + 1 with the stiffness in force there (the last one held at the end).
+        jn = j + 1 if j + 1 < n else n - 1
+        e0 = q_ref[j + 1, 0] - q0
+        e1 = q_ref[j + 1, 1] - q1
+        e2 = q_ref[j + 1, 2] - q2
+        u0 = robot_k[jn, 0] * e0 - robot_b[jn, 0] * w0
+        u1 = robot_k[jn, 1] * e1 - robot_b[jn, 1] * w1
+        u2 = robot_k[jn, 2] * e2 - robot_b[jn, 2] * w2
+        track += alpha[0] * e0 * e0 + alpha[1] * e1 * e1 + alpha[2] * e2 * e2
+        effort += beta[0] * u0 * u0 + beta[1] * u1 * u1 + beta[2] * u2 * u2
+    return track + effort, track, effort
+
+
+@njit(cache=True)
+def constant_stiffness_cost_and_gradient(
+    k: Vector,
+    x0: Vector,
+    q_ref: NDArray[np.float64],
+    stiffness: Vector,
+    active: NDArray[np.bool_],
+    robot_b: Vector,
+    passive_k: Vector,
+    passive_b: Vector,
+    passive_rest: Vector,
+    user_tau: Vector,
+    alpha: Vector,
+    beta: Vector,
+    dt: float,
+    substeps: int,
+    delta: float,
+) -> tuple[float, float, float, Vector]:
+    """J and dJ/dK for a stiffness held over the horizon (one value per joint; the MPC).
+
+    Returns (J, tracking part, effort part, gradient (3,) — zero at joints not ``active``).
+    """
+    n = q_ref.shape[0] - 1
+    robot_k = np.empty((n, 3))
+    damping = np.empty((n, 3))
+    zeros = np.zeros((n, 3))
+    for j in range(n):
+        for i in range(3):
+            robot_k[j, i] = stiffness[i] if active[i] else 0.0
+            damping[j, i] = robot_b[i]
+    cost, track, effort = rollout_cost(
+        k, x0, q_ref, robot_k, damping, passive_k, passive_b, passive_rest,
+        zeros, zeros, user_tau, alpha, beta, dt, substeps,
+    )  # fmt: skip
+    grad = np.zeros(3)
+    for i in range(3):
+        if not active[i]:
+            continue
+        for j in range(n):
+            robot_k[j, i] = stiffness[i] + delta
+        up = rollout_cost(
+            k, x0, q_ref, robot_k, damping, passive_k, passive_b, passive_rest,
+            zeros, zeros, user_tau, alpha, beta, dt, substeps,
+        )[0]  # fmt: skip
+        for j in range(n):
+            robot_k[j, i] = stiffness[i] - delta
+        down = rollout_cost(
+            k, x0, q_ref, robot_k, damping, passive_k, passive_b, passive_rest,
+            zeros, zeros, user_tau, alpha, beta, dt, substeps,
+        )[0]  # fmt: skip
+        for j in range(n):
+            robot_k[j, i] = stiffness[i]
+        grad[i] = (up - down) / (2.0 * delta)
+    return cost, track, effort, grad
+
+
+@njit(cache=True)
+def projected_gradient_descent(
+    k: Vector,
+    x0: Vector,
+    q_ref: NDArray[np.float64],
+    stiffness0: Vector,
+    stiffness_max: float,
+    active: NDArray[np.bool_],
+    robot_b: Vector,
+    passive_k: Vector,
+    passive_b: Vector,
+    passive_rest: Vector,
+    user_tau: Vector,
+    alpha: Vector,
+    beta: Vector,
+    dt: float,
+    substeps: int,
+    learning_rate: float,
+    iterations: int,
+    delta: float,
+) -> tuple[Vector, float, float, float]:
+    """``K <- clip(K - eta grad J(K), 0, K_max)`` ``iterations`` times (SPEC eq. 6.4).
+
+    The step adapts: a step that would raise the cost is halved (at most 8 times) before it
+    is taken, and after a successful step the next one is tried twice as long. A learning rate
+    that does not suit the current weights therefore slows the descent for a few iterations
+    instead of making it oscillate or stall. Returns (K, J, tracking part, effort part).
+    """
+    stiffness = stiffness0.copy()
+    cost, track, effort, grad = constant_stiffness_cost_and_gradient(
+        k, x0, q_ref, stiffness, active, robot_b, passive_k, passive_b, passive_rest,
+        user_tau, alpha, beta, dt, substeps, delta,
+    )  # fmt: skip
+    trial = np.empty(3)
+    step = learning_rate
+    for _ in range(iterations):
+        accepted = False
+        for _halving in range(9):
+            for i in range(3):
+                value = stiffness[i] - step * grad[i]
+                trial[i] = min(max(value, 0.0), stiffness_max) if active[i] else 0.0
+            c, t, e, g = constant_stiffness_cost_and_gradient(
+                k, x0, q_ref, trial, active, robot_b, passive_k, passive_b, passive_rest,
+                user_tau, alpha, beta, dt, substeps, delta,
+            )  # fmt: skip
+            if c <= cost:
+                moved = 0.0
+                for i in range(3):
+                    moved += abs(trial[i] - stiffness[i])
+                stiffness[:] = trial
+                cost, track, effort, grad = c, t, e, g
+                accepted = moved > 1e-9
+                step *= 2.0
+                break
+            step *= 0.5
+        if not accepted:
+            break
+    return stiffness, cost, track, effort

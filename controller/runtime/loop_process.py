@@ -1,0 +1,414 @@
+"""The real-time loop in its own process, with a command channel and a state channel.
+
+A web server's Python work must not share the loop's GIL (NOTES: one busy thread makes a
+200 Hz loop miss nearly every deadline), so :class:`LoopProcess` runs
+:class:`~controller.runtime.loop.RealTimeLoop` in a ``spawn``-ed process:
+
+* **command channel** — a ``multiprocessing`` pipe. The parent sends a
+  :class:`~controller.runtime.commands.Command` (start, pause, resume, stop, e-stop, reset, set weights,
+  set controller parameters, status) and waits for the :class:`~controller.runtime.commands.CommandReply`;
+  the loop process reads the pipe in each tick's slack and validates everything itself, so
+  a command acts at the next tick (an e-stop within one tick). If the parent dies the pipe
+  closes, and the loop process stops the plant and exits.
+* **state channel** — :class:`StateChannel`, shared memory written only by the loop process
+  and never locked: the latest status, a ring of packed telemetry frames
+  (:meth:`~controller.runtime.telemetry.TelemetryFrame.pack`) and a ring of safety events. Any
+  number of readers (:class:`TelemetryReader`, one per consumer: the recorder, each
+  dashboard client) keep their own cursor; a slow reader loses the oldest frames (it is
+  told how many) and never slows the loop, which does not know it exists.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import multiprocessing as mp
+import os
+import queue
+import sys
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from typing import Any
+
+import numpy as np
+
+from controller.control.base import make_controller
+from controller.errors import ConfigError, ExotutorError
+from controller.runtime.channel import StateChannel, TelemetryReader
+from controller.runtime.commands import (
+    Command,
+    CommandReply,
+    LoopStatus,
+    RunState,
+    Start,
+    Stop,
+)
+from controller.runtime.loop import RealTimeLoop, make_estimator_stage
+from controller.runtime.plant import make_plant
+from controller.runtime.safety import SafetyLimits
+from controller.runtime.timing import MonotonicClock
+from controller.sim.simulator import SimulatedLeg, SimulationSetup, Simulator
+from controller.types import StepRecord
+
+LOG = logging.getLogger(__name__)
+
+PERCENTILE_EVERY_TICKS = 200
+
+
+class LoopProcessError(ExotutorError):
+    """The loop process did not start, did not answer, or died."""
+
+
+@dataclass(frozen=True, slots=True)
+class LoopConfig:
+    """Everything the loop process builds its session from (picklable).
+
+    Attributes:
+        setup: the system (and, for ``sim``/``can-emulator``, the simulated patient); its
+            ``control_rate_hz`` is the loop's rate.
+        plant: ``sim``, ``can`` or ``can-emulator``.
+        plant_options: keyword options of the plant (CAN settings fields ...).
+        controller: controller kind; ``controller_params`` its parameters.
+        estimator: patient-torque estimator kind, or None.
+        safety: the supervisor's limits (None: defaults with the setup's torque limit).
+        max_ticks: end the session (FINISHED) after this many ticks; None: until stopped.
+        autostart: start ticking without waiting for a Start command.
+        spin_s: sleep-then-spin margin of the clock, s (0: sleep only).
+        switch_interval_s: ``sys.setswitchinterval`` in the loop process (the CAN receive
+            threads hand the GIL back sooner).
+        realtime_priority: run the loop process under ``SCHED_FIFO`` at this priority
+            (1-99; Linux, needs CAP_SYS_NICE); None: the normal scheduler. On a loaded
+            machine it keeps other processes from delaying a tick's wake-up.
+        frame_capacity, event_capacity: ring sizes of the state channel.
+    """
+
+    setup: SimulationSetup = field(default_factory=SimulationSetup)
+    plant: str = "sim"
+    plant_options: Mapping[str, Any] = field(default_factory=dict)
+    controller: str = "fixed"
+    controller_params: Mapping[str, Any] = field(default_factory=dict)
+    estimator: str | None = None
+    safety: SafetyLimits | None = None
+    max_ticks: int | None = None
+    autostart: bool = False
+    spin_s: float = 0.0003
+    switch_interval_s: float = 0.0005
+    realtime_priority: int | None = None
+    frame_capacity: int = 4096
+    event_capacity: int = 1024
+
+    def __post_init__(self) -> None:
+        if self.max_ticks is not None and not (1 <= self.max_ticks <= 10**9):
+            raise ConfigError(f"loop.max_ticks = {self.max_ticks}: allowed range is 1-1e9")
+        if not (1e-5 <= self.switch_interval_s <= 0.1):
+            raise ConfigError(
+                f"loop.switch_interval_s = {self.switch_interval_s}: allowed range is 1e-5-0.1"
+            )
+        if self.realtime_priority is not None and not (1 <= self.realtime_priority <= 99):
+            raise ConfigError(
+                f"loop.realtime_priority = {self.realtime_priority}: allowed range is 1-99"
+            )
+
+    def build(
+        self,
+        channel: StateChannel | None = None,
+        on_step: Callable[[StepRecord], None] | None = None,
+    ) -> RealTimeLoop:
+        """The loop this configuration describes (in the calling process).
+
+        Raises:
+            ConfigError: a bad plant, controller or estimator name or parameter.
+        """
+        controller = make_controller(self.controller, dict(self.controller_params))
+        plant = make_plant(self.plant, self.setup, **dict(self.plant_options))
+        loop = RealTimeLoop(
+            plant,
+            controller,
+            self.setup,
+            safety=self.safety,
+            clock=MonotonicClock(self.spin_s),
+            publish=channel.write_frame if channel is not None else None,
+            on_event=channel.write_event if channel is not None else None,
+            on_step=on_step,
+            controller_params=self.controller_params,
+        )
+        if self.estimator is not None:
+            loop.estimator = make_estimator_stage(self.estimator, loop.context.model)
+        return loop
+
+
+def set_realtime_priority(priority: int) -> bool:
+    """Put this process's thread (and the threads it starts later) under SCHED_FIFO.
+
+    Returns False (and logs why) where the system does not allow it.
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, PermissionError, OSError) as err:
+        LOG.warning("SCHED_FIFO priority %d not available: %s", priority, err)
+        return False
+    return True
+
+
+class _Server:
+    """The loop process's side of the channels: answers commands in each tick's slack."""
+
+    def __init__(
+        self, loop: RealTimeLoop, conn: Connection, channel: StateChannel, max_ticks: int | None
+    ) -> None:
+        self.loop = loop
+        self.conn = conn
+        self.channel = channel
+        self.max_ticks = max_ticks
+        self.done = False
+
+    def poll(self) -> None:
+        loop = self.loop
+        try:
+            while self.conn.poll():
+                command = self.conn.recv()
+                if not isinstance(command, Command):
+                    self.conn.send(CommandReply(False, f"not a command: {command!r}"))
+                    continue
+                self.conn.send(loop.handle(command))
+                self.done |= isinstance(command, Stop)
+        except (EOFError, OSError):  # the parent is gone: stop the plant and leave
+            loop.stop()
+            self.done = True
+        ticking = loop.run_state in (RunState.RUNNING, RunState.PAUSED)
+        if ticking and self.max_ticks is not None and loop.tick_index >= self.max_ticks:
+            loop.stop(finished=True)
+        fresh = loop.tick_index % PERCENTILE_EVERY_TICKS == 0 or loop.run_state not in (
+            RunState.RUNNING,
+            RunState.PAUSED,
+        )
+        self.channel.write_status(loop.status(percentiles=fresh), keep_percentiles=not fresh)
+
+
+def warm_up(config: LoopConfig) -> float:
+    """Compile (numba) and touch everything the loop will run, before the plant is up.
+
+    A fresh install has no compiled kernels yet: the first call of the leg's dynamics, the
+    MPC's rollout or an estimator compiles for seconds, which inside a tick would miss
+    hundreds of deadlines and, on a CAN plant, starve the heartbeat threads until the drive
+    trips. One simulated step of a throw-away controller of the same kind (and one estimator
+    update) takes that cost here; with numba's cache warm it is tens of milliseconds.
+
+    Returns:
+        The time it took, s.
+    """
+    started = time.perf_counter()
+    twin = make_controller(config.controller, dict(config.controller_params))
+    Simulator(config.setup, twin).run(1)
+    if config.estimator is not None:
+        model = SimulatedLeg(config.setup).model
+        estimator = make_estimator_stage(config.estimator, model)
+        q = np.asarray(config.setup.gait.sample(config.setup.gait.toe_off_phase).q_rad)
+        estimator.reset(q, np.zeros(3))
+        estimator.update(q, np.zeros(3), np.zeros(3), config.setup.dt_s)
+    return time.perf_counter() - started
+
+
+def _offer(steps: Any) -> Callable[[StepRecord], None]:
+    """Hand step records to the parent without ever waiting (a full queue drops the record)."""
+
+    def put(record: StepRecord) -> None:
+        with contextlib.suppress(queue.Full):
+            steps.put_nowait(record)
+
+    return put
+
+
+def _serve(config: LoopConfig, conn: Connection, channel: StateChannel, steps: Any) -> None:
+    """The loop process: build, report ready, then tick and answer commands until Stop."""
+    sys.setswitchinterval(config.switch_interval_s)
+    if config.realtime_priority is not None:
+        set_realtime_priority(config.realtime_priority)
+    try:
+        LOG.info("loop warm-up took %.2f s", warm_up(config))
+        loop = config.build(channel, _offer(steps) if steps is not None else None)
+    except Exception as err:  # report any set-up failure to the parent, then exit
+        conn.send(CommandReply(False, f"loop set-up failed: {err}"))
+        return
+    server = _Server(loop, conn, channel, config.max_ticks)
+    channel.write_status(loop.status())
+    conn.send(CommandReply(True, "ready", loop.status()))
+    if config.autostart:
+        conn.send(loop.handle(Start()))
+    try:
+        while not server.done:
+            if loop.run_state in (RunState.RUNNING, RunState.PAUSED):
+                loop.run(poll=server.poll)
+            else:
+                conn.poll(0.05)
+                server.poll()
+    finally:
+        loop.stop(finished=loop.run_state is RunState.FINISHED)
+        channel.write_status(loop.status())
+        if steps is not None:  # exit even if the parent stopped reading step records
+            steps.cancel_join_thread()
+
+
+class LoopProcess:
+    """A :class:`~controller.runtime.loop.RealTimeLoop` in a ``spawn``-ed process.
+
+    Use as a context manager, or call :meth:`close`::
+
+        with LoopProcess(LoopConfig(plant="can-emulator")) as proc:
+            proc.command(Start())
+            reader = proc.reader()
+            ...
+            proc.command(EStop())
+
+    Args:
+        config: what the process builds.
+        start_timeout_s: how long to wait for the process to report ready.
+        step_records: also pass each finished step's record back (:meth:`step_records`).
+
+    Raises:
+        LoopProcessError: (from :meth:`start`) the process failed to build its session.
+    """
+
+    def __init__(
+        self, config: LoopConfig, start_timeout_s: float = 60.0, step_records: bool = False
+    ) -> None:
+        self.config = config
+        self.start_timeout_s = start_timeout_s
+        self._ctx = mp.get_context("spawn")
+        self.channel = StateChannel(self._ctx, config.frame_capacity, config.event_capacity)
+        self._steps: Any = self._ctx.Queue(maxsize=64) if step_records else None
+        self._conn: Connection | None = None
+        self._process: Any = None
+        self._lock = threading.Lock()
+        self.last_reply: CommandReply | None = None
+
+    def start(self) -> CommandReply:
+        """Spawn the process and wait until its session is built (plant not started)."""
+        parent, child = self._ctx.Pipe(duplex=True)
+        self._process = self._ctx.Process(
+            target=_serve,
+            args=(self.config, child, self.channel, self._steps),
+            name="exotutor-loop",
+            daemon=True,
+        )
+        self._process.start()
+        child.close()
+        self._conn = parent
+        try:
+            if not parent.poll(self.start_timeout_s):
+                raise LoopProcessError(f"loop process not ready within {self.start_timeout_s} s")
+            reply: CommandReply = parent.recv()
+            if not reply.ok:
+                raise LoopProcessError(reply.message)
+            if self.config.autostart:
+                reply = parent.recv()
+        except (EOFError, OSError) as err:
+            self.close()
+            raise LoopProcessError(f"the loop process died while starting: {err!r}") from err
+        except LoopProcessError:
+            self.close()
+            raise
+        self.last_reply = reply
+        return reply
+
+    @property
+    def alive(self) -> bool:
+        return self._process is not None and self._process.is_alive()
+
+    @property
+    def pid(self) -> int | None:
+        return None if self._process is None else self._process.pid
+
+    def command(self, command: Command, timeout_s: float = 10.0) -> CommandReply:
+        """Send one command and wait for the loop's reply.
+
+        Raises:
+            LoopProcessError: the process is not running or did not answer in time.
+        """
+        with self._lock:
+            if self._conn is None or not self.alive:
+                raise LoopProcessError("the loop process is not running")
+            try:
+                self._conn.send(command)
+                if not self._conn.poll(timeout_s):
+                    raise LoopProcessError(f"no reply to {command.name} within {timeout_s} s")
+                reply: CommandReply = self._conn.recv()
+            except (EOFError, OSError, BrokenPipeError) as err:
+                raise LoopProcessError(f"the loop process died: {err}") from err
+        self.last_reply = reply
+        return reply
+
+    def status(self) -> LoopStatus:
+        """The latest status from shared memory (no round trip)."""
+        params = (
+            self.last_reply.status.controller_params
+            if self.last_reply and self.last_reply.status
+            else {}
+        )
+        kind = (
+            self.last_reply.status.controller if self.last_reply and self.last_reply.status else ""
+        )
+        return self.channel.status(kind, params)
+
+    def reader(self, from_start: bool = False) -> TelemetryReader:
+        """A new telemetry/event cursor for one consumer."""
+        return TelemetryReader(self.channel, from_start)
+
+    def step_records(self) -> list[StepRecord]:
+        """The step records the loop finished since the last call (empty unless asked for)."""
+        out: list[StepRecord] = []
+        if self._steps is None:
+            return out
+        while True:
+            try:
+                out.append(self._steps.get_nowait())
+            except (queue.Empty, OSError, EOFError):
+                return out
+
+    def wait_for(self, run_state: str, timeout_s: float) -> bool:
+        """Poll the shared status until ``run_state`` (e.g. ``finished``) or the timeout."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.channel.status().run_state == run_state:
+                return True
+            if not self.alive:
+                return self.channel.status().run_state == run_state
+            time.sleep(0.02)
+        return False
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Stop the session (zero torque) and end the process; idempotent."""
+        if self._process is None:
+            return
+        if self.alive and self._conn is not None:
+            with contextlib.suppress(LoopProcessError):
+                self.command(Stop(), timeout_s)
+        self._process.join(timeout_s)
+        if self._process.is_alive():
+            LOG.error("loop process %s did not exit: terminating", self._process.pid)
+            self._process.terminate()
+            self._process.join(2.0)
+        if self._process.is_alive():
+            self._process.kill()
+            self._process.join(2.0)
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+        self._process = None
+
+    def __enter__(self) -> LoopProcess:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+__all__ = [
+    "LoopConfig",
+    "LoopProcess",
+    "LoopProcessError",
+]

@@ -1,0 +1,453 @@
+"""The safety supervisor: the last block before the plant, applied after every controller.
+
+Each tick :meth:`SafetySupervisor.check` takes the measurement (or its absence), the
+controller's torque and stiffness, and any plant error, and returns the torque that may be
+sent. In order:
+
+1. **stops** (latched until :meth:`SafetySupervisor.reset`): a drive fault or lost
+   connection/heartbeat; more than ``stale_ticks`` ticks in a row without a measurement;
+   a non-finite angle or velocity at a present joint, or a non-finite command; a velocity
+   above ``velocity_limit_rad_s``; a joint at its mechanical limit (range of motion plus
+   ``rom_stop_margin_deg``); an e-stop (its own latched state, ``estop``). A stop gives zero
+   torque in the same tick.
+2. **range of motion** per task (SPEC Table 1, :data:`controller.model.exoskeleton.RANGE_OF_MOTION_DEG`):
+   past the edge a warning; past ``rom_warn_margin_deg`` the torque that pushes further out
+   fades linearly to zero at the mechanical limit (torque that pushes back in is kept).
+3. **limits** on the command: stiffness (a controller reporting K above the limit has that
+   joint's torque scaled by K_limit / K), torque per joint (clipped), and the rate at which
+   the torque magnitude may grow (``torque_rate_limit_nm_per_s``; falling towards zero is
+   never slowed, so a fade or a stop acts at once).
+
+Every trip and every limit that becomes active is a :class:`SafetyEvent` (timestamped, with
+the joint, the value and the limit), emitted once per episode. The state is ``ok``,
+``warning`` (a limit or ROM warning acted this tick), ``stopped`` or ``estop``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from controller.errors import ConfigError
+from controller.model.conventions import JOINTS, SIGN, model_rad_to_clinical_deg
+from controller.model.exoskeleton import Exoskeleton, range_of_motion_deg
+from controller.types import JointState
+
+SAFETY_STATES: tuple[str, ...] = ("ok", "warning", "stopped", "estop")
+
+STOP_KINDS: tuple[str, ...] = (
+    "drive_fault",
+    "connection_lost",
+    "stale_measurement",
+    "non_finite",
+    "velocity_limit",
+    "rom_stop",
+    "controller_error",
+    "estop",
+)
+LIMIT_KINDS: tuple[str, ...] = (
+    "rom_warning",
+    "rom_fade",
+    "stiffness_limit",
+    "torque_limit",
+    "torque_rate_limit",
+)
+EVENT_KINDS: tuple[str, ...] = (*STOP_KINDS, *LIMIT_KINDS, "reset")
+"""Every event kind, in a fixed order (the loop's state channel stores the index)."""
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyEvent:
+    """One trip or limit episode.
+
+    Attributes:
+        t_s: loop time of the tick, s.
+        tick: loop tick index.
+        kind: one of :data:`EVENT_KINDS`.
+        joint: ``hip``, ``knee``, ``ankle`` or ``""`` when not joint-specific.
+        value: the offending value (unit of the limit; EMCY code or tick count where noted).
+        limit: the limit it was checked against (NaN where there is none).
+        message: a sentence for a person.
+    """
+
+    t_s: float
+    tick: int
+    kind: str
+    joint: str
+    value: float
+    limit: float
+    message: str = ""
+
+    @property
+    def stops(self) -> bool:
+        """True for a trip that zeroes the torque until a reset."""
+        return self.kind in STOP_KINDS
+
+
+def _positive(name: str, value: float, low: float, high: float) -> None:
+    if not (math.isfinite(value) and low <= value <= high):
+        raise ConfigError(f"safety.{name} = {value}: allowed range is {low:g}-{high:g}")
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyLimits:
+    """The supervisor's limits (SI units; angles of the ROM in clinical degrees).
+
+    Attributes:
+        torque_limit_nm: largest torque per joint, N m.
+        stiffness_limit_nm_per_rad: largest robot stiffness a controller may use, N m/rad.
+        torque_rate_limit_nm_per_s: fastest growth of the torque magnitude, N m/s.
+        velocity_limit_rad_s: joint speed that stops the session, rad/s.
+        task: range-of-motion task of SPEC Table 1 (walking, stair-ascent, stair-descent,
+            sit-to-stand).
+        rom_deg: per-joint (low, high) clinical degrees replacing the task's.
+        rom_warn_margin_deg: past the ROM edge by this much, assistance starts to fade, deg.
+        rom_stop_margin_deg: past the edge by this much is the mechanical limit: stop, deg.
+        stale_ticks: ticks in a row without a measurement that are tolerated (the command
+            is held meanwhile); one more stops.
+    """
+
+    torque_limit_nm: float = 60.0
+    stiffness_limit_nm_per_rad: float = 300.0
+    torque_rate_limit_nm_per_s: float = 2000.0
+    velocity_limit_rad_s: float = 10.0
+    task: str = "walking"
+    rom_deg: Mapping[str, tuple[float, float]] | None = None
+    rom_warn_margin_deg: float = 10.0
+    rom_stop_margin_deg: float = 20.0
+    stale_ticks: int = 3
+    _rom: dict[str, tuple[float, float]] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        _positive("torque_limit_nm", self.torque_limit_nm, 0.1, 500.0)
+        _positive("stiffness_limit_nm_per_rad", self.stiffness_limit_nm_per_rad, 0.0, 2000.0)
+        _positive("torque_rate_limit_nm_per_s", self.torque_rate_limit_nm_per_s, 1.0, 1e6)
+        _positive("velocity_limit_rad_s", self.velocity_limit_rad_s, 0.1, 100.0)
+        _positive("rom_warn_margin_deg", self.rom_warn_margin_deg, 0.0, 90.0)
+        _positive("rom_stop_margin_deg", self.rom_stop_margin_deg, 0.1, 90.0)
+        if self.rom_stop_margin_deg <= self.rom_warn_margin_deg:
+            raise ConfigError(
+                f"safety.rom_stop_margin_deg = {self.rom_stop_margin_deg}: must exceed "
+                f"safety.rom_warn_margin_deg = {self.rom_warn_margin_deg}"
+            )
+        if not (0 <= self.stale_ticks <= 1000):
+            raise ConfigError(f"safety.stale_ticks = {self.stale_ticks}: allowed range is 0-1000")
+        rom = dict(range_of_motion_deg(self.task))
+        for joint, bounds in dict(self.rom_deg or {}).items():
+            if joint not in JOINTS:
+                raise ConfigError(
+                    f"safety.rom_deg.{joint}: unknown joint; allowed: {', '.join(JOINTS)}"
+                )
+            low, high = (float(b) for b in bounds)
+            if not (-180.0 <= low < high <= 180.0):
+                raise ConfigError(
+                    f"safety.rom_deg.{joint} = {bounds}: give (low, high) degrees, "
+                    "-180 <= low < high <= 180"
+                )
+            rom[joint] = (low, high)
+        object.__setattr__(self, "_rom", rom)
+
+    @property
+    def rom(self) -> dict[str, tuple[float, float]]:
+        """The range of motion in force, clinical degrees per joint."""
+        return dict(self._rom)
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyOutput:
+    """What :meth:`SafetySupervisor.check` decided for one tick."""
+
+    command_nm: NDArray[np.float64]
+    state: str
+    events: tuple[SafetyEvent, ...]
+
+
+class SafetySupervisor:
+    """Limits, trips and the e-stop latch of one session, one tick at a time.
+
+    Args:
+        limits: the limits.
+        exoskeleton: which joints are present (checked) and active (commanded).
+        dt_s: the control period, s (for the rate limit).
+    """
+
+    def __init__(self, limits: SafetyLimits, exoskeleton: Exoskeleton, dt_s: float) -> None:
+        self.limits = limits
+        self._active = exoskeleton.active_mask
+        self._present = exoskeleton.present_mask
+        self._dt_s = dt_s
+        self._rate_step_nm = limits.torque_rate_limit_nm_per_s * dt_s
+        rom = limits.rom
+        self._rom_low = np.array([rom[j][0] for j in JOINTS])
+        self._rom_high = np.array([rom[j][1] for j in JOINTS])
+        self._previous = np.zeros(3)
+        self._missing = 0
+        self._stopped: set[str] = set()
+        self._estop = False
+        self._episodes: set[tuple[str, int]] = set()
+        self._state = "ok"
+        self._events: list[SafetyEvent] = []
+        self._outward = np.ones(3)
+        self._tick, self._t_s = 0, 0.0
+
+    @property
+    def state(self) -> str:
+        return self._state
+
+    @property
+    def stopped(self) -> bool:
+        """A trip or e-stop is latched (zero torque until :meth:`reset`)."""
+        return self._estop or bool(self._stopped)
+
+    @property
+    def estop_latched(self) -> bool:
+        return self._estop
+
+    # -- commands ------------------------------------------------------------------------------
+
+    def estop(self, tick: int, t_s: float) -> SafetyEvent:
+        """Latch the e-stop: zero torque from this tick until :meth:`reset`."""
+        self._estop = True
+        self._state = "estop"
+        self._previous = np.zeros(3)
+        return SafetyEvent(
+            t_s, tick, "estop", "", math.nan, math.nan, "e-stop: zero torque, latched"
+        )
+
+    def reset(self, tick: int, t_s: float) -> SafetyEvent:
+        """Clear the e-stop and every trip (a cause still present trips again next tick)."""
+        cleared = sorted(self._stopped | ({"estop"} if self._estop else set()))
+        self._estop = False
+        self._stopped.clear()
+        self._episodes.clear()
+        self._missing = 0
+        self._previous = np.zeros(3)
+        self._state = "ok"
+        return SafetyEvent(
+            t_s,
+            tick,
+            "reset",
+            "",
+            math.nan,
+            math.nan,
+            f"reset: cleared {', '.join(cleared) or 'nothing'}",
+        )
+
+    # -- the tick --------------------------------------------------------------------------------
+
+    def check(
+        self,
+        tick: int,
+        t_s: float,
+        state: JointState | None,
+        command_nm: ArrayLike,
+        stiffness_nm_per_rad: ArrayLike | None = None,
+        fault: tuple[str, str] | None = None,
+    ) -> SafetyOutput:
+        """The torque that may be sent this tick.
+
+        Args:
+            tick, t_s: the loop's tick index and time (stamped on events).
+            state: the measurement, or ``None`` when none arrived this tick.
+            command_nm: the controller's torque (3,), model convention.
+            stiffness_nm_per_rad: the controller's stiffness in force (3,), or None.
+            fault: ``(kind, message)`` of a stop found outside the supervisor this tick
+                (``drive_fault``, ``connection_lost`` from the plant, ``controller_error``).
+        """
+        self._events = []
+        self._tick, self._t_s = tick, t_s
+        warning = False
+        if fault is not None:
+            self._trip(fault[0], -1, math.nan, math.nan, fault[1])
+        if state is None:
+            self._missing += 1
+            if self._missing > self.limits.stale_ticks:
+                self._trip(
+                    "stale_measurement",
+                    -1,
+                    float(self._missing),
+                    float(self.limits.stale_ticks),
+                    f"no measurement for {self._missing} ticks (limit {self.limits.stale_ticks})",
+                )
+            fade = np.ones(3)
+        else:
+            self._missing = 0
+            fade, warning = self._check_state(state)
+        command = np.where(self._active, np.asarray(command_nm, dtype=float), 0.0)
+        bad = ~np.isfinite(command)
+        if np.any(bad):
+            j = int(np.argmax(bad))
+            self._trip(
+                "non_finite",
+                j,
+                float(command[j]),
+                math.nan,
+                f"controller torque at the {JOINTS[j]} is {command[j]}",
+            )
+        if self.stopped:
+            self._previous = np.zeros(3)
+            self._state = "estop" if self._estop else "stopped"
+            return SafetyOutput(np.zeros(3), self._state, tuple(self._events))
+        warning |= self._limit(command, fade, stiffness_nm_per_rad)
+        self._state = "warning" if warning else "ok"
+        return SafetyOutput(command, self._state, tuple(self._events))
+
+    def _check_state(self, state: JointState) -> tuple[NDArray[np.float64], bool]:
+        """Trips and ROM on the measurement; the fade factor of outward torque per joint."""
+        lim = self.limits
+        q, qd = state.q_rad, state.qd_rad_s
+        present = self._present
+        bad = present & ~(np.isfinite(q) & np.isfinite(qd))
+        fade = np.ones(3)
+        if np.any(bad):
+            j = int(np.argmax(bad))
+            self._trip(
+                "non_finite",
+                j,
+                float(q[j]),
+                math.nan,
+                f"measured angle/velocity at the {JOINTS[j]} is {q[j]}/{qd[j]}",
+            )
+            return fade, False
+        fast = present & (np.abs(qd) > lim.velocity_limit_rad_s)
+        if np.any(fast):
+            j = int(np.argmax(fast))
+            self._trip(
+                "velocity_limit",
+                j,
+                float(qd[j]),
+                lim.velocity_limit_rad_s,
+                f"{JOINTS[j]} at {qd[j]:.2f} rad/s (limit {lim.velocity_limit_rad_s})",
+            )
+        clinical = model_rad_to_clinical_deg(q)
+        above = clinical - self._rom_high
+        below = self._rom_low - clinical
+        excess = np.maximum(above, below)
+        warning = False
+        for j in np.flatnonzero(present).tolist():
+            e = float(excess[j])
+            edge = float(self._rom_high[j] if above[j] > below[j] else self._rom_low[j])
+            if e >= lim.rom_stop_margin_deg:
+                self._trip(
+                    "rom_stop",
+                    j,
+                    float(clinical[j]),
+                    edge,
+                    f"{JOINTS[j]} at {clinical[j]:.1f} deg, mechanical limit "
+                    f"{lim.rom_stop_margin_deg:g} deg past the {lim.task} range edge {edge:g}",
+                )
+            warning |= self._episode(
+                "rom_warning",
+                j,
+                e > 0.0,
+                float(clinical[j]),
+                edge,
+                "{joint} at {value:.1f} deg, outside the range (edge {limit:g} deg)",
+            )
+            fading = e > lim.rom_warn_margin_deg
+            self._episode(
+                "rom_fade",
+                j,
+                fading,
+                float(clinical[j]),
+                edge,
+                "{joint} assistance fading out at {value:.1f} deg (edge {limit:g} deg)",
+            )
+            if fading:
+                span = lim.rom_stop_margin_deg - lim.rom_warn_margin_deg
+                fade[j] = max(0.0, 1.0 - (e - lim.rom_warn_margin_deg) / span)
+        # Torque pushes outward when its clinical sign points away from the range.
+        self._outward = np.where(above > below, 1.0, -1.0)
+        return fade, warning
+
+    def _limit(
+        self,
+        command: NDArray[np.float64],
+        fade: NDArray[np.float64],
+        stiffness: ArrayLike | None,
+    ) -> bool:
+        """Stiffness, ROM fade, torque and rate limits, in place; True if any acted."""
+        lim = self.limits
+        acted = False
+        active: list[int] = np.flatnonzero(self._active).tolist()
+        if stiffness is not None:
+            k = np.asarray(stiffness, dtype=float)
+            for j in active:
+                over = bool(k[j] > lim.stiffness_limit_nm_per_rad)
+                acted |= self._episode(
+                    "stiffness_limit",
+                    j,
+                    over,
+                    float(k[j]),
+                    lim.stiffness_limit_nm_per_rad,
+                    "{joint} stiffness {value:.1f} N m/rad over the limit {limit:g}",
+                )
+                if over:
+                    command[j] *= lim.stiffness_limit_nm_per_rad / k[j]
+        if np.any(fade < 1.0):
+            outward = SIGN * command * self._outward > 0.0
+            command[:] = np.where(outward, command * fade, command)
+            acted = True
+        for j in active:
+            over = bool(abs(command[j]) > lim.torque_limit_nm)
+            acted |= self._episode(
+                "torque_limit",
+                j,
+                over,
+                float(command[j]),
+                lim.torque_limit_nm,
+                "{joint} torque {value:.1f} N m clipped to {limit:g}",
+            )
+        np.clip(command, -lim.torque_limit_nm, lim.torque_limit_nm, out=command)
+        step = self._rate_step_nm
+        prev = self._previous
+        same_sign = np.sign(command) == np.sign(prev)
+        room = np.where(same_sign, np.abs(prev) + step, step)
+        limited = np.minimum(np.abs(command), room)
+        for j in active:
+            fast = bool(limited[j] < abs(command[j]) - 1e-12)
+            acted |= self._episode(
+                "torque_rate_limit",
+                j,
+                fast,
+                float(abs(command[j] - prev[j]) / self._dt_s),
+                lim.torque_rate_limit_nm_per_s,
+                "{joint} torque rising at {value:.0f} N m/s, limit {limit:g}",
+            )
+        command[:] = np.sign(command) * limited
+        self._previous = command.copy()
+        return acted
+
+    # -- events ----------------------------------------------------------------------------------
+
+    def _emit(self, kind: str, joint: int, value: float, limit: float, message: str) -> None:
+        name = JOINTS[joint] if joint >= 0 else ""
+        self._events.append(SafetyEvent(self._t_s, self._tick, kind, name, value, limit, message))
+
+    def _trip(self, kind: str, joint: int, value: float, limit: float, message: str) -> None:
+        key = (kind, joint)
+        if key not in self._episodes:
+            self._episodes.add(key)
+            self._emit(kind, joint, value, limit, message)
+        self._stopped.add(kind)
+
+    def _episode(
+        self, kind: str, joint: int, active: bool, value: float, limit: float, template: str
+    ) -> bool:
+        """Emit an event when a limit becomes active; forget it when it clears.
+
+        ``template`` is formatted (``{joint}``, ``{value}``, ``{limit}``) only when an event
+        is emitted: the check runs every tick, the events are rare.
+        """
+        key = (kind, joint)
+        if active and key not in self._episodes:
+            self._episodes.add(key)
+            message = template.format(joint=JOINTS[joint], value=value, limit=limit)
+            self._emit(kind, joint, value, limit, message)
+        elif not active:
+            self._episodes.discard(key)
+        return active

@@ -1,0 +1,352 @@
+"""Scenario files: one TOML file describes a whole simulated session.
+
+Example (every key is optional; see ``controller/data/default_scenario.toml``)::
+
+    seed = 7
+    steps = 40
+    preset = "moderate"          # fallback for every joint block that is missing
+    [subject]
+    mass_kg = 85.0
+    height_m = 1.77
+    [exoskeleton]
+    configuration = "knee"      # or per joint: hip = "passive", knee = "active", ...
+    actuator = "ideal"          # or "rsea"
+    [gait]
+    speed_kmh = 1.9
+    dataset = "falisse2019"
+    [patient]
+    participation = "active"
+    [patient.knee]
+    stiffness_nm_per_rad = [120, 80]   # sub-phase 1, sub-phase 2; each may be [low, high]
+    damping_nms_per_rad = [5, 5]
+    [controller]
+    kind = "fixed"
+    stiffness_nm_per_rad = 30
+    damping_nms_per_rad = 2
+    [sensors]
+    angle_noise_std_deg = 0.02
+
+The file is parsed into pydantic models that check its *shape* (known keys, types); the
+values are then checked by the domain objects themselves (``Subject``, ``Patient`` ...), so
+every range lives in one place. Any error becomes a :class:`ScenarioError` that names the
+field and the allowed values.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from controller.control.base import CONTROLLER_KINDS, Controller, make_controller
+from controller.errors import ConfigError
+from controller.model.anthropometry import ExoskeletonLinks, Subject
+from controller.model.conventions import JOINTS
+from controller.model.exoskeleton import (
+    CONFIGURATIONS,
+    DEFAULT_CONFIGURATION,
+    Exoskeleton,
+    JointMode,
+    PassiveJoint,
+)
+from controller.model.gait import DEFAULT_DATASET, GaitReference
+from controller.sim.actuator import SeaParameters
+from controller.sim.patient import DEFAULT_PRESET, JointImpedance, Patient, Range
+from controller.sim.simulator import Sensors, SimulationSetup
+
+DEFAULT_STEPS = 40
+
+
+class ScenarioError(ConfigError):
+    """A scenario file or flag is malformed or out of range."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class SubjectSection(_Section):
+    mass_kg: float = 85.0
+    height_m: float = 1.77
+
+
+class ExoskeletonSection(_Section):
+    configuration: str = DEFAULT_CONFIGURATION
+    hip: JointMode | None = None
+    knee: JointMode | None = None
+    ankle: JointMode | None = None
+    actuator: str = "ideal"
+    torque_limit_nm: float = 60.0
+    passive_stiffness_nm_per_rad: float = 0.0
+    passive_damping_nms_per_rad: float = 0.1
+    thigh_kg: float = 2.0
+    shank_kg: float = 1.5
+    foot_kg: float = 0.5
+    sea_spring_nm_per_rad: float = 104.0
+    sea_bandwidth_hz: float = 20.0
+
+
+class GaitSection(_Section):
+    speed_kmh: float = 1.9
+    dataset: str = DEFAULT_DATASET
+    harmonics: int = 8
+    stride_time_s: float | None = None
+
+
+PhaseValue = float | list[float]
+
+
+class JointSection(_Section):
+    stiffness_nm_per_rad: PhaseValue | list[PhaseValue] | None = None
+    damping_nms_per_rad: PhaseValue | list[PhaseValue] | None = None
+
+
+class PatientSection(_Section):
+    participation: str = "active"
+    passive_damping_nms_per_rad: float = 0.5
+    hip: JointSection | None = None
+    knee: JointSection | None = None
+    ankle: JointSection | None = None
+
+
+class ControllerSection(BaseModel):
+    """``kind`` plus the kind's own parameters (checked by the controller's constructor)."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+    kind: str = "fixed"
+
+
+class SensorsSection(_Section):
+    angle_noise_std_deg: float = 0.02
+    velocity_cutoff_hz: float = 25.0
+
+
+class SimulationSection(_Section):
+    control_rate_hz: float = 200.0
+    substeps: int = 4
+    integrator: str = "rk4"
+
+
+class ScenarioFile(_Section):
+    seed: int = 0
+    steps: int = DEFAULT_STEPS
+    preset: str = DEFAULT_PRESET
+    subject: SubjectSection = SubjectSection()
+    exoskeleton: ExoskeletonSection = ExoskeletonSection()
+    gait: GaitSection = GaitSection()
+    patient: PatientSection = PatientSection()
+    controller: ControllerSection = ControllerSection()
+    sensors: SensorsSection = SensorsSection()
+    simulation: SimulationSection = SimulationSection()
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    """A validated scenario: the simulation set-up and the controller to run on it."""
+
+    setup: SimulationSetup
+    steps: int
+    preset: str
+    controller_kind: str
+    controller_params: Mapping[str, Any] = field(default_factory=dict)
+
+    def make_controller(self) -> Controller:
+        return make_controller(self.controller_kind, self.controller_params)
+
+
+def _allowed_keys(loc: tuple[Any, ...]) -> list[str]:
+    """The keys the section at ``loc`` (without its last element) accepts."""
+    model: type[BaseModel] = ScenarioFile
+    for part in loc[:-1]:
+        annotation = model.model_fields[str(part)].annotation
+        candidates = [annotation, *getattr(annotation, "__args__", ())]
+        model = next(c for c in candidates if isinstance(c, type) and issubclass(c, BaseModel))
+    return list(model.model_fields)
+
+
+def _format_validation_error(err: ValidationError) -> str:
+    lines = []
+    for e in err.errors():
+        where = ".".join(str(p) for p in e["loc"])
+        if e["type"] == "extra_forbidden":
+            lines.append(
+                f"{where}: unknown key; allowed here: {', '.join(_allowed_keys(e['loc']))}"
+            )
+        else:
+            lines.append(f"{where}: {e['msg']} (got {e.get('input')!r})")
+    return "invalid scenario:\n  " + "\n  ".join(lines)
+
+
+def _phase_ranges(value: Any, where: str) -> tuple[Range, Range]:
+    """``v`` | ``[v1, v2]`` | ``[[lo, hi], v2]`` ... -> one (low, high) range per sub-phase."""
+    if isinstance(value, int | float):
+        return ((float(value),) * 2, (float(value),) * 2)
+    if not isinstance(value, list) or len(value) != 2:
+        raise ScenarioError(
+            f"{where} = {value!r}: give one number, or two values (sub-phase 1, sub-phase 2), "
+            "each a number or a [low, high] range"
+        )
+    ranges = []
+    for v in value:
+        if isinstance(v, int | float):
+            ranges.append((float(v), float(v)))
+        elif isinstance(v, list) and len(v) == 2:
+            ranges.append((float(v[0]), float(v[1])))
+        else:
+            raise ScenarioError(f"{where} = {value!r}: each sub-phase is a number or [low, high]")
+    return ranges[0], ranges[1]
+
+
+def _patient(doc: ScenarioFile, actuated_preset: str) -> Patient:
+    base = Patient.from_preset(actuated_preset).joints
+    overrides: dict[str, JointImpedance] = {}
+    for joint in JOINTS:
+        section: JointSection | None = getattr(doc.patient, joint)
+        if section is None:
+            continue
+        default = base[joint]
+        stiffness = (
+            default.stiffness_nm_per_rad
+            if section.stiffness_nm_per_rad is None
+            else _phase_ranges(
+                section.stiffness_nm_per_rad, f"patient.{joint}.stiffness_nm_per_rad"
+            )
+        )
+        damping = (
+            default.damping_nms_per_rad
+            if section.damping_nms_per_rad is None
+            else _phase_ranges(section.damping_nms_per_rad, f"patient.{joint}.damping_nms_per_rad")
+        )
+        overrides[joint] = JointImpedance(stiffness, damping)
+    participation = doc.patient.participation
+    if participation not in ("active", "passive"):
+        raise ScenarioError(
+            f"patient.participation = {participation!r}: allowed values are active, passive"
+        )
+    return Patient.from_preset(
+        actuated_preset, participation, overrides, doc.patient.passive_damping_nms_per_rad
+    )
+
+
+def _exoskeleton(section: ExoskeletonSection) -> Exoskeleton:
+    if section.configuration not in CONFIGURATIONS:
+        raise ScenarioError(
+            f"exoskeleton.configuration = {section.configuration!r}: allowed values are "
+            f"{', '.join(CONFIGURATIONS)}"
+        )
+    modes = list(CONFIGURATIONS[section.configuration])
+    for i, joint in enumerate(JOINTS):
+        mode = getattr(section, joint)
+        if mode is not None:
+            modes[i] = mode
+    return Exoskeleton(
+        modes=tuple(modes),  # type: ignore[arg-type]
+        passive=PassiveJoint(
+            section.passive_stiffness_nm_per_rad, section.passive_damping_nms_per_rad
+        ),
+        links=ExoskeletonLinks(section.thigh_kg, section.shank_kg, section.foot_kg),
+    )
+
+
+def _merge(base: dict[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in overrides.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = _merge(dict(out[key]), value)
+        else:
+            out[key] = value
+    return out
+
+
+def apply_overrides(raw: dict[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """Command-line flags over a parsed file.
+
+    ``exoskeleton.configuration`` from a flag replaces the file's per-joint modes, and a
+    ``controller.kind`` other than the file's drops the file's parameters of the old kind.
+    """
+    raw = dict(raw)
+    exo_override = overrides.get("exoskeleton", {})
+    if "configuration" in exo_override and isinstance(raw.get("exoskeleton"), Mapping):
+        raw["exoskeleton"] = {k: v for k, v in raw["exoskeleton"].items() if k not in JOINTS}
+    ctrl_override = overrides.get("controller", {})
+    file_ctrl = raw.get("controller")
+    if (
+        "kind" in ctrl_override
+        and isinstance(file_ctrl, Mapping)
+        and file_ctrl.get("kind", "fixed") != ctrl_override["kind"]
+    ):
+        raw["controller"] = {}
+    return _merge(raw, overrides)
+
+
+def build_scenario(raw: Mapping[str, Any]) -> Scenario:
+    """Validate a parsed scenario (a TOML document as a dict, flags already applied).
+
+    Raises:
+        ScenarioError: anything malformed or out of range; the message names the field.
+    """
+    try:
+        doc = ScenarioFile.model_validate(dict(raw))
+    except ValidationError as err:
+        raise ScenarioError(_format_validation_error(err)) from None
+    try:
+        exo_section = doc.exoskeleton
+        exoskeleton = _exoskeleton(exo_section)
+        setup = SimulationSetup(
+            subject=Subject(doc.subject.mass_kg, doc.subject.height_m),
+            exoskeleton=exoskeleton,
+            gait=GaitReference.from_dataset(
+                doc.gait.dataset, doc.gait.speed_kmh, doc.gait.harmonics, doc.gait.stride_time_s
+            ),
+            patient=_patient(doc, doc.preset),
+            sensors=Sensors(doc.sensors.angle_noise_std_deg, doc.sensors.velocity_cutoff_hz),
+            actuator=exo_section.actuator,
+            sea=SeaParameters(
+                spring_nm_per_rad=exo_section.sea_spring_nm_per_rad,
+                bandwidth_hz=exo_section.sea_bandwidth_hz,
+            ),
+            torque_limit_nm=exo_section.torque_limit_nm,
+            control_rate_hz=doc.simulation.control_rate_hz,
+            substeps=doc.simulation.substeps,
+            integrator=doc.simulation.integrator,
+            seed=doc.seed,
+        )
+        if not (1 <= doc.steps <= 100_000):
+            raise ScenarioError(f"steps = {doc.steps}: allowed range is 1-100000")
+        kind = doc.controller.kind
+        if kind not in CONTROLLER_KINDS:
+            raise ScenarioError(
+                f"controller.kind = {kind!r}: allowed values are {', '.join(CONTROLLER_KINDS)}"
+            )
+        params = dict(doc.controller.model_extra or {})
+        scenario = Scenario(setup, doc.steps, doc.preset, kind, params)
+        scenario.make_controller()  # refuse bad controller parameters now, not mid-run
+    except ScenarioError:
+        raise
+    except (ConfigError, ValueError) as err:
+        raise ScenarioError(str(err)) from None
+    return scenario
+
+
+def load_scenario(
+    path: str | Path | None = None, overrides: Mapping[str, Any] | None = None
+) -> Scenario:
+    """Read a scenario file (or the defaults when ``path`` is None) and apply ``overrides``.
+
+    Raises:
+        ScenarioError: a missing or unreadable file, bad TOML, or a bad value.
+    """
+    raw: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        try:
+            raw = tomllib.loads(p.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ScenarioError(f"scenario file {p} does not exist") from None
+        except tomllib.TOMLDecodeError as err:
+            raise ScenarioError(f"scenario file {p} is not valid TOML: {err}") from None
+    return build_scenario(apply_overrides(raw, overrides or {}))

@@ -1,1 +1,1 @@
-"""exotutor backend: FastAPI REST + WebSocket telemetry and the 3D view (built by a later issue)."""
+"""exotutor backend: the FastAPI server (REST, WebSocket telemetry), the session manager and the 3D view."""

@@ -11,7 +11,7 @@ A frame (JSON form)::
 
 Angles are clinical degrees (:mod:`controller.model.conventions`), torques N m in the model
 convention. ``cost`` is the stage cost of the tick, the integrand of the assist-as-needed
-objective (SPEC): tracking error and robot torque weighted by α and β over the actuated
+objective (seed 002 eq. 6.6): tracking error and robot torque weighted by α and β over the actuated
 joints. Values that are unknown (no estimator yet, no measurement) are ``null``.
 """
 

@@ -24,7 +24,7 @@ class JointState:
 @dataclass(frozen=True, slots=True)
 class StepRecord:
     """The measured signals of one finished swing phase, handed to controllers that learn
-    between steps (the per-step optimum of a later issue). Arrays are (ticks, 3)."""
+    between steps (the per-step optimum, :mod:`controller.control.optimal`). Arrays are (ticks, 3)."""
 
     index: int
     t_s: NDArray[np.float64]

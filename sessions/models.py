@@ -199,7 +199,7 @@ class StepMetric(Base):
     """The metrics of one swing sub-phase of one step at one joint.
 
     RMS values are over the ``samples`` ticks of that sub-phase, so the RMS of a whole swing
-    phase (SPEC eqs. 5.1-5.3) is recovered exactly as ``sqrt(Σ n·rms² / Σ n)``. Robot gains are
+    phase (seed 002 eqs. 5.1-5.3) is recovered exactly as ``sqrt(Σ n·rms² / Σ n)``. Robot gains are
     means over the sub-phase. The patient's impedance is the estimator's (a live session) or
     the value the simulator drew (a simulated session); NULL where nothing estimated it.
     """

@@ -276,7 +276,7 @@ def _summary_page(info: dict[str, Any]) -> Figure:
     ax.text(
         0.0,
         0.72,
-        "Metrics: means over the session's steps (SPEC eqs. 5.1-5.3 per step)",
+        "Metrics: means over the session's steps (seed 002 eqs. 5.1-5.3 per step)",
         fontweight="bold",
         transform=ax.transAxes,
     )

@@ -3,7 +3,7 @@
 Tests, benchmarks and the API's "simulate" button build realistic sessions this way: the
 telemetry frames the loop would have streamed (:func:`controller.runtime.telemetry.frames_from_result`)
 go into chunks exactly as the recorder stores them, and the per-step metrics come from the
-simulator's true signals, so they equal what ``exotutor simulate`` reports (SPEC eqs.
+simulator's true signals, so they equal what ``exotutor simulate`` reports (seed 002 eqs.
 5.1-5.3). The patient's impedance stored per step is the one the simulator drew: a
 simulation knows it exactly, where a live session has an estimate.
 """

@@ -4,7 +4,7 @@ The same function serves a simulated session (the simulator's true signals) and 
 (the telemetry frames the recorder received), so both store comparable numbers:
 
 * ``e_rms_deg``, ``tau_user_rms_nm``, ``tau_robot_rms_nm``: RMS over the sub-phase's ticks
-  (SPEC eqs. 5.1-5.3 restricted to the sub-phase; :func:`combine_rms` recovers the whole
+  (seed 002 eqs. 5.1-5.3 restricted to the sub-phase; :func:`combine_rms` recovers the whole
   swing phase exactly). ``samples`` counts the ticks whose measurement arrived; a tick
   without a measurement (a live loop's missing sample) is left out of every RMS, and a
   torque value missing on a tick (the estimator's first tick of a step) out of its own;

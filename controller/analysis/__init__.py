@@ -1,4 +1,4 @@
-"""Gait-lab analysis of recorded trials (seed 002 §3.3, SPEC §6): joint angles and EMG,
+"""Gait-lab analysis of recorded trials (seed 002 §3.3; docs/science.md §6): joint angles and EMG,
 strides, mean ± SD profiles per condition, and differences between two conditions.
 
 * :mod:`~controller.analysis.recording`: import of a trial (angles, EMG at its own rate,

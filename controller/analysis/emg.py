@@ -1,4 +1,4 @@
-"""EMG envelope as in seed 002 §3.3 (SPEC §6).
+"""EMG envelope as in seed 002 §3.3 (docs/science.md §6).
 
 The seed processed its 2 kHz EMG in MATLAB: the moving mean of the signal is subtracted (the
 DC bias), the result is full-wave rectified, low-passed by a 2nd-order Butterworth filter at

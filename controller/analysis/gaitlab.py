@@ -1,5 +1,5 @@
 """A gait-lab experiment: trials in conditions, described by a TOML file, analysed as in seed
-002 §3.3 (SPEC §6).
+002 §3.3 (docs/science.md §6).
 
 Example (paths are relative to the TOML file)::
 

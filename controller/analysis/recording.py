@@ -9,7 +9,7 @@ a :class:`TrialSpec`:
   same clock, or in its own file with its own time column, e.g. 2 kHz beside 100 Hz angles;
   the two clocks must be the same clock (a stride's heel strikes are looked up in both);
 * heel strikes: from an events file ``side,event,time_s`` (rows ``heel_strike`` of the
-  analysed leg are used, like the force-plate events of ``shared/data/holdout``), or from
+  analysed leg are used, like the force-plate events of a gait lab's trials), or from
   the file itself when it holds time-normalised strides (``stride``, ``gait_cycle_pct``;
   each stride is then complete and closes on itself), or else, later, from the hip angle.
 

@@ -160,7 +160,7 @@ def _print_summary(summary: dict[str, Any], out: Path | None) -> None:
         f"{summary['speed_kmh']} km/h, {summary['steps']} steps",
         highlight=False,
     )
-    table = Table(title=f"last {summary['metrics_last_steps']} steps (SPEC eqs. 5.1-5.3)")
+    table = Table(title=f"last {summary['metrics_last_steps']} steps (seed 002 eqs. 5.1-5.3)")
     for col in ("joint", "mode", "E_RMS (deg)", "tau_user RMS (N m)", "tau_robot RMS (N m)"):
         table.add_column(col, justify="right")
     for joint, m in summary["per_joint"].items():

@@ -137,7 +137,7 @@ def passive_impedance(exoskeleton: Exoskeleton) -> tuple[NDArray[np.float64], ND
 
 
 class FixedImpedance(BaseController):
-    """The robot's impedance law with constant gains (SPEC eq. 4.33):
+    """The robot's impedance law with constant gains (seed 002 eq. 4.33):
 
         tau_a = K_r (q_d - q) - B_r q'
 

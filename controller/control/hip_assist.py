@@ -1,4 +1,4 @@
-"""Phase-based hip assistance (seed 000 §2.3.4, §3.5; SPEC §1, eqs. 30–36).
+"""Phase-based hip assistance (seed 000 §2.3.4, §3.5, eqs. 30–36; docs/science.md §1).
 
 The assistance torque is the oscillator's forcing applied to the hip::
 
@@ -124,7 +124,7 @@ def hip_assistance(
     Args:
         c_a_nm, d_a_nm: the assistance's sine and cosine components, N m (−100 to 100).
         omega_rad_s: ω of the phase angle, rad/s (2π: the 1 s cycle of eq. 30).
-        centered: use θ̃ = θ − mean θ (SPEC §1) rather than θ itself (the seed's eq. 36).
+        centered: use θ̃ = θ − mean θ (docs/science.md §1) rather than θ itself (the seed's eq. 36).
         torque: ``"model"`` (eq. 35 along eq. 30) or ``"fourier"`` (eq. 31).
         samples: samples over the cycle, 100-100000.
 

@@ -1,6 +1,6 @@
 """Compiled prediction rollouts of the swing leg, the inner loop of the optimisers.
 
-Both assist-as-needed controllers predict the leg with the model (SPEC eq. 6.1) under the
+Both assist-as-needed controllers predict the leg with the model (seed 002 eq. 6.1) under the
 robot's impedance law (6.2) and score the prediction with the teacher-student cost
 
     J = sum_j [ q~(j)^T Q q~(j) + tau_a(j)^T R tau_a(j) ]          (6.3; 4.32 as a time mean)
@@ -177,7 +177,7 @@ def projected_gradient_descent(
     iterations: int,
     delta: float,
 ) -> tuple[Vector, float, float, float]:
-    """``K <- clip(K - eta grad J(K), 0, K_max)`` ``iterations`` times (SPEC eq. 6.4).
+    """``K <- clip(K - eta grad J(K), 0, K_max)`` ``iterations`` times (seed 002 eq. 6.4).
 
     The step adapts: a step that would raise the cost is halved (at most 8 times) before it
     is taken, and after a successful step the next one is tried twice as long. A learning rate

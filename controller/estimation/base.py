@@ -1,7 +1,7 @@
 """What every patient-torque estimator shares: the protocol and the momentum front end.
 
 All three estimators (:mod:`~controller.estimation.observer`, :mod:`~controller.estimation.kalman`)
-rest on the generalised momentum of seed 002 §4.1 (SPEC §3)::
+rest on the generalised momentum of seed 002 §4.1 (docs/science.md §3)::
 
     p = H(q) q'            p' = tau_robot + C^T(q, q') q' - G(q) + tau_user          (4.3, 4.5)
 

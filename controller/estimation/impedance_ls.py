@@ -1,9 +1,9 @@
-"""The patient's stiffness and damping by least squares (seed 002 §4.2, SPEC eqs. 4.30-4.31).
+"""The patient's stiffness and damping by least squares (seed 002 §4.2, seed 002 eqs. 4.30-4.31).
 
     tau_user,i = K_i (q_d,i - q_i) - B_i q'_i      per joint i and swing sub-phase      (4.30)
     [K B] = tau Q^+                                                                       (4.31)
 
-Four choices the SPEC leaves open, and why (the numbers are in the README):
+Four choices the seed leaves open, and why (the numbers are in the README):
 
 * **Filtered regressors.** Every estimator returns the patient torque through its own lag (the
   observer's ``1 / K_I``, the Kalman filters' gains). Fitting a lagged torque against
@@ -16,7 +16,7 @@ Four choices the SPEC leaves open, and why (the numbers are in the README):
   (q_d - q) m_2, -q' m_2`` with ``m_s`` the indicator of sub-phase ``s``: after the switch the
   filtered columns of sub-phase 1 decay while those of sub-phase 2 build up, so the
   estimator's memory of the old impedance is modelled instead of leaking into the new one. As
-  the SPEC asks, samples within ``transient_s`` of toe-off and of the switch are left out.
+  as seed 002 §4.2 asks, samples within ``transient_s`` of toe-off and of the switch are left out.
 * **All joints in one fit, weighted by H(q)^-1.** The momentum of one joint carries the
   encoder noise of the others through the inertia matrix (the knee's momentum mostly carries
   the hip's), so the torque estimates' noise is about ``H(q)`` times independent noise per

@@ -1,6 +1,6 @@
 """Kalman filters on the generalised momentum, both on filterpy.
 
-:class:`SeedKalmanEstimator` is seed 002's filter (§4.1.2, SPEC eqs. 4.12-4.29): the state is
+:class:`SeedKalmanEstimator` is seed 002's filter (§4.1.2, seed 002 eqs. 4.12-4.29): the state is
 the momentum alone, ``p' = f(p) + w`` with ``f(p) = tau_robot + C^T(q, q') q' - G(q)`` (*fix*:
 the seed prints ``= G``), measured as ``z = H(q) q'``. The patient torque is then read off the
 filter's corrections (4.28, 4.29). Where the seed is ambiguous we read it as follows:
@@ -17,7 +17,7 @@ filter's corrections (4.28, 4.29). Where the seed is ambiguous we read it as fol
 :class:`AugmentedKalmanEstimator` is our improvement: the patient torque is part of the state,
 ``x = [p, tau_user]`` with ``tau_user`` a random walk, so the filter weighs the model against
 the measurement for the torque itself instead of differentiating its own corrections. With
-the velocity from angle differences the model is linear (NOTES.md)::
+the velocity from angle differences the model is linear (docs/science.md §3)::
 
     p_{k+1} = p_k + dt (u_k + tau_k),   tau_{k+1} = tau_k + w,   z_k = p_k + v
 

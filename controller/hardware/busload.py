@@ -2,7 +2,7 @@
 
 A CAN 2.0A data frame with ``n`` data bytes has ``47 + 8 n`` bits, of which ``34 + 8 n``
 (SOF to CRC) are subject to bit stuffing: at worst one stuff bit per 4 bits after the
-first, ``floor((34 + 8 n - 1) / 4)`` (NOTES, "CAN bus load"). Per control tick the bus
+first, ``floor((34 + 8 n - 1) / 4)`` (docs/architecture.md, "CAN bus load"). Per control tick the bus
 carries one SYNC and, for each drive, its RxPDO and two TxPDOs; heartbeats add a little per
 second.
 """

@@ -16,7 +16,7 @@ from controller.errors import ConfigError
 from controller.model.conventions import JOINTS
 
 BITRATES: tuple[int, ...] = (500_000, 1_000_000)
-"""Bit rates the bus-load budget was made for (SPEC §5: the seed ran 500 kbit/s)."""
+"""Bit rates the bus-load budget was made for (seed 002 §6.2: the seed ran 500 kbit/s)."""
 
 PROFILES: tuple[str, ...] = ("epos4", "epos2")
 

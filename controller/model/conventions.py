@@ -7,7 +7,7 @@ y up, gravity along -y, angles counter-clockwise positive seen from the subject'
 * ``theta_K``: shank relative to thigh;
 * ``theta_A``: foot (ankle-to-toe line) relative to shank.
 
-Clinical angles (degrees) follow the gait-lab convention of ``shared/data``: hip flexion +,
+Clinical angles (degrees) follow the gait-lab convention of the reference data (``controller/data/NOTICE.md``): hip flexion +,
 knee flexion + (0 = straight knee), ankle dorsiflexion + (0 = foot at right angles to shank).
 With the thigh hanging straight down the hip is at 0 deg clinically, -90 deg in the model;
 knee flexion turns the shank clockwise; dorsiflexion turns the toes up (counter-clockwise):

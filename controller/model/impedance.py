@@ -1,6 +1,6 @@
 """The impedance law, shared by the robot's controllers and the simulated patient.
 
-    tau = K (q_d - q) - B q'                                   (SPEC eqs. 4.30, 4.33, 6.2)
+    tau = K (q_d - q) - B q'                                   (seed 002 eqs. 4.30, 4.33, 6.2)
 
 Damping acts on the joint velocity, not on the velocity error, as in the seed.
 """

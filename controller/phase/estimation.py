@@ -6,7 +6,7 @@ a recorded trial, :func:`controller.phase.tracking.track_phase` replays it sampl
 default there): a learning pass, then warm-started passes forward and backward in time.
 
 **Phase portrait estimator** (:class:`GaitPhaseEstimator`, the seed's oscillator used as a
-sensor, SPEC §1). The hip angle about its centre and its velocity turn once per stride in
+sensor, docs/science.md §1). The hip angle about its centre and its velocity turn once per stride in
 the phase plane; the portrait angle ψ = atan2(−θ'/ω̂, θ − θ_c) is known at every sample, with
 no learning. Three calibrations turn it into gait phase:
 

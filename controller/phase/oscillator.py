@@ -1,4 +1,4 @@
-"""The phase oscillator of seed 000 (SPEC §1): forcing, design, redesign and its simulation.
+"""The phase oscillator of seed 000 (docs/science.md §1): forcing, design, redesign and its simulation.
 
 A second-order plant (a pendulum, or a joint of the human–robot system) is driven by a forcing
 that depends only on the phase angle of its own state::
@@ -17,7 +17,7 @@ perturbations in rad/s² (a torque divided by the inertia). Integration is the c
 seed 000 (:func:`controller.model.integrators.rk4_step`) at a fixed step, because the perturbation
 and the parameter switches are held over a step, as a digital controller does.
 
-The Lyapunov redesign (SPEC §1, Khalil §14.2) adds ``v* = −η sat(w / ε)`` with
+The Lyapunov redesign (docs/science.md §1, Khalil §14.2) adds ``v* = −η sat(w / ε)`` with
 ``w = e x' / r`` and ``e = r − r*``: a bounded term, active only near the limit cycle's
 boundary layer, that pushes the radius back to ``r*`` faster than the plant's own damping.
 """
@@ -156,7 +156,7 @@ def saturation(s: float) -> float:
 def redesign_term(
     x: float, xd: float, omega_rad_s: float, r_target: float, eta: float, epsilon: float
 ) -> float:
-    """Lyapunov redesign ``v* = −η sat(w / ε)``, ``w = (r − r*) x' / r`` (SPEC §1).
+    """Lyapunov redesign ``v* = −η sat(w / ε)``, ``w = (r − r*) x' / r`` (docs/science.md §1).
 
     ``V = (r − r*)² / 2`` and the input enters through ``x''``, so ``∂V/∂x' = w``; ``−η sign(w)``
     makes ``V̇`` negative whenever the perturbation is below ``η``, and ``sat`` replaces the sign

@@ -1,4 +1,4 @@
-"""Measuring and checking the phase oscillator (SPEC §1): what a run did, and why it must.
+"""Measuring and checking the phase oscillator (docs/science.md §1): what a run did, and why it must.
 
 * :func:`measure_cycles`: amplitude and frequency of the last N cycles (interpolated zero
   crossings for the period, parabolic peaks for the amplitude, so a 2 ms step measures to
@@ -6,7 +6,7 @@
 * :func:`settling_time`: after a switch, when the cycle amplitudes stay in a band.
 * :func:`radial_spread`: width of the steady orbit in amplitude units (rad).
 * :func:`annulus_check` / :func:`find_annulus`: the Poincaré–Bendixson annulus
-  ``k1 ≤ V ≤ k2`` with ``V = (ω² x² + x'²)/2`` of SPEC §1, checked on a grid of φ, and
+  ``k1 ≤ V ≤ k2`` with ``V = (ω² x² + x'²)/2`` of docs/science.md §1, checked on a grid of φ, and
   :func:`trapping_annulus`, the same argument with boundaries made of trajectory arcs (the
   return map on the section ``x' = 0``), which also covers ``ω ≠ ωn``.
 * :func:`identify_log_decrement` / :func:`identify_least_squares`: ζ and ωn from a recorded
@@ -215,7 +215,7 @@ def annulus_check(
     k2: float,
     n_phi: int = 720,
 ) -> AnnulusCheck:
-    """Does ``M = {k1 ≤ V ≤ k2}`` trap the flow? (SPEC §1, checked on ``n_phi`` angles.)
+    """Does ``M = {k1 ≤ V ≤ k2}`` trap the flow? (docs/science.md §1, checked on ``n_phi`` angles.)
 
     V̇ vanishes wherever ``x' = 0``; tangency there is allowed (a tolerance of 1e-9 V).
     Note that with ``ω ≠ ωn`` the term ``(ω² − ωn²) x x'`` makes V̇ change sign next to

@@ -6,7 +6,7 @@ Each tick, in the order of the block diagram::
 
 * **Timing.** Deadlines are absolute (``t0 + k T``), never "sleep one period", so jitter does
   not accumulate. The clock is injected (:class:`Clock`): :class:`MonotonicClock` sleeps
-  until ``spin_s`` before the deadline and then spins (NOTES: plain sleeping overshoots by
+  until ``spin_s`` before the deadline and then spins (plain sleeping overshoots by
   tens of microseconds), :class:`ManualClock` makes tests instant. :class:`Pacer` counts a
   *miss* when a tick's work ends after the next deadline and *skips* deadlines that have
   already passed (it runs the newest one instead of bursting to catch up); lateness (wake-up

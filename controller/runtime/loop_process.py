@@ -1,6 +1,6 @@
 """The real-time loop in its own process, with a command channel and a state channel.
 
-A web server's Python work must not share the loop's GIL (NOTES: one busy thread makes a
+A web server's Python work must not share the loop's GIL (docs/architecture.md: one busy thread makes a
 200 Hz loop miss nearly every deadline), so :class:`LoopProcess` runs
 :class:`~controller.runtime.loop.RealTimeLoop` in a ``spawn``-ed process:
 

@@ -10,7 +10,7 @@ sent. In order:
    above ``velocity_limit_rad_s``; a joint at its mechanical limit (range of motion plus
    ``rom_stop_margin_deg``); an e-stop (its own latched state, ``estop``). A stop gives zero
    torque in the same tick.
-2. **range of motion** per task (SPEC Table 1, :data:`controller.model.exoskeleton.RANGE_OF_MOTION_DEG`):
+2. **range of motion** per task (seed 002 Table 1, :data:`controller.model.exoskeleton.RANGE_OF_MOTION_DEG`):
    past the edge a warning; past ``rom_warn_margin_deg`` the torque that pushes further out
    fades linearly to zero at the mechanical limit (torque that pushes back in is kept).
 3. **limits** on the command: stiffness (a controller reporting K above the limit has that
@@ -102,7 +102,7 @@ class SafetyLimits:
         stiffness_limit_nm_per_rad: largest robot stiffness a controller may use, N m/rad.
         torque_rate_limit_nm_per_s: fastest growth of the torque magnitude, N m/s.
         velocity_limit_rad_s: joint speed that stops the session, rad/s.
-        task: range-of-motion task of SPEC Table 1 (walking, stair-ascent, stair-descent,
+        task: range-of-motion task of seed 002 Table 1 (walking, stair-ascent, stair-descent,
             sit-to-stand).
         rom_deg: per-joint (low, high) clinical degrees replacing the task's.
         rom_warn_margin_deg: past the ROM edge by this much, assistance starts to fade, deg.

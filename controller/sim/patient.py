@@ -1,6 +1,6 @@
 """The simulated patient: an impedance controller per joint and swing sub-phase.
 
-    tau_user,i = K_user,i (q_d,i - q_i) - B_user,i q'_i                       (SPEC §3, 4.30)
+    tau_user,i = K_user,i (q_d,i - q_i) - B_user,i q'_i                       (seed 002 §4.2, eq. 4.30)
 
 Stiffness per joint and sub-phase is either a fixed number or a ``[low, high]`` range from
 which a value is drawn uniformly at the start of every step (seed 002 §5.2, Table 6).

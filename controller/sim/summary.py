@@ -15,7 +15,7 @@ from controller.sim.simulator import SimulationResult
 def summarize(result: SimulationResult, preset: str, last: int = LAST_STEPS) -> dict[str, Any]:
     """The JSON object of ``exotutor simulate --json``.
 
-    ``metrics`` averages the actuated joints (SPEC eqs. 5.1-5.3); ``per_joint`` lists every
+    ``metrics`` averages the actuated joints (seed 002 eqs. 5.1-5.3); ``per_joint`` lists every
     joint the exoskeleton has (active or passive). Means of the patient's drawn impedance are
     over all steps, per sub-phase.
     """

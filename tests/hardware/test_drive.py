@@ -59,7 +59,7 @@ def test_bring_up_reaches_operation_enabled_in_cyclic_synchronous_torque(bench: 
     info = bench.drive.bring_up()
     assert info.device_name == "EPOS4"
     assert "CYCLIC SYNCHRONOUS TORQUE" in info.modes
-    # 0x6076 of the emulated motor is 512871 µN m (NOTES: 4760 mA x 107746 µN m/A).
+    # 0x6076 of the emulated motor is 512871 µN m (a maxon EC motor: 4760 mA x 107746 µN m/A).
     assert info.rated_torque_nm == pytest.approx(0.512871)
     assert bench.drive.statusword() is State402.OPERATION_ENABLED
     emulated = bench.emulator.drive()
@@ -126,7 +126,9 @@ def test_a_dead_host_makes_the_drive_disable(bench: Bench) -> None:
 def test_an_unsupported_mode_is_refused_over_sdo(bench: Bench) -> None:
     bench.drive.reset_and_wait_bootup()
     with pytest.raises(PlantFaultError, match="refused writing 4 to 0x6060"):
-        bench.drive.sdo_write(0x6060, 0, 4)  # profile torque: not on an EPOS4 (NOTES)
+        bench.drive.sdo_write(
+            0x6060, 0, 4
+        )  # profile torque: not on an EPOS4 (its DCF reports 0x3A5)
 
 
 def test_nmt_reset_restores_defaults_and_sends_boot_up(bench: Bench) -> None:

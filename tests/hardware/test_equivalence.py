@@ -74,7 +74,7 @@ def test_can_plant_with_the_emulator_matches_sim_plant(
 
 
 def test_the_can_path_passes_the_simulator_closed_loop_check() -> None:
-    # The foundation's check (SPEC §4, seed Table 10): a stiff robot tracks better than a
+    # The foundation's check (seed 002 Table 10): a stiff robot tracks better than a
     # soft one, for an active and for a passive patient, on the CAN path as on the simulator.
     for participation in ("active", "passive"):
         setup = SimulationSetup(seed=2, patient=Patient.from_preset("healthy", participation))

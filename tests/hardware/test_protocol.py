@@ -135,7 +135,9 @@ def test_both_project_eds_files_load_with_the_objects_used() -> None:
             assert index in od, (profile.name, hex(index))
         assert od[0x1800][1].default == 0x185  # $NODEID resolved
     assert "CYCLIC SYNCHRONOUS TORQUE" in decode_supported_modes(0x3A5)
-    assert "PROFILED TORQUE" not in decode_supported_modes(0x3A5)  # NOTES: EPOS4 DCF
+    assert "PROFILED TORQUE" not in decode_supported_modes(
+        0x3A5
+    )  # a maxon EPOS4 DCF reports 0x3A5 (docs/architecture.md)
 
 
 def test_transmission_converts_motor_units_to_the_joint() -> None:
@@ -168,13 +170,13 @@ def test_bad_settings_name_the_field(change: dict, field: str) -> None:
 
 
 def test_bus_load_per_tick_with_worst_case_stuffing() -> None:
-    # Frame bits by the CAN 2.0A formula; NOTES lists 55, 95, 105, 135 bits for 0, 4, 5, 8 B.
+    # Frame bits by the CAN 2.0A formula; worst case 55, 95, 105, 135 bits for 0, 4, 5, 8 B.
     assert [frame_bits(n) for n in (0, 4, 5, 8)] == [55, 95, 105, 135]
     assert [frame_bits(n, worst_case=False) for n in (0, 8)] == [47, 111]
     one = tick_traffic(1)
     assert [n for _, n in one.frames] == [0, 4, 8, 5]  # SYNC, RxPDO1, TxPDO1, TxPDO2
     loads = {(r["bitrate"], r["rate_hz"]): r["load_pct"] for r in load_table()}
-    assert loads[(500_000, 200.0)] == pytest.approx(15.6)  # NOTES: 15.6 %
+    assert loads[(500_000, 200.0)] == pytest.approx(15.6)  # docs/architecture.md: 15.6 %
     assert loads[(500_000, 1000.0)] == pytest.approx(78.0)
     assert loads[(1_000_000, 1000.0)] == pytest.approx(39.0)
     assert tick_traffic(3).bits == 55 + 3 * (95 + 135 + 105)

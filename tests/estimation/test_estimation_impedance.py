@@ -3,8 +3,6 @@ recursive form, and the fit's bookkeeping. Every number is produced by running t
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -25,8 +23,8 @@ from controller.model.exoskeleton import Exoskeleton
 from controller.sim.scenario import load_scenario
 from controller.sim.simulator import SimulationResult, Simulator
 from controller.types import StepRecord
+from tests.paths import SCENARIOS
 
-SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 KNEE, ANKLE = 1, 2
 K_TOL, B_TOL = 0.03, 0.08
 """The issue's targets at the default encoder noise: stiffness within 3 %, damping within 8 %."""

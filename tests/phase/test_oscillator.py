@@ -97,7 +97,7 @@ def test_the_designed_sinusoid_is_an_exact_solution() -> None:
 def test_the_seeds_three_tests_reach_amplitude_and_frequency_within_half_a_percent(
     name: str, first: tuple[float, float], second: tuple[float, float] | None
 ) -> None:
-    """SPEC §1 table, ζ = 0.06782, ωn = 4.882, from rest, 60 s per setting."""
+    """Seed 000 §3 table (docs/science.md §1), ζ = 0.06782, ωn = 4.882, from rest, 60 s per setting."""
     settings = [OscillatorSetting.designed(*first, SEED_PLANT)]
     if second is not None:
         settings.append(OscillatorSetting.designed(*second, SEED_PLANT, t_s=60.0))

@@ -20,11 +20,11 @@ from typer.testing import CliRunner
 
 from controller.cli import build_core_app
 from controller.phase.oscillator import design
+from tests.paths import HOLDOUT
 
 app = build_core_app()
 
 EXE = shutil.which("exotutor") or str(Path(sys.executable).with_name("exotutor"))
-HOLDOUT = Path(__file__).resolve().parents[2] / "shared" / "data" / "holdout"
 OPENSIM = HOLDOUT / "opensim_gait10dof18musc_subject01_walk_timeseries.csv"
 ELEVEN = HOLDOUT / "falisse2019_subject1_all_11_strides.csv"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -70,7 +70,7 @@ def test_radial_spread_is_zero_on_the_limit_cycle_and_grows_with_a_ripple(rng) -
 
 
 def test_annulus_of_v_exists_at_omega_n_and_fails_honestly_elsewhere() -> None:
-    """SPEC §1's V = (ω² x² + x'²)/2 on a grid of φ.
+    """docs/science.md §1's V = (ω² x² + x'²)/2 on a grid of φ.
 
     ω = ωn (d = 0): V̇ = r sin²φ (c − 2ζωn r), so every annulus around r* traps the flow.
     ω ≠ ωn: V̇ has the term (ω² − ωn²) x x' that changes sign next to x' = 0 on every circle

@@ -11,7 +11,6 @@ from __future__ import annotations
 import csv
 import math
 from dataclasses import replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -25,9 +24,9 @@ from controller.phase.estimation import GaitPhaseEstimator, WarmStart
 from controller.phase.events import heel_strikes_of
 from controller.phase.tracking import track_phase
 from controller.phase.trials import compare_events, read_trial
+from tests.paths import HOLDOUT
 from tests.walks import hip_walk
 
-HOLDOUT = Path(__file__).resolve().parents[2] / "shared" / "data" / "holdout"
 FALISSE_STRIDE_S = 1.11  # the data README: stride time of Falisse subject 1
 FALISSE = PhaseCalibration.from_reference("falisse2019")  # one subject: the synthetic tests
 

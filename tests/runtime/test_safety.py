@@ -56,7 +56,7 @@ def test_stiffness_over_the_limit_scales_the_torque() -> None:
 
 
 def test_rom_warns_fades_outward_torque_then_stops() -> None:
-    # Walking knee range 10-60 deg (SPEC Table 1); fade from 65, mechanical limit at 75.
+    # Walking knee range 10-60 deg (seed 002 Table 1); fade from 65, mechanical limit at 75.
     s = supervisor(
         torque_rate_limit_nm_per_s=1e6, rom_warn_margin_deg=5.0, rom_stop_margin_deg=15.0
     )

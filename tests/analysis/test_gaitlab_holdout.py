@@ -20,13 +20,13 @@ from typer.testing import CliRunner
 
 from controller.analysis import CYCLE_PCT, analyse, load_experiment
 from controller.cli import build_core_app
+from tests.paths import HOLDOUT, REPO
 from tests.test_gaitlab import emg_trial, write_experiment
 
 app = build_core_app()
 
 EXE = shutil.which("exotutor") or str(Path(sys.executable).with_name("exotutor"))
-ROOT = Path(__file__).resolve().parents[1]
-HOLDOUT = Path(__file__).resolve().parents[2] / "shared" / "data" / "holdout"
+ROOT = REPO
 REFERENCE = HOLDOUT.parent / "reference" / "falisse2019_subject1_gaitcycle_mean_std.csv"
 EXAMPLE = ROOT / "scenarios" / "gaitlab" / "holdout.toml"
 OPENSIM = HOLDOUT / "opensim_gait10dof18musc_subject01_walk"

@@ -9,6 +9,7 @@ import pytest
 
 from controller.model.exoskeleton import JointMode
 from controller.sim.scenario import ScenarioError, load_scenario
+from tests.paths import SCENARIOS
 
 ISSUE_EXAMPLE = """
 seed = 7
@@ -123,5 +124,5 @@ def test_a_missing_file_is_named(tmp_path: Path) -> None:
 
 
 def test_shipped_scenarios_load() -> None:
-    for path in sorted(Path(__file__).parents[1].joinpath("scenarios").glob("*.toml")):
+    for path in sorted(SCENARIOS.glob("*.toml")):
         assert load_scenario(path).steps >= 1

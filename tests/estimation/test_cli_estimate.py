@@ -13,11 +13,11 @@ import pytest
 from typer.testing import CliRunner
 
 from controller.cli import build_core_app
+from tests.paths import SCENARIOS
 
 app = build_core_app()
 
 EXE = shutil.which("exotutor") or str(Path(sys.executable).with_name("exotutor"))
-SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 PHASE_KEYS = {"stiffness_true", "stiffness_est", "damping_true", "damping_est"}
 
 

@@ -82,7 +82,7 @@ def test_estimate_is_the_estimators_own_filter_of_the_true_torque(
 
 
 def test_observer_follows_a_first_order_lag_of_gain_ki(leg: LegModel) -> None:
-    # SPEC eq. 4.7: r' = K_I (tau - r); a step of torque is followed as 1 - exp(-K_I t).
+    # Seed 002 eq. 4.7: r' = K_I (tau - r); a step of torque is followed as 1 - exp(-K_I t).
     gains = np.array([20.0, 50.0, 200.0])
     obs = MomentumObserver(leg, gain_per_s=gains)
     q = np.array([-1.6, -0.3, 1.5])

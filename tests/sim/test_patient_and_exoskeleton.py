@@ -14,7 +14,7 @@ from controller.model.conventions import (
 from controller.model.exoskeleton import CONFIGURATIONS, Exoskeleton, JointMode, range_of_motion_deg
 from controller.sim.patient import PRESETS, JointImpedance, Participation, Patient
 
-# SPEC Table 6 (seed 002): stiffness ranges, sub-phase 1 / sub-phase 2.
+# Seed 002 Table 6: stiffness ranges, sub-phase 1 / sub-phase 2.
 TABLE_6 = {
     "severe": {
         "hip": ((90, 120), (50, 80)),

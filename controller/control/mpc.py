@@ -19,7 +19,6 @@ Every tick leaves an :class:`MpcExplanation` so a dashboard can say *why* stiffn
 
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -159,8 +158,9 @@ class StiffnessMPC(BaseController):
         self._k = np.ascontiguousarray(context.model.constants)
         self._passive_k, self._passive_b = passive_impedance(exo)
         self._rest = OFFSET_RAD.copy()
-        estimation = importlib.import_module("controller.estimation")
-        self._estimator = estimation.make_estimator(self.estimator_kind, context.model)
+        from controller.estimation.registry import make_estimator
+
+        self._estimator = make_estimator(self.estimator_kind, context.model)
         self._apply_parameters()
 
     def _apply_parameters(self) -> None:

@@ -15,9 +15,7 @@ rollout of :mod:`controller.control.rollout`.
 
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -122,7 +120,6 @@ class PerStepOptimal(BaseController):
         self._active = exo.active_mask
         self._k = np.ascontiguousarray(context.model.constants)
         self._passive_k, self._passive_b = passive_impedance(exo)
-        self._estimation: Any = importlib.import_module("controller.estimation")
         self.reset()
 
     def reset(self) -> None:
@@ -179,9 +176,12 @@ class PerStepOptimal(BaseController):
 
     def _estimate_patient(self, record: StepRecord) -> tuple[Vector, Vector]:
         """Patient (stiffness, damping), each (3, 2), from one step's measured signals."""
+        # imported here: the estimators' least squares import the simulator, which imports us
+        from controller.estimation.impedance_ls import estimate_step_impedance
+
         ctx = self.context
         assert ctx is not None
-        est = self._estimation.estimate_step_impedance(
+        est = estimate_step_impedance(
             record, ctx.model, ctx.exoskeleton, estimator=self.estimator_kind
         )
         # A joint without an encoder (absent) has no estimate: predict it without the patient.

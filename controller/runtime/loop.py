@@ -17,7 +17,7 @@ Each tick, in the order of the block diagram::
   once the session has ended.
 * **Blocks.** The plant is a :class:`~controller.runtime.plant.Plant`; the estimator (optional) any
   object with ``reset(q, qd)`` and ``update(q, qd, tau_robot, dt) -> (3,)`` (e.g.
-  ``controller.estimation.make_estimator``, imported by name only when asked for); the phase
+  ``controller.estimation.registry.make_estimator``, imported by name only when asked for); the phase
   stage any :class:`PhaseStage`, by default :class:`SwingSchedule`, the simulator's own
   timing; the controller any :class:`~controller.control.base.Controller`; the safety
   supervisor :class:`~controller.runtime.safety.SafetySupervisor`.
@@ -31,7 +31,6 @@ no pacing) and returns the simulator's :class:`~controller.sim.simulator.Simulat
 from __future__ import annotations
 
 import gc
-import importlib
 import inspect
 import logging
 import math
@@ -95,16 +94,14 @@ LOG = logging.getLogger(__name__)
 
 
 def make_estimator_stage(kind: str, model: Any) -> Any:
-    """A patient-torque estimator by name, from ``controller.estimation`` (imported now).
+    """A patient-torque estimator by name (its module is imported only now).
 
     Raises:
-        ConfigError: an unknown kind, or no estimation package installed.
+        ConfigError: an unknown kind.
     """
-    try:
-        module = importlib.import_module("controller.estimation")
-    except ImportError as err:
-        raise ConfigError(f"estimator = {kind!r}: controller.estimation is not available") from err
-    return module.make_estimator(kind, model)
+    from controller.estimation.registry import make_estimator
+
+    return make_estimator(kind, model)
 
 
 class RealTimeLoop:

@@ -17,7 +17,7 @@ from controller.analysis import (
     read_recording,
 )
 from controller.errors import ConfigError, DataError
-from tests.test_gaitlab import sine_trial, write_csv, write_experiment
+from tests.analysis.test_gaitlab import sine_trial, write_csv, write_experiment
 
 
 def _series(tmp_path: Path, t: np.ndarray, **columns: np.ndarray) -> Path:

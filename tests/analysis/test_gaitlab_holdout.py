@@ -21,7 +21,7 @@ from typer.testing import CliRunner
 from controller.analysis import CYCLE_PCT, analyse, load_experiment
 from controller.cli import build_core_app
 from tests.paths import HOLDOUT, REPO
-from tests.test_gaitlab import emg_trial, write_experiment
+from tests.analysis.test_gaitlab import emg_trial, write_experiment
 
 app = build_core_app()
 

@@ -27,7 +27,7 @@ from controller.runtime.sim_plant import SimPlant
 from controller.runtime.telemetry import TelemetryFrame
 from controller.runtime.timing import ManualClock
 from controller.sim.simulator import SimulationSetup
-from tests.hardware.conftest import ExpectedThreadErrors
+from tests.can_fixtures import ExpectedThreadErrors
 
 KNEE = 1
 STALE_TICKS = 3

@@ -30,6 +30,7 @@ from sqlalchemy import (
     Text,
     TypeDecorator,
     UniqueConstraint,
+    false,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
@@ -99,6 +100,10 @@ class User(Base):
     role: Mapped[str] = mapped_column(String(16))
     password_hash: Mapped[str] = mapped_column(String(255))
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    disabled: Mapped[bool] = mapped_column(default=False, server_default=false())
+    """A disabled account cannot log in, and its tokens stop working at once."""
+    token_version: Mapped[int] = mapped_column(default=0, server_default="0")
+    """Part of every token; raised by a logout, a password change or a disable (revocation)."""
 
 
 class Patient(Base):

@@ -1,4 +1,8 @@
-"""The life of a session: ``created → running ⇄ paused → completed | aborted | interrupted``.
+"""The life of a session:
+``created → starting → running ⇄ paused → completed | aborted | interrupted``.
+
+``starting`` is the loop process warming up: the e-stop, stop and the store already see the
+session, and it turns ``running`` by itself when its loop ticks.
 
 ``interrupted`` is never chosen by a person: it is what the store writes when it finds a
 session left ``running`` or ``paused`` by a process that died (see
@@ -15,6 +19,7 @@ from sessions.errors import IllegalTransitionError, StoreConfigError
 
 class SessionState(StrEnum):
     CREATED = "created"
+    STARTING = "starting"
     RUNNING = "running"
     PAUSED = "paused"
     COMPLETED = "completed"
@@ -25,7 +30,10 @@ class SessionState(StrEnum):
 _ENDS = frozenset({SessionState.COMPLETED, SessionState.ABORTED, SessionState.INTERRUPTED})
 
 TRANSITIONS: dict[SessionState, frozenset[SessionState]] = {
-    SessionState.CREATED: frozenset({SessionState.RUNNING, SessionState.ABORTED}),
+    SessionState.CREATED: frozenset(
+        {SessionState.STARTING, SessionState.RUNNING, SessionState.ABORTED}
+    ),
+    SessionState.STARTING: frozenset({SessionState.RUNNING}) | _ENDS,
     SessionState.RUNNING: frozenset({SessionState.PAUSED}) | _ENDS,
     SessionState.PAUSED: frozenset({SessionState.RUNNING}) | _ENDS,
     SessionState.COMPLETED: frozenset(),
@@ -34,7 +42,7 @@ TRANSITIONS: dict[SessionState, frozenset[SessionState]] = {
 }
 """Allowed next states of each state."""
 
-ACTIVE_STATES = frozenset({SessionState.RUNNING, SessionState.PAUSED})
+ACTIVE_STATES = frozenset({SessionState.STARTING, SessionState.RUNNING, SessionState.PAUSED})
 """States in which a process owns the session (and must keep its heartbeat)."""
 
 TERMINAL_STATES = _ENDS

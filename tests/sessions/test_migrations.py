@@ -41,7 +41,7 @@ def test_first_migration_then_upgrade_keeps_the_data(empty_db_url: str) -> None:
     # The application's start: upgrade, then the old session left running is interrupted.
     database = open_database(empty_db_url)
     try:
-        assert current_revision(database.engine) == head_revision() == "0002"
+        assert current_revision(database.engine) == head_revision()
         with database.session() as db:
             s = get_session(db, 7)
             assert s.state == "interrupted" and s.patient.code == "P-OLD"

@@ -12,11 +12,14 @@ from sessions.repository import create_patient, create_session, get_session, tra
 from sessions.state import SessionState, check_transition
 
 S = SessionState
-# The issue's machine, written out by hand: created → running ⇄ paused → completed | aborted |
-# interrupted, and a session may be aborted before it starts.
+# The issues' machine, written out by hand: created → starting → running ⇄ paused → completed |
+# aborted | interrupted, and a session may be aborted before it starts (or while it starts).
 ALLOWED = {
+    (S.CREATED, S.STARTING),
     (S.CREATED, S.RUNNING),
     (S.CREATED, S.ABORTED),
+    (S.STARTING, S.RUNNING),
+    *((S.STARTING, b) for b in (S.COMPLETED, S.ABORTED, S.INTERRUPTED)),
     (S.RUNNING, S.PAUSED),
     (S.PAUSED, S.RUNNING),
     *((a, b) for a in (S.RUNNING, S.PAUSED) for b in (S.COMPLETED, S.ABORTED, S.INTERRUPTED)),

@@ -169,6 +169,12 @@ class TherapySession(Base):
     owner_host: Mapped[str | None] = mapped_column(String(255))
     owner_pid: Mapped[int | None]
     heartbeat_at: Mapped[datetime | None]
+    notes: Mapped[str] = mapped_column(Text, default="", server_default="")
+    """The therapist's notes on the session (what the report and the summary show)."""
+    signed_off_by: Mapped[str | None] = mapped_column(String(64))
+    """Who signed the session's record off (a user name, kept if the account goes); the notes
+    are then final."""
+    signed_off_at: Mapped[datetime | None]
 
     patient: Mapped[Patient] = relationship(back_populates="sessions")
     therapist: Mapped[User | None] = relationship()
@@ -274,6 +280,29 @@ class TelemetryChunk(Base):
     frames: Mapped[int]
     columns: Mapped[int]
     encoding: Mapped[str] = mapped_column(String(8), default="f4le")
+    data: Mapped[bytes] = mapped_column(LargeBinary)
+
+
+class SessionReport(Base):
+    """A built report of a session, kept so that it is drawn once (seconds) and then served.
+
+    ``fingerprint`` names what the report was drawn from (the session's record, its notes and
+    sign-off, the earlier sessions it is compared with, the software); a report whose
+    fingerprint no longer matches is drawn again.
+    """
+
+    __tablename__ = "session_reports"
+    __table_args__ = (
+        UniqueConstraint("session_id", "kind", name="uq_session_reports_session_kind"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"))
+    kind: Mapped[str] = mapped_column(String(16))
+    fingerprint: Mapped[str] = mapped_column(String(64))
+    built_at: Mapped[datetime] = mapped_column(default=utcnow)
+    build_s: Mapped[float] = mapped_column(Float)
+    pages: Mapped[int]
     data: Mapped[bytes] = mapped_column(LargeBinary)
 
 

@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench lint typecheck clean
+.PHONY: run test bench lint typecheck clean study-check
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -32,6 +32,10 @@ test: $(STAMP) $(CHROMIUM)
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks
+
+# The 200-run sampled cohort study, locally and on a Dask LocalCluster: identical rows.
+study-check: $(STAMP)
+	$(BIN)/python -m pytest -m study tests/sim/test_cohort.py -q -s
 
 lint: $(STAMP)
 	$(BIN)/ruff check controller backend sessions tests benchmarks

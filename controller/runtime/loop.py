@@ -69,6 +69,7 @@ from controller.runtime.plant import (
     make_plant,
 )
 from controller.runtime.safety import SafetyEvent, SafetyLimits, SafetySupervisor
+from controller.runtime.safety_block import SafetyBlock
 from controller.runtime.schedule import PhaseSample, PhaseStage, SwingSchedule
 from controller.runtime.telemetry import TelemetryFrame
 from controller.runtime.timing import Clock, ManualClock, MonotonicClock, Pacer, TimingSummary
@@ -121,6 +122,10 @@ class RealTimeLoop:
             (after the controller's ``end_step``): the server estimates the patient's
             impedance from it in another process.
         controller_params: the parameters ``controller`` was built with (for updates).
+        safety_block: the e-stop word the parent writes (read every tick before the
+            controller runs; None: e-stops come as :class:`EStop` commands only).
+        rearm_ramp_s: after an e-stop is released, assistance ramps in from zero over this
+            long, s (never a torque step).
     """
 
     def __init__(
@@ -137,8 +142,12 @@ class RealTimeLoop:
         on_event: Callable[[SafetyEvent], None] | None = None,
         on_step: Callable[[StepRecord], None] | None = None,
         controller_params: Mapping[str, Any] | None = None,
+        safety_block: SafetyBlock | None = None,
+        rearm_ramp_s: float = 2.0,
     ) -> None:
         self.plant = plant
+        self.safety_block = safety_block
+        self.rearm_ramp_s = rearm_ramp_s
         self.setup = setup
         self.dt_s = setup.dt_s
         self.clock: Clock = clock if clock is not None else MonotonicClock()
@@ -292,6 +301,8 @@ class RealTimeLoop:
         """One tick, now: read, estimate, phase, control, supervise, write, publish."""
         k = self.tick_index
         t_s = k * self.dt_s
+        if self.safety_block is not None and self.safety_block.pending:
+            self._follow_safety_block(k, t_s)
         measurement, fault = self._read()
         if fault is None and self._write_error is not None:
             fault, self._write_error = self._write_error, None
@@ -348,6 +359,21 @@ class RealTimeLoop:
             self._publish(frame)
         self.tick_index = k + 1
         return frame
+
+    def _follow_safety_block(self, tick: int, t_s: float) -> None:
+        """Act on the parent's e-stop word: latch from this tick, or release into a ramp."""
+        block = self.safety_block
+        assert block is not None
+        generation = block.generation
+        if block.estop:
+            if not self.safety.estop_latched:
+                self._event(self.safety.estop(tick, t_s))
+        elif self.safety.estop_latched:
+            self._event(self.safety.clear_estop(tick, t_s))
+            target = self._assistance_target
+            self.assistance_scale = 0.0
+            self._set_assistance(target, self.rearm_ramp_s)
+        block.acknowledge(generation, tick)
 
     def _ramp_assistance(self) -> None:
         gap = self._assistance_target - self.assistance_scale
@@ -469,8 +495,9 @@ class RealTimeLoop:
             if self._plant_faulted and self.plant.running:
                 self.plant.recover()
                 self._plant_faulted = False
-            self._event(self.safety.reset(self.tick_index, t_s))
-            return "safety reset"
+            keep = self.safety_block is not None and self.safety_block.estop
+            self._event(self.safety.reset(self.tick_index, t_s, keep_estop=keep))
+            return "safety reset" + (" (the e-stop stays latched)" if keep else "")
         if isinstance(command, Stop):
             self.stop()
             return "stopped"

@@ -49,6 +49,7 @@ from controller.runtime.commands import (
 from controller.runtime.loop import RealTimeLoop, make_estimator_stage
 from controller.runtime.plant import make_plant
 from controller.runtime.safety import SafetyLimits
+from controller.runtime.safety_block import SafetyBlock
 from controller.runtime.timing import MonotonicClock
 from controller.sim.simulator import SimulatedLeg, SimulationSetup, Simulator
 from controller.types import StepRecord
@@ -116,6 +117,7 @@ class LoopConfig:
         self,
         channel: StateChannel | None = None,
         on_step: Callable[[StepRecord], None] | None = None,
+        safety_block: SafetyBlock | None = None,
     ) -> RealTimeLoop:
         """The loop this configuration describes (in the calling process).
 
@@ -134,6 +136,7 @@ class LoopConfig:
             on_event=channel.write_event if channel is not None else None,
             on_step=on_step,
             controller_params=self.controller_params,
+            safety_block=safety_block,
         )
         if self.estimator is not None:
             loop.estimator = make_estimator_stage(self.estimator, loop.context.model)
@@ -222,14 +225,22 @@ def _offer(steps: Any) -> Callable[[StepRecord], None]:
     return put
 
 
-def _serve(config: LoopConfig, conn: Connection, channel: StateChannel, steps: Any) -> None:
+def _serve(
+    config: LoopConfig,
+    conn: Connection,
+    channel: StateChannel,
+    steps: Any,
+    safety_block: SafetyBlock | None = None,
+) -> None:
     """The loop process: build, report ready, then tick and answer commands until Stop."""
     sys.setswitchinterval(config.switch_interval_s)
     if config.realtime_priority is not None:
         set_realtime_priority(config.realtime_priority)
     try:
         LOG.info("loop warm-up took %.2f s", warm_up(config))
-        loop = config.build(channel, _offer(steps) if steps is not None else None)
+        loop = config.build(
+            channel, _offer(steps) if steps is not None else None, safety_block=safety_block
+        )
     except Exception as err:  # report any set-up failure to the parent, then exit
         conn.send(CommandReply(False, f"loop set-up failed: {err}"))
         return
@@ -267,17 +278,24 @@ class LoopProcess:
         config: what the process builds.
         start_timeout_s: how long to wait for the process to report ready.
         step_records: also pass each finished step's record back (:meth:`step_records`).
+        safety_block: the e-stop word this process's loop reads every tick (default: a new,
+            released one); the parent latches it with :meth:`SafetyBlock.set_estop`.
 
     Raises:
         LoopProcessError: (from :meth:`start`) the process failed to build its session.
     """
 
     def __init__(
-        self, config: LoopConfig, start_timeout_s: float = 60.0, step_records: bool = False
+        self,
+        config: LoopConfig,
+        start_timeout_s: float = 60.0,
+        step_records: bool = False,
+        safety_block: SafetyBlock | None = None,
     ) -> None:
         self.config = config
         self.start_timeout_s = start_timeout_s
         self._ctx = mp.get_context("spawn")
+        self.safety_block = safety_block if safety_block is not None else SafetyBlock(self._ctx)
         self.channel = StateChannel(self._ctx, config.frame_capacity, config.event_capacity)
         self._steps: Any = self._ctx.Queue(maxsize=64) if step_records else None
         self._conn: Connection | None = None
@@ -290,7 +308,7 @@ class LoopProcess:
         parent, child = self._ctx.Pipe(duplex=True)
         self._process = self._ctx.Process(
             target=_serve,
-            args=(self.config, child, self.channel, self._steps),
+            args=(self.config, child, self.channel, self._steps, self.safety_block),
             name="exotutor-loop",
             daemon=True,
         )

@@ -218,15 +218,28 @@ class SafetySupervisor:
             t_s, tick, "estop", "", math.nan, math.nan, "e-stop: zero torque, latched"
         )
 
-    def reset(self, tick: int, t_s: float) -> SafetyEvent:
-        """Clear the e-stop and every trip (a cause still present trips again next tick)."""
-        cleared = sorted(self._stopped | ({"estop"} if self._estop else set()))
+    def clear_estop(self, tick: int, t_s: float) -> SafetyEvent:
+        """Release the e-stop only: the session's own trips stay latched (a per-session
+        :meth:`reset` clears those, after someone has looked at that patient)."""
         self._estop = False
+        self._previous = np.zeros(3)
+        self._state = "stopped" if self._stopped else "ok"
+        still = f"; still stopped by {', '.join(sorted(self._stopped))}" if self._stopped else ""
+        return SafetyEvent(
+            t_s, tick, "reset", "", math.nan, math.nan, f"reset: cleared estop{still}"
+        )
+
+    def reset(self, tick: int, t_s: float, *, keep_estop: bool = False) -> SafetyEvent:
+        """Clear this session's trips, and the e-stop unless ``keep_estop`` (a cause still
+        present trips again next tick)."""
+        cleared = sorted(self._stopped | ({"estop"} if self._estop and not keep_estop else set()))
+        self._estop = self._estop and keep_estop
         self._stopped.clear()
         self._episodes.clear()
         self._missing = 0
         self._previous = np.zeros(3)
-        self._state = "ok"
+        self._state = "estop" if self._estop else "ok"
+        kept = "; the e-stop stays latched" if self._estop else ""
         return SafetyEvent(
             t_s,
             tick,
@@ -234,7 +247,7 @@ class SafetySupervisor:
             "",
             math.nan,
             math.nan,
-            f"reset: cleared {', '.join(cleared) or 'nothing'}",
+            f"reset: cleared {', '.join(cleared) or 'nothing'}{kept}",
         )
 
     # -- the tick --------------------------------------------------------------------------------

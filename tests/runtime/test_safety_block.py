@@ -1,0 +1,117 @@
+"""The e-stop word in shared memory: read every tick before the controller, acknowledged with
+the tick it acted from, released into a ramp, and never clearing a session's own trips."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from controller.control.base import FixedImpedance
+from controller.runtime.commands import ResetSafety, Start
+from controller.runtime.loop import RealTimeLoop
+from controller.runtime.loop_process import LoopConfig, LoopProcess
+from controller.runtime.safety import SafetyLimits
+from controller.runtime.safety_block import SafetyBlock
+from controller.runtime.sim_plant import SimPlant
+from controller.runtime.telemetry import TelemetryFrame
+from controller.runtime.timing import ManualClock
+from controller.sim.simulator import SimulationSetup
+
+
+def _loop(
+    setup: SimulationSetup, block: SafetyBlock, safety: SafetyLimits | None = None
+) -> tuple[RealTimeLoop, list[TelemetryFrame]]:
+    frames: list[TelemetryFrame] = []
+    loop = RealTimeLoop(
+        SimPlant(setup),
+        FixedImpedance(60.0, 2.0),
+        setup,
+        safety=safety,
+        clock=ManualClock(),
+        publish=frames.append,
+        safety_block=block,
+        rearm_ramp_s=0.5,
+    )
+    return loop, frames
+
+
+@pytest.mark.parametrize("seed", [1, 4])
+@pytest.mark.parametrize("at_tick", [7, 40])
+def test_estop_word_zeroes_torque_from_the_tick_it_is_read(seed: int, at_tick: int) -> None:
+    setup = SimulationSetup(seed=seed)
+    block = SafetyBlock()
+    loop, frames = _loop(setup, block)
+    loop.run(at_tick)
+    assert any(abs(f.tau_command_nm[1]) > 0.1 for f in frames)
+    generation = block.set_estop(True)
+    assert block.acknowledged_tick(generation) is None  # nothing ticked yet
+    loop.run(30)
+    acted = block.acknowledged_tick(generation)
+    assert acted == at_tick
+    assert all(np.all(f.tau_command_nm == 0.0) for f in frames[acted:])
+    assert loop.safety.state == "estop" and "estop" in [e.kind for e in loop.events]
+    loop.stop()
+
+
+def test_release_ramps_assistance_in_from_zero() -> None:
+    setup = SimulationSetup(seed=2)
+    block = SafetyBlock(estop=True)  # created latched: the session comes up at zero torque
+    loop, frames = _loop(setup, block)
+    loop.run(40)
+    assert all(np.all(f.tau_command_nm == 0.0) for f in frames)
+    generation = block.set_estop(False)
+    loop.run(150)
+    released = block.acknowledged_tick(generation)
+    assert released == 40
+    knee = np.array([abs(f.tau_command_nm[1]) for f in frames[released:]])
+    # within the first 20 ms the torque is a small fraction of what it reaches later
+    assert knee[:4].max() < 0.1 * knee[100:].max()
+    assert loop.assistance_scale == 1.0 and loop.safety.state in ("ok", "warning")
+    loop.stop()
+
+
+def test_releasing_the_estop_keeps_a_sessions_own_trip_and_its_reset_keeps_the_estop() -> None:
+    setup = SimulationSetup(seed=1)
+    block = SafetyBlock()
+    # a knee range that normal swing leaves at once: a rom_stop of this session
+    limits = SafetyLimits(
+        rom_deg={"knee": (0.0, 5.0)}, rom_warn_margin_deg=1.0, rom_stop_margin_deg=2.0
+    )
+    loop, frames = _loop(setup, block, limits)
+    loop.run(60)
+    assert any(e.kind == "rom_stop" for e in loop.events)
+    block.set_estop(True)
+    loop.run(2)
+    block.set_estop(False)
+    loop.run(2)
+    assert loop.safety.stopped and not loop.safety.estop_latched  # the trip stays
+    block.set_estop(True)
+    loop.run(2)
+    reply = loop.handle(ResetSafety())
+    assert reply.ok and "e-stop stays latched" in reply.message
+    loop.run(5)
+    assert loop.safety.estop_latched
+    assert all(np.all(f.tau_command_nm == 0.0) for f in frames[-5:])
+    loop.stop()
+
+
+def test_a_loop_process_created_latched_never_gives_torque() -> None:
+    block = SafetyBlock(estop=True)
+    config = LoopConfig(setup=SimulationSetup(seed=5), plant="sim", frame_capacity=4096)
+    with LoopProcess(config, safety_block=block) as proc:
+        reader = proc.reader(from_start=True)
+        assert proc.command(Start()).ok
+        time.sleep(0.4)
+        frames = reader.frames()
+        assert len(frames) > 20
+        assert all(np.all(f.tau_command_nm == 0.0) for f in frames)
+        assert block.acknowledged_tick(block.generation) == 0
+        generation = block.set_estop(False)
+        deadline = time.monotonic() + 2.0
+        while block.acknowledged_tick(generation) is None and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert block.acknowledged_tick(generation) is not None
+        time.sleep(0.4)
+        assert any(abs(f.tau_command_nm[1]) > 0.1 for f in reader.frames())

@@ -29,6 +29,8 @@ from backend.schemas import (
     PatientIn,
     PatientOut,
     PatientPatch,
+    SafetyResetIn,
+    SafetyResetOut,
     SessionIn,
     SessionOut,
     Token,
@@ -85,7 +87,7 @@ Manager = Annotated[SessionManager, Depends(_manager)]
 
 
 @router.get("/health", tags=["server"])
-def health(request: Request) -> dict[str, Any]:
+async def health(request: Request) -> dict[str, Any]:
     """Whether the server is up (no token needed): plant, running sessions, e-stop latch."""
     manager: SessionManager = request.app.state.manager
     return {
@@ -300,7 +302,10 @@ def _lifecycle_route(action: str, doc: str) -> None:
 
 
 for _action, _doc in (
-    ("start", "Spawn the session's loop and start assisting (created → running)."),
+    (
+        "start",
+        "Spawn the session's loop (created → starting → running by itself at its first tick).",
+    ),
     ("pause", "Zero torque, keep ticking and recording (running → paused)."),
     ("resume", "Assist again (paused → running); refused while the e-stop is latched."),
     ("stop", "Zero torque, store the rest, end the session (completed; aborted if not started)."),
@@ -334,21 +339,41 @@ def patch_controller(
 
 
 @router.post("/estop", response_model=EStopOut, tags=["control"])
-def estop(principal: CurrentUser, manager: Manager) -> EStopOut:
-    """Zero torque on every running session from its next tick; latched until reset."""
-    ticks = manager.estop(principal)
-    return EStopOut(latched=True, sessions=sorted(int(k) for k in ticks), ticks=ticks)
+async def estop(principal: CurrentUser, manager: Manager) -> EStopOut:
+    """Zero torque on every running or starting session from its next tick; latched (on
+    disk, across restarts) until reset. Runs on the event loop: no database, no worker
+    thread; the audit entry is written afterwards."""
+    generations = manager.estop(principal)
+    ticks = await manager.estop_ticks(generations)
+    state = manager.latch.state
+    return EStopOut(
+        latched=True, sessions=sorted(generations), ticks=ticks, by=state.by, at=state.at
+    )
 
 
 @router.get("/estop", response_model=EStopOut, tags=["control"])
-def estop_state(_: CurrentUser, manager: Manager) -> EStopOut:
-    return EStopOut(latched=manager.estop_latched)
+async def estop_state(_: CurrentUser, manager: Manager) -> EStopOut:
+    state = manager.latch.state
+    return EStopOut(latched=state.latched, by=state.by or None, at=state.at or None)
 
 
 @router.post("/estop/reset", response_model=EStopOut, tags=["control"])
-def estop_reset(principal: Therapist, manager: Manager) -> EStopOut:
-    manager.estop_reset(principal)
-    return EStopOut(latched=False, sessions=manager.running_ids())
+async def estop_reset(principal: Therapist, manager: Manager) -> EStopOut:
+    """Clear the e-stop latch only: assistance ramps back in; a session's own safety stops
+    stay until ``POST /api/sessions/{id}/safety/reset``."""
+    ids = manager.estop_reset(principal)
+    state = manager.latch.state
+    return EStopOut(latched=False, sessions=ids, by=state.by, at=state.at)
+
+
+@router.post("/sessions/{session_id}/safety/reset", response_model=SafetyResetOut, tags=["control"])
+def safety_reset(
+    session_id: SessionId, body: SafetyResetIn, principal: Therapist, manager: Manager
+) -> SafetyResetOut:
+    """Clear this session's own safety stops (range of motion, velocity, drive fault …), with
+    the reason on record; never the e-stop."""
+    message = manager.safety_reset(session_id, body.reason, principal)
+    return SafetyResetOut(session_id=session_id, message=message)
 
 
 # -- reports --------------------------------------------------------------------------------

@@ -19,16 +19,19 @@ ends the session (aborted). A session driven only by REST calls (scripts) never 
 
 from __future__ import annotations
 
+import asyncio
 import itertools
 import logging
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from sqlalchemy.orm import Session
 
+from backend.estop import AuditWriter, EStopLatch
 from backend.plans import (
     check_request,
     check_weights_for_role,
@@ -44,7 +47,6 @@ from controller.errors import ConfigError, ExotutorError
 from controller.runtime.commands import (
     Command,
     CommandReply,
-    EStop,
     Pause,
     ResetSafety,
     Resume,
@@ -53,7 +55,7 @@ from controller.runtime.commands import (
     SetWeights,
 )
 from controller.sim.scenario import build_scenario
-from sessions.db import Database
+from sessions.db import Database, data_dir
 from sessions.errors import NotFoundError
 from sessions.models import AuditRecord, ParameterChange, Patient, TherapySession, User
 from sessions.repository import (
@@ -99,12 +101,18 @@ class SessionManager:
         self._clients: dict[int, _Client] = {}
         self._client_ids = itertools.count(1)
         self._lock = threading.RLock()
-        self.estop_latched = False
+        self.latch = EStopLatch(Path(settings.data_dir) if settings.data_dir else data_dir())
+        self.audit = AuditWriter(database)
         self._stop = threading.Event()
         self._watchdog = threading.Thread(target=self._watch, name="link-loss", daemon=True)
         self._watchdog.start()
 
     # -- reading ----------------------------------------------------------------------------
+
+    @property
+    def estop_latched(self) -> bool:
+        """The global e-stop latch (kept on disk: it survives a restart)."""
+        return self.latch.latched
 
     def runtime(self, session_id: int) -> SessionRuntime | None:
         with self._lock:
@@ -208,7 +216,9 @@ class SessionManager:
     # -- lifecycle --------------------------------------------------------------------------
 
     def start(self, session_id: int, principal: Principal) -> None:
-        """Start a created session's loop (seconds: the loop process is spawned).
+        """Start a created session: it is ``starting`` when this returns (well within a
+        second) and turns ``running`` by itself once its loop ticks; stop and the e-stop reach
+        it all along (its loop reads the e-stop word from its first tick).
 
         Raises:
             ConflictError: the e-stop is latched, too many sessions run, or not ``created``.
@@ -224,7 +234,9 @@ class SessionManager:
                 )
             plan = plan_for(session, self.settings)
             link = LinkLossIn.model_validate(dict(session.scenario or {}).get("link_loss", {}))
-        with self._lock:
+        with self._lock:  # the e-stop takes this lock too: a start is either refused or reached
+            if self.estop_latched:
+                raise ConflictError("the e-stop is latched: a therapist must reset it first")
             if session_id in self._runtimes:
                 raise ConflictError(f"session {session_id} is already starting")
             if len(self._runtimes) >= self.settings.max_running_sessions:
@@ -237,17 +249,34 @@ class SessionManager:
             self._links[session_id] = _LinkState(link)
         try:
             with self.database.transaction() as db:
-                transition(db, session_id, SessionState.RUNNING)
-            runtime.start()
-        except (SessionRuntimeError, ExotutorError) as err:
+                transition(db, session_id, SessionState.STARTING)
+        except ExotutorError:
             self._forget(session_id)
-            runtime.end()
-            with self.database.transaction() as db:
-                session = get_session(db, session_id)
-                if session.state == SessionState.RUNNING.value:
-                    transition(db, session_id, SessionState.ABORTED, reason=str(err))
-            raise ConflictError(str(err)) from err
+            raise
         self._audit(principal, "start", session_id, {})
+        threading.Thread(
+            target=self._bring_up,
+            args=(session_id, runtime),
+            name=f"start-{session_id}",
+            daemon=True,
+        ).start()
+
+    def _bring_up(self, session_id: int, runtime: SessionRuntime) -> None:
+        """Spawn the loop and mark the session running at its first tick (own thread)."""
+        try:
+            runtime.start()
+            if not runtime.wait_started(timeout_s=30.0) and not runtime.ended:
+                raise SessionRuntimeError(f"session {session_id}: the loop did not tick")
+        except (SessionRuntimeError, ExotutorError) as err:
+            ours = self._forget(session_id) is runtime
+            runtime.end()
+            if ours:
+                self._end_in_store(session_id, SessionState.ABORTED, str(err))
+            LOG.error("session %s did not start: %s", session_id, err)
+            return
+        with self.database.transaction() as db:
+            if get_session(db, session_id).state == SessionState.STARTING.value:
+                transition(db, session_id, SessionState.RUNNING)
 
     def pause(self, session_id: int, principal: Principal) -> None:
         self._command_and_transition(session_id, Pause(), SessionState.PAUSED)
@@ -286,6 +315,8 @@ class SessionManager:
         if runtime is None:
             raise ConflictError(f"session {session_id} is {current}: it has already ended")
         runtime.end()
+        if current == SessionState.STARTING.value:
+            state = SessionState.ABORTED  # it never assisted
         self._end_in_store(session_id, state, reason or f"stopped by {principal.username}")
 
     def _command_and_transition(
@@ -296,6 +327,11 @@ class SessionManager:
             session = get_session(db, session_id)
             if target.value == session.state:
                 raise ConflictError(f"session {session_id} is already {session.state}")
+            if session.state == SessionState.STARTING.value:
+                raise ConflictError(
+                    f"session {session_id} is starting: wait until it runs (stop and the "
+                    "e-stop act at once)"
+                )
         reply = self._send(runtime, command)
         if not reply.ok:
             raise ConflictError(reply.message)
@@ -320,7 +356,11 @@ class SessionManager:
     def _end_in_store(self, session_id: int, state: SessionState, reason: str) -> None:
         with self.database.transaction() as db:
             session = get_session(db, session_id)
-            if session.state in (SessionState.RUNNING.value, SessionState.PAUSED.value):
+            if session.state in (
+                SessionState.STARTING.value,
+                SessionState.RUNNING.value,
+                SessionState.PAUSED.value,
+            ):
                 transition(db, session_id, state, reason=reason)
 
     def _forget(self, session_id: int) -> SessionRuntime | None:
@@ -451,6 +491,10 @@ class SessionManager:
         runtime = self.runtime(session_id)
         if runtime is None:
             return None
+        if not runtime.process.ready:
+            raise ConflictError(
+                f"session {session_id} is starting: change its settings once it runs"
+            )
         reply = self._send(runtime, command)
         if not reply.ok:
             raise ConfigError(reply.message)
@@ -467,34 +511,75 @@ class SessionManager:
 
     # -- e-stop -----------------------------------------------------------------------------
 
-    def estop(self, principal: Principal) -> dict[str, int]:
-        """Zero torque on every running session at its next tick, latched; returns, per
-        session, the tick from which its torque is zero."""
-        self.estop_latched = True
-        ticks: dict[str, int] = {}
-        with self._lock:
-            runtimes = list(self._runtimes.values())
-        for runtime in runtimes:
-            try:
-                reply = runtime.command(EStop(), timeout_s=1.0)
-            except SessionRuntimeError as err:  # a dead loop already gives no torque
-                LOG.error("e-stop of session %s: %s", runtime.session_id, err)
-                continue
-            if reply.status is not None:
-                ticks[str(runtime.session_id)] = reply.status.tick
-        self._audit(principal, "estop", None, {"sessions": sorted(int(k) for k in ticks)})
-        return ticks
+    def estop(self, principal: Principal) -> dict[int, int]:
+        """Latch the e-stop: every loop's e-stop word is set (zero torque from its next tick),
+        then the latch is made durable. No database, no waiting on a loop.
 
-    def estop_reset(self, principal: Principal) -> None:
-        """Clear the latch and the loops' e-stops (a therapist, after checking the patient)."""
+        Returns:
+            Per session, the generation of its e-stop word to watch for (:meth:`estop_ticks`).
+        """
+        with self._lock:  # a start in progress is either refused or already registered
+            generations = {
+                rt.session_id: rt.safety_block.set_estop(True) for rt in self._runtimes.values()
+            }
+            self.latch.set(True, principal.username)
+        self.audit.submit(
+            principal.username, "estop", "all sessions", {"sessions": sorted(generations)}
+        )
+        return generations
+
+    async def estop_ticks(
+        self, generations: dict[int, int], timeout_s: float = 0.05
+    ) -> dict[str, int | str]:
+        """Per session, the tick from which its torque is zero, or ``"starting"`` for a loop
+        that has not ticked yet (its first tick reads the latched word)."""
+        deadline = time.monotonic() + timeout_s
+        out: dict[str, int | str] = {}
+        pending = dict(generations)
+        while True:
+            for session_id, generation in list(pending.items()):
+                runtime = self.runtime(session_id)
+                tick = runtime.safety_block.acknowledged_tick(generation) if runtime else None
+                if tick is not None or runtime is None:
+                    out[str(session_id)] = tick if tick is not None else "ended"
+                    del pending[session_id]
+            if not pending or time.monotonic() >= deadline:
+                break
+            await asyncio.sleep(0.001)
+        for session_id in pending:
+            out[str(session_id)] = "starting"
+        return out
+
+    def estop_reset(self, principal: Principal) -> list[int]:
+        """Clear the e-stop latch only (a therapist, after checking the patients): assistance
+        comes back through each loop's ramp; a session's own safety stops stay."""
         with self._lock:
+            self.latch.set(False, principal.username)
             runtimes = list(self._runtimes.values())
-        for runtime in runtimes:
-            reply = self._send(runtime, ResetSafety())
-            if not reply.ok:
-                raise ConflictError(reply.message)
-        self.estop_latched = False
-        self._audit(principal, "estop_reset", None, {"sessions": [r.session_id for r in runtimes]})
+            for runtime in runtimes:
+                runtime.safety_block.set_estop(False)
+        ids = sorted(r.session_id for r in runtimes)
+        self.audit.submit(principal.username, "estop_reset", "all sessions", {"sessions": ids})
+        return ids
+
+    def safety_reset(self, session_id: int, reason: str, principal: Principal) -> str:
+        """Clear one session's own safety stops (range of motion, velocity, drive fault …),
+        never the e-stop, which only :meth:`estop_reset` clears.
+
+        Raises:
+            ConflictError: the session's loop is not running, or it refused.
+        """
+        runtime = self._require_runtime(session_id)
+        reply = self._send(runtime, ResetSafety())
+        if not reply.ok:
+            raise ConflictError(reply.message)
+        self.audit.submit(
+            principal.username,
+            "safety_reset",
+            f"session {session_id}",
+            {"reason": reason, "result": reply.message},
+        )
+        return reply.message
 
     def _audit(
         self, principal: Principal, action: str, session_id: int | None, details: dict[str, Any]
@@ -600,6 +685,7 @@ class SessionManager:
     def close(self) -> None:
         """Stop every loop (zero torque) and mark its session interrupted."""
         self._stop.set()
+        self.audit.close()
         for session_id in self.running_ids():
             runtime = self._forget(session_id)
             if runtime is None:

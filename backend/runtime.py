@@ -28,6 +28,7 @@ from controller.estimation.impedance_ls import estimate_step_impedance
 from controller.runtime.channel import TelemetryReader
 from controller.runtime.commands import Command, CommandReply, LoopStatus, Start, Stop
 from controller.runtime.loop_process import LoopConfig, LoopProcess, LoopProcessError
+from controller.runtime.safety_block import SafetyBlock
 from controller.runtime.telemetry import TelemetryFrame
 from controller.sim.scenario import Scenario
 from controller.sim.simulator import SimulatedLeg
@@ -89,6 +90,8 @@ class SessionRuntime:
         setup = plan.scenario.setup
         self.setup = setup
         self._model = SimulatedLeg(setup).model
+        self.safety_block = SafetyBlock()
+        """The e-stop word its loop reads every tick (the manager writes it, nothing waits)."""
         self.process = LoopProcess(
             LoopConfig(
                 setup=setup,
@@ -102,6 +105,7 @@ class SessionRuntime:
             ),
             start_timeout_s=START_TIMEOUT_S,
             step_records=True,
+            safety_block=self.safety_block,
         )
         self.recorder: Recorder | None = None
         self._reader: TelemetryReader | None = None
@@ -171,7 +175,7 @@ class SessionRuntime:
                 return
             self.ended = True
         try:
-            if self.process.alive:
+            if self.process.alive and self.process.ready:
                 self.command(Stop())
         except SessionRuntimeError as err:
             LOG.warning("%s", err)

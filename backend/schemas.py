@@ -224,9 +224,28 @@ class ControllerOut(BaseModel):
 class EStopOut(BaseModel):
     latched: bool
     sessions: list[int] = Field(default_factory=list)
-    ticks: dict[str, int] = Field(
-        default_factory=dict, description="Per session: the tick from which torque is zero."
+    ticks: dict[str, int | str] = Field(
+        default_factory=dict,
+        description=(
+            "Per session: the tick from which torque is zero, or 'starting' for a loop still "
+            "warming up (it comes up at zero torque)."
+        ),
     )
+    by: str | None = Field(default=None, description="Who last latched or reset the e-stop.")
+    at: str | None = Field(default=None, description="When (UTC, ISO 8601).")
+
+
+class SafetyResetIn(BaseModel):
+    """Why a therapist clears a session's own safety stop (kept in the audit trail)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    reason: Annotated[str, Field(min_length=3, max_length=500)]
+
+
+class SafetyResetOut(BaseModel):
+    session_id: int
+    message: str
 
 
 class ViewerOut(BaseModel):

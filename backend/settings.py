@@ -10,6 +10,7 @@ would let anyone move a joint.
 from __future__ import annotations
 
 import ipaddress
+from pathlib import Path
 from typing import Literal
 
 from pydantic import Field, field_validator
@@ -41,6 +42,9 @@ class Settings(BaseSettings):
     mode: Literal["development", "production"] = "development"
     database_url: str | None = None
     """SQLAlchemy URL; None: SQLite in ``EXOTUTOR_DATA_DIR`` (see :mod:`sessions.db`)."""
+    data_dir: Path | None = None
+    """Where the SQLite database, the e-stop latch and the generated signing key live (None:
+    ``$XDG_DATA_HOME/exotutor``, see :func:`sessions.db.data_dir`)."""
     plant: Literal["sim", "can", "can-emulator"] = "sim"
     can_interface: str = "virtual"
     can_channel: str = "exotutor"

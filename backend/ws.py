@@ -145,8 +145,8 @@ class _Connection:
         try:
             if kind == "heartbeat":
                 return {"type": "ack", "of": "heartbeat"}
-            if kind == "estop":
-                ticks = await asyncio.to_thread(self.manager.estop, self.principal)
+            if kind == "estop":  # on the event loop: no thread, no database
+                ticks = await self.manager.estop_ticks(self.manager.estop(self.principal))
                 return {"type": "ack", "of": "estop", "latched": True, "ticks": ticks}
             if kind == "set_weights":
                 alpha, beta = message.get("alpha"), message.get("beta")

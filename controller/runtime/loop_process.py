@@ -301,6 +301,9 @@ class LoopProcess:
         self._conn: Connection | None = None
         self._process: Any = None
         self._lock = threading.Lock()
+        self._close_lock = threading.Lock()
+        self.ready = False
+        """The process reported its session built (before: it may be terminated at once)."""
         self.last_reply: CommandReply | None = None
 
     def start(self) -> CommandReply:
@@ -330,6 +333,7 @@ class LoopProcess:
             self.close()
             raise
         self.last_reply = reply
+        self.ready = True
         return reply
 
     @property
@@ -398,24 +402,31 @@ class LoopProcess:
         return False
 
     def close(self, timeout_s: float = 10.0) -> None:
-        """Stop the session (zero torque) and end the process; idempotent."""
-        if self._process is None:
-            return
-        if self.alive and self._conn is not None:
-            with contextlib.suppress(LoopProcessError):
-                self.command(Stop(), timeout_s)
-        self._process.join(timeout_s)
-        if self._process.is_alive():
-            LOG.error("loop process %s did not exit: terminating", self._process.pid)
-            self._process.terminate()
-            self._process.join(2.0)
-        if self._process.is_alive():
-            self._process.kill()
-            self._process.join(2.0)
-        if self._conn is not None:
-            self._conn.close()
-            self._conn = None
-        self._process = None
+        """Stop the session (zero torque) and end the process; idempotent, any thread.
+
+        A process still warming up has no plant running: it is terminated at once instead of
+        being asked (it reads no commands until it is ready).
+        """
+        with self._close_lock:
+            process = self._process
+            if process is None:
+                return
+            if self.ready and process.is_alive() and self._conn is not None:
+                with contextlib.suppress(LoopProcessError):
+                    self.command(Stop(), timeout_s)
+                process.join(timeout_s)
+            if process.is_alive():
+                if self.ready:
+                    LOG.error("loop process %s did not exit: terminating", process.pid)
+                process.terminate()
+                process.join(2.0)
+            if process.is_alive():
+                process.kill()
+                process.join(2.0)
+            if self._conn is not None:
+                self._conn.close()
+                self._conn = None
+            self._process = None
 
     def __enter__(self) -> LoopProcess:
         self.start()

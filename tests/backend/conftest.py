@@ -4,12 +4,21 @@ from __future__ import annotations
 
 import itertools
 import os
+import time
 
 import httpx
 
 from backend.devserver import EXOTUTOR, LiveServer, start_server, stop_server
 
-__all__ = ["EXOTUTOR", "LiveServer", "new_patient", "new_session", "start_server", "stop_server"]
+__all__ = [
+    "EXOTUTOR",
+    "LiveServer",
+    "new_patient",
+    "new_session",
+    "start_running",
+    "start_server",
+    "stop_server",
+]
 
 _codes = itertools.count(1)
 
@@ -50,3 +59,21 @@ def new_session(client: httpx.Client, patient_id: int, **overrides: object) -> d
     r = client.post("/api/sessions", json=body)
     assert r.status_code == 201, r.text
     return r.json()
+
+
+def start_running(
+    client: httpx.Client, session_id: int, timeout_s: float = 90.0
+) -> dict[str, object]:
+    """Start a session and wait until its loop ticks: the start answers ``starting`` at once
+    and the session turns ``running`` by itself."""
+    r = client.post(f"/api/sessions/{session_id}/start")
+    assert r.status_code == 200, r.text
+    assert r.json()["state"] in ("starting", "running"), r.text
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        body = client.get(f"/api/sessions/{session_id}").json()
+        if body["state"] != "starting":
+            assert body["state"] == "running", body
+            return body
+        time.sleep(0.05)
+    raise AssertionError(f"session {session_id} still starting after {timeout_s} s")

@@ -10,7 +10,14 @@ from pathlib import Path
 
 import pytest
 
-from tests.backend.conftest import LiveServer, new_patient, new_session, start_server, stop_server
+from tests.backend.conftest import (
+    LiveServer,
+    new_patient,
+    new_session,
+    start_running,
+    start_server,
+    stop_server,
+)
 from tests.backend.wsclient import collect, frames_of, open_socket, telemetry_url
 
 
@@ -35,8 +42,7 @@ def test_a_session_runs_over_canopen(can_server: LiveServer) -> None:
     session = new_session(api, new_patient(api), duration_s=60.0)
     assert session["plant"] == "can"
     sid = session["id"]
-    started = api.post(f"/api/sessions/{sid}/start")
-    assert started.status_code == 200, started.text
+    start_running(api, sid)
     try:
         with open_socket(telemetry_url(can_server, sid, can_server.token("thera"))) as ws:
             frames = [f for m in collect(ws, 3.0) for f in frames_of(m)]

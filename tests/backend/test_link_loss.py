@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 
-from tests.backend.conftest import LiveServer, new_patient, new_session
+from tests.backend.conftest import LiveServer, new_patient, new_session, start_running
 from tests.backend.wsclient import StalledClient, open_socket, request, telemetry_url
 
 
@@ -21,7 +21,7 @@ def test_ramp_to_transparent_and_back(live_server: LiveServer) -> None:
     api = live_server.client("thera")
     policy = {"policy": "ramp", "timeout_s": 1.0, "ramp_s": 1.0}
     sid = new_session(api, new_patient(api), link_loss=policy)["id"]
-    assert api.post(f"/api/sessions/{sid}/start").status_code == 200
+    start_running(api, sid)
     live = lambda: api.get(f"/api/sessions/{sid}").json()["live"]  # noqa: E731
     url = telemetry_url(live_server, sid, live_server.token("thera"))
     try:
@@ -54,7 +54,7 @@ def test_stop_policy_ends_the_session_when_clients_go_silent(live_server: LiveSe
     api = live_server.client("thera")
     policy = {"policy": "stop", "timeout_s": 1.0, "ramp_s": 0.0}
     sid = new_session(api, new_patient(api), link_loss=policy)["id"]
-    assert api.post(f"/api/sessions/{sid}/start").status_code == 200
+    start_running(api, sid)
     silent = StalledClient(telemetry_url(live_server, sid, live_server.token("thera")))
     try:  # connected but silent: no heartbeat, so it counts as gone after the timeout
         ended = _wait(lambda: api.get(f"/api/sessions/{sid}").json()["state"] == "aborted", 15.0)

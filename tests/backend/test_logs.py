@@ -8,7 +8,13 @@ from pathlib import Path
 import pytest
 
 from backend.logs import RedactTokens, redact
-from tests.backend.conftest import new_patient, new_session, start_server, stop_server
+from tests.backend.conftest import (
+    new_patient,
+    new_session,
+    start_running,
+    start_server,
+    stop_server,
+)
 from tests.backend.wsclient import open_socket, request, telemetry_url
 
 
@@ -37,7 +43,7 @@ def test_the_server_log_holds_no_token(tmp_path_factory: pytest.TempPathFactory)
         server.add_user("log-thera", "therapist")
         api = server.client("log-thera")
         sid = new_session(api, new_patient(api), duration_s=30.0)["id"]
-        assert api.post(f"/api/sessions/{sid}/start").status_code == 200
+        start_running(api, sid)
         token = server.token("log-thera")
         with open_socket(telemetry_url(server, sid, token)) as ws:
             assert request(ws, {"type": "heartbeat"})["type"] == "ack"

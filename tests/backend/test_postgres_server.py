@@ -10,7 +10,14 @@ import pytest
 
 from sessions.db import open_database
 from sessions.repository import get_session
-from tests.backend.conftest import LiveServer, new_patient, new_session, start_server, stop_server
+from tests.backend.conftest import (
+    LiveServer,
+    new_patient,
+    new_session,
+    start_running,
+    start_server,
+    stop_server,
+)
 from tests.backend.wsclient import collect, frames_of, open_socket, telemetry_url
 from tests.postgres import PostgresServer
 
@@ -35,7 +42,7 @@ def test_a_session_on_postgresql(pg_live_server: LiveServer) -> None:
     server.add_user("pg-thera", "therapist")
     api = server.client("pg-thera")
     sid = new_session(api, new_patient(api), duration_s=60.0)["id"]
-    assert api.post(f"/api/sessions/{sid}/start").status_code == 200
+    start_running(api, sid)
     with open_socket(telemetry_url(server, sid, server.token("pg-thera"))) as ws:
         frames = [f for m in collect(ws, 2.0) for f in frames_of(m)]
     assert (

@@ -11,7 +11,7 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 
 from backend.settings import DEVELOPMENT_SECRET
-from tests.backend.conftest import LiveServer, new_patient, new_session, unique_code
+from tests.backend.conftest import LiveServer, new_patient, new_session, start_running, unique_code
 from tests.backend.wsclient import collect, frames_of, open_socket, telemetry_url
 
 PROTECTED = [
@@ -187,7 +187,7 @@ def test_live_stiffness_increases_are_bounded(live_server: LiveServer) -> None:
         alpha=None,
         beta=None,
     )["id"]
-    assert thera.post(f"/api/sessions/{sid}/start").status_code == 200
+    start_running(thera, sid)
     try:
         time.sleep(0.5)
         r = resa.patch(f"/api/sessions/{sid}/controller", json={"stiffness_nm_per_rad": 80})
@@ -217,7 +217,7 @@ def test_a_researcher_switches_the_mpc_estimator_live_without_a_stiffness_jump(
 ) -> None:
     thera, resa = live_server.client("thera"), live_server.client("resa")
     sid = new_session(thera, new_patient(thera))["id"]
-    assert thera.post(f"/api/sessions/{sid}/start").status_code == 200
+    start_running(thera, sid)
     url = telemetry_url(live_server, sid, live_server.token("resa"), rate_hz=200, control="false")
     try:
         with open_socket(url) as ws:

@@ -10,7 +10,13 @@ from pathlib import Path
 
 import pytest
 
-from tests.backend.conftest import new_patient, new_session, start_server, stop_server
+from tests.backend.conftest import (
+    new_patient,
+    new_session,
+    start_running,
+    start_server,
+    stop_server,
+)
 
 ENV = {"EXOTUTOR_VISER_ENABLED": "false"}
 
@@ -40,7 +46,7 @@ def test_sigkill_of_the_server_stops_the_loop_and_marks_the_session(
         server.add_user("crash-thera", "therapist")
         api = server.client("crash-thera")
         sid = new_session(api, new_patient(api), duration_s=600.0)["id"]
-        assert api.post(f"/api/sessions/{sid}/start").status_code == 200
+        start_running(api, sid)
         time.sleep(1.0)
         loops = [p for p in _children(server.process.pid) if p != server.process.pid]
         assert loops, "no loop process found under the server"

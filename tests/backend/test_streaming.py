@@ -8,7 +8,7 @@ import time
 
 import msgpack
 
-from tests.backend.conftest import LiveServer, new_patient, new_session
+from tests.backend.conftest import LiveServer, new_patient, new_session, start_running
 from tests.backend.wsclient import StalledClient, frames_of, open_socket, telemetry_url
 
 WINDOW_S = 8.0
@@ -21,7 +21,7 @@ def _live(api, sid: int) -> dict:
 def test_a_stalled_client_slows_nobody(live_server: LiveServer) -> None:
     api = live_server.client("thera")
     sid = new_session(api, new_patient(api), duration_s=120.0)["id"]
-    assert api.post(f"/api/sessions/{sid}/start").status_code == 200
+    start_running(api, sid)
     token = live_server.token("thera")
     stalled = StalledClient(telemetry_url(live_server, sid, token, rate_hz=200, control="false"))
     try:
@@ -56,7 +56,7 @@ def test_a_stalled_client_slows_nobody(live_server: LiveServer) -> None:
 def test_msgpack_and_a_chosen_rate(live_server: LiveServer) -> None:
     api = live_server.client("thera")
     sid = new_session(api, new_patient(api), duration_s=60.0)["id"]
-    assert api.post(f"/api/sessions/{sid}/start").status_code == 200
+    start_running(api, sid)
     try:
         url = telemetry_url(
             live_server, sid, live_server.token("thera"), rate_hz=20, format="msgpack"

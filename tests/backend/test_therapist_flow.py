@@ -9,7 +9,7 @@ import json
 
 import pypdf
 
-from tests.backend.conftest import LiveServer, new_patient, new_session
+from tests.backend.conftest import LiveServer, new_patient, new_session, start_running
 from tests.backend.wsclient import collect, frames_of, open_socket, request, telemetry_url
 
 FRAME_JOINT_KEYS = {
@@ -32,9 +32,8 @@ def test_therapist_flow_end_to_end(live_server: LiveServer) -> None:
     assert created["state"] == "created"
     assert created["controller"]["kind"] == "mpc" and created["alpha"] == 1.5e4
 
-    started = api.post(f"/api/sessions/{session_id}/start")
-    assert started.status_code == 200, started.text
-    assert started.json()["state"] == "running"
+    started = start_running(api, session_id)
+    assert started["state"] == "running"
 
     url = telemetry_url(live_server, session_id, live_server.token("thera"), rate_hz=50)
     with open_socket(url) as ws:

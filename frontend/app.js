@@ -21,7 +21,8 @@ import { TelemetryClient, telemetryUrl } from "./js/telemetry.js";
 
 const TOKEN_KEY = "exotutor.token";
 const TERMINAL = new Set(["completed", "aborted", "interrupted"]);
-const LIVE = new Set(["running", "paused"]);
+/** States with a loop: the telemetry socket opens and Stop works ("starting": warming up). */
+const LIVE = new Set(["starting", "running", "paused"]);
 const POLL_MS = 1000;
 /** Controllers with the α/β cost weights, where /api/presets has no controller_defaults. */
 const WEIGHTED_CONTROLLERS = ["mpc", "optimal"];
@@ -405,7 +406,7 @@ function renderSession() {
   for (const name of ["alpha", "beta"]) {
     const slider = $(`${name}-slider`);
     const scale = state.scales[name];
-    slider.disabled = !LIVE.has(st) || !weighted || !scale;
+    slider.disabled = !LIVE.has(st) || st === "starting" || !weighted || !scale;
     const value = s ? (s[name] ?? state.presets?.defaults?.[name]) : null;
     if (scale && typeof value === "number" && !slider.matches(":active, :focus")) {
       slider.value = String(scale.toSlider(value));

@@ -4,10 +4,12 @@
   means, parameter changes, safety events and the patient's progress, as one JSON object;
 * :func:`write_metrics_csv`: one row per step, sub-phase and joint (``step_metrics``);
 * :func:`write_telemetry_csv`: every stored frame, the raw columns (model convention, SI);
-* :func:`figures` / :func:`write_pdf`: matplotlib pages (Agg, no display needed): summary and
-  metrics table, joint angles against the reference, user and robot torque, robot stiffness
-  over time, the patient's stiffness per sub-phase, parameter changes and safety events, and
-  the patient's progress across sessions.
+* :func:`write_pdf`: the two-page clinical report (:mod:`sessions.clinical_report`);
+* :func:`figures` / :func:`write_technical_pdf`: the technical report, matplotlib pages (Agg,
+  no display needed): summary and metrics table, joint angles against the reference, user and
+  robot torque, robot stiffness over time, the patient's stiffness per sub-phase, parameter
+  changes and safety events (grouped: a slider drag is one row, a limit reached at every step
+  one row with its count), and the patient's progress across sessions.
 
 Exports are **pseudonymous by default**: the patient appears by code only, without birth
 year, body size, notes or the therapist's user name; ``identifiable=True`` adds them.
@@ -17,7 +19,9 @@ from __future__ import annotations
 
 import csv
 import json
+import textwrap
 from collections.abc import Sequence
+from datetime import datetime
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
@@ -27,6 +31,7 @@ from sqlalchemy.orm import Session
 
 from controller.model.conventions import JOINTS, model_rad_to_clinical_deg, model_rate_to_clinical
 from sessions.models import StepMetric, TherapySession
+from sessions.outcomes import group_changes, group_events
 from sessions.progress import (
     active_joints,
     patient_progress,
@@ -48,6 +53,13 @@ JOINT_COLORS = {"hip": "tab:blue", "knee": "tab:green", "ankle": "tab:purple"}
 """One colour per joint on every page that compares joints."""
 MAX_TABLE_ROWS = 30
 """Rows of a PDF table page; the JSON summary always lists everything."""
+
+
+def _when(iso: str | None) -> str:
+    """``2026-12-17 10:32:05 UTC`` from an ISO time (no microseconds on a page)."""
+    if not iso:
+        return "—"
+    return datetime.fromisoformat(iso).strftime("%Y-%m-%d %H:%M:%S UTC")
 
 
 def _iso(value: Any) -> str | None:
@@ -231,9 +243,13 @@ def _summary_page(info: dict[str, Any]) -> Figure:
             else f"   born {p.get('birth_year')}, affected side {p.get('affected_side')}"
         ),
         f"State: {s['state']}" + (f" ({s['end_reason']})" if s["end_reason"] else ""),
-        f"Started: {s['started_at'] or '—'}    Ended: {s['ended_at'] or '—'}",
+        f"Started: {_when(s['started_at'])}    Ended: {_when(s['ended_at'])}",
         f"Plant: {s['plant']}    Exoskeleton: {s['exoskeleton_configuration']} (active: {', '.join(s['active_joints'])})",
-        f"Controller: {s['controller_kind']} {json.dumps(s['controller_params'])}",
+        *textwrap.wrap(
+            f"Controller: {s['controller_kind']} {json.dumps(s['controller_params'])}",
+            95,
+            subsequent_indent="    ",
+        ),
         f"Preset: {s['preset'] or '—'}    Software: {s['software_version']}",
         f"Telemetry: {s['recorded_frames']} frames in {s['telemetry_chunks']} chunks, {s['dropped_frames']} dropped",
         f"Parameter changes: {len(info['parameter_changes'])}    Safety events: {len(info['safety_events'])}",
@@ -390,44 +406,53 @@ def _patient_page(session: TherapySession, series: dict[str, Any], joints: Seque
     return fig
 
 
-def _table_pages(session_id: int, info: dict[str, Any]) -> list[Figure]:
-    """Parameter changes and safety events, MAX_TABLE_ROWS rows per page each."""
+def _table_pages(session: TherapySession, identifiable: bool) -> list[Figure]:
+    """Parameter changes and safety events, grouped (:func:`sessions.outcomes.group_changes`,
+    :func:`sessions.outcomes.group_events`): a slider drag is one row, a limit brushed at every
+    step one row with its count, and a change to the same value none. MAX_TABLE_ROWS rows a page.
+    """
     changes = [
         [
-            _fmt(c["t_s"]),
-            c["changed_at"][:19],
-            c["parameter"],
-            _fmt(c["old_value"]),
-            _fmt(c["new_value"]),
-            c["reason"][:40],
+            _span(g.first_t_s, g.last_t_s),
+            g.parameter,
+            _fmt(g.old_value),
+            _fmt(g.new_value),
+            str(g.count),
+            (g.user or "") if identifiable else "",
+            g.reason[:30],
         ]
-        for c in info["parameter_changes"]
+        for g in group_changes(session.parameter_changes, identifiable=identifiable)
     ]
     events = [
         [
-            _fmt(e["t_s"], 5),
-            e["kind"],
-            e["joint"] or "—",
-            _fmt(e["value"]),
-            _fmt(e["limit"]),
-            e["message"][:40],
+            _span(g.first_t_s, g.last_t_s),
+            g.kind,
+            g.joint or "—",
+            str(g.count),
+            _fmt(g.worst_value),
+            _fmt(g.limit),
+            g.message[:40],
         ]
-        for e in info["safety_events"]
+        for g in group_events(session.safety_events)
     ]
     sections = [
         (
             "Parameter changes",
-            ["t (s)", "when (UTC)", "parameter", "old", "new", "reason"],
+            ["t (s)", "parameter", "from", "to", "changes", "user", "reason"],
             changes,
         ),
-        ("Safety events", ["t (s)", "kind", "joint", "value", "limit", "message"], events),
+        (
+            "Safety events",
+            ["t (s)", "kind", "joint", "times", "worst value", "limit", "message"],
+            events,
+        ),
     ]
     pages: list[Figure] = []
     for title, header, rows in sections:
         chunks = [rows[i : i + MAX_TABLE_ROWS] for i in range(0, len(rows), MAX_TABLE_ROWS)] or [[]]
         for n, chunk in enumerate(chunks):
             part = f" ({n + 1}/{len(chunks)})" if len(chunks) > 1 else ""
-            fig, axes = _new_figure(f"Session {session_id} — {title.lower()}{part}")
+            fig, axes = _new_figure(f"Session {session.id} — {title.lower()}{part}")
             ax = axes[0, 0]
             ax.axis("off")
             if chunk:
@@ -446,12 +471,19 @@ def _table_pages(session_id: int, info: dict[str, Any]) -> list[Figure]:
     return pages
 
 
+def _span(first: float | None, last: float | None) -> str:
+    """``12.3`` or ``12.3-15.0``: when one change or a run of them happened, s."""
+    if first is None:
+        return "—"
+    if last is None or abs(last - first) < 0.05:
+        return f"{first:.1f}"
+    return f"{first:.1f}-{last:.1f}"
+
+
 def _progress_page(
     session_id: int, progress: dict[str, Any], joints: Sequence[str], active: Sequence[str]
 ) -> Figure:
-    from datetime import datetime
-
-    from matplotlib.dates import DateFormatter
+    from sessions.clinical_report import date_axis
 
     metrics = (
         ("e_rms_deg", "E_RMS (deg)"),
@@ -481,11 +513,11 @@ def _progress_page(
                 line.set_label(f"{joint} ({slope:+.3g}/week)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-        ax.xaxis.set_major_formatter(DateFormatter("%Y-%m-%d"))
+        if when:
+            date_axis(ax, when)
         if ax.lines:
             ax.legend(fontsize=7)
     axes[-1, 0].set_xlabel(f"session start (circled: session {session_id})")
-    fig.autofmt_xdate()
     return fig
 
 
@@ -509,13 +541,15 @@ def figures(db: Session, session_id: int, *, identifiable: bool = False) -> list
             _stiffness_page(session_id, table, active),
         ]
     pages.append(_patient_page(session, series, joints))
-    pages += _table_pages(session_id, info)
+    pages += _table_pages(session, identifiable)
     pages.append(_progress_page(session_id, info["progress"], joints, active))
     return pages
 
 
-def write_pdf(db: Session, session_id: int, path: str | Path, *, identifiable: bool = False) -> int:
-    """Write the PDF report; returns the page count.
+def write_technical_pdf(
+    db: Session, session_id: int, path: str | Path | IO[bytes], *, identifiable: bool = False
+) -> int:
+    """Write the technical report (every page above); returns the page count.
 
     Raises:
         NotFoundError: no such session.
@@ -523,10 +557,31 @@ def write_pdf(db: Session, session_id: int, path: str | Path, *, identifiable: b
     from matplotlib.backends.backend_pdf import PdfPages
 
     pages = figures(db, session_id, identifiable=identifiable)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    info = {"Title": f"exotutor session {session_id}", "Creator": "exotutor"}
+    if isinstance(path, str | Path):
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+    info = {"Title": f"exotutor session {session_id}, technical", "Creator": "exotutor"}
     with PdfPages(path, metadata=info) as pdf:
         for fig in pages:
             pdf.savefig(fig)
     return len(pages)
+
+
+def write_pdf(
+    db: Session,
+    session_id: int,
+    path: str | Path | IO[bytes],
+    *,
+    identifiable: bool = False,
+    technical: bool = False,
+) -> int:
+    """Write the clinical report (two pages, :mod:`sessions.clinical_report`), or with
+    ``technical`` the technical one; returns the page count.
+
+    Raises:
+        NotFoundError: no such session.
+    """
+    if technical:
+        return write_technical_pdf(db, session_id, path, identifiable=identifiable)
+    from sessions import clinical_report
+
+    return clinical_report.write_pdf(db, session_id, path)

@@ -66,10 +66,13 @@ def _blue_pixels(image: np.ndarray) -> int:
     return int(np.sum(np.abs(image[..., :3].astype(int) - target).sum(axis=-1) < 40))
 
 
-def test_pdf_opens_with_every_plot(database: Database, session_id: int, tmp_path: Path) -> None:
+def test_technical_pdf_opens_with_every_plot(
+    database: Database, session_id: int, tmp_path: Path
+) -> None:
     path = tmp_path / "report.pdf"
     with database.session() as db:
-        pages = reports.write_pdf(db, session_id, path)
+        pages = reports.write_pdf(db, session_id, path, technical=True)
+        assert reports.write_pdf(db, session_id, tmp_path / "clinical.pdf") == 2
     reader = pypdf.PdfReader(path)
     assert len(reader.pages) == pages == len(PAGE_TITLES)
     for page, title in zip(reader.pages, PAGE_TITLES, strict=True):

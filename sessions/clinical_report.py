@@ -1,0 +1,604 @@
+"""The clinical report of one session: two A4 pages for the patient's file.
+
+Page 1, *the session*: who, when, how long; the settings in plain words; steps, cadence,
+distance, walking time, assistance and the patient's effort; the tracking error per joint
+against the patient's earlier sessions; and the gait cycle of each joint, heel strike to heel
+strike, over the normal band of the packaged reference subject (Falisse et al. 2019, mean ±
+1 SD, :func:`controller.model.gait.load_normative_cycle`).
+
+Page 2, *over the session and across sessions*: assistance and effort step by step with the
+changes of guidance/effort and the safety stops marked; the safety events summarised (one
+line per kind and joint, :func:`sessions.outcomes.group_events`); the trend against earlier
+sessions by date; the therapist's notes and sign-off.
+
+Everything else (every parameter change, every event, the raw plots) is the technical report
+(:func:`sessions.reports.write_technical_pdf`). The page count never depends on the session's
+length: plots are drawn from per-phase bins and per-step values, never one line per step,
+and the tables are bounded (:data:`MAX_EVENT_ROWS`).
+"""
+
+from __future__ import annotations
+
+import textwrap
+from collections.abc import Sequence
+from datetime import datetime
+from pathlib import Path
+from typing import IO, TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+from sqlalchemy.orm import Session
+
+from controller.model.conventions import JOINTS, model_rad_to_clinical_deg
+from controller.model.gait import load_normative_cycle
+from sessions.models import TherapySession
+from sessions.outcomes import (
+    EventGroup,
+    SessionOutcome,
+    duration_words,
+    earlier_outcomes,
+    group_changes,
+    group_events,
+    session_outcome,
+    settings_in_words,
+    stiffness_ceiling,
+)
+from sessions.progress import JointSeries, active_joints, present_joints, step_series
+from sessions.repository import get_session
+from sessions.telemetry import read_telemetry
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+PAGES = 2
+PHASE_BINS = 100
+"""Bins of the gait cycle (1 % each) for the measured mean ± SD."""
+MAX_EVENT_ROWS = 8
+"""Lines of the safety summary; the rest are counted in one more line."""
+MAX_NOTES_CHARS = 1400
+"""Notes longer than this are cut on the report (the full text is in the technical report)."""
+A4 = (8.27, 11.69)
+BLUE, ORANGE, GREY, RED = "#0b61d8", "#c2410c", "#6e7781", "#cf222e"
+JOINT_COLORS = {"hip": "#0b61d8", "knee": "#1a7f37", "ankle": "#8250df"}
+JOINT_WORDS = {"hip": "hip flexion", "knee": "knee flexion", "ankle": "ankle dorsiflexion"}
+
+
+def when_words(value: datetime | None) -> str:
+    """``17 Dec 2026, 10:32 UTC``."""
+    return "–" if value is None else value.strftime("%d %b %Y, %H:%M UTC")
+
+
+def _fmt(value: float | None, digits: int = 3, unit: str = "") -> str:
+    if value is None or not np.isfinite(value):
+        return "–"
+    text = f"{value:.{digits}g}" if abs(value) < 1e4 else f"{value:.0f}"
+    return f"{text} {unit}".strip()
+
+
+def _arrow(change: float | None, better_when_lower: bool) -> str:
+    """An arrow for a change and whether it is an improvement (a word: colour is not enough)."""
+    if change is None or not np.isfinite(change) or abs(change) < 1e-9:
+        return "="
+    up = change > 0
+    better = (not up) if better_when_lower else up
+    return ("▲" if up else "▼") + (" better" if better else " worse")
+
+
+# -- the data of the plots -------------------------------------------------------------------
+
+
+def gait_cycle_bins(
+    phase: NDArray[np.floating], values: NDArray[np.floating], bins: int = PHASE_BINS
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Centre (%), mean and SD of ``values`` in each 1 % bin of the gait cycle; NaN where a
+    bin has no sample (the stance phase of a swing-only exoskeleton)."""
+    phase = np.asarray(phase, float)
+    values = np.asarray(values, float)
+    ok = np.isfinite(phase) & np.isfinite(values)
+    index = np.clip((phase[ok] * bins).astype(int), 0, bins - 1)
+    v = values[ok]
+    n = np.bincount(index, minlength=bins).astype(float)
+    s = np.bincount(index, weights=v, minlength=bins)
+    s2 = np.bincount(index, weights=v * v, minlength=bins)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = s / n
+        std = np.sqrt(np.maximum(s2 / n - mean * mean, 0.0))
+    centre = (np.arange(bins) + 0.5) * 100.0 / bins
+    return centre, mean, std
+
+
+def per_step_shares(
+    series: dict[str, JointSeries], joints: Sequence[str], ceiling: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Per step: start time (s), assistance (% of the ceiling) and the patient's effort (%),
+    each the mean over the actuated joints."""
+    mine = [series[j] for j in joints if j in series and len(series[j].step)]
+    if not mine:
+        empty = np.zeros(0)
+        return empty, empty, empty
+    t = mine[0].t_start_s
+    assistance = np.nanmean(
+        np.vstack([100.0 * s.robot_stiffness_nm_per_rad / ceiling for s in mine]), axis=0
+    )
+    with np.errstate(invalid="ignore", divide="ignore"):
+        effort = np.nanmean(
+            np.vstack(
+                [
+                    100.0
+                    * np.abs(s.tau_user_rms_nm)
+                    / (np.abs(s.tau_user_rms_nm) + np.abs(s.tau_robot_rms_nm))
+                    for s in mine
+                ]
+            ),
+            axis=0,
+        )
+    return t, assistance, effort
+
+
+def _smooth(values: NDArray[np.float64], width: int) -> NDArray[np.float64]:
+    """Running mean over ``width`` steps, NaNs left out (a long session's per-step scatter
+    would hide the trend)."""
+    if width <= 1 or values.size == 0:
+        return values
+    ok = np.isfinite(values)
+    kernel = np.ones(width)
+    num = np.convolve(np.where(ok, values, 0.0), kernel, mode="same")
+    den = np.convolve(ok.astype(float), kernel, mode="same")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, num / den, np.nan)
+
+
+# -- drawing ---------------------------------------------------------------------------------
+
+
+def _page(title: str, subtitle: str) -> Figure:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=A4)
+    fig.text(0.06, 0.965, title, fontsize=15, fontweight="bold", va="top")
+    fig.text(0.06, 0.94, subtitle, fontsize=9, color=GREY, va="top")
+    return fig
+
+
+def _box(fig: Figure, x: float, y: float, w: float, label: str, value: str, note: str) -> None:
+    from matplotlib.patches import FancyBboxPatch
+
+    fig.patches.append(
+        FancyBboxPatch(
+            (x, y),
+            w,
+            0.062,
+            boxstyle="round,pad=0.004",
+            transform=fig.transFigure,
+            facecolor="#f6f8fa",
+            edgecolor="#d0d7de",
+        )
+    )
+    fig.text(x + 0.008, y + 0.050, label, fontsize=7.5, color=GREY, va="top")
+    number, _, unit = value.partition(" ")
+    fig.text(x + 0.008, y + 0.030, number, fontsize=13, fontweight="bold", va="center")
+    if unit:
+        fig.text(x + w - 0.006, y + 0.030, unit, fontsize=7.5, va="center", ha="right")
+    fig.text(x + 0.008, y + 0.009, note, fontsize=6.5, color=GREY, va="center")
+
+
+def _table(
+    fig: Figure,
+    rect: tuple[float, float, float, float],
+    header: Sequence[str],
+    rows: Sequence[Sequence[str]],
+    widths: Sequence[float] | None = None,
+) -> None:
+    from matplotlib.transforms import Bbox
+
+    ax = fig.add_axes(rect)
+    ax.axis("off")
+    if not rows:
+        return
+    table = ax.table(
+        cellText=[list(r) for r in rows],
+        colLabels=list(header),
+        colWidths=list(widths) if widths else None,
+        loc="upper left",
+        cellLoc="left",
+        bbox=Bbox.from_bounds(0.0, 0.0, 1.0, 1.0),
+    )
+    table.auto_set_font_size(False)
+    table.set_fontsize(7.5)
+    for (row, _col), cell in table.get_celld().items():
+        cell.set_edgecolor("#d0d7de")
+        if row == 0:
+            cell.set_facecolor("#eaeef2")
+            cell.set_text_props(fontweight="bold")
+
+
+def _gait_axes(
+    ax: Axes,
+    joint: str,
+    phase: NDArray[np.floating] | None,
+    q_deg: NDArray[np.floating] | None,
+    steps: int,
+) -> None:
+    cycle = load_normative_cycle()
+    i = JOINTS.index(joint)
+    x = cycle.phase * 100.0
+    mean, sd = cycle.angles_deg[:, i], cycle.angles_sd_deg[:, i]
+    ax.fill_between(x, mean - sd, mean + sd, color="#d0d7de", label="normal (mean ± 1 SD)")
+    ax.plot(x, mean, color=GREY, lw=1.0, ls="--")
+    if phase is not None and q_deg is not None and steps:
+        centre, m, s = gait_cycle_bins(phase, q_deg)
+        color = JOINT_COLORS[joint]
+        ax.fill_between(centre, m - s, m + s, color=color, alpha=0.25, lw=0)
+        ax.plot(centre, m, color=color, lw=2.0, label=f"this session (mean ± SD, {steps} steps)")
+        recorded = np.isfinite(m)
+        if recorded.any() and not recorded.all():
+            first = float(centre[recorded][0])
+            ax.axvspan(0, first - 0.5, color="#f6f8fa", zorder=0)
+            ax.text(
+                (first - 0.5) / 2,
+                0.04,
+                "stance: not assisted,\nnot recorded",
+                transform=ax.get_xaxis_transform(),
+                ha="center",
+                fontsize=6,
+                color=GREY,
+            )
+    ax.set_xlim(0, 100)
+    ax.set_title(f"{joint.capitalize()}: {JOINT_WORDS[joint]} (°)", fontsize=8.5, loc="left")
+    ax.set_xlabel("gait cycle (%), heel strike to heel strike", fontsize=7)
+    ax.tick_params(labelsize=7)
+    ax.grid(alpha=0.3)
+
+
+def _page_one(
+    session: TherapySession,
+    outcome: SessionOutcome,
+    earlier: Sequence[SessionOutcome],
+    phase: NDArray[np.floating] | None,
+    q_deg: NDArray[np.floating] | None,
+) -> Figure:
+    fig = _page(
+        "Gait training — session report",
+        f"Patient {session.patient.code} · session {session.id} · {when_words(session.started_at)}",
+    )
+    therapist = session.therapist.username if session.therapist else "–"
+    state = session.state + (f" ({session.end_reason})" if session.end_reason else "")
+    header = [
+        ("Patient", session.patient.code),
+        ("Therapist", therapist),
+        ("Date", when_words(session.started_at)),
+        ("Duration", duration_words(outcome.duration_s)),
+        ("Session", f"{session.id}, {textwrap.shorten(state, 60, placeholder='…')}"),
+        ("Earlier sessions", str(len(earlier))),
+    ]
+    for n, (key, value) in enumerate(header):
+        col, row = n % 2, n // 2
+        x = 0.06 + col * 0.46
+        y = 0.905 - row * 0.022
+        fig.text(x, y, key, fontsize=8.5, color=GREY, va="top")
+        fig.text(x + 0.13, y, value, fontsize=8.5, fontweight="bold", va="top")
+
+    fig.text(0.06, 0.83, "Settings", fontsize=10, fontweight="bold", va="top")
+    lines: list[str] = []
+    for line in settings_in_words(session):
+        lines += textwrap.wrap(line, 110, subsequent_indent="   ")
+    fig.text(0.06, 0.81, "\n".join(lines[:9]), fontsize=7.8, va="top", linespacing=1.45)
+
+    previous = {
+        name: np.nanmean([getattr(o, name) for o in earlier if getattr(o, name) is not None])
+        if any(getattr(o, name) is not None for o in earlier)
+        else None
+        for name in ("steps", "cadence_steps_per_min", "distance_m", "effort_pct")
+    }
+
+    def before(name: str, unit: str) -> str:
+        value = previous.get(name)
+        return "first session" if value is None else f"earlier mean {_fmt(value, 3, unit)}"
+
+    boxes = [
+        ("Steps (both legs)", str(outcome.steps), before("steps", "")),
+        (
+            "Cadence",
+            _fmt(outcome.cadence_steps_per_min, 3, "steps/min"),
+            before("cadence_steps_per_min", "/min"),
+        ),
+        ("Distance", _fmt(outcome.distance_m, 3, "m"), before("distance_m", "m")),
+        ("Walking time", duration_words(outcome.walking_time_s), "loop time walked"),
+        ("Assistance", _fmt(outcome.assistance_pct, 2, "%"), "robot stiffness / maximum"),
+        ("Patient effort", _fmt(outcome.effort_pct, 2, "%"), before("effort_pct", "%")),
+    ]
+    for n, (label, value, note) in enumerate(boxes):
+        _box(fig, 0.06 + n * 0.148, 0.6, 0.138, label, value, note)
+
+    fig.text(0.06, 0.585, "Per joint", fontsize=10, fontweight="bold", va="top")
+    rows = []
+    for joint, j in outcome.joints.items():
+        earlier_e = [
+            v for o in earlier if joint in o.joints and (v := o.joints[joint].e_rms_deg) is not None
+        ]
+        mean_before = float(np.mean(earlier_e)) if earlier_e else None
+        change = None if mean_before is None or j.e_rms_deg is None else j.e_rms_deg - mean_before
+        rows.append(
+            [
+                joint + ("" if j.actuated else " (free)"),
+                _fmt(j.e_rms_deg, 3, "°"),
+                _fmt(mean_before, 3, "°"),
+                "–" if change is None else f"{_arrow(change, True)} ({change:+.2g}°)",
+                _fmt(j.effort_pct, 2, "%"),
+                _fmt(j.robot_share_pct, 2, "%"),
+                _fmt(j.assistance_pct, 2, "%"),
+            ]
+        )
+    _table(
+        fig,
+        (0.06, 0.585 - 0.026 * (len(rows) + 1) - 0.02, 0.88, 0.026 * (len(rows) + 1)),
+        [
+            "joint",
+            "tracking error",
+            "earlier sessions",
+            "change",
+            "patient effort",
+            "robot share",
+            "assistance",
+        ],
+        rows,
+        widths=[0.12, 0.14, 0.15, 0.18, 0.14, 0.13, 0.14],
+    )
+    fig.text(
+        0.06,
+        0.445,
+        "Tracking error: RMS distance from the normal pattern over the swing phase (lower is "
+        "closer).\nPatient effort: the patient's share of the joint torque; robot share: the "
+        "rest. Assistance: robot stiffness as a share of its maximum.",
+        fontsize=6.8,
+        color=GREY,
+        va="top",
+        linespacing=1.4,
+    )
+
+    joints = list(present_joints(session.exoskeleton_configuration))
+    fig.text(0.06, 0.415, "Gait cycle", fontsize=10, fontweight="bold", va="top")
+    width = 0.88 / len(joints)
+    for n, joint in enumerate(joints):
+        ax = fig.add_axes((0.06 + n * width + 0.035, 0.09, width - 0.06, 0.29))
+        i = JOINTS.index(joint)
+        _gait_axes(
+            ax,
+            joint,
+            phase,
+            None if q_deg is None else q_deg[:, i],
+            outcome.steps,
+        )
+        if n == 0:
+            ax.legend(fontsize=6.2, loc="upper left", frameon=False)
+    fig.text(
+        0.06,
+        0.035,
+        "Normal band: a healthy adult walking at 1.3 m/s (Falisse et al. 2019), mean ± 1 SD.",
+        fontsize=6.8,
+        color=GREY,
+    )
+    fig.text(0.94, 0.035, "page 1 of 2", fontsize=7, color=GREY, ha="right")
+    return fig
+
+
+def _events_rows(groups: Sequence[EventGroup]) -> list[list[str]]:
+    ordered = sorted(groups, key=lambda g: (not g.stops, -g.count))
+    rows = [
+        [
+            g.words,
+            g.joint or "–",
+            str(g.count),
+            f"{g.first_t_s:.0f}–{g.last_t_s:.0f} s" if g.count > 1 else f"{g.first_t_s:.0f} s",
+            "yes" if g.stops else "no",
+        ]
+        for g in ordered[:MAX_EVENT_ROWS]
+    ]
+    rest = ordered[MAX_EVENT_ROWS:]
+    if rest:
+        rows.append(
+            [f"{len(rest)} other kinds", "–", str(sum(g.count for g in rest)), "–", "see appendix"]
+        )
+    return rows
+
+
+def _page_two(
+    session: TherapySession,
+    outcome: SessionOutcome,
+    earlier: Sequence[SessionOutcome],
+    series: dict[str, JointSeries],
+) -> Figure:
+    fig = _page(
+        "Over the session and across sessions",
+        f"Patient {session.patient.code} · session {session.id} · {when_words(session.started_at)}",
+    )
+    from matplotlib.dates import date2num
+
+    active = list(active_joints(session.exoskeleton_configuration))
+    t, assistance, effort = per_step_shares(series, active, stiffness_ceiling(session))
+    ax = fig.add_axes((0.1, 0.66, 0.84, 0.24))
+    ax.set_title("Assistance and patient effort, step by step", fontsize=10, loc="left")
+    if t.size:
+        minutes = t / 60.0
+        width = max(1, t.size // 60)
+        ax.plot(minutes, assistance, ".", ms=1.5, color=BLUE, alpha=0.35)
+        ax.plot(minutes, _smooth(assistance, width), color=BLUE, lw=2, label="assistance (%)")
+        ax.plot(minutes, effort, ".", ms=1.5, color=ORANGE, alpha=0.35)
+        ax.plot(minutes, _smooth(effort, width), color=ORANGE, lw=2, label="patient effort (%)")
+        t0 = 0.0
+        for g in group_changes(session.parameter_changes):
+            if g.first_t_s is None or g.parameter not in ("alpha", "beta", "kind"):
+                continue
+            x = (float(g.first_t_s) - t0) / 60.0
+            ax.axvline(x, color=GREY, lw=0.8, ls=":")
+            word = {"alpha": "guidance", "beta": "effort", "kind": "controller"}[g.parameter]
+            ax.text(
+                x, 0.97, f" {word} ", transform=ax.get_xaxis_transform(), fontsize=6,
+                rotation=90, va="top", ha="right", color=GREY,
+            )  # fmt: skip
+        stops = [e.t_s for e in session.safety_events if e.kind in ("estop", "rom_stop")]
+        stops += [e.t_s for e in session.safety_events if e.kind == "velocity_limit"]
+        if stops:
+            ax.vlines(
+                [(s - t0) / 60.0 for s in stops], 0, 1, transform=ax.get_xaxis_transform(),
+                color=RED, lw=1.2, label="safety stop",
+            )  # fmt: skip
+        limits = [e.t_s for e in session.safety_events if e.kind not in ("estop", "rom_stop")]
+        if limits:
+            ax.vlines(
+                [(s - t0) / 60.0 for s in limits], 0, 0.04, transform=ax.get_xaxis_transform(),
+                color=RED, lw=0.5, alpha=0.5, label="limit reached (tick)",
+            )  # fmt: skip
+        ax.legend(fontsize=6.5, loc="upper right", ncols=2)
+    else:
+        ax.text(0.5, 0.5, "no steps recorded", ha="center", transform=ax.transAxes)
+    ax.set_ylim(0, 105)
+    ax.set_ylabel("%", fontsize=8)
+    ax.set_xlabel("session time (min)", fontsize=7.5)
+    ax.tick_params(labelsize=7)
+    ax.grid(alpha=0.3)
+
+    fig.text(0.06, 0.6, "Safety", fontsize=10, fontweight="bold", va="top")
+    groups = group_events(session.safety_events)
+    rows = _events_rows(groups)
+    if rows:
+        stopped = sum(g.count for g in groups if g.stops)
+        fig.text(
+            0.06,
+            0.578,
+            f"{sum(g.count for g in groups)} events, {stopped} of which stopped the robot.",
+            fontsize=8,
+            va="top",
+        )
+        height = 0.02 * (len(rows) + 1)
+        _table(
+            fig,
+            (0.06, 0.565 - height, 0.88, height),
+            ["what happened", "joint", "times", "when (session time)", "robot stopped"],
+            rows,
+            widths=[0.42, 0.1, 0.1, 0.22, 0.16],
+        )
+    else:
+        fig.text(0.06, 0.578, "No safety event.", fontsize=8, va="top")
+
+    top = 0.565 - 0.02 * (len(rows) + 1) - 0.05 if rows else 0.53
+    fig.text(0.06, top, "Across sessions", fontsize=10, fontweight="bold", va="top")
+    everything = [*earlier, outcome]
+    dated = [o for o in everything if o.started_at is not None]
+    for n, (metric, label) in enumerate(
+        (("e_rms_deg", "tracking error (°)"), ("effort_pct", "patient effort (%)"))
+    ):
+        ax = fig.add_axes((0.1 + n * 0.46, top - 0.19, 0.36, 0.15))
+        shown = False
+        for joint in active if metric == "effort_pct" else list(outcome.joints):
+            pts = [
+                (date2num(o.started_at), getattr(o.joints[joint], metric))
+                for o in dated
+                if o.started_at is not None
+                and joint in o.joints
+                and getattr(o.joints[joint], metric) is not None
+            ]
+            if not pts:
+                continue
+            shown = True
+            ax.plot(
+                [p[0] for p in pts],
+                [p[1] for p in pts],
+                "o-",
+                ms=3,
+                lw=1.2,
+                color=JOINT_COLORS[joint],
+                label=joint,
+            )
+            if dated and dated[-1] is outcome:
+                ax.plot([pts[-1][0]], [pts[-1][1]], "o", ms=8, mfc="none", mec="black")
+        ax.set_title(label, fontsize=8.5, loc="left")
+        ax.tick_params(labelsize=6.5)
+        ax.grid(alpha=0.3)
+        if shown:
+            ax.legend(fontsize=6, loc="best")
+            date_axis(ax, [o.started_at for o in dated if o.started_at is not None])
+        else:
+            ax.text(0.5, 0.5, "nothing measured", ha="center", transform=ax.transAxes)
+    fig.text(
+        0.06,
+        top - 0.225,
+        "Circled: this session." + ("" if earlier else " First session: no trend yet."),
+        fontsize=6.8,
+        color=GREY,
+    )
+
+    notes_top = top - 0.255
+    fig.text(0.06, notes_top, "Notes", fontsize=10, fontweight="bold", va="top")
+    notes = (session.notes or "").strip() or "No notes."
+    if len(notes) > MAX_NOTES_CHARS:
+        notes = notes[:MAX_NOTES_CHARS].rstrip() + " … (continued in the technical report)"
+    wrapped: list[str] = []
+    for para in notes.splitlines() or [""]:
+        wrapped += textwrap.wrap(para, 120) or [""]
+    room = max(3, int((notes_top - 0.08) / 0.0135))
+    fig.text(
+        0.06, notes_top - 0.022, "\n".join(wrapped[:room]), fontsize=7.5, va="top", linespacing=1.4
+    )
+    if session.signed_off_at is not None:
+        sign = f"Signed off by {session.signed_off_by} on {when_words(session.signed_off_at)}."
+    else:
+        sign = "Not signed off."
+    fig.text(0.06, 0.03, sign, fontsize=8.5, fontweight="bold")
+    fig.text(0.94, 0.03, "page 2 of 2", fontsize=7, color=GREY, ha="right")
+    return fig
+
+
+def date_axis(ax: Axes, dates: Sequence[datetime]) -> None:
+    """Dates on the x axis, a day either side when all sessions fall on one day (a single
+    session must not stretch the axis over years)."""
+    from datetime import timedelta
+
+    from matplotlib.dates import AutoDateLocator, DateFormatter
+
+    lo, hi = min(dates), max(dates)
+    pad = max(timedelta(hours=12), (hi - lo) / 12)
+    lo, hi = lo - pad, hi + pad
+    ax.set_xlim(lo, hi)  # type: ignore[arg-type]
+    ax.xaxis.set_major_locator(AutoDateLocator(minticks=2, maxticks=5))
+    ax.xaxis.set_major_formatter(DateFormatter("%d %b"))
+
+
+def figures(db: Session, session_id: int) -> list[Figure]:
+    """The two pages as matplotlib figures.
+
+    Raises:
+        NotFoundError: no such session.
+    """
+    session = get_session(db, session_id)
+    series = step_series(db, session_id)
+    outcome = session_outcome(db, session, series)
+    earlier = earlier_outcomes(db, session)
+    table = read_telemetry(db, session_id)
+    phase = q_deg = None
+    if len(table):
+        phase = table.column("phase")
+        q_deg = model_rad_to_clinical_deg(table.joint("q_rad"))
+    return [
+        _page_one(session, outcome, earlier, phase, q_deg),
+        _page_two(session, outcome, earlier, series),
+    ]
+
+
+def write_pdf(db: Session, session_id: int, out: str | Path | IO[bytes]) -> int:
+    """Write the clinical report; returns its page count (always :data:`PAGES`).
+
+    Raises:
+        NotFoundError: no such session.
+    """
+    from matplotlib.backends.backend_pdf import PdfPages
+
+    pages = figures(db, session_id)
+    if isinstance(out, str | Path):
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+    info: dict[str, Any] = {"Title": f"exotutor session {session_id}", "Creator": "exotutor"}
+    with PdfPages(out, metadata=info) as pdf:
+        for fig in pages:
+            pdf.savefig(fig)
+    return len(pages)

@@ -8,9 +8,7 @@ streams telemetry.
 from __future__ import annotations
 
 import io
-import tempfile
 from collections.abc import Iterator
-from pathlib import Path as FilePath
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, Depends, Path, Query, Request, Response
@@ -50,7 +48,8 @@ from sessions.errors import NotFoundError
 from sessions.models import Patient, TherapySession, User
 from sessions.passwords import hash_password, needs_rehash, verify_password
 from sessions.progress import patient_progress
-from sessions.reports import write_json, write_metrics_csv, write_pdf, write_telemetry_csv
+from sessions.report_cache import report_pdf as cached_report
+from sessions.reports import write_json, write_metrics_csv, write_telemetry_csv
 from sessions.repository import create_patient, create_user, effective_parameters, get_session
 
 router = APIRouter(prefix="/api")
@@ -408,16 +407,19 @@ def telemetry_csv(session_id: SessionId, _: Therapist, db: ReadDB) -> Response:
 
 
 @router.get("/sessions/{session_id}/report.pdf", tags=["reports"])
-def report_pdf(session_id: SessionId, _: Therapist, db: ReadDB) -> Response:
-    get_session(db, session_id)
-    with tempfile.TemporaryDirectory() as tmp:
-        path = FilePath(tmp) / "report.pdf"
-        write_pdf(db, session_id, path)
-        data = path.read_bytes()
+def report_pdf(session_id: SessionId, _: Therapist, request: Request) -> Response:
+    """The two-page clinical report, built once and then served from the store
+    (:mod:`sessions.report_cache`); ``report-technical.pdf`` has every detail."""
+    built = cached_report(_database(request), session_id, "clinical")
     return Response(
-        data,
+        built.data,
         media_type="application/pdf",
-        headers={"Content-Disposition": f'attachment; filename="session-{session_id}.pdf"'},
+        headers={
+            "Content-Disposition": f'attachment; filename="session-{session_id}.pdf"',
+            "X-Report-Pages": str(built.pages),
+            "X-Report-Cached": "true" if built.cached else "false",
+            "X-Report-Build-Seconds": f"{built.build_s:.2f}",
+        },
     )
 
 

@@ -21,7 +21,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from backend import api, ws
+from backend import api, clinic, ws
 from backend.manager import ConflictError, SessionManager
 from backend.plans import ForbiddenError
 from backend.settings import Settings
@@ -153,6 +153,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             allow_headers=["Authorization", "Content-Type"],
         )
     app.include_router(api.router)
+    app.include_router(clinic.router)
     app.include_router(ws.router)
     if FRONTEND_DIR.is_dir():
         app.mount("/", StaticFiles(directory=FRONTEND_DIR, html=True), name="dashboard")

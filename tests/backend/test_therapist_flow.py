@@ -109,7 +109,7 @@ def test_therapist_flow_end_to_end(live_server: LiveServer) -> None:
     assert len(telemetry) - 1 == summary["session"]["recorded_frames"]
     pdf = api.get(f"/api/sessions/{session_id}/report.pdf")
     assert pdf.headers["content-type"] == "application/pdf"
-    assert len(pypdf.PdfReader(io.BytesIO(pdf.content)).pages) >= 3
+    assert len(pypdf.PdfReader(io.BytesIO(pdf.content)).pages) == 2  # the clinical report
 
     progress = api.get(f"/api/patients/{patient_id}/progress")
     assert progress.status_code == 200

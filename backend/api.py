@@ -8,14 +8,19 @@ streams telemetry.
 from __future__ import annotations
 
 import io
+import tempfile
 from collections.abc import Iterator
+from pathlib import Path as FilePath
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, Depends, Path, Query, Request, Response
+from fastapi.responses import FileResponse
 from fastapi.security import OAuth2PasswordRequestForm
 from sqlalchemy import select
 from sqlalchemy.orm import Session
+from starlette.background import BackgroundTask
 
+from backend.jobs import JOBS, JobOut, ReplayIn
 from backend.manager import ConflictError, SessionManager
 from backend.schemas import (
     CLINICAL_ALPHA_RANGE,
@@ -404,6 +409,69 @@ def telemetry_csv(session_id: SessionId, _: Therapist, db: ReadDB) -> Response:
     return _text(
         write_telemetry_csv, db, session_id, "text/csv", f"session-{session_id}-telemetry.csv"
     )
+
+
+@router.get(
+    "/sessions/{session_id}/telemetry.mcap",
+    tags=["reports"],
+    response_class=FileResponse,
+    responses={200: {"content": {"application/octet-stream": {}}}},
+)
+def telemetry_mcap(session_id: SessionId, _: Therapist, db: ReadDB) -> FileResponse:
+    """The session's telemetry, step metrics and safety events as MCAP (Foxglove, Rerun,
+    PlotJuggler): one JSON channel per signal group, stamped with the loop clock. Built in a
+    temporary file (a long session is never held in memory) and streamed from it."""
+    from sessions.mcap_export import write_mcap
+
+    get_session(db, session_id)
+    with tempfile.NamedTemporaryFile(suffix=".mcap", delete=False) as tmp:
+        try:
+            write_mcap(db, session_id, tmp)
+        except BaseException:
+            FilePath(tmp.name).unlink(missing_ok=True)
+            raise
+    return FileResponse(
+        tmp.name,
+        media_type="application/octet-stream",
+        filename=f"session-{session_id}.mcap",
+        background=BackgroundTask(FilePath(tmp.name).unlink, missing_ok=True),
+    )
+
+
+# -- research: what-if replay -----------------------------------------------------------------
+
+
+@router.post(
+    "/sessions/{session_id}/replay",
+    response_model=JobOut,
+    status_code=202,
+    tags=["research"],
+)
+def start_replay(
+    session_id: SessionId, body: ReplayIn, _: Researcher, db: ReadDB, response: Response
+) -> JobOut:
+    """Re-simulate a recorded session (its patient's impedance step by step) under other
+    weights or another controller. Answers at once with a job; poll ``GET /api/replays/{id}``
+    until ``state`` is ``done`` (``result``: predicted metrics beside the recorded ones, as
+    ``exotutor replay --json``) or ``failed``."""
+    from sessions.replay import plan_replay, run_replay
+
+    plan = plan_replay(db, session_id, alpha=body.alpha, beta=body.beta, controller=body.controller)
+    job = JOBS.submit("replay", session_id, run_replay, plan)
+    response.headers["Location"] = f"/api/replays/{job.id}"
+    return job.out()
+
+
+@router.get("/replays/{job_id}", response_model=JobOut, tags=["research"])
+def read_replay(
+    job_id: Annotated[str, Path(min_length=1, max_length=64, description="A replay job's id")],
+    _: Researcher,
+) -> JobOut:
+    """A replay job: ``queued``, ``running``, ``done`` (with ``result``) or ``failed``."""
+    job = JOBS.get(job_id)
+    if job is None:
+        raise NotFoundError(f"replay job {job_id!r} does not exist (or was forgotten)")
+    return job.out()
 
 
 @router.get("/sessions/{session_id}/report.pdf", tags=["reports"])

@@ -3,6 +3,8 @@
 ``backend.cli`` (the composition root) imports this module; ``controller`` never does.
 
 * ``exotutor report SESSION_ID --format pdf|csv|json [--out FILE] [--table metrics|telemetry]``
+* ``exotutor export SESSION_ID --format mcap --out FILE``
+* ``exotutor replay SESSION_ID [--alpha A] [--beta B] [--controller KIND] [--json] [--plot FILE]``
 * ``exotutor progress PATIENT_CODE [--json]``
 * ``exotutor patients add|list|delete``, ``exotutor sessions list|simulate``
 * ``exotutor db info|upgrade``
@@ -117,6 +119,113 @@ def report(
                     stream.close()
         except ExotutorError as err:
             raise fail(err) from None
+
+
+EXPORT_FORMATS = ("mcap",)
+
+
+def export(
+    session_id: Annotated[
+        int, typer.Argument(help="The session's id (see `exotutor sessions list`).")
+    ],
+    format: Annotated[str, typer.Option("--format", "-f", help="mcap.")] = "mcap",
+    out: Annotated[Path | None, typer.Option(help="Output file; default session-ID.mcap.")] = None,
+) -> None:
+    """Export a session's telemetry for Foxglove, Rerun or PlotJuggler (MCAP, JSON channels)."""
+    from sessions.errors import StoreConfigError
+    from sessions.mcap_export import export_mcap
+    from sessions.repository import get_session
+
+    if format not in EXPORT_FORMATS:
+        raise fail(
+            StoreConfigError(f"--format {format!r}: allowed values are {', '.join(EXPORT_FORMATS)}")
+        )
+    path = out or Path(f"session-{session_id}.{format}")
+    with _store() as database, database.session() as db:
+        try:
+            get_session(db, session_id)  # before any file is created
+            with ERR_CONSOLE.status("writing MCAP"):
+                summary = export_mcap(db, session_id, path)
+        except ExotutorError as err:
+            raise fail(err) from None
+    ERR_CONSOLE.print(
+        f"{summary.frames} frames, {sum(summary.messages.values())} messages on "
+        f"{len(summary.messages)} channels written to {path}",
+        highlight=False,
+    )
+
+
+def replay(
+    session_id: Annotated[
+        int, typer.Argument(help="The session's id (see `exotutor sessions list`).")
+    ],
+    alpha: Annotated[
+        float | None,
+        typer.Option(help="Weight of squared tracking error, 1/rad^2 (default: as recorded)."),
+    ] = None,
+    beta: Annotated[
+        float | None,
+        typer.Option(help="Weight of squared robot torque, 1/(N m)^2 (default: as recorded)."),
+    ] = None,
+    controller: Annotated[
+        str | None,
+        typer.Option(help="Controller kind to replay with (default: the session's)."),
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    plot: Annotated[
+        Path | None,
+        typer.Option(help="Draw recorded and predicted E_RMS and stiffness per step (.png/.pdf)."),
+    ] = None,
+) -> None:
+    """What-if: re-simulate a recorded session (its patient, step by step) under other
+    weights or another controller; predicted metrics beside the recorded ones."""
+    from rich.table import Table
+
+    from sessions.replay import plan_replay, plot_replay, run_replay
+
+    with _store() as database, database.session() as db:
+        try:
+            plan = plan_replay(db, session_id, alpha=alpha, beta=beta, controller=controller)
+        except ExotutorError as err:
+            raise fail(err) from None
+    try:
+        with ERR_CONSOLE.status(f"replaying {plan.steps} steps"):
+            out = run_replay(plan)
+        if plot is not None:
+            plot_replay(out, str(plot))
+    except (ExotutorError, ValueError) as err:
+        raise fail(err) from None
+    if as_json:
+        typer.echo(json.dumps(out, indent=2))
+        return
+    rec = out["recorded"]
+    table = Table(
+        title=f"session {session_id}: last {out['metrics_last_steps']} of {out['steps']} steps, "
+        "actuated joints (seed 002 eqs. 5.1-5.3)"
+    )
+    for col in ("metric", "recorded", "replay", "change"):
+        table.add_column(col, justify="right")
+    table.add_row(
+        "controller",
+        f"{rec['controller']} α={rec.get('alpha')} β={rec.get('beta')}",
+        f"{out['controller']} α={out['alpha']} β={out['beta']}",
+        "",
+    )
+    for key, label in (
+        ("e_rms_deg", "E_RMS (deg)"),
+        ("tau_user_rms_nm", "τ_user RMS (N m)"),
+        ("tau_robot_rms_nm", "τ_robot RMS (N m)"),
+    ):
+        r, p, c = rec["metrics"][key], out["predicted"]["metrics"][key], out["change"][key]
+        table.add_row(
+            label,
+            "—" if r is None else f"{r:.3f}",
+            f"{p:.3f}",
+            "—" if c is None else f"{c:+.3f}",
+        )
+    Console().print(table)
+    if plot is not None:
+        ERR_CONSOLE.print(f"plot written to {plot}", highlight=False)
 
 
 def progress(
@@ -381,7 +490,7 @@ def users_list() -> None:
 
 
 def register(app: typer.Typer) -> None:
-    """Add `report`, `progress` and the `patients`, `sessions`, `db` and `users` groups."""
+    """Add `report`, `export`, `replay`, `progress` and the `patients`, `sessions`, `db` and `users` groups."""
     patients_app = typer.Typer(no_args_is_help=True, help="Patients (pseudonymous codes).")
     sessions_app = typer.Typer(no_args_is_help=True, help="Recorded sessions.")
     db_app = typer.Typer(no_args_is_help=True, help="The session store's database.")
@@ -391,6 +500,8 @@ def register(app: typer.Typer) -> None:
     app.add_typer(sessions_app, name="sessions")
     app.add_typer(db_app, name="db")
     app.command()(report)
+    app.command()(export)
+    app.command()(replay)
     app.command()(progress)
     patients_app.command("add")(patients_add)
     patients_app.command("list")(patients_list)

@@ -1,0 +1,308 @@
+"""A session's telemetry as an MCAP file, for the tools researchers already use (Foxglove,
+Rerun, PlotJuggler read MCAP).
+
+One channel per signal group, each message one JSON object with a JSON schema, stamped with
+the loop clock (``t_s`` of the frame, in ns: log and publish time):
+
+* ``/exotutor/gait``: ``step``, ``tick``, ``phase`` (fraction of the stride), ``subphase``;
+* ``/exotutor/angles``: per joint ``q_rad`` (measured) and ``q_desired_rad``;
+* ``/exotutor/velocities``: per joint ``qd_rad_s``;
+* ``/exotutor/torques``: per joint ``tau_command_nm``, ``tau_robot_nm``, ``tau_user_estimate_nm``;
+* ``/exotutor/impedance``: per joint ``robot_stiffness_nm_per_rad``, ``robot_damping_nms_per_rad``;
+* ``/exotutor/step_metrics``: one message per stored step metric (step, sub-phase, joint),
+  stamped at the sub-phase's start;
+* ``/exotutor/safety``: one message per safety event.
+
+Joints are those the session's exoskeleton has; values are in the model convention of the
+store (:mod:`sessions.models`); a value the loop did not have (NaN) is ``null``. The file is
+written chunk by chunk from the database (a stored chunk at a time, never the whole session
+in memory) into any binary stream.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from numpy.typing import NDArray
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from controller.runtime.telemetry import PACKED_COLUMNS
+from sessions.models import SafetyEvent, StepMetric, TelemetryChunk
+from sessions.progress import present_joints
+from sessions.repository import get_session, software_version
+from sessions.telemetry import decode
+
+TOPIC_PREFIX = "/exotutor"
+PROFILE = ""  # no ROS profile: plain JSON messages
+
+
+@dataclass(frozen=True, slots=True)
+class SignalGroup:
+    """One telemetry channel: its topic, and the per-joint and scalar fields it carries."""
+
+    name: str
+    joint_fields: tuple[str, ...] = ()
+    scalar_fields: tuple[str, ...] = ()
+    description: str = ""
+
+    @property
+    def topic(self) -> str:
+        return f"{TOPIC_PREFIX}/{self.name}"
+
+
+GROUPS: tuple[SignalGroup, ...] = (
+    SignalGroup(
+        "gait",
+        scalar_fields=("step", "tick", "phase", "subphase"),
+        description="where in the gait the loop was: step, tick in the swing, stride phase",
+    ),
+    SignalGroup("angles", ("q_rad", "q_desired_rad"), description="joint angles, rad"),
+    SignalGroup("velocities", ("qd_rad_s",), description="joint velocities, rad/s"),
+    SignalGroup(
+        "torques",
+        ("tau_command_nm", "tau_robot_nm", "tau_user_estimate_nm"),
+        description="commanded and delivered robot torque, estimated patient torque, N m",
+    ),
+    SignalGroup(
+        "impedance",
+        ("robot_stiffness_nm_per_rad", "robot_damping_nms_per_rad"),
+        description="the robot's impedance in force",
+    ),
+)
+"""The telemetry channels, in the order they are registered."""
+
+STEP_METRIC_FIELDS = (
+    "step",
+    "subphase",
+    "joint",
+    "samples",
+    "t_start_s",
+    "e_rms_deg",
+    "tau_user_rms_nm",
+    "tau_robot_rms_nm",
+    "robot_stiffness_nm_per_rad",
+    "robot_damping_nms_per_rad",
+    "patient_stiffness_nm_per_rad",
+    "patient_damping_nms_per_rad",
+)
+SAFETY_FIELDS = ("t_s", "kind", "joint", "value", "limit", "message")
+STEP_METRICS_TOPIC = f"{TOPIC_PREFIX}/step_metrics"
+SAFETY_TOPIC = f"{TOPIC_PREFIX}/safety"
+
+_NUMBER = {"type": ["number", "null"]}
+
+
+def group_schema(group: SignalGroup, joints: Sequence[str]) -> dict[str, Any]:
+    """The JSON schema of a telemetry group's messages."""
+    props: dict[str, Any] = {"t_s": {"type": "number", "description": "loop time, s"}}
+    for name in group.scalar_fields:
+        props[name] = dict(_NUMBER)
+    for joint in joints:
+        props[joint] = {
+            "type": "object",
+            "properties": {name: dict(_NUMBER) for name in group.joint_fields},
+            "required": list(group.joint_fields),
+        }
+    return {
+        "title": f"exotutor.{group.name}",
+        "description": group.description,
+        "type": "object",
+        "properties": props,
+        "required": list(props),
+    }
+
+
+def _table_schema(title: str, fields: Sequence[str], strings: Sequence[str]) -> dict[str, Any]:
+    return {
+        "title": title,
+        "type": "object",
+        "properties": {
+            f: ({"type": ["string", "null"]} if f in strings else dict(_NUMBER)) for f in fields
+        },
+        "required": list(fields),
+    }
+
+
+def _value(v: Any) -> Any:
+    """A JSON value: NaN and infinities (not JSON) as null."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def _chunks(db: Session, session_id: int) -> Iterator[NDArray[np.float32]]:
+    """The session's stored telemetry, one chunk at a time (streamed from the database)."""
+    stmt = (
+        select(
+            TelemetryChunk.data,
+            TelemetryChunk.frames,
+            TelemetryChunk.columns,
+            TelemetryChunk.encoding,
+        )
+        .where(TelemetryChunk.session_id == session_id)
+        .order_by(TelemetryChunk.seq)
+        .execution_options(yield_per=8)
+    )
+    for chunk in db.execute(stmt):
+        yield decode(chunk.data, chunk.frames, chunk.columns, chunk.encoding)
+
+
+def _ns(t_s: float) -> int:
+    return max(0, round(t_s * 1e9))
+
+
+@dataclass(frozen=True, slots=True)
+class McapSummary:
+    """What :func:`write_mcap` wrote: messages per topic."""
+
+    messages: dict[str, int]
+
+    @property
+    def frames(self) -> int:
+        return self.messages.get(GROUPS[0].topic, 0)
+
+
+def write_mcap(db: Session, session_id: int, out: IO[bytes]) -> McapSummary:
+    """Write session ``session_id`` as MCAP to the binary stream ``out``.
+
+    Raises:
+        NotFoundError: no such session.
+    """
+    from mcap.writer import Writer
+
+    session = get_session(db, session_id)
+    joints = present_joints(session.exoskeleton_configuration)
+    columns: Sequence[str] = session.telemetry_columns or PACKED_COLUMNS
+    index = {name: i for i, name in enumerate(columns)}
+    writer = Writer(out)
+    writer.start(profile=PROFILE, library=f"exotutor {software_version()}")
+    writer.add_metadata(
+        "session",
+        {
+            "id": str(session.id),
+            "patient": session.patient.code,
+            "state": session.state,
+            "plant": session.plant,
+            "exoskeleton_configuration": session.exoskeleton_configuration,
+            "controller_kind": session.controller_kind,
+            "controller_params": json.dumps(session.controller_params),
+            "software_version": session.software_version,
+            "joints": ",".join(joints),
+            "time": "loop clock, s since the session's first tick (log_time = t_s in ns)",
+        },
+    )
+    counts: dict[str, int] = {}
+    channels: list[tuple[int, SignalGroup, list[int], list[tuple[str, list[tuple[str, int]]]]]] = []
+    for group in GROUPS:
+        schema_id = writer.register_schema(
+            name=f"exotutor.{group.name}",
+            encoding="jsonschema",
+            data=json.dumps(group_schema(group, joints)).encode(),
+        )
+        channel_id = writer.register_channel(
+            topic=group.topic, message_encoding="json", schema_id=schema_id
+        )
+        scalars = [index[name] for name in group.scalar_fields]
+        per_joint = [
+            (joint, [(name, index[f"{name}[{joint}]"]) for name in group.joint_fields])
+            for joint in joints
+        ]
+        channels.append((channel_id, group, scalars, per_joint))
+        counts[group.topic] = 0
+    t_col = index["t_s"]
+    for rows in _chunks(db, session_id):
+        cells = rows.astype(np.float64).astype(object)
+        cells[~np.isfinite(rows)] = None  # NaN is not JSON
+        values = cells.tolist()  # plain floats and None: fast to encode
+        for row in values:
+            t_s = row[t_col]
+            stamp = _ns(t_s)
+            for channel_id, group, scalars, per_joint in channels:
+                msg: dict[str, Any] = {"t_s": t_s}
+                for name, i in zip(group.scalar_fields, scalars, strict=True):
+                    msg[name] = row[i]
+                for joint, fields in per_joint:
+                    msg[joint] = {name: row[i] for name, i in fields}
+                writer.add_message(
+                    channel_id,
+                    log_time=stamp,
+                    publish_time=stamp,
+                    data=json.dumps(msg, allow_nan=False).encode(),
+                    sequence=counts[group.topic],
+                )
+                counts[group.topic] += 1
+    counts[STEP_METRICS_TOPIC] = _write_table(
+        writer,
+        db,
+        STEP_METRICS_TOPIC,
+        "exotutor.step_metric",
+        STEP_METRIC_FIELDS,
+        ("joint",),
+        select(StepMetric)
+        .where(StepMetric.session_id == session_id)
+        .order_by(StepMetric.t_start_s, StepMetric.step, StepMetric.subphase, StepMetric.joint),
+        "t_start_s",
+    )
+    counts[SAFETY_TOPIC] = _write_table(
+        writer,
+        db,
+        SAFETY_TOPIC,
+        "exotutor.safety_event",
+        SAFETY_FIELDS,
+        ("kind", "joint", "message"),
+        select(SafetyEvent)
+        .where(SafetyEvent.session_id == session_id)
+        .order_by(SafetyEvent.t_s, SafetyEvent.id),
+        "t_s",
+    )
+    writer.finish()
+    return McapSummary(counts)
+
+
+def _write_table(
+    writer: Any,
+    db: Session,
+    topic: str,
+    title: str,
+    fields: Sequence[str],
+    strings: Sequence[str],
+    stmt: Any,
+    time_field: str,
+) -> int:
+    schema_id = writer.register_schema(
+        name=title,
+        encoding="jsonschema",
+        data=json.dumps(_table_schema(title, fields, strings)).encode(),
+    )
+    channel_id = writer.register_channel(topic=topic, message_encoding="json", schema_id=schema_id)
+    n = 0
+    for record in db.scalars(stmt.execution_options(yield_per=500)):
+        msg = {f: _value(getattr(record, f)) for f in fields}
+        stamp = _ns(float(getattr(record, time_field)))
+        writer.add_message(
+            channel_id,
+            log_time=stamp,
+            publish_time=stamp,
+            data=json.dumps(msg, allow_nan=False).encode(),
+            sequence=n,
+        )
+        n += 1
+    return n
+
+
+def export_mcap(db: Session, session_id: int, path: str | Path) -> McapSummary:
+    """:func:`write_mcap` into the file ``path`` (created or replaced).
+
+    Raises:
+        NotFoundError: no such session (no file is created).
+    """
+    get_session(db, session_id)
+    with Path(path).open("wb") as out:
+        return write_mcap(db, session_id, out)

@@ -18,13 +18,17 @@ from fastapi import FastAPI, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
+from fastapi.middleware.trustedhost import TrustedHostMiddleware
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from backend import api, clinic, ws
+from backend import api, auth, clinic, ws
+from backend.accounts import AccountCache, StreamTickets
 from backend.manager import ConflictError, SessionManager
+from backend.middleware import BodyLimit, SecurityHeaders
 from backend.plans import ForbiddenError
 from backend.settings import Settings
+from backend.throttle import LoginGuard, RateLimitError
 from controller.errors import ConfigError, ExotutorError
 from sessions.db import open_database
 from sessions.errors import (
@@ -44,6 +48,7 @@ STATUS_OF: tuple[tuple[type[Exception], int], ...] = (
     (IllegalTransitionError, 409),
     (SessionClosedError, 409),
     (ConfirmationError, 409),
+    (RateLimitError, 429),
     (ConfigError, 422),
     (ExotutorError, 409),
 )
@@ -51,6 +56,12 @@ STATUS_OF: tuple[tuple[type[Exception], int], ...] = (
 
 
 def _domain_error(_request: Request, exc: Exception) -> JSONResponse:
+    if isinstance(exc, RateLimitError):
+        return JSONResponse(
+            {"detail": str(exc)},
+            status_code=429,
+            headers={"Retry-After": str(exc.retry_after_s)},
+        )
     for cls, code in STATUS_OF:
         if isinstance(exc, cls):
             return JSONResponse({"detail": str(exc)}, status_code=code)
@@ -110,6 +121,15 @@ def _start_viewer(app: FastAPI, settings: Settings) -> tuple[Any, Any] | None:
     return viewer, feed
 
 
+def trusted_hosts(settings: Settings) -> list[str]:
+    """Host names the server answers to (a guard against DNS rebinding)."""
+    if settings.allowed_hosts:
+        return list(settings.allowed_hosts)
+    if settings.host in ("0.0.0.0", "::"):
+        return ["*"]
+    return sorted({"127.0.0.1", "localhost", "::1", "[::1]", settings.host})
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The exotutor server (REST, WebSocket, dashboard) configured by ``settings``.
 
@@ -117,12 +137,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         ConfigError: settings that are unsafe to serve (see :meth:`Settings.check_deployable`).
     """
     settings = settings if settings is not None else Settings()
-    settings.check_deployable()
+    secret_key = settings.signing_key()  # refuses a CAN plant without an explicit key
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         database = open_database(settings.database_url)
         app.state.database = database
+        app.state.accounts = AccountCache(database)
         app.state.manager = SessionManager(settings, database)
         view = _start_viewer(app, settings)
         app.state.viewer = view[0] if view else None
@@ -130,6 +151,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             yield
         finally:
             app.state.manager.close()
+            app.state.accounts.close()
             if view is not None:
                 view[1].stop()
                 view[0].close()
@@ -142,9 +164,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
     )
     app.state.settings = settings
+    app.state.secret_key = secret_key
+    app.state.tickets = StreamTickets()
+    app.state.login_guard = LoginGuard()
     for cls, _code in STATUS_OF:
         app.add_exception_handler(cls, _domain_error)
     app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_middleware(SecurityHeaders, frame_src="http: https:")
+    app.add_middleware(TrustedHostMiddleware, allowed_hosts=trusted_hosts(settings))
+    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)  # outermost: first
     if settings.allowed_origins:
         app.add_middleware(
             CORSMiddleware,
@@ -152,6 +180,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             allow_methods=["*"],
             allow_headers=["Authorization", "Content-Type"],
         )
+    app.include_router(auth.router)  # before api: its login is the hardened one
     app.include_router(api.router)
     app.include_router(clinic.router)
     app.include_router(ws.router)

@@ -71,6 +71,10 @@ class LiveServer:
     def log(self) -> str:
         return self.log_path.read_text(errors="replace")
 
+    def signing_key(self) -> str:
+        """The key the server generated into its data directory (tests forge tokens with it)."""
+        return (Path(self.env["EXOTUTOR_DATA_DIR"]) / "secret.key").read_text().strip()
+
 
 def _wait_healthy(server: LiveServer, timeout_s: float) -> None:
     deadline = time.monotonic() + timeout_s

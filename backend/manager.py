@@ -32,6 +32,7 @@ import numpy as np
 from sqlalchemy.orm import Session
 
 from backend.estop import AuditWriter, EStopLatch
+from backend.limits import InstallationLimits
 from backend.plans import (
     check_request,
     check_weights_for_role,
@@ -43,7 +44,10 @@ from backend.runtime import SessionRuntime, SessionRuntimeError
 from backend.schemas import LinkLossIn, LiveStatus, SessionIn, SessionOut
 from backend.security import Principal
 from backend.settings import Settings
+from backend.throttle import TokenBucket
 from controller.errors import ConfigError, ExotutorError
+from controller.model.conventions import JOINTS
+from controller.model.exoskeleton import CONFIGURATIONS, JointMode
 from controller.runtime.commands import (
     Command,
     CommandReply,
@@ -69,6 +73,10 @@ from sessions.state import SessionState
 
 LOG = logging.getLogger(__name__)
 WATCHDOG_PERIOD_S = 0.1
+
+
+def _active_joints(mask: Any) -> dict[str, bool]:
+    return dict(zip(JOINTS, (bool(a) for a in mask), strict=True))
 
 
 class ConflictError(ExotutorError):
@@ -100,7 +108,9 @@ class SessionManager:
         self._links: dict[int, _LinkState] = {}
         self._clients: dict[int, _Client] = {}
         self._client_ids = itertools.count(1)
+        self._budgets: dict[int, TokenBucket] = {}
         self._lock = threading.RLock()
+        self.limits = InstallationLimits.from_settings(settings)
         self.latch = EStopLatch(Path(settings.data_dir) if settings.data_dir else data_dir())
         self.audit = AuditWriter(database)
         self._stop = threading.Event()
@@ -188,6 +198,11 @@ class SessionManager:
         check_request(body, principal)
         raw = scenario_document(body, patient, self.settings)
         scenario = build_scenario(raw)
+        active = _active_joints(scenario.setup.exoskeleton.active_mask)
+        self.limits.check_scenario(dict(body.scenario or {}), active)
+        self.limits.check_controller(
+            {k: v for k, v in body.controller.model_dump().items() if k != "kind"}, active
+        )
         link = body.link_loss or LinkLossIn(
             policy=self.settings.link_loss_policy,
             timeout_s=self.settings.link_loss_timeout_s,
@@ -395,6 +410,7 @@ class SessionManager:
             ConflictError: the session has ended, or its controller has no weights.
         """
         check_weights_for_role(principal, alpha, beta)
+        self._spend_change(session_id)
         with self.database.transaction() as db:
             session = get_session(db, session_id)
             kind = session.controller_kind
@@ -422,6 +438,7 @@ class SessionManager:
         """
         if not changes:
             raise ConfigError("controller: give at least one parameter to change")
+        self._spend_change(session_id)
         changes = dict(changes)
         new_kind = changes.pop("kind", None)
         with self.database.transaction() as db:
@@ -430,6 +447,9 @@ class SessionManager:
             kind = new_kind or session.controller_kind
             base = dict(session.controller_params) if kind == session.controller_kind else {}
             merged = effective_parameters(kind, {**base, **changes})  # validates, or raises
+            modes = CONFIGURATIONS.get(session.exoskeleton_configuration)
+            active = _active_joints([m is JointMode.ACTIVE for m in modes] if modes else [1, 1, 1])
+        self.limits.check_controller(changes, active)
         # The loop keeps the stiffness in force across a rebuild of the same kind; a new
         # kind, or a new stiffness asked for, starts from the value given.
         if "stiffness_nm_per_rad" in merged and (
@@ -464,6 +484,19 @@ class SessionManager:
                     )
             db.flush()
             return session.controller_kind, dict(session.controller_params)
+
+    def _spend_change(self, session_id: int) -> None:
+        """One live change of this session's budget (REST and socket alike).
+
+        Raises:
+            RateLimitError: over ``live_changes_per_s`` (HTTP 429).
+        """
+        rate = self.settings.live_changes_per_s
+        with self._lock:
+            bucket = self._budgets.get(session_id)
+            if bucket is None:
+                bucket = self._budgets[session_id] = TokenBucket(rate, max(2.0 * rate, 1.0))
+        bucket.take(f"live changes of session {session_id}")
 
     def _check_stiffness_step(self, session_id: int, new_k: Any) -> None:
         """Refuse a live stiffness increase above the per-change limit (a decrease is safe).

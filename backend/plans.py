@@ -11,12 +11,14 @@ from __future__ import annotations
 
 from typing import Any
 
+from backend.limits import DEFAULT_TORQUE_LIMIT_NM, InstallationLimits
 from backend.runtime import SessionPlan
 from backend.schemas import CLINICAL_ALPHA_RANGE, CLINICAL_BETA_RANGE, SessionIn
 from backend.security import Principal
 from backend.settings import Settings
 from controller.control.base import make_controller
 from controller.errors import ConfigError
+from controller.model.conventions import JOINTS
 from controller.sim.scenario import apply_overrides, build_scenario
 from sessions.models import Patient, TherapySession
 from sessions.repository import effective_parameters
@@ -101,13 +103,24 @@ def check_request(body: SessionIn, principal: Principal) -> None:
 
 
 def plan_for(session: TherapySession, settings: Settings) -> SessionPlan:
-    """The plan a stored session runs: its scenario with its current controller."""
+    """The plan a stored session runs: its scenario with its current controller, under the
+    installation's limits (its torque limit lowered to theirs where it was higher)."""
     stored = dict(session.scenario or {})
     raw = dict(stored.get("raw", {}))
     raw["controller"] = {"kind": session.controller_kind, **dict(session.controller_params)}
+    limits = InstallationLimits.from_settings(settings)
+    active = dict(
+        zip(JOINTS, build_scenario(raw).setup.exoskeleton.active_mask.tolist(), strict=True)
+    )
+    exo = dict(raw.get("exoskeleton", {}))
+    exo["torque_limit_nm"] = min(
+        float(exo.get("torque_limit_nm", DEFAULT_TORQUE_LIMIT_NM)), limits.torque_cap_nm(active)
+    )
+    raw["exoskeleton"] = exo
     scenario = build_scenario(raw)
     make_controller(scenario.controller_kind, scenario.controller_params)
     return SessionPlan(
+        safety=limits.safety_limits(scenario.setup.torque_limit_nm),
         scenario=scenario,
         duration_s=float(stored.get("duration_s", 300.0)),
         plant=settings.plant,

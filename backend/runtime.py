@@ -28,6 +28,7 @@ from controller.estimation.impedance_ls import estimate_step_impedance
 from controller.runtime.channel import TelemetryReader
 from controller.runtime.commands import Command, CommandReply, LoopStatus, Start, Stop
 from controller.runtime.loop_process import LoopConfig, LoopProcess, LoopProcessError
+from controller.runtime.safety import SafetyLimits
 from controller.runtime.safety_block import SafetyBlock
 from controller.runtime.telemetry import TelemetryFrame
 from controller.sim.scenario import Scenario
@@ -54,6 +55,8 @@ class SessionPlan:
     plant_options: Mapping[str, Any]
     estimator: str = "augmented"
     realtime_priority: int | None = None
+    safety: SafetyLimits | None = None
+    """The supervisor's limits (the installation's, lowered by the session); None: defaults."""
 
     @property
     def max_ticks(self) -> int:
@@ -100,6 +103,7 @@ class SessionRuntime:
                 controller=plan.scenario.controller_kind,
                 controller_params=dict(plan.scenario.controller_params),
                 estimator=plan.estimator,
+                safety=plan.safety,
                 max_ticks=plan.max_ticks,
                 realtime_priority=plan.realtime_priority,
             ),

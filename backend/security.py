@@ -1,7 +1,8 @@
 """Login tokens and roles: who may do what through the API.
 
 A token is a JWT (HS256, signed with the server's secret key) carrying the user name, the
-role and an expiry. Roles nest by what they may change, not by rank:
+role, the user's token version (a logout, a password change or a disable raises it: see
+:mod:`backend.accounts`) and an expiry. Roles nest by what they may change, not by rank:
 
 * ``therapist``: patients, sessions, presets, α and β within clinical bounds, e-stop reset;
 * ``researcher``: everything a therapist may, plus every controller parameter and the full
@@ -40,15 +41,25 @@ class Principal:
     user_id: int
     username: str
     role: str
+    token_version: int = 0
 
     def may(self, right: str) -> bool:
         return right in ROLE_RIGHTS.get(self.role, frozenset())
 
 
-def issue_token(secret: str, user_id: int, username: str, role: str, expiry_s: float) -> str:
-    """A signed token for the user, valid for ``expiry_s`` seconds."""
+def issue_token(
+    secret: str, user_id: int, username: str, role: str, expiry_s: float, version: int = 0
+) -> str:
+    """A signed token for the user, valid for ``expiry_s`` seconds or until revoked."""
     now = int(time.time())
-    claims = {"sub": username, "uid": user_id, "role": role, "iat": now, "exp": now + int(expiry_s)}
+    claims = {
+        "sub": username,
+        "uid": user_id,
+        "role": role,
+        "ver": version,
+        "iat": now,
+        "exp": now + int(expiry_s),
+    }
     return jwt.encode(claims, secret, algorithm=ALGORITHM)
 
 
@@ -60,7 +71,12 @@ def read_token(secret: str, token: str) -> Principal:
     """
     try:
         claims = jwt.decode(token, secret, algorithms=[ALGORITHM], options={"require": ["exp"]})
-        principal = Principal(int(claims["uid"]), str(claims["sub"]), str(claims["role"]))
+        principal = Principal(
+            int(claims["uid"]),
+            str(claims["sub"]),
+            str(claims["role"]),
+            int(claims.get("ver", 0)),
+        )
     except (jwt.PyJWTError, KeyError, TypeError, ValueError) as err:
         raise unauthorized(f"invalid token: {err}") from None
     if principal.role not in ROLE_RIGHTS:
@@ -74,13 +90,34 @@ def unauthorized(detail: str) -> HTTPException:
     )
 
 
+def check_account(request: Request, principal: Principal) -> Principal:
+    """401 for a token of a disabled account or one revoked since it was issued."""
+    state = request.app.state.accounts.state(principal.user_id)
+    if state is None or state.disabled:
+        raise unauthorized("this account is disabled or no longer exists")
+    if state.token_version != principal.token_version:
+        raise unauthorized("this token was revoked (logout, password change or disable)")
+    return principal
+
+
+def _bearer(request: Request, token: str | None) -> Principal:
+    if not token:
+        raise unauthorized("not authenticated: send 'Authorization: Bearer <token>'")
+    return read_token(request.app.state.secret_key, token)
+
+
 def current_principal(
     request: Request, token: Annotated[str | None, Depends(oauth2_scheme)]
 ) -> Principal:
     """The caller of this request (FastAPI dependency); 401 without a valid token."""
-    if not token:
-        raise unauthorized("not authenticated: send 'Authorization: Bearer <token>'")
-    return read_token(request.app.state.settings.secret_key, token)
+    return check_account(request, _bearer(request, token))
+
+
+async def signed_principal(
+    request: Request, token: Annotated[str | None, Depends(oauth2_scheme)]
+) -> Principal:
+    """The caller by signature and expiry alone (no database): for the e-stop only."""
+    return _bearer(request, token)
 
 
 def require(right: str) -> Callable[[Principal], Principal]:
@@ -98,6 +135,8 @@ def require(right: str) -> Callable[[Principal], Principal]:
 
 
 CurrentUser = Annotated[Principal, Depends(current_principal)]
+SignedUser = Annotated[Principal, Depends(signed_principal)]
+"""Any correctly signed token: pressing the e-stop is always safe, and waits on nothing."""
 Therapist = Annotated[Principal, Depends(require("therapist"))]
 Researcher = Annotated[Principal, Depends(require("researcher"))]
 Admin = Annotated[Principal, Depends(require("admin"))]

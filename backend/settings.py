@@ -1,15 +1,17 @@
 """Server settings, from the environment (prefix ``EXOTUTOR_``) or from arguments.
 
 With no settings at all the server is a development instance: loopback only, the simulator,
-SQLite in the data directory. The signing key of the login tokens then defaults to a
-published value, which is refused anywhere a person could reach the server from the
-network (``mode = production`` or a non-loopback host): a token signed with a known key
-would let anyone move a joint.
+SQLite in the data directory. No signing key is published anywhere: without
+``EXOTUTOR_SECRET_KEY`` the server generates a random one, once, into its data directory
+(``secret.key``, mode 0600), and a server that moves real drives (``plant = can``) refuses to
+start without an explicit key (a key on the machine's disk is not the clinic's to rotate).
 """
 
 from __future__ import annotations
 
 import ipaddress
+import os
+import secrets
 from pathlib import Path
 from typing import Literal
 
@@ -18,8 +20,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from controller.errors import ConfigError
 
-DEVELOPMENT_SECRET = "exotutor-development-secret-do-not-deploy"
-"""The default signing key: good for a laptop, refused on a network (see module doc)."""
+SECRET_FILE = "secret.key"
 
 PLANT_KINDS = ("sim", "can", "can-emulator")
 
@@ -53,7 +54,8 @@ class Settings(BaseSettings):
     """Drive node id per actuated joint, e.g. ``{"knee": 2}`` (empty: the drive defaults)."""
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=1, le=65535)
-    secret_key: str = DEVELOPMENT_SECRET
+    secret_key: str | None = None
+    """Signs the login tokens; None: a random key generated once into the data directory."""
     token_expiry_s: float = Field(default=8 * 3600.0, ge=60.0, le=7 * 24 * 3600.0)
     """Lifetime of a login token (default: a clinic shift)."""
     allowed_origins: list[str] = Field(default_factory=list)
@@ -78,13 +80,49 @@ class Settings(BaseSettings):
     allowed the loop runs under the normal scheduler and says so in the log). A loop that
     preempts the web server keeps its deadlines on a busy machine; it sleeps most of each
     tick, so it cannot starve the rest."""
+    torque_limit_nm: dict[str, float] = Field(default_factory=dict)
+    """Installation limit of each joint's torque, N m (JSON, e.g. ``{"knee": 40}``; a joint
+    not named: 60). Sent to the drives at bring-up; a session may only lower it."""
+    velocity_limit_rad_s: float = Field(default=10.0, ge=0.1, le=100.0)
+    """Installation limit of joint speed (a faster joint stops the session), rad/s."""
+    stiffness_max_nm_per_rad: float = Field(default=300.0, ge=1.0, le=2000.0)
+    """Installation limit of any controller's robot stiffness, N m/rad."""
+    rom_warn_margin_deg: float = Field(default=10.0, ge=0.0, le=90.0)
+    rom_stop_margin_deg: float = Field(default=20.0, ge=0.1, le=90.0)
+    """Range-of-motion margins past the task's range: assistance fades, then stops, deg."""
+    live_changes_per_s: float = Field(default=5.0, ge=0.1, le=100.0)
+    """Live parameter changes a session accepts per second (a burst of twice that);
+    beyond it the API answers 429."""
+    torque_envelope_growth_nm_per_s: float = Field(default=10.0, ge=0.1, le=1000.0)
+    """After a live change, how fast the loop lets each joint's torque envelope grow, N m/s."""
+    stiffness_growth_nm_per_rad_s: float = Field(default=40.0, ge=0.1, le=10000.0)
+    """After a live change, how fast the loop lets the robot stiffness grow, N m/rad/s."""
+    max_sockets_per_user: int = Field(default=16, ge=1, le=1000)
+    """Telemetry sockets one user may hold open at once (4429 beyond)."""
+    max_body_bytes: int = Field(default=1_048_576, ge=1024, le=64 * 1_048_576)
+    """Largest request body, checked before it is read (413 beyond)."""
+    allowed_hosts: list[str] = Field(default_factory=list)
+    """Host names the server answers to (an empty list: loopback names and ``host``; with
+    ``host = 0.0.0.0`` any name)."""
     max_running_sessions: int = Field(default=4, ge=1, le=32)
     """Sessions whose loops may run at once (each is a process on its own core, ideally)."""
 
+    @field_validator("torque_limit_nm")
+    @classmethod
+    def _torque_limits(cls, value: dict[str, float]) -> dict[str, float]:
+        for joint, limit in value.items():
+            if joint not in ("hip", "knee", "ankle"):
+                raise ValueError(
+                    f"torque_limit_nm.{joint}: unknown joint; allowed: hip, knee, ankle"
+                )
+            if not (1.0 <= float(limit) <= 500.0):
+                raise ValueError(f"torque_limit_nm.{joint} = {limit}: allowed range is 1-500 N m")
+        return {j: float(v) for j, v in value.items()}
+
     @field_validator("secret_key")
     @classmethod
-    def _secret_long_enough(cls, value: str) -> str:
-        if len(value) < 16:
+    def _secret_long_enough(cls, value: str | None) -> str | None:
+        if value is not None and len(value) < 16:
             raise ValueError("secret_key: at least 16 characters")
         return value
 
@@ -92,16 +130,44 @@ class Settings(BaseSettings):
         """Refuse a configuration that would be unsafe to serve.
 
         Raises:
-            ConfigError: the default secret outside development on loopback.
+            ConfigError: a CAN plant (real drives) without an explicit signing key.
         """
-        if self.secret_key == DEVELOPMENT_SECRET and (
-            self.mode != "development" or not is_loopback(self.host)
-        ):
+        if self.plant == "can" and self.secret_key is None:
             raise ConfigError(
-                "EXOTUTOR_SECRET_KEY: the default development key is only allowed in "
-                "development mode on a loopback host; set a random key of at least 16 "
-                f"characters (mode = {self.mode}, host = {self.host})"
+                "EXOTUTOR_SECRET_KEY: a server that moves real drives (plant = can) needs an "
+                "explicit random key of at least 16 characters"
             )
+
+    def signing_key(self) -> str:
+        """The key that signs login tokens: the configured one, or the data directory's
+        generated one (created now, mode 0600, if there is none yet).
+
+        Raises:
+            ConfigError: no key where one is required (see :meth:`check_deployable`).
+        """
+        self.check_deployable()
+        if self.secret_key is not None:
+            return self.secret_key
+        from sessions.db import data_dir
+
+        directory = Path(self.data_dir) if self.data_dir else data_dir()
+        directory.mkdir(parents=True, exist_ok=True)
+        path = directory / SECRET_FILE
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        except FileExistsError:
+            if path.stat().st_mode & 0o077:
+                os.chmod(path, 0o600)  # nobody else may read what signs the tokens
+            key = path.read_text("utf-8").strip()
+            if len(key) < 16:
+                raise ConfigError(f"{path}: the generated key is damaged; delete it") from None
+            return key
+        key = secrets.token_urlsafe(48)
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(key)
+            fh.flush()
+            os.fsync(fh.fileno())
+        return key
 
     def can_plant_options(self) -> dict[str, object]:
         """The CAN plant's options from these settings (``sim``: none)."""

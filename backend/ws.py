@@ -13,8 +13,13 @@ Client messages (JSON): ``{"type": "heartbeat"}``, ``{"type": "set_weights", "al
 "beta"}``, ``{"type": "estop"}``; answered ``{"type": "ack", ...}`` or ``{"type": "error",
 "detail"}``. Any message counts as a heartbeat for the link-loss policy.
 
-Close codes: 4401 bad or missing token, 4404 unknown session, 4409 session not running,
-4422 bad query parameter.
+Authentication: ``?ticket=…`` (single use, from ``POST /api/stream-tickets``: no bearer
+token in the URL) or, for scripts, ``?token=…``. A browser's ``Origin`` must be the server's
+own or one of ``EXOTUTOR_ALLOWED_ORIGINS``. The token is checked again about once a second:
+a logout, a password change or a disabled account closes the socket with 4401.
+
+Close codes: 4401 bad, missing or revoked token, 4403 foreign origin, 4404 unknown session,
+4409 session not running, 4422 bad query parameter, 4429 too many sockets of this user.
 """
 
 from __future__ import annotations
@@ -41,6 +46,8 @@ router = APIRouter()
 DEFAULT_RATE_HZ = 50.0
 MAX_BATCH = 20
 """Most frames in one message: a client that fell behind gets the newest ones."""
+RECHECK_S = 1.0
+"""How often an open socket re-checks its token (revocation)."""
 
 
 def _query_float(ws: WebSocket, name: str, default: float, low: float, high: float) -> float:
@@ -101,12 +108,24 @@ class _Connection:
         if rt.recent_events:
             self.event_seen = rt.recent_events[-1][0]
 
+    def revoked(self) -> bool:
+        """Whether this socket's token stopped being valid (memory only: no database)."""
+        state = self.ws.app.state.accounts.cached(self.principal.user_id)
+        return state is not None and (
+            state.disabled or state.token_version != self.principal.token_version
+        )
+
     async def run_sender(self) -> None:
         loop = asyncio.get_running_loop()
         wake_every = self.period_s * self.batch
         next_wake = loop.time()
         next_t = -math.inf
+        next_check = loop.time() + RECHECK_S
         while True:
+            if loop.time() >= next_check:
+                next_check = loop.time() + RECHECK_S
+                if self.revoked():
+                    raise _RevokedError()
             next_wake += wake_every
             delay = next_wake - loop.time()
             if delay < 0:  # we were held up (a slow client): start a fresh schedule
@@ -174,16 +193,52 @@ class _Connection:
         }
 
 
+class _RevokedError(Exception):
+    """The socket's token was revoked while it was open."""
+
+
+def origin_allowed(ws: WebSocket, allowed: list[str]) -> bool:
+    """No ``Origin`` (not a browser), the server's own, or one of ``allowed``."""
+    origin = ws.headers.get("origin")
+    if origin is None:
+        return True
+    host = ws.headers.get("host", "")
+    own = {f"http://{host}", f"https://{host}"}
+    return origin in own or origin in allowed
+
+
+def _open_sockets(app: Any) -> dict[int, int]:
+    counts: dict[int, int] | None = getattr(app.state, "open_sockets", None)
+    if counts is None:
+        counts = app.state.open_sockets = {}
+    return counts
+
+
 @router.websocket("/ws/sessions/{session_id}/telemetry")
 async def telemetry(ws: WebSocket, session_id: int) -> None:
     """Live frames of a running session (see the module docstring for the protocol)."""
     await ws.accept()
     app = ws.app
     manager: SessionManager = app.state.manager
+    if not origin_allowed(ws, list(manager.settings.allowed_origins)):
+        await ws.close(code=4403, reason="this origin may not open the telemetry socket")
+        return
+    ticket = ws.query_params.get("ticket")
+    token = app.state.tickets.redeem(ticket) if ticket else ws.query_params.get("token", "")
     try:
-        principal = read_token(app.state.settings.secret_key, ws.query_params.get("token", ""))
+        if not token:
+            raise HTTPException(401, "no valid ticket or token (tickets are single use, 30 s)")
+        principal = read_token(app.state.secret_key, token)
+        state = await asyncio.to_thread(app.state.accounts.state, principal.user_id)
+        if state is None or state.disabled or state.token_version != principal.token_version:
+            raise HTTPException(401, "this token was revoked or its account disabled")
     except HTTPException as err:
         await ws.close(code=4401, reason=str(err.detail)[:120])
+        return
+    sockets = _open_sockets(app)
+    limit = manager.settings.max_sockets_per_user
+    if sockets.get(principal.user_id, 0) >= limit:
+        await ws.close(code=4429, reason=f"at most {limit} open sockets per user")
         return
     try:
         loop_rate = manager.settings.loop_rate_hz
@@ -207,19 +262,26 @@ async def telemetry(ws: WebSocket, session_id: int) -> None:
         return
     conn = _Connection(ws, manager, runtime, principal, rate_hz, batch, fmt == "msgpack")
     client_id = manager.connect(session_id, principal) if control else None
+    sockets[principal.user_id] = sockets.get(principal.user_id, 0) + 1
     sender = asyncio.create_task(conn.run_sender())
     receiver = asyncio.create_task(conn.run_receiver(client_id))
+    revoked = False
     try:
         done, _pending = await asyncio.wait({sender, receiver}, return_when=asyncio.FIRST_COMPLETED)
         for task in done:
+            revoked |= isinstance(task.exception(), _RevokedError)
             if task.exception() is not None and not isinstance(
-                task.exception(), WebSocketDisconnect | ConflictError | RuntimeError
+                task.exception(), WebSocketDisconnect | ConflictError | RuntimeError | _RevokedError
             ):
                 LOG.error("telemetry socket of session %s: %r", session_id, task.exception())
     finally:
         sender.cancel()
         receiver.cancel()
+        sockets[principal.user_id] -= 1
         if client_id is not None:
             manager.disconnect(client_id)
+    if revoked:
+        await ws.close(code=4401, reason="the token was revoked")
+        return
     if sender.done() and not sender.cancelled() and sender.exception() is None:
         await ws.close(code=1000, reason="session ended")

@@ -493,7 +493,7 @@ function ensureTelemetry() {
   if (!api.token) return;
   const id = s.id;
   const client = state.telemetry ?? new TelemetryClient({
-    url: () => telemetryUrl(id, api.token ?? sessionStorage.getItem(TOKEN_KEY) ?? ""),
+    url: async () => telemetryUrl(id, await api.post("/stream-tickets")),
     onFrame: (frame) => live.onFrame(frame),
     onReply: onSocketReply,
     // the loop has ended (duration reached, a fault): the REST state says how

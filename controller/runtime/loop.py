@@ -60,6 +60,7 @@ from controller.runtime.commands import (
     Start,
     Stop,
 )
+from controller.runtime.growth import GrowthLimiter
 from controller.runtime.plant import (
     Plant,
     PlantError,
@@ -159,6 +160,19 @@ class RealTimeLoop:
         else:
             limits = safety if safety is not None else SafetyLimits(setup.torque_limit_nm)
             self.safety = SafetySupervisor(limits, setup.exoskeleton, setup.dt_s)
+        lim = self.safety.limits
+        self.growth = (
+            GrowthLimiter(
+                self.dt_s,
+                self.phase.ticks_per_step,
+                lim.torque_growth_nm_per_s,
+                lim.stiffness_growth_nm_per_rad_s or math.inf,
+                lim.torque_limit_nm,
+                lim.stiffness_limit_nm_per_rad,
+            )
+            if lim.torque_growth_nm_per_s is not None
+            else None
+        )
         self.estimator = estimator
         self._publish = publish
         self._on_event = on_event
@@ -173,6 +187,7 @@ class RealTimeLoop:
         self._first: PlantMeasurement | None = None
         self._last_state: JointState | None = None
         self._output = np.zeros(3)
+        self._last_stiffness = np.zeros(3)
         self._write_error: tuple[str, str] | None = None
         self._plant_faulted = False
         self._nan3 = np.full(3, np.nan)
@@ -328,7 +343,12 @@ class RealTimeLoop:
         stiffness = np.where(
             self._active, self.controller.stiffness_nm_per_rad * self.assistance_scale, 0.0
         )
+        if self.growth is not None:
+            command, stiffness = self.growth.limit(t_s, command, stiffness)
+        self._last_stiffness = stiffness
         out = self.safety.check(k, t_s, state, command, stiffness, fault)
+        if self.growth is not None:
+            self.growth.observe(out.command_nm)
         for event in out.events:
             self._event(event)
         self._output = out.command_nm
@@ -515,12 +535,21 @@ class RealTimeLoop:
             for name, value in (("alpha", command.alpha), ("beta", command.beta)):
                 if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0.0):
                     raise ConfigError(f"controller.{name} = {value!r}: allowed range is >= 0")
-            return self._update_controller({"alpha": command.alpha, "beta": command.beta})
+            message = self._update_controller({"alpha": command.alpha, "beta": command.beta})
+            self._changed_live(t_s)
+            return message
         if isinstance(command, SetControllerParams):
-            return self._update_controller(dict(command.params), command.kind)
+            message = self._update_controller(dict(command.params), command.kind)
+            self._changed_live(t_s)
+            return message
         if isinstance(command, SetAssistance):
             return self._set_assistance(command.scale, command.ramp_s)
         raise ExotutorError(f"unknown command {command!r}")
+
+    def _changed_live(self, t_s: float) -> None:
+        """A live change took effect: assistance may grow only at the set rates from here."""
+        if self.growth is not None:  # from what the joints got before the change
+            self.growth.changed(t_s, self._last_stiffness)
 
     def _set_assistance(self, scale: float, ramp_s: float) -> str:
         if not (isinstance(scale, int | float) and 0.0 <= scale <= 1.0):

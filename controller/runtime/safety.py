@@ -99,6 +99,8 @@ class SafetyLimits:
 
     Attributes:
         torque_limit_nm: largest torque per joint, N m.
+        joint_torque_limit_nm: lower limits for some joints (an installation's per-joint
+            limits), N m; each joint gets the smaller of this and ``torque_limit_nm``.
         stiffness_limit_nm_per_rad: largest robot stiffness a controller may use, N m/rad.
         torque_rate_limit_nm_per_s: fastest growth of the torque magnitude, N m/s.
         velocity_limit_rad_s: joint speed that stops the session, rad/s.
@@ -107,11 +109,15 @@ class SafetyLimits:
         rom_deg: per-joint (low, high) clinical degrees replacing the task's.
         rom_warn_margin_deg: past the ROM edge by this much, assistance starts to fade, deg.
         rom_stop_margin_deg: past the edge by this much is the mechanical limit: stop, deg.
+        torque_growth_nm_per_s, stiffness_growth_nm_per_rad_s: after a live change, how
+            fast the torque envelope and the stiffness may grow (None: not limited; see
+            :mod:`controller.runtime.growth`).
         stale_ticks: ticks in a row without a measurement that are tolerated (the command
             is held meanwhile); one more stops.
     """
 
     torque_limit_nm: float = 60.0
+    joint_torque_limit_nm: Mapping[str, float] | None = None
     stiffness_limit_nm_per_rad: float = 300.0
     torque_rate_limit_nm_per_s: float = 2000.0
     velocity_limit_rad_s: float = 10.0
@@ -120,10 +126,18 @@ class SafetyLimits:
     rom_warn_margin_deg: float = 10.0
     rom_stop_margin_deg: float = 20.0
     stale_ticks: int = 3
+    torque_growth_nm_per_s: float | None = None
+    stiffness_growth_nm_per_rad_s: float | None = None
     _rom: dict[str, tuple[float, float]] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         _positive("torque_limit_nm", self.torque_limit_nm, 0.1, 500.0)
+        for joint, value in dict(self.joint_torque_limit_nm or {}).items():
+            if joint not in JOINTS:
+                raise ConfigError(
+                    f"safety.joint_torque_limit_nm.{joint}: unknown joint; allowed: {', '.join(JOINTS)}"
+                )
+            _positive(f"joint_torque_limit_nm.{joint}", float(value), 0.1, 500.0)
         _positive("stiffness_limit_nm_per_rad", self.stiffness_limit_nm_per_rad, 0.0, 2000.0)
         _positive("torque_rate_limit_nm_per_s", self.torque_rate_limit_nm_per_s, 1.0, 1e6)
         _positive("velocity_limit_rad_s", self.velocity_limit_rad_s, 0.1, 100.0)
@@ -181,6 +195,10 @@ class SafetySupervisor:
         self._present = exoskeleton.present_mask
         self._dt_s = dt_s
         self._rate_step_nm = limits.torque_rate_limit_nm_per_s * dt_s
+        per_joint = dict(limits.joint_torque_limit_nm or {})
+        self._torque_limit = np.array(
+            [min(limits.torque_limit_nm, float(per_joint.get(j, math.inf))) for j in JOINTS]
+        )
         rom = limits.rom
         self._rom_low = np.array([rom[j][0] for j in JOINTS])
         self._rom_high = np.array([rom[j][1] for j in JOINTS])
@@ -406,16 +424,16 @@ class SafetySupervisor:
             command[:] = np.where(outward, command * fade, command)
             acted = True
         for j in active:
-            over = bool(abs(command[j]) > lim.torque_limit_nm)
+            over = bool(abs(command[j]) > self._torque_limit[j])
             acted |= self._episode(
                 "torque_limit",
                 j,
                 over,
                 float(command[j]),
-                lim.torque_limit_nm,
+                float(self._torque_limit[j]),
                 "{joint} torque {value:.1f} N m clipped to {limit:g}",
             )
-        np.clip(command, -lim.torque_limit_nm, lim.torque_limit_nm, out=command)
+        np.clip(command, -self._torque_limit, self._torque_limit, out=command)
         step = self._rate_step_nm
         prev = self._previous
         same_sign = np.sign(command) == np.sign(prev)

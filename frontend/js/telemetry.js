@@ -38,11 +38,13 @@ export class RateMeter {
 /**
  * The telemetry URL of a session, on the page's own host (ws: or wss: to match the page).
  * @param {number|string} sessionId
- * @param {string} token the bearer token (browsers cannot set headers on a WebSocket)
+ * @param {{ticket: string} | string} auth a single-use stream ticket (POST /api/stream-tickets;
+ *   the dashboard's way: no bearer token in a URL), or a bearer token (scripts)
  */
-export function telemetryUrl(sessionId, token, { rateHz = 50, format = "json" } = {}) {
+export function telemetryUrl(sessionId, auth, { rateHz = 50, format = "json" } = {}) {
   const scheme = window.location.protocol === "https:" ? "wss" : "ws";
-  const query = new URLSearchParams({ token, rate_hz: String(rateHz), format });
+  const credential = typeof auth === "string" ? { token: auth } : { ticket: auth.ticket };
+  const query = new URLSearchParams({ ...credential, rate_hz: String(rateHz), format });
   return `${scheme}://${window.location.host}/ws/sessions/${sessionId}/telemetry?${query}`;
 }
 
@@ -61,7 +63,7 @@ export function matchReply(reply, pending) {
 export class TelemetryClient {
   /**
    * @param {{
-   *   url: () => string,
+   *   url: () => string | Promise<string>,
    *   onFrame: (frame: object) => void,
    *   onReply?: (reply: {type: string, detail: unknown}, request: {type: string} | null) => void,
    *   onNotice?: (message: {type: string, detail?: unknown}) => void,
@@ -97,11 +99,24 @@ export class TelemetryClient {
     return this.socket !== null && this.socket.readyState === WebSocket.OPEN;
   }
 
-  connect() {
+  async connect() {
     this.closedByUs = false;
     clearTimeout(this.retryTimer);
     this.onStatus("connecting");
-    const socket = new WebSocket(this.url());
+    let url;
+    try {
+      url = await this.url(); // a fresh single-use ticket at every (re)connection
+    } catch (err) {
+      this.onStatus("closed", String(err?.message ?? err));
+      if (!this.closedByUs && this.shouldReconnect()) {
+        const delay = Math.min(5000, 1000 * 2 ** this.retries);
+        this.retries += 1;
+        this.retryTimer = setTimeout(() => this.connect(), delay);
+      }
+      return;
+    }
+    if (this.closedByUs) return;
+    const socket = new WebSocket(url);
     this.socket = socket;
     socket.addEventListener("open", () => {
       this.retries = 0;

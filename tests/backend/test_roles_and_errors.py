@@ -10,7 +10,6 @@ import jwt
 import pytest
 from websockets.exceptions import ConnectionClosed
 
-from backend.settings import DEVELOPMENT_SECRET
 from tests.backend.conftest import LiveServer, new_patient, new_session, start_running, unique_code
 from tests.backend.wsclient import collect, frames_of, open_socket, telemetry_url
 
@@ -39,7 +38,8 @@ def test_health_is_public_and_everything_else_needs_a_token(live_server: LiveSer
         "another-secret-key-of-32-characters!",
     )
     expired = jwt.encode(
-        {"sub": "thera", "uid": 1, "role": "therapist", "exp": time.time() - 5}, DEVELOPMENT_SECRET
+        {"sub": "thera", "uid": 1, "role": "therapist", "exp": time.time() - 5},
+        live_server.signing_key(),
     )
     for token in (forged, expired, "not-a-jwt"):
         r = anonymous.get("/api/patients", headers={"Authorization": f"Bearer {token}"})

@@ -6,7 +6,7 @@ import subprocess
 
 import pytest
 
-from backend.settings import DEVELOPMENT_SECRET, Settings
+from backend.settings import Settings
 from controller.errors import ConfigError
 from tests.backend.conftest import EXOTUTOR
 
@@ -35,19 +35,23 @@ def test_environment_sets_every_field(monkeypatch: pytest.MonkeyPatch) -> None:
     }
 
 
-@pytest.mark.parametrize("overrides", [{"mode": "production"}, {"host": "0.0.0.0"}])
-def test_the_default_secret_is_refused_off_a_laptop(overrides: dict[str, str]) -> None:
+def test_no_published_key_a_generated_one_and_none_for_real_drives(tmp_path) -> None:
     with pytest.raises(ConfigError, match="EXOTUTOR_SECRET_KEY"):
-        Settings(**overrides).check_deployable()
-    Settings(**overrides, secret_key="a" * 32).check_deployable()
-    assert Settings().secret_key == DEVELOPMENT_SECRET
+        Settings(plant="can").check_deployable()
+    Settings(plant="can", secret_key="a" * 32).check_deployable()
+    first = Settings(data_dir=tmp_path).signing_key()
+    assert len(first) >= 32
+    assert (tmp_path / "secret.key").stat().st_mode & 0o777 == 0o600
+    assert Settings(data_dir=tmp_path).signing_key() == first  # generated once
+    assert Settings(data_dir=tmp_path / "other").signing_key() != first  # random
+    assert Settings(data_dir=tmp_path, secret_key="b" * 20).signing_key() == "b" * 20
 
 
 def test_serve_refuses_to_start_and_says_why(tmp_path) -> None:
     env = {"EXOTUTOR_DATA_DIR": str(tmp_path), "PATH": "/usr/bin:/bin"}
     done = subprocess.run(
-        [EXOTUTOR, "serve", "--host", "0.0.0.0"],
-        env=env,
+        [EXOTUTOR, "serve", "--port", "8001"],
+        env={**env, "EXOTUTOR_PLANT": "can"},
         capture_output=True,
         text=True,
         timeout=60,

@@ -14,8 +14,7 @@ from pathlib import Path as FilePath
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, Depends, Path, Query, Request, Response
-from fastapi.responses import FileResponse
-from fastapi.security import OAuth2PasswordRequestForm
+from fastapi.responses import FileResponse, StreamingResponse
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 from starlette.background import BackgroundTask
@@ -36,14 +35,13 @@ from backend.schemas import (
     SafetyResetOut,
     SessionIn,
     SessionOut,
-    Token,
     UserIn,
     UserOut,
     ViewerOut,
     WeightsIn,
     WeightsOut,
 )
-from backend.security import Admin, CurrentUser, Researcher, Therapist, issue_token, unauthorized
+from backend.security import Admin, CurrentUser, Researcher, SignedUser, Therapist
 from controller.control.base import CONTROLLER_KINDS
 from controller.model.exoskeleton import CONFIGURATIONS, RANGE_OF_MOTION_DEG
 from controller.model.gait import SPEED_RANGE_KMH
@@ -51,10 +49,9 @@ from controller.sim.patient import DEFAULT_PRESET, PRESETS
 from sessions.db import Database
 from sessions.errors import NotFoundError
 from sessions.models import Patient, TherapySession, User
-from sessions.passwords import hash_password, needs_rehash, verify_password
 from sessions.progress import patient_progress
 from sessions.report_cache import report_pdf as cached_report
-from sessions.reports import write_json, write_metrics_csv, write_telemetry_csv
+from sessions.reports import iter_telemetry_csv, write_json, write_metrics_csv
 from sessions.repository import create_patient, create_user, effective_parameters, get_session
 
 router = APIRouter(prefix="/api")
@@ -102,24 +99,7 @@ async def health(request: Request) -> dict[str, Any]:
     }
 
 
-@router.post("/auth/token", response_model=Token, tags=["auth"])
-def login(request: Request, form: Annotated[OAuth2PasswordRequestForm, Depends()], db: DB) -> Token:
-    """OAuth2 password flow: a bearer token for a user name and password."""
-    user = db.scalar(select(User).where(User.username == form.username))
-    if user is None or not verify_password(form.password, user.password_hash):
-        raise unauthorized("wrong user name or password")
-    if needs_rehash(user.password_hash):
-        user.password_hash = hash_password(form.password)
-    settings = request.app.state.settings
-    token = issue_token(
-        settings.secret_key, user.id, user.username, user.role, settings.token_expiry_s
-    )
-    return Token(
-        access_token=token,
-        expires_in=int(settings.token_expiry_s),
-        username=user.username,
-        role=user.role,
-    )
+# POST /api/auth/token, logout, passwords and stream tickets: backend/auth.py.
 
 
 @router.get("/auth/me", response_model=Me, tags=["auth"])
@@ -343,7 +323,7 @@ def patch_controller(
 
 
 @router.post("/estop", response_model=EStopOut, tags=["control"])
-async def estop(principal: CurrentUser, manager: Manager) -> EStopOut:
+async def estop(principal: SignedUser, manager: Manager) -> EStopOut:
     """Zero torque on every running or starting session from its next tick; latched (on
     disk, across restarts) until reset. Runs on the event loop: no database, no worker
     thread; the audit entry is written afterwards."""
@@ -356,7 +336,7 @@ async def estop(principal: CurrentUser, manager: Manager) -> EStopOut:
 
 
 @router.get("/estop", response_model=EStopOut, tags=["control"])
-async def estop_state(_: CurrentUser, manager: Manager) -> EStopOut:
+async def estop_state(_: SignedUser, manager: Manager) -> EStopOut:
     state = manager.latch.state
     return EStopOut(latched=state.latched, by=state.by or None, at=state.at or None)
 
@@ -405,9 +385,22 @@ def report_csv(session_id: SessionId, _: Therapist, db: ReadDB) -> Response:
 
 
 @router.get("/sessions/{session_id}/telemetry.csv", tags=["reports"])
-def telemetry_csv(session_id: SessionId, _: Therapist, db: ReadDB) -> Response:
-    return _text(
-        write_telemetry_csv, db, session_id, "text/csv", f"session-{session_id}-telemetry.csv"
+def telemetry_csv(session_id: SessionId, _: Therapist, request: Request) -> StreamingResponse:
+    """Every recorded frame, streamed chunk by chunk (constant memory for any length)."""
+    database = _database(request)
+    with database.session() as db:
+        get_session(db, session_id)  # 404 before anything is sent
+
+    def pieces() -> Iterator[str]:
+        with database.session() as db:
+            yield from iter_telemetry_csv(db, session_id)
+
+    return StreamingResponse(
+        pieces(),
+        media_type="text/csv",
+        headers={
+            "Content-Disposition": f'attachment; filename="session-{session_id}-telemetry.csv"'
+        },
     )
 
 

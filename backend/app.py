@@ -22,7 +22,7 @@ from fastapi.middleware.trustedhost import TrustedHostMiddleware
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from backend import api, auth, clinic, ws
+from backend import admin, api, auth, clinic, ws
 from backend.accounts import AccountCache, StreamTickets
 from backend.manager import ConflictError, SessionManager
 from backend.middleware import BodyLimit, SecurityHeaders
@@ -37,6 +37,7 @@ from sessions.errors import (
     NotFoundError,
     SessionClosedError,
 )
+from sessions.report_cache import ReportsBusyError
 
 LOG = logging.getLogger(__name__)
 FRONTEND_DIR = Path(__file__).resolve().parent.parent / "frontend"
@@ -49,6 +50,7 @@ STATUS_OF: tuple[tuple[type[Exception], int], ...] = (
     (SessionClosedError, 409),
     (ConfirmationError, 409),
     (RateLimitError, 429),
+    (ReportsBusyError, 429),
     (ConfigError, 422),
     (ExotutorError, 409),
 )
@@ -56,7 +58,7 @@ STATUS_OF: tuple[tuple[type[Exception], int], ...] = (
 
 
 def _domain_error(_request: Request, exc: Exception) -> JSONResponse:
-    if isinstance(exc, RateLimitError):
+    if isinstance(exc, RateLimitError | ReportsBusyError):
         return JSONResponse(
             {"detail": str(exc)},
             status_code=429,
@@ -145,6 +147,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.database = database
         app.state.accounts = AccountCache(database)
         app.state.manager = SessionManager(settings, database)
+        if settings.warm_up_at_start:
+            from controller.runtime.loop_process import warm_up_in_background
+
+            warm_up_in_background()
         view = _start_viewer(app, settings)
         app.state.viewer = view[0] if view else None
         try:
@@ -162,6 +168,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version="0.1.0",
         description="Assist-as-needed lower-limb exoskeleton: sessions, live control, telemetry.",
         lifespan=lifespan,
+        # /docs is frontend/docs/ (Swagger UI vendored, started by an external script): it
+        # works offline and under the no-inline-script policy, where FastAPI's page does not
+        docs_url=None,
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.secret_key = secret_key
@@ -183,6 +193,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(auth.router)  # before api: its login is the hardened one
     app.include_router(api.router)
     app.include_router(clinic.router)
+    app.include_router(admin.router)
     app.include_router(ws.router)
     if FRONTEND_DIR.is_dir():
         app.mount("/", StaticFiles(directory=FRONTEND_DIR, html=True), name="dashboard")

@@ -29,6 +29,7 @@ from sessions.db import Database
 from sessions.errors import NotFoundError
 from sessions.models import User
 from sessions.passwords import MIN_PASSWORD_LENGTH, hash_password, needs_rehash, verify_password
+from sessions.repository import update_account
 
 router = APIRouter(prefix="/api")
 _DUMMY_HASH = hash_password("no such user: the same work as a real check")
@@ -106,16 +107,20 @@ def login(request: Request, form: Annotated[OAuth2PasswordRequestForm, Depends()
     )
 
 
-def _revoke(request: Request, user_id: int, **changes: object) -> User:
-    """Apply ``changes`` to a user and raise their token version (all their tokens end)."""
+def _revoke(
+    request: Request,
+    user_id: int,
+    *,
+    disabled: bool | None = None,
+    password: str | None = None,
+    role: str | None = None,
+) -> User:
+    """Change a user (or nothing) and revoke all their tokens, in force here at once."""
     with _database(request).transaction() as db:
         user = db.get(User, user_id)
         if user is None:
             raise NotFoundError(f"user {user_id} does not exist")
-        for name, value in changes.items():
-            setattr(user, name, value)
-        user.token_version += 1
-        db.flush()
+        update_account(db, user, disabled=disabled, password=password, role=role)
         request.app.state.accounts.put(
             user.id, AccountState(user.token_version, bool(user.disabled))
         )
@@ -139,7 +144,7 @@ def change_own_password(request: Request, body: PasswordChangeIn, principal: Cur
         ok = verify_password(body.current_password, stored)
     if not ok:
         raise unauthorized("current_password: wrong password")
-    _revoke(request, principal.user_id, password_hash=hash_password(body.password))
+    _revoke(request, principal.user_id, password=body.password)
 
 
 @router.post("/stream-tickets", response_model=TicketOut, tags=["auth"])
@@ -192,7 +197,7 @@ def enable_user(request: Request, user_id: UserId, _: Admin) -> AccountOut:
 @router.put("/users/{user_id}/password", response_model=AccountOut, tags=["users"])
 def reset_password(request: Request, user_id: UserId, body: PasswordIn, _: Admin) -> AccountOut:
     """Set a user's password (they must log in again everywhere)."""
-    return _account_out(_revoke(request, user_id, password_hash=hash_password(body.password)))
+    return _account_out(_revoke(request, user_id, password=body.password))
 
 
 @router.put("/users/{user_id}/role", response_model=AccountOut, tags=["users"])

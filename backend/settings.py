@@ -104,6 +104,8 @@ class Settings(BaseSettings):
     allowed_hosts: list[str] = Field(default_factory=list)
     """Host names the server answers to (an empty list: loopback names and ``host``; with
     ``host = 0.0.0.0`` any name)."""
+    warm_up_at_start: bool = True
+    """Compile the loop's kernels (numba's cache) in the background when the server starts."""
     max_running_sessions: int = Field(default=4, ge=1, le=32)
     """Sessions whose loops may run at once (each is a process on its own core, ideally)."""
 

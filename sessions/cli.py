@@ -475,17 +475,73 @@ def users_add(
     ERR_CONSOLE.print(f"user {name!r} ({role}) added with id {user_id}", highlight=False)
 
 
+def _update_account(name: str, done: str, **changes: object) -> None:
+    from sqlalchemy import select
+
+    from sessions.errors import NotFoundError
+    from sessions.models import User
+    from sessions.repository import update_account
+
+    with _store() as database:
+        try:
+            with database.transaction() as db:
+                user = db.scalar(select(User).where(User.username == name))
+                if user is None:
+                    raise NotFoundError(f"user {name!r} does not exist")
+                update_account(db, user, **changes)  # type: ignore[arg-type]
+        except ExotutorError as err:
+            raise fail(err) from None
+    ERR_CONSOLE.print(f"user {name!r} {done}; their tokens are revoked", highlight=False)
+
+
+UserName = Annotated[str, typer.Argument(help="The user's log-in name.")]
+
+
+def users_disable(name: UserName) -> None:
+    """Disable an account: no more logins; a running server ends its sessions within 1 s."""
+    _update_account(name, "disabled", disabled=True)
+
+
+def users_enable(name: UserName) -> None:
+    """Enable a disabled account again (the user logs in anew)."""
+    _update_account(name, "enabled", disabled=False)
+
+
+def users_passwd(
+    name: UserName,
+    password_stdin: Annotated[
+        bool, typer.Option("--password-stdin", help="Read the password from standard input.")
+    ] = False,
+) -> None:
+    """Set a user's password (asked for twice, or read from standard input)."""
+    from sessions.errors import StoreConfigError
+
+    if password_stdin:
+        password = sys.stdin.readline().rstrip("\r\n")
+    else:
+        password = getpass.getpass("new password: ")
+        if getpass.getpass("again: ") != password:
+            raise fail(StoreConfigError("user.password: the two entries differ"))
+    _update_account(name, "has a new password", password=password)
+
+
 def users_list() -> None:
-    """Every user: id, name, role, when added."""
+    """Every user: id, name, role, when added, whether disabled."""
     from rich.table import Table
     from sqlalchemy import select
 
     from sessions.models import User
 
     with _store() as database, database.session() as db:
-        table = Table("id", "username", "role", "created")
+        table = Table("id", "username", "role", "created", "disabled")
         for user in db.scalars(select(User).order_by(User.id)):
-            table.add_row(str(user.id), user.username, user.role, user.created_at.isoformat())
+            table.add_row(
+                str(user.id),
+                user.username,
+                user.role,
+                user.created_at.isoformat(),
+                "yes" if user.disabled else "",
+            )
     Console().print(table)
 
 
@@ -512,3 +568,6 @@ def register(app: typer.Typer) -> None:
     db_app.command("upgrade")(db_upgrade)
     users_app.command("add")(users_add)
     users_app.command("list")(users_list)
+    users_app.command("disable")(users_disable)
+    users_app.command("enable")(users_enable)
+    users_app.command("passwd")(users_passwd)

@@ -23,21 +23,20 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
-from numpy.typing import NDArray
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from controller.runtime.telemetry import PACKED_COLUMNS
-from sessions.models import SafetyEvent, StepMetric, TelemetryChunk
+from sessions.models import SafetyEvent, StepMetric
 from sessions.progress import present_joints
 from sessions.repository import get_session, software_version
-from sessions.telemetry import decode
+from sessions.telemetry import iter_chunks
 
 TOPIC_PREFIX = "/exotutor"
 PROFILE = ""  # no ROS profile: plain JSON messages
@@ -137,23 +136,6 @@ def _value(v: Any) -> Any:
     return v
 
 
-def _chunks(db: Session, session_id: int) -> Iterator[NDArray[np.float32]]:
-    """The session's stored telemetry, one chunk at a time (streamed from the database)."""
-    stmt = (
-        select(
-            TelemetryChunk.data,
-            TelemetryChunk.frames,
-            TelemetryChunk.columns,
-            TelemetryChunk.encoding,
-        )
-        .where(TelemetryChunk.session_id == session_id)
-        .order_by(TelemetryChunk.seq)
-        .execution_options(yield_per=8)
-    )
-    for chunk in db.execute(stmt):
-        yield decode(chunk.data, chunk.frames, chunk.columns, chunk.encoding)
-
-
 def _ns(t_s: float) -> int:
     return max(0, round(t_s * 1e9))
 
@@ -217,7 +199,7 @@ def write_mcap(db: Session, session_id: int, out: IO[bytes]) -> McapSummary:
         channels.append((channel_id, group, scalars, per_joint))
         counts[group.topic] = 0
     t_col = index["t_s"]
-    for rows in _chunks(db, session_id):
+    for rows in iter_chunks(db, session_id):
         cells = rows.astype(np.float64).astype(object)
         cells[~np.isfinite(rows)] = None  # NaN is not JSON
         values = cells.tolist()  # plain floats and None: fast to encode

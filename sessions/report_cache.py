@@ -21,6 +21,7 @@ from sqlalchemy import delete, func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from controller.errors import ExotutorError
 from sessions.db import Database
 from sessions.models import SafetyEvent, SessionReport, StepMetric, TherapySession
 from sessions.outcomes import earlier_sessions
@@ -89,6 +90,18 @@ class BuiltReport:
     build_s: float
 
 
+MAX_PARALLEL_BUILDS = 2
+"""PDFs drawn at once (each takes a core and tens of MiB for seconds): a bounded pool."""
+BUILD_WAIT_S = 30.0
+_builders = threading.BoundedSemaphore(MAX_PARALLEL_BUILDS)
+
+
+class ReportsBusyError(ExotutorError):
+    """Every report builder is busy for longer than a client should wait (HTTP 429)."""
+
+    retry_after_s = 5
+
+
 def report_pdf(database: Database, session_id: int, kind: str = "clinical") -> BuiltReport:
     """The ``kind`` PDF of a session: from the store when its fingerprint still matches,
     else drawn now (and kept, once the session has ended).
@@ -115,10 +128,17 @@ def report_pdf(database: Database, session_id: int, kind: str = "clinical") -> B
             )
             if final and row is not None and row.fingerprint == digest:
                 return BuiltReport(row.data, row.pages, True, row.build_s)
-            started = time.perf_counter()
-            buffer = io.BytesIO()
-            pages = _writer(kind)(db, session_id, buffer)
-            build_s = time.perf_counter() - started
+            if not _builders.acquire(timeout=BUILD_WAIT_S):
+                raise ReportsBusyError(
+                    f"{MAX_PARALLEL_BUILDS} reports are being drawn: try again in a few seconds"
+                )
+            try:
+                started = time.perf_counter()
+                buffer = io.BytesIO()
+                pages = _writer(kind)(db, session_id, buffer)
+                build_s = time.perf_counter() - started
+            finally:
+                _builders.release()
         data = buffer.getvalue()
         if final:
             _keep(database, session_id, kind, digest, data, pages, build_s)

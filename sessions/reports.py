@@ -18,9 +18,10 @@ year, body size, notes or the therapist's user name; ``identifiable=True`` adds 
 from __future__ import annotations
 
 import csv
+import io
 import json
 import textwrap
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from datetime import datetime
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
@@ -41,7 +42,7 @@ from sessions.progress import (
 )
 from sessions.repository import get_session, step_metrics, telemetry_chunk_count
 from sessions.stepmetrics import METRIC_FIELDS
-from sessions.telemetry import TelemetryTable, read_telemetry
+from sessions.telemetry import TelemetryTable, iter_chunks, read_telemetry, telemetry_columns
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -161,19 +162,42 @@ def write_metrics_csv(db: Session, session_id: int, out: IO[str]) -> int:
     return len(rows)
 
 
+def iter_telemetry_csv(db: Session, session_id: int) -> Iterator[str]:
+    """The telemetry CSV piece by piece (a header, then one piece per stored chunk): constant
+    memory however long the session.
+
+    Raises:
+        NotFoundError: no such session (before the first piece).
+    """
+    get_session(db, session_id)
+    columns = telemetry_columns(db, session_id)
+
+    def pieces() -> Iterator[str]:
+        buffer = io.StringIO()
+        writer = csv.writer(buffer)
+        writer.writerow(columns)
+        yield buffer.getvalue()
+        for rows in iter_chunks(db, session_id):
+            buffer.seek(0)
+            buffer.truncate()
+            for row in rows:
+                writer.writerow([f"{v:.7g}" for v in row])
+            yield buffer.getvalue()
+
+    return pieces()
+
+
 def write_telemetry_csv(db: Session, session_id: int, out: IO[str]) -> int:
     """Every stored telemetry frame with the recorded column names; returns the row count.
 
     Raises:
         NotFoundError: no such session.
     """
-    get_session(db, session_id)
-    table = read_telemetry(db, session_id)
-    writer = csv.writer(out)
-    writer.writerow(table.columns)
-    for row in table.rows:
-        writer.writerow([f"{v:.7g}" for v in row])
-    return len(table)
+    lines = 0
+    for piece in iter_telemetry_csv(db, session_id):
+        out.write(piece)
+        lines += piece.count("\n")
+    return lines - 1
 
 
 # -- the PDF ---------------------------------------------------------------------------------

@@ -71,6 +71,36 @@ def _require(ok: bool, message: str) -> None:
 # -- users ----------------------------------------------------------------------------------
 
 
+def update_account(
+    db: Session,
+    user: User,
+    *,
+    disabled: bool | None = None,
+    password: str | None = None,
+    role: str | None = None,
+) -> User:
+    """Change an account and revoke every token it holds (its ``token_version`` goes up):
+    a disable, a new password or a new role ends the user's sessions everywhere.
+
+    Raises:
+        StoreConfigError: a short password or an unknown role.
+    """
+    if password is not None:
+        _require(
+            len(password) >= MIN_PASSWORD_LENGTH,
+            f"user.password: at least {MIN_PASSWORD_LENGTH} characters",
+        )
+        user.password_hash = hash_password(password)
+    if role is not None:
+        _require(role in ROLES, f"user.role = {role!r}: allowed values are {', '.join(ROLES)}")
+        user.role = role
+    if disabled is not None:
+        user.disabled = disabled
+    user.token_version += 1
+    db.flush()
+    return user
+
+
 def create_user(db: Session, username: str, role: str, password: str) -> User:
     """Add a user with a salted password hash.
 

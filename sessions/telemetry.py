@@ -122,11 +122,17 @@ class TelemetryTable:
         return int(self.rows.shape[0])
 
 
-def read_telemetry(db: Session, session_id: int) -> TelemetryTable:
-    """Every stored frame of a session, in order."""
+def telemetry_columns(db: Session, session_id: int) -> tuple[str, ...]:
+    """The column names a session's telemetry was recorded with."""
     session = db.get(TherapySession, session_id)
     columns: Sequence[str] = (session.telemetry_columns if session else None) or PACKED_COLUMNS
-    chunks = db.execute(
+    return tuple(columns)
+
+
+def iter_chunks(db: Session, session_id: int) -> Iterator[NDArray[np.float32]]:
+    """The stored frames one chunk at a time, streamed from the database (constant memory:
+    an export of a long session never holds it whole)."""
+    stmt = (
         select(
             TelemetryChunk.data,
             TelemetryChunk.frames,
@@ -135,10 +141,18 @@ def read_telemetry(db: Session, session_id: int) -> TelemetryTable:
         )
         .where(TelemetryChunk.session_id == session_id)
         .order_by(TelemetryChunk.seq)
-    ).all()
-    arrays = [decode(c.data, c.frames, c.columns, c.encoding) for c in chunks]
+        .execution_options(yield_per=8)
+    )
+    for chunk in db.execute(stmt):
+        yield decode(chunk.data, chunk.frames, chunk.columns, chunk.encoding)
+
+
+def read_telemetry(db: Session, session_id: int) -> TelemetryTable:
+    """Every stored frame of a session, in order."""
+    columns = telemetry_columns(db, session_id)
+    arrays = list(iter_chunks(db, session_id))
     rows = np.concatenate(arrays) if arrays else np.zeros((0, len(columns)), dtype=np.float32)
-    return TelemetryTable(tuple(columns), rows)
+    return TelemetryTable(columns, rows)
 
 
 def iter_frames(db: Session, session_id: int) -> Iterator[TelemetryFrame]:

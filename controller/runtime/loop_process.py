@@ -215,6 +215,29 @@ def warm_up(config: LoopConfig) -> float:
     return time.perf_counter() - started
 
 
+WARM_KINDS: tuple[str, ...] = ("mpc", "optimal", "fixed")
+
+
+def _warm_kinds(kinds: tuple[str, ...], estimator: str) -> None:
+    for kind in kinds:
+        try:
+            warm_up(LoopConfig(controller=kind, estimator=estimator))
+        except Exception as err:  # a cache that could not be filled is only slower
+            LOG.warning("warm-up of %s failed: %s", kind, err)
+
+
+def warm_up_in_background(kinds: tuple[str, ...] = WARM_KINDS, estimator: str = "augmented") -> Any:
+    """Fill numba's on-disk cache for the loop's kernels in a process of its own, so the
+    first session after an install or an upgrade does not compile at its start (the server
+    calls this when it starts; it does not wait). Returns the process."""
+    ctx = mp.get_context("spawn")
+    process = ctx.Process(
+        target=_warm_kinds, args=(kinds, estimator), name="exotutor-warm-up", daemon=True
+    )
+    process.start()
+    return process
+
+
 def _offer(steps: Any) -> Callable[[StepRecord], None]:
     """Hand step records to the parent without ever waiting (a full queue drops the record)."""
 

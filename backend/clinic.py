@@ -162,3 +162,26 @@ def fhir_bundle(session_id: SessionId, _: Therapist, db: ReadDB) -> JSONResponse
         media_type="application/fhir+json",
         headers={"Content-Disposition": f'attachment; filename="session-{session_id}.fhir.json"'},
     )
+
+
+@router.get("/reference/normal", tags=["reports"])
+def normal_reference(_: Therapist) -> dict[str, Any]:
+    """A healthy person's stride-to-stride variability, as the band drawn under a patient's
+    tracking error: per joint, the RMS over the swing phase of the packaged reference
+    subject's standard deviation (Falisse et al. 2019; docs/science.md). A tracking error in
+    the band is as close to the pattern as a healthy walker keeps to their own mean."""
+    import numpy as np
+
+    from controller.model.conventions import JOINTS
+    from controller.model.gait import load_normative_cycle, toe_off_phase
+
+    cycle = load_normative_cycle()
+    swing = cycle.phase >= toe_off_phase(cycle)
+    sd = cycle.angles_sd_deg[swing]
+    return {
+        "source": f"{cycle.dataset}: mean ± 1 SD of a healthy adult at {cycle.speed_m_s:g} m/s",
+        "toe_off_pct": 100.0 * float(toe_off_phase(cycle)),
+        "joints": {
+            j: {"e_rms_deg": float(np.sqrt(np.mean(sd[:, i] ** 2)))} for i, j in enumerate(JOINTS)
+        },
+    }

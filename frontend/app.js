@@ -16,6 +16,8 @@ import { formatNumber } from "./js/chart.js";
 import { KeyValueEditor } from "./js/kveditor.js";
 import { LivePanel } from "./js/live.js";
 import { renderProgress } from "./js/progress.js";
+import { renderComparison, renderSummary } from "./js/summary.js";
+import { AdminView } from "./js/admin.js";
 import { STEPS, sliderScale } from "./js/scale.js";
 import { TelemetryClient, telemetryUrl } from "./js/telemetry.js";
 
@@ -45,12 +47,19 @@ const state = {
   pollTimer: null,
   /** @type {Record<string, ReturnType<typeof sliderScale>>} α and β slider scales */
   scales: {},
+  /** "session" | "progress" | "admin" */
+  view: "session",
+  /** sessions of the selected patient, newest first */
+  sessions: [],
+  /** @type {number | null} the session whose summary is shown */
+  summaryOf: null,
 };
 
 const api = new Api({ onUnauthorized: () => showLogin("Your login has expired: log in again.") });
 const live = new LivePanel();
 const sessionParams = new KeyValueEditor($("session-param-rows"), $("session-param-add"), "session-param");
 const controllerParams = new KeyValueEditor($("controller-param-rows"), $("controller-param-add"), "controller-param");
+const admin = new AdminView($("admin"), api);
 
 // ---------------------------------------------------------------- messages
 
@@ -107,7 +116,14 @@ async function enterWorkspace(user) {
   $("logout").hidden = false;
   $("login-panel").hidden = true;
   $("workspace").hidden = false;
-  for (const node of document.querySelectorAll(".researcher-only")) node.hidden = user.role !== "researcher";
+  // technical figures and live tuning: researchers (and admins, who hold every right)
+  const technical = user.role === "researcher" || user.role === "admin";
+  for (const node of document.querySelectorAll(".researcher-only")) node.hidden = !technical;
+  $("researcher-panel").hidden = !technical;
+  $("researcher-panel").open = technical; // below the charts: open, it costs no screen above them
+  $("nav").hidden = false;
+  $("nav-admin").hidden = user.role !== "admin";
+  showView("session");
   await guarded(null, loadPresets);
   await guarded(null, loadPatients);
   await guarded(null, refreshEstop);
@@ -250,7 +266,7 @@ async function selectPatient(id) {
   $("session-create").disabled = id === null;
   if (changed) $("progress").replaceChildren();
   await loadSessions();
-  if ($("progress-panel").open) await guarded($("progress-error"), loadProgress);
+  if (state.view === "progress") await guarded($("progress-error"), loadProgress);
 }
 
 $("patient-select").addEventListener("change", (event) => {
@@ -286,17 +302,49 @@ $("patient-form").addEventListener("submit", async (event) => {
   });
 });
 
+let normalReference = null;
+
 async function loadProgress() {
+  const patient = state.patients.find((p) => p.id === state.patientId);
+  $("progress-patient").textContent = patient ? patient.code : "–";
   if (state.patientId === null) {
     $("progress").replaceChildren();
     return;
   }
-  renderProgress($("progress"), await api.get(`/patients/${state.patientId}/progress`));
+  normalReference ??= await api.get("/reference/normal");
+  const progress = await api.get(`/patients/${state.patientId}/progress`);
+  const actuated = [...new Set(state.sessions.flatMap((s) => actuatedJoints(s.exoskeleton)))];
+  renderProgress($("progress"), progress, normalReference, actuated);
 }
 
-$("progress-panel").addEventListener("toggle", () => {
-  if ($("progress-panel").open) guarded($("progress-error"), loadProgress);
-});
+/** The joints an exoskeleton configuration drives (from /api/presets). */
+function actuatedJoints(configuration) {
+  const modes = state.presets?.exoskeletons?.[configuration] ?? {};
+  return Object.entries(modes).filter(([, mode]) => mode === "active").map(([joint]) => joint);
+}
+
+// ---------------------------------------------------------------- views
+
+/** Session (setup and live), Progress (full width) or Admin. The e-stop stays in the top bar. */
+function showView(view) {
+  state.view = view;
+  $("workspace").dataset.view = view;
+  $("workspace").classList.toggle("single", view !== "session");
+  $("setup-panel").hidden = view !== "session";
+  $("live-panel").hidden = view !== "session";
+  $("progress-panel").hidden = view !== "progress";
+  $("admin-panel").hidden = view !== "admin";
+  for (const tab of document.querySelectorAll(".views .tab")) {
+    tab.setAttribute("aria-pressed", String(tab.dataset.view === view));
+  }
+  if (view === "progress") guarded($("progress-error"), loadProgress);
+  if (view === "admin") guarded(null, () => admin.load());
+  if (view === "session") for (const c of live.group.charts) c.resize();
+}
+
+for (const tab of document.querySelectorAll(".views .tab")) {
+  tab.addEventListener("click", () => showView(tab.dataset.view));
+}
 $("progress-refresh").addEventListener("click", () => guarded($("progress-error"), loadProgress));
 
 // ---------------------------------------------------------------- sessions
@@ -305,10 +353,14 @@ async function loadSessions() {
   const list = $("session-list");
   if (state.patientId === null) {
     list.replaceChildren();
+    state.sessions = [];
+    fillCompare();
     return;
   }
   const reply = await api.get(`/sessions?patient_id=${encodeURIComponent(state.patientId)}`);
   const sessions = Array.isArray(reply) ? reply : (reply?.sessions ?? []);
+  state.sessions = sessions.slice().sort((a, b) => b.id - a.id);
+  fillCompare();
   list.replaceChildren(
     ...sessions
       .slice()
@@ -337,7 +389,7 @@ $("session-form").addEventListener("submit", async (event) => {
   event.preventDefault();
   await guarded($("session-error"), async () => {
     if (state.patientId === null) throw new Error("Choose or create a patient first.");
-    const extra = state.user?.role === "researcher" ? sessionParams.changed() : {};
+    const extra = state.user?.role === "researcher" || state.user?.role === "admin" ? sessionParams.changed() : {};
     const kind = $("session-controller").value;
     const weighted = takesWeights(kind);
     const body = {
@@ -364,7 +416,10 @@ async function selectSession(session) {
   state.session = session;
   if (other) {
     stopTelemetry();
-    live.reset();
+    live.reset(bedsideOf(session));
+    state.summaryOf = null;
+    $("summary").replaceChildren();
+    $("compare").replaceChildren();
     showError($("control-error"), null);
     showError($("report-error"), null);
     $("weights-status").textContent = "";
@@ -375,7 +430,18 @@ async function selectSession(session) {
     }
   }
   renderSession();
+  fillCompare();
   ensureTelemetry();
+}
+
+/** What the bedside figures need of a session: driven joints, speed, stiffness ceiling. */
+function bedsideOf(session) {
+  const params = session.controller ?? {};
+  return {
+    actuated: actuatedJoints(session.exoskeleton),
+    speedKmh: typeof session.speed_kmh === "number" ? session.speed_kmh : null,
+    ceiling: typeof params.stiffness_max_nm_per_rad === "number" ? params.stiffness_max_nm_per_rad : 150,
+  };
 }
 
 function controllerParamsOf(controller) {
@@ -399,7 +465,13 @@ function renderSession() {
   $("session-pause").disabled = st !== "running";
   $("session-resume").disabled = st !== "paused";
   $("session-stop").disabled = !LIVE.has(st);
+  $("session-discard").disabled = st !== "created";
   $("reports").hidden = !TERMINAL.has(st);
+  $("summary-panel").hidden = !TERMINAL.has(st);
+  if (TERMINAL.has(st) && state.summaryOf !== s.id) {
+    state.summaryOf = s.id;
+    guarded($("summary-error"), loadSummary);
+  }
   $("controller-apply").disabled = !s || TERMINAL.has(st);
   const weighted = Boolean(s) && takesWeights(s.controller?.kind);
   $("weights-panel").disabled = !weighted;
@@ -550,6 +622,11 @@ function showWeightsReply(ok, detail) {
     }
     status.textContent = weights.dirty ? "sending…" : "acknowledged";
     status.className = weights.dirty ? "" : "ok";
+    if (!weights.dirty) {
+      const a = typeof values.alpha === "number" ? formatNumber(values.alpha) : "?";
+      const b = typeof values.beta === "number" ? formatNumber(values.beta) : "?";
+      live.mark("weights", `guidance ${a} · effort ${b}`);
+    }
   } else {
     status.textContent = `refused: ${formatDetailShort(detail)}`;
     status.className = "error";
@@ -672,7 +749,27 @@ for (const link of document.querySelectorAll("[data-path]")) {
     guarded($("report-error"), async () => {
       if (!state.session) return;
       const id = state.session.id;
-      const { blob, filename } = await api.download(`/sessions/${id}/${link.dataset.path}`);
+      const pdf = link.dataset.path.endsWith(".pdf");
+      const started = performance.now();
+      const box = $("report-progress");
+      const tick = () => {
+        const s = Math.round((performance.now() - started) / 1000);
+        $("report-progress-text").textContent = `Building the ${link.dataset.path.startsWith("report-technical") ? "technical" : "clinical"} report… ${s} s (the first time takes seconds; then it is kept)`;
+      };
+      let timer = null;
+      if (pdf) {
+        box.hidden = false;
+        tick();
+        timer = setInterval(tick, 500);
+      }
+      let blob;
+      let filename;
+      try {
+        ({ blob, filename } = await api.download(`/sessions/${id}/${link.dataset.path}`));
+      } finally {
+        clearInterval(timer);
+        box.hidden = true;
+      }
       const url = URL.createObjectURL(blob);
       const anchor = document.createElement("a");
       anchor.href = url;
@@ -746,3 +843,108 @@ requestAnimationFrame(frameLoop);
     if (!(err instanceof ApiError && err.handled)) showLogin(err.message);
   }
 })();
+
+// ---------------------------------------------------------------- end of session
+
+async function loadSummary() {
+  const s = state.session;
+  if (!s) return;
+  const summary = await api.get(`/sessions/${s.id}/summary`);
+  if (state.session?.id !== s.id) return;
+  renderSummary($("summary"), summary);
+  const notes = $("session-notes");
+  if (!notes.matches(":focus")) notes.value = summary.notes ?? "";
+  showSignoff(summary);
+}
+
+function showSignoff(summary) {
+  const signed = Boolean(summary.signed_off_at);
+  $("session-notes").readOnly = signed;
+  $("notes-save").disabled = signed;
+  $("signoff").disabled = signed;
+  $("signoff-status").textContent = signed
+    ? `Signed off by ${summary.signed_off_by} on ${new Date(summary.signed_off_at).toLocaleString()}: the notes are final.`
+    : "Not signed off yet.";
+}
+
+async function saveNotes() {
+  const s = state.session;
+  if (!s) return;
+  await api.patch(`/sessions/${s.id}/notes`, { notes: $("session-notes").value });
+  $("signoff-status").textContent = "Notes saved.";
+}
+
+$("notes-save").addEventListener("click", () => guarded($("summary-error"), saveNotes));
+$("signoff").addEventListener("click", () =>
+  guarded($("summary-error"), async () => {
+    const s = state.session;
+    if (!s) return;
+    await saveNotes(); // what the therapist typed is what is signed
+    const summary = await api.post(`/sessions/${s.id}/signoff`);
+    renderSummary($("summary"), summary);
+    showSignoff(summary);
+    message(`Session ${s.id} signed off.`);
+  }),
+);
+
+/** The other sessions of the patient that can be compared with the selected one. */
+function fillCompare() {
+  const current = state.session?.id;
+  const others = state.sessions.filter((s) => s.id !== current && s.started_at);
+  fillSelect(
+    $("compare-select"),
+    others.map((s) => [s.id, `#${s.id} · ${new Date(s.started_at).toLocaleDateString()} · ${s.controller?.kind ?? "?"}`]),
+    others[0]?.id,
+  );
+  $("compare-button").disabled = !others.length;
+}
+
+$("compare-button").addEventListener("click", () =>
+  guarded($("summary-error"), async () => {
+    const s = state.session;
+    const other = $("compare-select").value;
+    if (!s || !other) return;
+    const reply = await api.get(`/sessions/${s.id}/compare/${encodeURIComponent(other)}`);
+    renderComparison($("compare"), reply.sessions);
+  }),
+);
+
+// ---------------------------------------------------------------- discard and repeat
+
+$("session-discard").addEventListener("click", () =>
+  guarded($("control-error"), async () => {
+    const s = state.session;
+    if (!s || s.state !== "created") return;
+    await api.request("DELETE", `/sessions/${s.id}`);
+    stopTelemetry();
+    state.session = null;
+    live.reset();
+    renderSession();
+    $("session-id").textContent = "–";
+    message(`Session ${s.id} discarded: it never started.`);
+    await loadSessions();
+  }),
+);
+
+/** Fill the new-session form with the settings of the patient's last session. */
+$("session-repeat").addEventListener("click", () =>
+  guarded($("session-error"), async () => {
+    const last = state.sessions.find((s) => s.started_at) ?? state.sessions[0];
+    if (!last) throw new Error("This patient has no earlier session to repeat.");
+    const set = (id, value) => {
+      if (value !== null && value !== undefined) $(id).value = String(value);
+    };
+    set("session-preset", last.preset);
+    set("session-exoskeleton", last.exoskeleton);
+    set("session-controller", last.controller?.kind);
+    syncWeightInputs();
+    set("session-alpha", last.alpha);
+    set("session-beta", last.beta);
+    set("session-speed", last.speed_kmh);
+    set("session-duration", last.duration_s);
+    if (state.user?.role === "researcher" || state.user?.role === "admin") {
+      sessionParams.set(controllerParamsOf(last.controller));
+    }
+    $("repeat-status").textContent = `Settings of session ${last.id} filled in: check them, then create the session.`;
+  }),
+);

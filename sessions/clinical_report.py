@@ -375,7 +375,8 @@ def _page_one(
     fig.text(
         0.06,
         0.035,
-        "Normal band: a healthy adult walking at 1.3 m/s (Falisse et al. 2019), mean ± 1 SD.",
+        f"Normal band: a healthy adult walking at {load_normative_cycle().speed_m_s:g} m/s "
+        "(Falisse et al. 2019), mean ± 1 SD.",
         fontsize=6.8,
         color=GREY,
     )

@@ -443,7 +443,9 @@ def _num(value: Any, digits: int = 3) -> str:
         return str(value)
     if value == 0:
         return "0"
-    if abs(value) >= 1e5 or abs(value) < 1e-2:
+    if 1e3 <= abs(value) < 1e7:
+        return f"{value:.0f}"
+    if abs(value) >= 1e7 or abs(value) < 1e-2:
         return f"{value:.{digits - 1}e}"
     return f"{value:.{digits}g}"
 

@@ -1,4 +1,5 @@
-// The live view of a running session: safety badge, phase, readouts, events, strip charts.
+// The live view of a running session: safety badge, phase, readouts, events, the bedside
+// figures (bedside.js) and the uPlot charts with their markers (livechart.js).
 //
 // Frames arrive at up to the loop rate; `onFrame` only stores them (and changes the safety
 // badge at once, the one value that must never wait), and `render`, called once per
@@ -10,12 +11,14 @@
 
 import { byTestId, fillSelect, el } from "./dom.js";
 import { formatNumber } from "./chart.js";
-import { StripChart } from "./stripchart.js";
+import { Bedside } from "./bedside.js";
+import { ChartGroup, LiveChart, WINDOW_S } from "./livechart.js";
 
 export const STALE_MS = 1500;
 export const HOLD_MS = 1000;
 const SAFETY_STATES = ["ok", "warning", "stopped", "estop"];
 const MAX_EVENTS = 30;
+const SAFETY_MARK_S = 10;
 const ROBOT = "#0b61d8";
 const PATIENT = "#c2410c";
 
@@ -61,53 +64,93 @@ export class LivePanel {
     this.badge = byTestId("safety-state", root);
     this.events = byTestId("safety-events", root);
     this.jointSelect = byTestId("plot-joint", root);
-    this.canvases = {
+    this.bedside = new Bedside(byTestId("effort-gauges", root), root);
+    this.hosts = {
       angle: byTestId("plot-angle", root),
       torque: byTestId("plot-torque", root),
       stiffness: byTestId("plot-stiffness", root),
     };
+    this.group = new ChartGroup({ onModeChange: (following) => this.showMode(following) });
+    this.charts = {};
     this.jointSelect.addEventListener("change", () => {
-      for (const chart of Object.values(this.chartsOf(this.jointSelect.value))) chart.dirty = true;
+      this.rebuildCharts();
       this.changed = true;
     });
     window.addEventListener("resize", () => {
-      for (const charts of this.charts.values()) for (const c of Object.values(charts)) c.dirty = true;
+      for (const c of this.group.charts) c.resize();
+    });
+    byTestId("chart-pause", root).addEventListener("click", () => this.group.hold());
+    byTestId("chart-follow", root).addEventListener("click", () => this.group.follow());
+    const scroll = byTestId("chart-scroll", root);
+    scroll.addEventListener("input", () => {
+      const first = this.group.oldest + WINDOW_S;
+      const last = this.group.newest;
+      this.group.scrollTo(first + (Number(scroll.value) / 1000) * Math.max(0, last - first));
     });
     this.reset();
   }
 
-  /** Forget everything shown (another session was selected). */
-  reset() {
-    /** @type {Map<string, Record<string, StripChart>>} per joint */
-    this.charts = new Map();
+  /** Live or held: the buttons, the scroll bar and the mode line say which. */
+  showMode(following) {
+    byTestId("chart-pause", this.root).hidden = !following;
+    byTestId("chart-follow", this.root).hidden = following;
+    byTestId("chart-scroll-label", this.root).hidden = following;
+    if (following) byTestId("chart-scroll", this.root).value = "1000";
+    this.modeChanged = true;
+  }
+
+  /**
+   * Forget everything shown (another session was selected).
+   * @param {{actuated?: string[], speedKmh?: number|null, ceiling?: number} | null} session
+   */
+  reset(session = null) {
+    /** @type {Map<string, {t: number[], rows: object[]}>} frames per joint, for a joint switch */
+    this.history = new Map();
     this.joints = [];
     fillSelect(this.jointSelect, [], null);
     this.lastFrame = null;
     this.lastFrameAt = 0;
     this.activeEvents = new Set();
+    this.markedAt = new Map();
     this.events.replaceChildren();
     this.fallback = null;
     this.safety = null;
+    this.lastSafety = null;
+    this.runState = null;
     this.held = { state: null, until: 0 };
     this.changed = true;
+    this.modeChanged = true;
     this.setBadge(null, true);
-    for (const canvas of Object.values(this.canvases)) {
-      canvas.getContext("2d").clearRect(0, 0, canvas.width, canvas.height);
+    this.bedside.reset(session ?? {});
+    this.group.reset();
+    this.rebuildCharts();
+  }
+
+  /** Charts of the selected joint, filled from the frames kept so far. */
+  rebuildCharts() {
+    for (const c of this.group.charts) c.plot?.destroy();
+    for (const host of Object.values(this.hosts)) host.replaceChildren();
+    this.group.charts = [];
+    this.charts = {};
+    for (const [name, spec] of Object.entries(CHARTS)) {
+      const chart = new LiveChart(this.hosts[name], spec);
+      this.group.add(chart);
+      this.charts[name] = chart;
+    }
+    const kept = this.history.get(this.jointSelect.value);
+    if (kept) {
+      for (let i = 0; i < kept.t.length; i += 1) {
+        for (const chart of this.group.charts) chart.push(kept.t[i], kept.rows[i]);
+      }
     }
   }
 
-  chartsOf(joint) {
-    let charts = this.charts.get(joint);
-    if (!charts) {
-      charts = Object.fromEntries(
-        Object.entries(CHARTS).map(([name, spec]) => [name, new StripChart(this.canvases[name], spec)]),
-      );
-      this.charts.set(joint, charts);
-    }
-    return charts;
+  /** A marker on every chart: guidance/effort changed, paused, e-stop, a safety event. */
+  mark(kind, label, t = this.lastFrame?.t) {
+    if (typeof t === "number") this.group.mark(t, kind, label);
   }
 
-  /** @param {{t?: number, phase_pct?: number, safety?: {state?: string, events?: string[]}, joints?: object}} frame */
+  /** @param {{t?: number, step?: number, phase_pct?: number, run_state?: string, safety?: {state?: string, events?: string[]}, joints?: object}} frame */
   onFrame(frame) {
     this.lastFrame = frame;
     this.lastFrameAt = performance.now();
@@ -125,13 +168,39 @@ export class LivePanel {
     const joints = frame.joints && typeof frame.joints === "object" ? frame.joints : {};
     const names = Object.keys(joints);
     if (names.some((j) => !this.joints.includes(j))) {
+      const before = this.jointSelect.value;
       this.joints = [...new Set([...this.joints, ...names])];
       fillSelect(this.jointSelect, this.joints.map((j) => [j, j]), this.joints.includes("knee") ? "knee" : this.joints[0]);
+      if (this.jointSelect.value !== before) this.rebuildCharts();
     }
     if (typeof frame.t !== "number") return;
+    const run = frame.run_state ?? null;
+    if (this.runState !== null && run !== this.runState) {
+      if (run === "paused") this.mark("pause", "paused", frame.t);
+      else if (this.runState === "paused" && run === "running") this.mark("resume", "resumed", frame.t);
+    }
+    this.runState = run;
+    if (state === "estop" && this.lastSafety !== "estop") this.mark("estop", "E-STOP", frame.t);
+    this.lastSafety = state;
+    this.bedside.onFrame(frame);
     for (const [joint, values] of Object.entries(joints)) {
       if (!values || typeof values !== "object") continue;
-      for (const chart of Object.values(this.chartsOf(joint))) chart.push(frame.t, values);
+      let kept = this.history.get(joint);
+      if (!kept) {
+        kept = { t: [], rows: [] };
+        this.history.set(joint, kept);
+      }
+      if (kept.t.length && frame.t < kept.t[kept.t.length - 1]) {
+        kept.t.length = 0;
+        kept.rows.length = 0;
+      }
+      kept.t.push(frame.t);
+      kept.rows.push(values);
+      if (kept.t.length > 180_000) {
+        kept.t.splice(0, 10_000);
+        kept.rows.splice(0, 10_000);
+      }
+      if (joint === this.jointSelect.value) for (const chart of this.group.charts) chart.push(frame.t, values);
     }
   }
 
@@ -141,6 +210,13 @@ export class LivePanel {
       if (this.activeEvents.has(event)) continue;
       const stamp = typeof t === "number" ? `t = ${t.toFixed(2)} s: ` : "";
       this.events.prepend(el("li", {}, stamp + event));
+      // one marker per kind of event every SAFETY_MARK_S: a limit brushed at every step
+      // would otherwise bury the curves
+      const kind = event.split(/[:( ]/)[0];
+      if (!/e-stop|estop/i.test(event) && typeof t === "number" && !(t - (this.markedAt.get(kind) ?? -Infinity) < SAFETY_MARK_S)) {
+        this.markedAt.set(kind, t);
+        this.mark("safety", kind.replace(/_/g, " "), t);
+      }
       while (this.events.children.length > MAX_EVENTS) this.events.lastElementChild.remove();
     }
     this.activeEvents = now;
@@ -195,13 +271,21 @@ export class LivePanel {
       if (frame.run_state) this.setText("run-state", String(frame.run_state));
       if (this.fallback && !this.stale) this.setText("misses", String(this.fallback.misses ?? "–"));
       this.setText("cost-tracking", formatNumber(frame.cost?.tracking));
-      const scale = frame.assistance_scale ?? this.fallback?.assistance_scale;
-      this.setText("assistance", typeof scale === "number" ? formatNumber(100 * scale, 3) : "–");
       this.setText("cost-torque", formatNumber(frame.cost?.torque));
       const values = frame.joints?.[this.jointSelect.value] ?? {};
       for (const [id, key] of Object.entries(READOUTS)) this.setText(id, formatNumber(values[key]));
+      this.bedside.render();
     }
-    const charts = this.charts.get(this.jointSelect.value);
-    if (charts) for (const chart of Object.values(charts)) chart.draw();
+    if (this.group.following || this.modeChanged) {
+      this.modeChanged = false;
+      const [lo, hi] = this.group.window();
+      this.setText(
+        "chart-mode",
+        this.group.following
+          ? `live: last ${WINDOW_S} s`
+          : `held: ${formatNumber(lo, 3)}–${formatNumber(hi, 3)} s · double-click a chart for live`,
+      );
+    }
+    this.group.draw();
   }
 }

@@ -50,8 +50,9 @@ def tid(name: str) -> str:
     return f'[data-testid="{name}"]'
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
+    """One Chromium for the module (a launch takes seconds of the two cores)."""
     with sync_api.sync_playwright() as playwright:
         browser = playwright.chromium.launch(
             executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS

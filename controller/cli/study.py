@@ -55,7 +55,10 @@ def seed_5_2(
 
 
 def run(
-    grid: Annotated[Path, typer.Argument(help="Grid file (TOML): lists, [sample], [scenario].")],
+    grid: Annotated[
+        Path,
+        typer.Argument(help="Grid file (TOML): lists, and optional sample and scenario tables."),
+    ],
     executor: Annotated[
         str, typer.Option(help="local (this machine) or dask (Dask distributed).")
     ] = "local",

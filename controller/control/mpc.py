@@ -5,36 +5,69 @@ Each tick:
 
 1. the patient's torque is estimated from the measured signals (an estimator of
    :mod:`controller.estimation`, fed the torque the robot applied);
-2. the leg is predicted ``horizon`` ticks ahead with the model (eq. 6.1), the robot's
-   impedance law (6.2) and that estimate held, along the reference;
-3. ``J(K) = sum_j alpha (q_d - q)^2 + beta tau_a^2`` over the actuated joints (6.3, 6.6) is
+2. the leg is predicted ``horizon`` ticks ahead with the model (eq. 6.1) and the robot's
+   impedance law (6.2), along the reference, with the patient's torque predicted as below;
+3. ``J(K) = sum_j alpha (q_d - q)^2 + beta * effort`` over the actuated joints (6.3, 6.6) is
    lowered by projected gradient descent in ``[0, K_max]`` (6.4), warm-started from the last
    tick's stiffness;
 4. the new stiffness is rate-limited (it never jumps) and the impedance law is applied.
 
+Two formulations (``cost``):
+
+* ``"seed"``: seed 002 eqs. 6.3/6.6 literally: the effort is the whole robot torque
+  ``(K q~ - B q')^2`` and the patient's torque estimate is held over the horizon. With
+  damping (the product's default 2 N m s/rad) the effort is lowest where the spring torque
+  cancels the damper's, ``K = B q' / q~``: the better the patient tracks, the stiffer that is,
+  so an active patient got *more* stiffness than a passive one (141 vs 37 N m/rad). Kept for
+  the seed's Table 10 (damping 0 there).
+* ``"assist"`` (the default): the effort is the robot's *assistive* torque, its spring
+  ``K q~``, plus the stiffness priced at an error tolerance (``error_tolerance_deg``):
+  ``beta K^2 (q~^2 + tol^2)`` (:data:`controller.control.rollout.EFFORT_ASSIST`). The damper
+  acts in the prediction but is not charged (the therapist sets it; the optimiser cannot
+  trade it away). And the patient is predicted by the impedance estimated from the finished
+  steps (seed 002 eqs. 4.30-4.31, per joint and sub-phase), anchored at the current torque
+  estimate: a patient whose own stiffness pulls the leg back is seen to do so, so the robot
+  leaves the correction to them. Together: the effort rises with ``K`` at any damping, a
+  larger error earns a stiffer robot, and a patient who contributes less (passive, more
+  impaired, tired) is given more.
+
 The weights and limits can be changed between ticks (:meth:`StiffnessMPC.set_parameters`):
 the whole change is validated first and refused as a whole, so the old values stay in force.
-Every tick leaves an :class:`MpcExplanation` so a dashboard can say *why* stiffness moved.
+Every tick leaves an :class:`MpcExplanation` so a dashboard can say *why* stiffness moved:
+which cost term pushed it, and which way.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from controller.control.base import BaseController, ControlContext, passive_impedance, per_joint
-from controller.control.rollout import projected_gradient_descent
+from controller.control.rollout import (
+    EFFORT_ASSIST,
+    EFFORT_TOTAL,
+    cost_term_gradients,
+    projected_gradient_descent,
+)
 from controller.errors import ConfigError
 from controller.model.conventions import OFFSET_RAD
 from controller.model.gait import ReferenceSample
 from controller.model.impedance import impedance_torque
-from controller.types import JointState
+from controller.types import JointState, StepRecord
 from controller.validation import check_ranges
 
 Vector = NDArray[np.float64]
+
+COSTS = ("assist", "seed")
+"""``assist``: the product's assist-as-needed cost (default); ``seed``: eq. 6.3 literally."""
+DEFAULT_HORIZON = {"assist": 20, "seed": 10}
+"""Prediction ticks :class:`StiffnessMPC` uses when none is given. The seed's N = 10 (50 ms, seed 002 §6.1); the
+``assist`` cost looks 100 ms ahead, long enough for the patient's own stiffness (about
+20 rad/s with the leg's inertia) to act in the prediction, which is what tells an active
+patient from a passive one."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -43,6 +76,9 @@ class MpcParameters:
 
     ``alpha`` weighs the squared tracking error (1/rad^2) and ``beta`` the squared robot torque
     (1/(N m)^2), per joint or one value for all; only their ratio shapes the optimum.
+    ``cost`` chooses the formulation (module docstring); ``error_tolerance_deg`` is the
+    tolerance of the ``assist`` cost and ``patient_update_weight`` the weight of the newest
+    step in its running estimate of the patient's impedance (1: the last step alone).
 
     Raises:
         ConfigError: a negative, non-finite or out-of-range value (the message names it).
@@ -52,13 +88,20 @@ class MpcParameters:
     beta: float = 1.0
     stiffness_max_nm_per_rad: float = 150.0
     damping_nms_per_rad: float = 2.0
-    horizon: int = 10
+    horizon: int = 20
     learning_rate: float = 2.0
     iterations: int = 10
     stiffness_rate_limit_nm_per_rad_s: float = 200.0
     substeps: int = 2
+    cost: str = "assist"
+    error_tolerance_deg: float = 5.0
+    patient_update_weight: float = 0.5
 
     def __post_init__(self) -> None:
+        if self.cost not in COSTS:
+            raise ConfigError(
+                f"controller.cost = {self.cost!r}: allowed values are {', '.join(COSTS)}"
+            )
         check_ranges(
             "controller",
             self,
@@ -72,6 +115,8 @@ class MpcParameters:
                 "iterations": (1, 100),
                 "stiffness_rate_limit_nm_per_rad_s": (1e-9, 1e6),
                 "substeps": (1, 20),
+                "error_tolerance_deg": (0.0, 45.0),
+                "patient_update_weight": (0.01, 1.0),
             },
         )
         for name in ("horizon", "iterations", "substeps"):
@@ -97,6 +142,40 @@ class MpcExplanation:
     stiffness_change_sign: NDArray[np.int8]  # (3,) -1 softer, 0 held, +1 stiffer
     rate_limited: NDArray[np.bool_]  # (3,) the optimum moved faster than the rate limit
     patient_torque_estimate_nm: Vector  # (3,)
+    tracking_gradient: Vector = field(default_factory=lambda: np.zeros(3))
+    """(3,) d(tracking part)/dK at the stiffness in force before this tick: < 0 asks stiffer."""
+    effort_gradient: Vector = field(default_factory=lambda: np.zeros(3))
+    """(3,) d(effort part)/dK there: > 0 asks softer (under ``seed`` with damping it can be
+    < 0: the effort asking for a stiffer robot, the inversion)."""
+    cost: str = "assist"
+
+    @property
+    def driver(self) -> tuple[str, ...]:
+        """Per joint, the cost term that pushed the stiffness the way it moved: ``tracking``
+        or ``effort``; ``none`` where it held (a joint the robot does not drive, or no move)."""
+        out = []
+        for sign, g_t, g_e in zip(
+            self.stiffness_change_sign, self.tracking_gradient, self.effort_gradient, strict=True
+        ):
+            if sign == 0:
+                out.append("none")
+            else:  # each term pushes along -gradient; the larger push the way it moved wins
+                out.append("tracking" if -sign * g_t >= -sign * g_e else "effort")
+        return tuple(out)
+
+    def describe(self, joint: int) -> str:
+        """One sentence for a dashboard: which term moved joint ``joint``'s stiffness, and how."""
+        sign = int(self.stiffness_change_sign[joint])
+        if sign == 0:
+            return "stiffness held"
+        way = "stiffer" if sign > 0 else "softer"
+        why = {
+            ("tracking", 1): "to cut the predicted tracking error",
+            ("tracking", -1): "a stiffer robot would overshoot the reference",
+            ("effort", -1): "to save robot torque the patient does not need",
+            ("effort", 1): "the effort term rewards cancelling the damper (seed cost)",
+        }[(self.driver[joint], sign)]
+        return f"{way}: {why}"
 
 
 class StiffnessMPC(BaseController):
@@ -104,7 +183,8 @@ class StiffnessMPC(BaseController):
 
     Args:
         alpha, beta, stiffness_max_nm_per_rad, damping_nms_per_rad, horizon, learning_rate,
-            iterations, stiffness_rate_limit_nm_per_rad_s: see :class:`MpcParameters`.
+            iterations, stiffness_rate_limit_nm_per_rad_s, cost, error_tolerance_deg,
+            patient_update_weight: see :class:`MpcParameters`.
         stiffness_nm_per_rad: the stiffness at the start of the session (N m/rad).
         estimator: patient-torque estimator kind (``observer``, ``kalman``, ``augmented``).
     """
@@ -118,21 +198,27 @@ class StiffnessMPC(BaseController):
         stiffness_nm_per_rad: float | ArrayLike = 30.0,
         stiffness_max_nm_per_rad: float = _DEFAULTS.stiffness_max_nm_per_rad,
         damping_nms_per_rad: float = _DEFAULTS.damping_nms_per_rad,
-        horizon: int = _DEFAULTS.horizon,
+        horizon: int | None = None,
         learning_rate: float = _DEFAULTS.learning_rate,
         iterations: int = _DEFAULTS.iterations,
         stiffness_rate_limit_nm_per_rad_s: float = _DEFAULTS.stiffness_rate_limit_nm_per_rad_s,
         estimator: str = "observer",
+        cost: str = _DEFAULTS.cost,
+        error_tolerance_deg: float = _DEFAULTS.error_tolerance_deg,
+        patient_update_weight: float = _DEFAULTS.patient_update_weight,
     ) -> None:
         self.params = MpcParameters(
             alpha=alpha,
             beta=beta,
             stiffness_max_nm_per_rad=stiffness_max_nm_per_rad,
             damping_nms_per_rad=damping_nms_per_rad,
-            horizon=horizon,
+            horizon=DEFAULT_HORIZON.get(cost, 20) if horizon is None else horizon,
             learning_rate=learning_rate,
             iterations=iterations,
             stiffness_rate_limit_nm_per_rad_s=stiffness_rate_limit_nm_per_rad_s,
+            cost=cost,
+            error_tolerance_deg=error_tolerance_deg,
+            patient_update_weight=patient_update_weight,
         )
         initial = per_joint(
             stiffness_nm_per_rad,
@@ -148,6 +234,8 @@ class StiffnessMPC(BaseController):
         self._active = np.ones(3, dtype=bool)  # until attached
         self._needs_estimator_reset = True
         self.explanation: MpcExplanation | None = None
+        self._patient_k: Vector | None = None  # (3, 2) running estimate, None until a step ends
+        self._patient_b: Vector | None = None
 
     # -- set-up ------------------------------------------------------------------------------
 
@@ -168,6 +256,10 @@ class StiffnessMPC(BaseController):
         self._alpha = np.where(self._active, p.alpha, 0.0)
         self._beta = np.where(self._active, p.beta, 0.0)
         self._damping = np.where(self._active, p.damping_nms_per_rad, 0.0)
+        self._effort_mode = EFFORT_ASSIST if p.cost == "assist" else EFFORT_TOTAL
+        self._tolerance_rad = (
+            float(np.deg2rad(p.error_tolerance_deg)) if p.cost == "assist" else 0.0
+        )
 
     live_parameters: frozenset[str] = frozenset(MpcParameters.__dataclass_fields__)
     """What :meth:`set_parameters` changes between ticks (the loop rebuilds for the rest)."""
@@ -194,6 +286,58 @@ class StiffnessMPC(BaseController):
         self._stiffness = np.minimum(self._initial, self.params.stiffness_max_nm_per_rad)
         self._last_tau = np.zeros(3)
         self.explanation = None
+        self._patient_k = None
+        self._patient_b = None
+
+    @property
+    def patient_estimate(self) -> tuple[Vector, Vector] | None:
+        """The running estimate of the patient's (stiffness, damping), each (3, 2), that the
+        ``assist`` cost predicts with; None before the first step has ended."""
+        if self._patient_k is None or self._patient_b is None:
+            return None
+        return self._patient_k.copy(), self._patient_b.copy()
+
+    def end_step(self, record: StepRecord) -> None:
+        """Fit the patient's impedance to the finished step (seed 002 eqs. 4.30-4.31) and blend
+        it into the running estimate, so a patient who recovers or tires is followed within a
+        few steps (``patient_update_weight`` per step)."""
+        if self.context is None or self.params.cost != "assist":
+            return
+        # imported here: the estimators' least squares import the simulator, which imports us
+        from controller.errors import ExotutorError
+        from controller.estimation.impedance_ls import estimate_step_impedance
+
+        try:
+            est = estimate_step_impedance(
+                record, self.context.model, self.context.exoskeleton, estimator=self.estimator_kind
+            )
+        except ExotutorError:
+            return  # too short a step to fit: keep what was known
+        k = np.clip(np.nan_to_num(est.stiffness_nm_per_rad), 0.0, None)
+        b = np.clip(np.nan_to_num(est.damping_nms_per_rad), 0.0, None)
+        if self._patient_k is None or self._patient_b is None:
+            self._patient_k, self._patient_b = k, b
+        else:
+            w = self.params.patient_update_weight
+            self._patient_k = (1.0 - w) * self._patient_k + w * k
+            self._patient_b = (1.0 - w) * self._patient_b + w * b
+
+    def _patient_model(
+        self, horizon_phase: Vector, q_ref0: Vector, q: Vector, qd: Vector, tau_user_hat: Vector
+    ) -> tuple[Vector, Vector | None, Vector | None]:
+        """(held torque, patient K along the horizon, patient B along it) for the rollout.
+
+        ``seed``, or no step finished yet: the estimate held, as eq. 6.3. ``assist``: the
+        estimated impedance of each tick's sub-phase acts about the reference, and the held
+        part is what it does not explain now, so the prediction starts at the estimate."""
+        if self.context is None or self._patient_k is None or self._patient_b is None:
+            return tau_user_hat, None, None
+        phase = np.minimum(horizon_phase[:-1], 1.0 - 1e-9)
+        sub = (phase >= self.context.gait.subphase_split_phase).astype(np.intp)
+        user_k = np.ascontiguousarray(self._patient_k[:, sub].T)
+        user_b = np.ascontiguousarray(self._patient_b[:, sub].T)
+        now = user_k[0] * (q_ref0 - q) - user_b[0] * qd
+        return tau_user_hat - now, user_k, user_b
 
     def begin_step(self, index: int) -> None:
         """Each swing starts from toe-off with the estimator re-initialised (stance is not
@@ -219,13 +363,22 @@ class StiffnessMPC(BaseController):
             self._needs_estimator_reset = False
         applied = self._last_tau + ctx.exoskeleton.passive_torque(q, qd)
         tau_user_hat = np.asarray(self._estimator.update(q, qd, applied, dt_s), dtype=float)
-        horizon_phase = reference.phase + np.arange(p.horizon + 1) * (dt_s / ctx.gait.stride_time_s)
+        step_phase = dt_s / ctx.gait.stride_time_s
+        horizon_phase: Vector = reference.phase + np.arange(p.horizon + 1, dtype=float) * step_phase
         q_ref, _, _ = ctx.gait.sample_many(np.minimum(horizon_phase, 1.0 - 1e-9))
         x0 = np.concatenate([q, qd])
+        held, user_k, user_b = self._patient_model(horizon_phase, q_ref[0], q, qd, tau_user_hat)
+        mode, tol = self._effort_mode, self._tolerance_rad
+        g_track, g_effort = cost_term_gradients(
+            self._k, x0, q_ref, self._stiffness, self._active, self._damping, self._passive_k,
+            self._passive_b, self._rest, held, self._alpha, self._beta, dt_s, p.substeps, 0.01,
+            mode, tol, user_k, user_b,
+        )  # fmt: skip
         optimum, _cost, track, effort = projected_gradient_descent(
             self._k, x0, q_ref, self._stiffness, p.stiffness_max_nm_per_rad, self._active,
-            self._damping, self._passive_k, self._passive_b, self._rest, tau_user_hat,
+            self._damping, self._passive_k, self._passive_b, self._rest, held,
             self._alpha, self._beta, dt_s, p.substeps, p.learning_rate, p.iterations, 0.01,
+            mode, tol, user_k, user_b,
         )  # fmt: skip
         max_change = p.stiffness_rate_limit_nm_per_rad_s * dt_s
         change = np.clip(optimum - self._stiffness, -max_change, max_change)
@@ -241,5 +394,8 @@ class StiffnessMPC(BaseController):
             stiffness_change_sign=np.sign(np.round(change, 9)).astype(np.int8),
             rate_limited=limited & self._active,
             patient_torque_estimate_nm=tau_user_hat,
+            tracking_gradient=np.where(self._active, g_track, 0.0),
+            effort_gradient=np.where(self._active, g_effort, 0.0),
+            cost=p.cost,
         )
         return tau

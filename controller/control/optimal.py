@@ -11,6 +11,19 @@ actuated joint and sub-phase that minimises the teacher-student cost over a pred
 with the model, the reference and the patient impedance estimated so far (a running mean over
 the steps, as the seed's Table 7), under ``0 <= K_r <= K_max``. The prediction is the compiled
 rollout of :mod:`controller.control.rollout`.
+
+Two effort terms (``cost``), as the MPC's:
+
+* ``"seed"``: ``tau_a = K_r q~ - B_r q'`` whole, eq. 4.32 literally. With damping ``B_r > 0``
+  the effort is lowest where the spring cancels the damper, so a patient who tracks well is
+  given a *stiffer* robot: at the product's default 2 N m s/rad a mild patient's knee got
+  25 / 51 N m/rad and a severe one's 21 / 32 (sub-phase 1 / 2), the order reversed.
+* ``"assist"`` (default): the spring torque ``K_r q~`` alone (and, with
+  ``optimise_damping``, the damper torque ``B_r q'`` charged on its own, so neither can be
+  made cheaper by the other cancelling it). With the patient's impedance in the prediction
+  the optimum then follows the patient: in the static limit ``e = d / (K_user + K_r)``,
+  ``J ~ (alpha + beta K_r^2) / (K_user + K_r)^2`` is lowest at ``K_r = alpha / (beta K_user)``,
+  more for a weaker patient whatever the damping.
 """
 
 from __future__ import annotations
@@ -22,7 +35,12 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize
 
 from controller.control.base import BaseController, ControlContext, passive_impedance, per_joint
-from controller.control.rollout import rollout_cost
+from controller.control.rollout import (
+    EFFORT_ASSIST,
+    EFFORT_ASSIST_AND_DAMPER,
+    EFFORT_TOTAL,
+    rollout_cost,
+)
 from controller.errors import ConfigError
 from controller.model.conventions import OFFSET_RAD
 from controller.model.gait import ReferenceSample
@@ -31,6 +49,10 @@ from controller.types import JointState, StepRecord
 from controller.validation import check_ranges
 
 Vector = NDArray[np.float64]
+
+COSTS = ("assist", "seed")
+"""``assist``: the robot's spring (and chosen damper) torque as the effort (default);
+``seed``: the whole robot torque, eq. 4.32 literally."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,8 +70,13 @@ class OptimalParameters:
     damping_max_nms_per_rad: float = 10.0
     optimise_damping: bool = False
     substeps: int = 4
+    cost: str = "assist"
 
     def __post_init__(self) -> None:
+        if self.cost not in COSTS:
+            raise ConfigError(
+                f"controller.cost = {self.cost!r}: allowed values are {', '.join(COSTS)}"
+            )
         check_ranges(
             "controller",
             self,
@@ -80,6 +107,7 @@ class PerStepOptimal(BaseController):
         optimise_damping: also choose ``B_r`` per joint and sub-phase in ``[0, B_max]``.
         damping_max_nms_per_rad: ``B_max``.
         estimator: patient-torque estimator kind used before the least squares.
+        cost: ``assist`` or ``seed`` (module docstring).
     """
 
     kind = "optimal"
@@ -94,6 +122,7 @@ class PerStepOptimal(BaseController):
         optimise_damping: bool = _DEFAULTS.optimise_damping,
         damping_max_nms_per_rad: float = _DEFAULTS.damping_max_nms_per_rad,
         estimator: str = "augmented",
+        cost: str = _DEFAULTS.cost,
     ) -> None:
         self.params = OptimalParameters(
             alpha=alpha,
@@ -102,6 +131,7 @@ class PerStepOptimal(BaseController):
             damping_nms_per_rad=damping_nms_per_rad,
             damping_max_nms_per_rad=damping_max_nms_per_rad,
             optimise_damping=bool(optimise_damping),
+            cost=cost,
         )
         initial = per_joint(
             stiffness_nm_per_rad,
@@ -212,9 +242,13 @@ class PerStepOptimal(BaseController):
         p = self.params
         alpha = np.where(self._active, p.alpha, 0.0)
         beta = np.where(self._active, p.beta, 0.0)
+        if p.cost == "seed":
+            mode = EFFORT_TOTAL
+        else:
+            mode = EFFORT_ASSIST_AND_DAMPER if p.optimise_damping else EFFORT_ASSIST
         cost, track, effort = rollout_cost(
             self._k, x0, q_ref, rk, rb, self._passive_k, self._passive_b, OFFSET_RAD,
-            uk, ub, np.zeros(3), alpha, beta, ctx.dt_s, p.substeps,
+            uk, ub, np.zeros(3), alpha, beta, ctx.dt_s, p.substeps, mode,
         )  # fmt: skip
         return cost / n, track / n, effort / n
 

@@ -14,6 +14,25 @@ stiffness range of the product at 1.25 ms sub-steps).
 
 The gradient with respect to the robot stiffness is a central finite difference evaluated
 inside compiled code: 2n + 1 rollouts for n actuated joints cost a few microseconds.
+
+Two effort terms (``effort_mode``):
+
+* :data:`EFFORT_TOTAL` (the seed's eq. 6.3 literally): ``beta (K q~ - B q')^2``, the whole
+  robot torque. With damping ``B > 0`` this term is *lowest* at ``K = B q' / q~``, the
+  stiffness whose spring torque cancels the damper's: the smaller the error, the stiffer that
+  is. A patient who tracks well is then pushed towards a stiff robot, the opposite of
+  assist-as-needed (the product's default 2 N m s/rad made an active patient 141 N m/rad and
+  a passive one 37).
+* :data:`EFFORT_ASSIST` (the product's default): ``beta K^2 (q~^2 + tol^2)``, the robot's
+  spring torque ``K q~`` alone (the damper is the therapist's setting, not the optimiser's
+  choice, so it acts in the prediction but is not charged), plus the stiffness priced at an
+  error tolerance ``tol``. The effort now rises with ``K`` whatever the damping, and without
+  ``tol`` both terms scale with the error squared, so the optimum would depend on the shape
+  of the predicted error but not on its size; with ``tol``, a larger error earns a stiffer
+  robot (``K* ~ q~^2 / (q~^2 + tol^2)``, all else equal).
+* :data:`EFFORT_ASSIST_AND_DAMPER`: as :data:`EFFORT_ASSIST` plus ``beta (B q')^2`` charged
+  on its own, for an optimiser that chooses the damping too (neither part can then be made
+  cheaper by the other cancelling it).
 """
 
 from __future__ import annotations
@@ -25,6 +44,10 @@ from numpy.typing import NDArray
 from controller.model.dynamics import forward_dynamics_terms
 
 Vector = NDArray[np.float64]
+
+EFFORT_TOTAL = 0
+EFFORT_ASSIST = 1
+EFFORT_ASSIST_AND_DAMPER = 2
 
 
 @njit(cache=True)
@@ -44,6 +67,8 @@ def rollout_cost(
     beta: Vector,
     dt: float,
     substeps: int,
+    effort_mode: int = EFFORT_TOTAL,
+    tolerance_rad: float = 0.0,
 ) -> tuple[float, float, float]:
     """Predict ``q_ref.shape[0] - 1`` ticks from ``x0 = [q, q']``; returns (J, sum of alpha
     terms, sum of beta terms).
@@ -58,6 +83,9 @@ def rollout_cost(
         user_tau: (3,) patient torque held over the horizon (an estimate), added to the law.
         alpha, beta: (3,) weights of squared error (1/rad^2) and squared torque (1/(N m)^2).
         dt: tick, s; substeps: integration sub-steps per tick.
+        effort_mode: :data:`EFFORT_TOTAL`, :data:`EFFORT_ASSIST` or
+            :data:`EFFORT_ASSIST_AND_DAMPER` (module docstring).
+        tolerance_rad: the error tolerance ``tol`` of the assist modes (rad).
 
     The cost sums ticks 1..N: the error the chosen stiffness leads to and the torque the
     robot would apply there, as in eq. 6.3.
@@ -92,11 +120,22 @@ def rollout_cost(
         e0 = q_ref[j + 1, 0] - q0
         e1 = q_ref[j + 1, 1] - q1
         e2 = q_ref[j + 1, 2] - q2
-        u0 = robot_k[jn, 0] * e0 - robot_b[jn, 0] * w0
-        u1 = robot_k[jn, 1] * e1 - robot_b[jn, 1] * w1
-        u2 = robot_k[jn, 2] * e2 - robot_b[jn, 2] * w2
+        s0 = robot_k[jn, 0] * e0  # the spring part of the impedance law
+        s1 = robot_k[jn, 1] * e1
+        s2 = robot_k[jn, 2] * e2
+        d0 = robot_b[jn, 0] * w0  # the damper part
+        d1 = robot_b[jn, 1] * w1
+        d2 = robot_b[jn, 2] * w2
         track += alpha[0] * e0 * e0 + alpha[1] * e1 * e1 + alpha[2] * e2 * e2
-        effort += beta[0] * u0 * u0 + beta[1] * u1 * u1 + beta[2] * u2 * u2
+        if effort_mode == EFFORT_TOTAL:
+            effort += beta[0] * (s0 - d0) ** 2 + beta[1] * (s1 - d1) ** 2 + beta[2] * (s2 - d2) ** 2
+        else:
+            tol2 = tolerance_rad * tolerance_rad
+            effort += beta[0] * (s0 * s0 + tol2 * robot_k[jn, 0] ** 2)
+            effort += beta[1] * (s1 * s1 + tol2 * robot_k[jn, 1] ** 2)
+            effort += beta[2] * (s2 * s2 + tol2 * robot_k[jn, 2] ** 2)
+            if effort_mode == EFFORT_ASSIST_AND_DAMPER:
+                effort += beta[0] * d0 * d0 + beta[1] * d1 * d1 + beta[2] * d2 * d2
     return track + effort, track, effort
 
 
@@ -117,22 +156,34 @@ def constant_stiffness_cost_and_gradient(
     dt: float,
     substeps: int,
     delta: float,
+    effort_mode: int = EFFORT_TOTAL,
+    tolerance_rad: float = 0.0,
+    user_k: NDArray[np.float64] | None = None,
+    user_b: NDArray[np.float64] | None = None,
 ) -> tuple[float, float, float, Vector]:
     """J and dJ/dK for a stiffness held over the horizon (one value per joint; the MPC).
+
+    ``user_k``, ``user_b`` (N, 3): the patient's impedance about the reference along the
+    horizon, acting on top of ``user_tau`` (None: the held torque alone, as the seed).
 
     Returns (J, tracking part, effort part, gradient (3,) — zero at joints not ``active``).
     """
     n = q_ref.shape[0] - 1
     robot_k = np.empty((n, 3))
     damping = np.empty((n, 3))
-    zeros = np.zeros((n, 3))
+    if user_k is None or user_b is None:
+        uk = np.zeros((n, 3))
+        ub = np.zeros((n, 3))
+    else:
+        uk = user_k
+        ub = user_b
     for j in range(n):
         for i in range(3):
             robot_k[j, i] = stiffness[i] if active[i] else 0.0
             damping[j, i] = robot_b[i]
     cost, track, effort = rollout_cost(
         k, x0, q_ref, robot_k, damping, passive_k, passive_b, passive_rest,
-        zeros, zeros, user_tau, alpha, beta, dt, substeps,
+        uk, ub, user_tau, alpha, beta, dt, substeps, effort_mode, tolerance_rad,
     )  # fmt: skip
     grad = np.zeros(3)
     for i in range(3):
@@ -142,18 +193,83 @@ def constant_stiffness_cost_and_gradient(
             robot_k[j, i] = stiffness[i] + delta
         up = rollout_cost(
             k, x0, q_ref, robot_k, damping, passive_k, passive_b, passive_rest,
-            zeros, zeros, user_tau, alpha, beta, dt, substeps,
+            uk, ub, user_tau, alpha, beta, dt, substeps, effort_mode, tolerance_rad,
         )[0]  # fmt: skip
         for j in range(n):
             robot_k[j, i] = stiffness[i] - delta
         down = rollout_cost(
             k, x0, q_ref, robot_k, damping, passive_k, passive_b, passive_rest,
-            zeros, zeros, user_tau, alpha, beta, dt, substeps,
+            uk, ub, user_tau, alpha, beta, dt, substeps, effort_mode, tolerance_rad,
         )[0]  # fmt: skip
         for j in range(n):
             robot_k[j, i] = stiffness[i]
         grad[i] = (up - down) / (2.0 * delta)
     return cost, track, effort, grad
+
+
+@njit(cache=True)
+def cost_term_gradients(
+    k: Vector,
+    x0: Vector,
+    q_ref: NDArray[np.float64],
+    stiffness: Vector,
+    active: NDArray[np.bool_],
+    robot_b: Vector,
+    passive_k: Vector,
+    passive_b: Vector,
+    passive_rest: Vector,
+    user_tau: Vector,
+    alpha: Vector,
+    beta: Vector,
+    dt: float,
+    substeps: int,
+    delta: float,
+    effort_mode: int = EFFORT_TOTAL,
+    tolerance_rad: float = 0.0,
+    user_k: NDArray[np.float64] | None = None,
+    user_b: NDArray[np.float64] | None = None,
+) -> tuple[Vector, Vector]:
+    """d(tracking part)/dK and d(effort part)/dK, each (3,), at a held stiffness.
+
+    What the MPC's explanation reads: a negative tracking gradient pushes the stiffness up (a
+    stiffer robot would cut the predicted error), a positive effort gradient pushes it down.
+    """
+    n = q_ref.shape[0] - 1
+    robot_k = np.empty((n, 3))
+    damping = np.empty((n, 3))
+    if user_k is None or user_b is None:
+        uk = np.zeros((n, 3))
+        ub = np.zeros((n, 3))
+    else:
+        uk = user_k
+        ub = user_b
+    for j in range(n):
+        for i in range(3):
+            robot_k[j, i] = stiffness[i] if active[i] else 0.0
+            damping[j, i] = robot_b[i]
+    g_track = np.zeros(3)
+    g_effort = np.zeros(3)
+    for i in range(3):
+        if not active[i]:
+            continue
+        for j in range(n):
+            robot_k[j, i] = stiffness[i] + delta
+        _, t_up, e_up = rollout_cost(
+            k, x0, q_ref, robot_k, damping, passive_k, passive_b, passive_rest,
+            uk, ub, user_tau, alpha, beta, dt, substeps, effort_mode, tolerance_rad,
+        )  # fmt: skip
+        for j in range(n):
+            robot_k[j, i] = max(stiffness[i] - delta, 0.0)
+        _, t_down, e_down = rollout_cost(
+            k, x0, q_ref, robot_k, damping, passive_k, passive_b, passive_rest,
+            uk, ub, user_tau, alpha, beta, dt, substeps, effort_mode, tolerance_rad,
+        )  # fmt: skip
+        step = stiffness[i] + delta - max(stiffness[i] - delta, 0.0)
+        for j in range(n):
+            robot_k[j, i] = stiffness[i]
+        g_track[i] = (t_up - t_down) / step
+        g_effort[i] = (e_up - e_down) / step
+    return g_track, g_effort
 
 
 @njit(cache=True)
@@ -176,6 +292,10 @@ def projected_gradient_descent(
     learning_rate: float,
     iterations: int,
     delta: float,
+    effort_mode: int = EFFORT_TOTAL,
+    tolerance_rad: float = 0.0,
+    user_k: NDArray[np.float64] | None = None,
+    user_b: NDArray[np.float64] | None = None,
 ) -> tuple[Vector, float, float, float]:
     """``K <- clip(K - eta grad J(K), 0, K_max)`` ``iterations`` times (seed 002 eq. 6.4).
 
@@ -187,7 +307,7 @@ def projected_gradient_descent(
     stiffness = stiffness0.copy()
     cost, track, effort, grad = constant_stiffness_cost_and_gradient(
         k, x0, q_ref, stiffness, active, robot_b, passive_k, passive_b, passive_rest,
-        user_tau, alpha, beta, dt, substeps, delta,
+        user_tau, alpha, beta, dt, substeps, delta, effort_mode, tolerance_rad, user_k, user_b,
     )  # fmt: skip
     trial = np.empty(3)
     step = learning_rate
@@ -199,7 +319,8 @@ def projected_gradient_descent(
                 trial[i] = min(max(value, 0.0), stiffness_max) if active[i] else 0.0
             c, t, e, g = constant_stiffness_cost_and_gradient(
                 k, x0, q_ref, trial, active, robot_b, passive_k, passive_b, passive_rest,
-                user_tau, alpha, beta, dt, substeps, delta,
+                user_tau, alpha, beta, dt, substeps, delta, effort_mode, tolerance_rad,
+                user_k, user_b,
             )  # fmt: skip
             if c <= cost:
                 moved = 0.0

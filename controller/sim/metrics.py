@@ -77,3 +77,27 @@ def average(per_joint: dict[str, JointMetrics], joints: Sequence[str]) -> JointM
         float(np.mean([m.tau_user_rms_nm for m in chosen])),
         float(np.mean([m.tau_robot_rms_nm for m in chosen])),
     )
+
+
+def assistive_torque_rms_nm(
+    q_desired_rad: NDArray[np.float64],
+    q_rad: NDArray[np.float64],
+    robot_stiffness_nm_per_rad: NDArray[np.float64],
+    last: int = LAST_STEPS,
+) -> NDArray[np.float64]:
+    """Per joint (3,), the RMS of the robot's spring torque ``K_r (q_d - q)`` over the last
+    ``last`` steps (mean of the per-step RMS, as eq. 5.3).
+
+    The assistance itself: the damper's ``-B_r q'`` is the same law for every patient and
+    grows with the patient's own speed, so the whole robot torque (eq. 5.3) of a milder, faster
+    patient can exceed a weaker one's at high damping although the robot helps them less.
+
+    Raises:
+        ConfigError: ``last`` below 1.
+    """
+    if last < 1:
+        raise ConfigError(f"metrics.last_steps = {last}: must be at least 1")
+    window = slice(-min(last, q_rad.shape[0]), None)
+    q_d = np.broadcast_to(q_desired_rad, q_rad.shape)[window]
+    spring = robot_stiffness_nm_per_rad[window] * (q_d - q_rad[window])
+    return rms_per_step(spring).mean(axis=0)

@@ -8,7 +8,7 @@ import pytest
 from controller.control.optimal import PerStepOptimal
 from controller.errors import ConfigError
 from controller.model.exoskeleton import Exoskeleton
-from controller.sim.metrics import average, joint_metrics
+from controller.sim.metrics import assistive_torque_rms_nm, average, joint_metrics
 from controller.sim.patient import Patient
 from controller.sim.simulator import SimulationSetup, Simulator
 
@@ -33,8 +33,30 @@ def cases() -> dict:
 
 
 def test_more_impaired_patients_get_more_robot_torque(cases: dict) -> None:
-    tau = {p: cases[p][0].tau_robot_rms_nm for p in cases}
+    # The assistance is the spring part K_r (q_d - q); the damper's -B_r q' (2 N m s/rad by
+    # default) is larger for the milder patient, who moves faster (see assistive_torque_rms_nm).
+    tau = {
+        p: assistive_torque_rms_nm(r.q_desired_rad, r.q_rad, r.robot_stiffness_nm_per_rad).mean()
+        for p, (_, _, r) in cases.items()
+    }
     assert tau["severe"] > tau["moderate"] > tau["mild"]
+
+
+def test_seed_cost_inverts_the_knee_at_the_default_damping() -> None:
+    """The cause the assist cost removes: with damping, eq. 4.32's whole-torque effort is lowest
+    where the spring cancels the damper, so the patient who tracks better gets the stiffer knee
+    in sub-phase 2; the assist cost gives the weaker patient more there."""
+    late_knee = {}
+    for cost in ("seed", "assist"):
+        for preset in ("mild", "severe"):
+            setup = SimulationSetup(
+                exoskeleton=Exoskeleton.named("knee"), patient=Patient.from_preset(preset), seed=1
+            )
+            controller = PerStepOptimal(cost=cost)
+            Simulator(setup, controller).run(8)
+            late_knee[(cost, preset)] = np.array(controller.history[-4:])[:, 1, :].mean(axis=0)
+    assert late_knee[("seed", "mild")][1] > late_knee[("seed", "severe")][1]
+    assert late_knee[("assist", "severe")].mean() > late_knee[("assist", "mild")].mean()
 
 
 def test_optimum_respects_bounds_and_changes_with_the_patient(cases: dict) -> None:

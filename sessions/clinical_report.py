@@ -161,7 +161,9 @@ def _page(title: str, subtitle: str) -> Figure:
     return fig
 
 
-def _box(fig: Figure, x: float, y: float, w: float, label: str, value: str, note: str) -> None:
+def _box(
+    fig: Figure, x: float, y: float, w: float, label: str, value: str, note: str, unit: str = ""
+) -> None:
     from matplotlib.patches import FancyBboxPatch
 
     fig.patches.append(
@@ -176,8 +178,7 @@ def _box(fig: Figure, x: float, y: float, w: float, label: str, value: str, note
         )
     )
     fig.text(x + 0.008, y + 0.050, label, fontsize=7.5, color=GREY, va="top")
-    number, _, unit = value.partition(" ")
-    fig.text(x + 0.008, y + 0.030, number, fontsize=13, fontweight="bold", va="center")
+    fig.text(x + 0.008, y + 0.030, value, fontsize=13, fontweight="bold", va="center")
     if unit:
         fig.text(x + w - 0.006, y + 0.030, unit, fontsize=7.5, va="center", ha="right")
     fig.text(x + 0.008, y + 0.009, note, fontsize=6.5, color=GREY, va="center")
@@ -230,7 +231,7 @@ def _gait_axes(
         centre, m, s = gait_cycle_bins(phase, q_deg)
         color = JOINT_COLORS[joint]
         ax.fill_between(centre, m - s, m + s, color=color, alpha=0.25, lw=0)
-        ax.plot(centre, m, color=color, lw=2.0, label=f"this session (mean ± SD, {steps} steps)")
+        ax.plot(centre, m, color=color, lw=2.0, label=f"this session (mean ± SD, {steps} cycles)")
         recorded = np.isfinite(m)
         if recorded.any() and not recorded.all():
             first = float(centre[recorded][0])
@@ -297,19 +298,20 @@ def _page_one(
         return "first session" if value is None else f"earlier mean {_fmt(value, 3, unit)}"
 
     boxes = [
-        ("Steps (both legs)", str(outcome.steps), before("steps", "")),
+        ("Steps (both legs)", str(outcome.steps), "", before("steps", "")),
         (
             "Cadence",
-            _fmt(outcome.cadence_steps_per_min, 3, "steps/min"),
+            _fmt(outcome.cadence_steps_per_min, 3),
+            "steps/min",
             before("cadence_steps_per_min", "/min"),
         ),
-        ("Distance", _fmt(outcome.distance_m, 3, "m"), before("distance_m", "m")),
-        ("Walking time", duration_words(outcome.walking_time_s), "loop time walked"),
-        ("Assistance", _fmt(outcome.assistance_pct, 2, "%"), "robot stiffness / maximum"),
-        ("Patient effort", _fmt(outcome.effort_pct, 2, "%"), before("effort_pct", "%")),
+        ("Distance", _fmt(outcome.distance_m, 3), "m", before("distance_m", "m")),
+        ("Walking time", duration_words(outcome.walking_time_s), "", "loop time walked"),
+        ("Assistance", _fmt(outcome.assistance_pct, 2), "%", "robot stiffness / maximum"),
+        ("Patient effort", _fmt(outcome.effort_pct, 2), "%", before("effort_pct", "%")),
     ]
-    for n, (label, value, note) in enumerate(boxes):
-        _box(fig, 0.06 + n * 0.148, 0.6, 0.138, label, value, note)
+    for n, (label, value, unit, note) in enumerate(boxes):
+        _box(fig, 0.06 + n * 0.148, 0.6, 0.138, label, value, note, unit)
 
     fig.text(0.06, 0.585, "Per joint", fontsize=10, fontweight="bold", va="top")
     rows = []
@@ -368,7 +370,7 @@ def _page_one(
             joint,
             phase,
             None if q_deg is None else q_deg[:, i],
-            outcome.steps,
+            outcome.gait_cycles,
         )
         if n == 0:
             ax.legend(fontsize=6.2, loc="upper left", frameon=False)

@@ -214,34 +214,37 @@ def _new_figure(title: str, rows: int = 1, cols: int = 1) -> tuple[Figure, NDArr
     return fig, axes
 
 
+MAX_SCATTER_POINTS = 12_000
+"""Points per series on the stiffness-over-time page."""
+MAX_STEP_LINES = 40
+"""Steps drawn one by one on the angles page (the last ones): a thousand lines would take
+seconds to draw and show nothing the mean and the band do not."""
+
+
 def _by_step(table: TelemetryTable, values: NDArray[np.floating]) -> list[tuple[NDArray, NDArray]]:
-    """(phase %, values) of each recorded step."""
+    """(phase %, values) of each of the last :data:`MAX_STEP_LINES` recorded steps."""
     step = table.column("step")
     phase = table.column("phase") * 100.0
-    return [(phase[step == s], values[step == s]) for s in np.unique(step)]
+    return [(phase[step == s], values[step == s]) for s in np.unique(step)[-MAX_STEP_LINES:]]
 
 
 def _mean_by_tick(
     table: TelemetryTable, values: NDArray[np.floating]
 ) -> tuple[NDArray, NDArray, NDArray]:
-    """Phase %, mean and standard deviation across steps at each tick of the swing."""
+    """Phase %, mean and standard deviation across steps at each tick of the swing (one pass
+    of bin counts: a long session has a hundred thousand frames)."""
     tick = table.column("tick").astype(int)
     phase = table.column("phase") * 100.0
-    ticks = np.unique(tick)
-    mean = np.array(
-        [
-            np.nanmean(values[tick == k]) if np.any(np.isfinite(values[tick == k])) else np.nan
-            for k in ticks
-        ]
-    )
-    std = np.array(
-        [
-            np.nanstd(values[tick == k]) if np.any(np.isfinite(values[tick == k])) else np.nan
-            for k in ticks
-        ]
-    )
-    ph = np.array([phase[tick == k][0] for k in ticks])
-    return ph, mean, std
+    ticks, first, index = np.unique(tick, return_index=True, return_inverse=True)
+    values = np.asarray(values, dtype=float)
+    ok = np.isfinite(values)
+    n = np.bincount(index[ok], minlength=len(ticks)).astype(float)
+    total = np.bincount(index[ok], weights=values[ok], minlength=len(ticks))
+    squares = np.bincount(index[ok], weights=values[ok] ** 2, minlength=len(ticks))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(n > 0, total / n, np.nan)
+        std = np.where(n > 0, np.sqrt(np.maximum(squares / n - mean * mean, 0.0)), np.nan)
+    return phase[first], mean, std
 
 
 def _fmt(v: Any, digits: int = 3) -> str:
@@ -394,9 +397,12 @@ def _torque_page(
 
 def _stiffness_page(session_id: int, table: TelemetryTable, joints: Sequence[str]) -> Figure:
     fig, axes = _new_figure(f"Session {session_id} — robot stiffness over time", 2, 1)
-    k = table.joint("robot_stiffness_nm_per_rad")
-    b = table.joint("robot_damping_nms_per_rad")
-    t = table.column("t_s")
+    # every frame of a long session is a hundred thousand markers (seconds in the PDF); a
+    # regular subset of at most MAX_SCATTER_POINTS looks the same
+    every = max(1, len(table) // MAX_SCATTER_POINTS)
+    k = table.joint("robot_stiffness_nm_per_rad")[::every]
+    b = table.joint("robot_damping_nms_per_rad")[::every]
+    t = table.column("t_s")[::every]
     for joint in joints:
         i = JOINTS.index(joint)
         axes[0, 0].plot(t, k[:, i], ".", ms=1.5, label=joint, color=JOINT_COLORS[joint])

@@ -2,7 +2,8 @@
 
 ``backend.cli`` (the composition root) imports this module; ``controller`` never does.
 
-* ``exotutor report SESSION_ID --format pdf|csv|json [--out FILE] [--table metrics|telemetry]``
+* ``exotutor report SESSION_ID --format pdf|csv|json [--out FILE] [--table metrics|telemetry]
+  [--technical]``
 * ``exotutor export SESSION_ID --format mcap --out FILE``
 * ``exotutor replay SESSION_ID [--alpha A] [--beta B] [--controller KIND] [--json] [--plot FILE]``
 * ``exotutor progress PATIENT_CODE [--json]``
@@ -80,8 +81,16 @@ def report(
             help="Include birth year, body size, notes and user names (pseudonymous by default)."
         ),
     ] = False,
+    technical: Annotated[
+        bool,
+        typer.Option(
+            help="For pdf: the technical report (every plot, every change and event) instead "
+            "of the two-page clinical one."
+        ),
+    ] = False,
 ) -> None:
-    """Report one session: a PDF with plots, a CSV of metrics or telemetry, or a JSON summary."""
+    """Report one session: the clinical PDF (two pages) or the technical one, a CSV of metrics
+    or telemetry, or a JSON summary."""
     from sessions import reports
     from sessions.errors import StoreConfigError
     from sessions.repository import get_session
@@ -103,7 +112,9 @@ def report(
             if format == "pdf":
                 path = out or Path(f"session-{session_id}.pdf")
                 with ERR_CONSOLE.status("drawing the report"):
-                    pages = reports.write_pdf(db, session_id, path, identifiable=identifiable)
+                    pages = reports.write_pdf(
+                        db, session_id, path, identifiable=identifiable, technical=technical
+                    )
                 ERR_CONSOLE.print(f"{pages} pages written to {path}", highlight=False)
                 return
             stream = sys.stdout if out is None else out.open("w", newline="", encoding="utf-8")

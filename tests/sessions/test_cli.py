@@ -68,7 +68,10 @@ def test_report_pdf_and_csv_files(sqlite_store, sim_runs, tmp_path: Path) -> Non
     pdf, table = tmp_path / "r.pdf", tmp_path / "m.csv"
     proc = exotutor(url, "report", str(sid), "--format", "pdf", "--out", str(pdf))
     assert proc.returncode == 0, proc.stderr
-    assert len(pypdf.PdfReader(pdf).pages) == 8 and "8 pages written" in proc.stderr
+    assert len(pypdf.PdfReader(pdf).pages) == 2 and "2 pages written" in proc.stderr  # clinical
+    result = in_process(url, "report", str(sid), "--technical", "--out", str(pdf))
+    assert result.exit_code == 0, result.stderr
+    assert len(pypdf.PdfReader(pdf).pages) == 8 and "8 pages written" in result.stderr
     result = in_process(url, "report", str(sid), "--format", "csv", "--out", str(table))
     assert result.exit_code == 0, result.stderr
     rows = list(csv.DictReader(table.open()))

@@ -7,6 +7,7 @@ streams telemetry.
 
 from __future__ import annotations
 
+import asyncio
 import io
 import tempfile
 from collections.abc import Iterator
@@ -327,8 +328,8 @@ async def estop(principal: SignedUser, manager: Manager) -> EStopOut:
     """Zero torque on every running or starting session from its next tick; latched (on
     disk, across restarts) until reset. Runs on the event loop: no database, no worker
     thread; the audit entry is written afterwards."""
-    generations = manager.estop(principal)
-    ticks = await manager.estop_ticks(generations)
+    generations = manager.estop(principal)  # every loop's word is set: zero torque now
+    ticks, _ = await asyncio.gather(manager.estop_ticks(generations), manager.persist_latch())
     state = manager.latch.state
     return EStopOut(
         latched=True, sessions=sorted(generations), ticks=ticks, by=state.by, at=state.at
@@ -346,6 +347,7 @@ async def estop_reset(principal: Therapist, manager: Manager) -> EStopOut:
     """Clear the e-stop latch only: assistance ramps back in; a session's own safety stops
     stay until ``POST /api/sessions/{id}/safety/reset``."""
     ids = manager.estop_reset(principal)
+    await manager.persist_latch()
     state = manager.latch.state
     return EStopOut(latched=False, sessions=ids, by=state.by, at=state.at)
 

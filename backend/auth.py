@@ -85,8 +85,7 @@ def login(request: Request, form: Annotated[OAuth2PasswordRequestForm, Depends()
             else (user.id, user.username, user.role, user.password_hash, user.disabled)
         )
         version = user.token_version if user is not None else 0
-    with guard.slot():
-        ok = verify_password(form.password, found[3] if found else _DUMMY_HASH)
+    ok = guard.run(verify_password, form.password, found[3] if found else _DUMMY_HASH)
     if found is None or not ok or found[4]:
         guard.failed(form.username, address)
         raise unauthorized("wrong user name or password, or the account is disabled")
@@ -140,8 +139,7 @@ def change_own_password(request: Request, body: PasswordChangeIn, principal: Cur
     with _database(request).session() as db:
         user = db.get(User, principal.user_id)
         stored = user.password_hash if user is not None else _DUMMY_HASH
-    with request.app.state.login_guard.slot():
-        ok = verify_password(body.current_password, stored)
+    ok = request.app.state.login_guard.run(verify_password, body.current_password, stored)
     if not ok:
         raise unauthorized("current_password: wrong password")
     _revoke(request, principal.user_id, password=body.password)

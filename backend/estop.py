@@ -71,11 +71,20 @@ class EStopLatch:
 
     def set(self, latched: bool, by: str) -> LatchState:
         """Change the latch and make it durable before returning."""
-        state = LatchState(latched, by, datetime.now(UTC).isoformat(timespec="seconds"))
-        with self._lock:
-            self.state = state  # in force at once, even if the disk is slow
-            self._write(state)
+        state = self.mark(latched, by)
+        self.persist()
         return state
+
+    def mark(self, latched: bool, by: str) -> LatchState:
+        """Change the latch in memory only (in force at once); :meth:`persist` writes it."""
+        state = LatchState(latched, by, datetime.now(UTC).isoformat(timespec="seconds"))
+        self.state = state
+        return state
+
+    def persist(self) -> None:
+        """Write the latch as it is now (atomic, fsynced); safe from any thread."""
+        with self._lock:
+            self._write(self.state)
 
     def _write(self, state: LatchState) -> None:
         payload = json.dumps({"latched": state.latched, "by": state.by, "at": state.at})

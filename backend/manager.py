@@ -24,6 +24,7 @@ import itertools
 import logging
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -113,6 +114,7 @@ class SessionManager:
         self.limits = InstallationLimits.from_settings(settings)
         self.latch = EStopLatch(Path(settings.data_dir) if settings.data_dir else data_dir())
         self.audit = AuditWriter(database)
+        self._latch_writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="estop-latch")
         self._stop = threading.Event()
         self._watchdog = threading.Thread(target=self._watch, name="link-loss", daemon=True)
         self._watchdog.start()
@@ -555,11 +557,16 @@ class SessionManager:
             generations = {
                 rt.session_id: rt.safety_block.set_estop(True) for rt in self._runtimes.values()
             }
-            self.latch.set(True, principal.username)
+            self.latch.mark(True, principal.username)
         self.audit.submit(
             principal.username, "estop", "all sessions", {"sessions": sorted(generations)}
         )
         return generations
+
+    async def persist_latch(self) -> None:
+        """Make the latch durable (fsync) on a thread of its own: neither the event loop nor
+        the web server's thread pool waits on the disk."""
+        await asyncio.get_running_loop().run_in_executor(self._latch_writer, self.latch.persist)
 
     async def estop_ticks(
         self, generations: dict[int, int], timeout_s: float = 0.05
@@ -587,7 +594,7 @@ class SessionManager:
         """Clear the e-stop latch only (a therapist, after checking the patients): assistance
         comes back through each loop's ramp; a session's own safety stops stay."""
         with self._lock:
-            self.latch.set(False, principal.username)
+            self.latch.mark(False, principal.username)
             runtimes = list(self._runtimes.values())
             for runtime in runtimes:
                 runtime.safety_block.set_estop(False)
@@ -719,6 +726,7 @@ class SessionManager:
         """Stop every loop (zero torque) and mark its session interrupted."""
         self._stop.set()
         self.audit.close()
+        self._latch_writer.shutdown(wait=True)
         for session_id in self.running_ids():
             runtime = self._forget(session_id)
             if runtime is None:

@@ -17,10 +17,6 @@ Send = Callable[[Message], Awaitable[None]]
 ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
 
 
-class BodyTooLargeError(Exception):
-    pass
-
-
 class BodyLimit:
     """413 for a request body over ``max_bytes``: by its Content-Length before it is read,
     or while it streams in (chunked uploads)."""
@@ -43,27 +39,33 @@ class BodyLimit:
                 await _send_413(send, self.max_bytes)
                 return
         seen = 0
+        refused = False
         started = False
 
         async def limited_receive() -> Message:
-            nonlocal seen
+            nonlocal seen, refused
+            if refused:
+                return {"type": "http.disconnect"}
             message = await receive()
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
                 if seen > self.max_bytes:
-                    raise BodyTooLargeError
+                    # answer now; the app sees a client that went away (its own error
+                    # handling of a broken body would say 400)
+                    refused = True
+                    if not started:
+                        await _send_413(send, self.max_bytes)
+                    return {"type": "http.disconnect"}
             return message
 
         async def tracking_send(message: Message) -> None:
             nonlocal started
+            if refused:
+                return  # the 413 has been sent
             started = started or message["type"] == "http.response.start"
             await send(message)
 
-        try:
-            await self.app(scope, limited_receive, tracking_send)
-        except BodyTooLargeError:
-            if not started:
-                await _send_413(send, self.max_bytes)
+        await self.app(scope, limited_receive, tracking_send)
 
 
 async def _send_413(send: Send, max_bytes: int) -> None:

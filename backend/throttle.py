@@ -10,14 +10,33 @@
 
 from __future__ import annotations
 
+import contextlib
+import ipaddress
 import math
+import os
 import threading
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Any, TypeVar
 
 from controller.errors import ExotutorError
+
+T = TypeVar("T")
+
+
+def _lower_priority() -> None:
+    """This thread (and the threads argon2 starts from it) at the lowest CPU priority."""
+    with contextlib.suppress(AttributeError, OSError):
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+
+
+def _is_loopback(address: str) -> bool:
+    try:
+        return ipaddress.ip_address(address).is_loopback
+    except ValueError:
+        return address in ("localhost", "testclient")
 
 
 class RateLimitError(ExotutorError):
@@ -74,26 +93,37 @@ class LoginGuard:
     Args:
         concurrent: argon2 checks at once.
         wait_s: how long a login waits for a free slot before 429.
-        free_failures: failures of a name or an address before back-off starts.
-        base_delay_s, max_delay_s: back-off after the free failures: base, doubling, capped.
+        free_failures: failures of a user name before its back-off starts.
+        base_delay_s, max_delay_s: a name's back-off after its free failures: base,
+            doubling, capped.
+        address_free_failures, address_max_delay_s: the same for a client address, looser
+            (a clinic's staff may share one address); loopback is exempt (it is the machine
+            itself, or a reverse proxy that forwards the real address).
         forget_s: a name or address with no failure for this long starts afresh.
     """
 
     def __init__(
         self,
-        concurrent: int = 2,
+        concurrent: int = 1,
         wait_s: float = 1.0,
         free_failures: int = 5,
         base_delay_s: float = 1.0,
         max_delay_s: float = 300.0,
+        address_free_failures: int = 30,
+        address_max_delay_s: float = 60.0,
         forget_s: float = 900.0,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self._slots = threading.BoundedSemaphore(concurrent)
+        self._pool = ThreadPoolExecutor(
+            max_workers=concurrent, thread_name_prefix="argon2", initializer=_lower_priority
+        )
         self.wait_s = wait_s
         self.free_failures = free_failures
         self.base_delay_s = base_delay_s
         self.max_delay_s = max_delay_s
+        self.address_free_failures = address_free_failures
+        self.address_max_delay_s = address_max_delay_s
         self.forget_s = forget_s
         self._clock = clock
         self._failures: dict[str, _Failures] = {}
@@ -107,7 +137,7 @@ class LoginGuard:
         """
         now = self._clock()
         with self._lock:
-            for key in (f"user:{username.lower()}", f"addr:{address}"):
+            for key in self._keys(username, address):
                 entry = self._failures.get(key)
                 if entry is not None and entry.blocked_until > now:
                     raise RateLimitError(
@@ -115,37 +145,48 @@ class LoginGuard:
                         entry.blocked_until - now,
                     )
 
-    @contextmanager
-    def slot(self) -> Iterator[None]:
-        """Hold one of the few password-check slots.
+    def run(self, check: Callable[..., T], *args: Any) -> T:
+        """Run one password check on the guard's own low-priority threads.
+
+        argon2 takes every core it can for tens of ms; at nice 19 it yields them to the
+        event loop (the e-stop) and to the loops, and at most ``concurrent`` run at once.
 
         Raises:
-            RateLimitError: none free within ``wait_s``.
+            RateLimitError: no slot free within ``wait_s``.
         """
         if not self._slots.acquire(timeout=self.wait_s):
             raise RateLimitError("the server is busy checking other logins", 1.0)
         try:
-            yield
+            return self._pool.submit(check, *args).result()
         finally:
             self._slots.release()
+
+    @staticmethod
+    def _keys(username: str, address: str) -> list[str]:
+        keys = [f"user:{username.lower()}"]
+        if not _is_loopback(address):
+            keys.append(f"addr:{address}")
+        return keys
 
     def failed(self, username: str, address: str) -> None:
         now = self._clock()
         with self._lock:
             self._expire(now)
-            for key in (f"user:{username.lower()}", f"addr:{address}"):
+            for key in self._keys(username, address):
                 entry = self._failures.setdefault(key, _Failures())
                 entry.count += 1
                 entry.last = now
-                over = entry.count - self.free_failures
+                by_name = key.startswith("user:")
+                free = self.free_failures if by_name else self.address_free_failures
+                cap = self.max_delay_s if by_name else self.address_max_delay_s
+                over = entry.count - free
                 if over > 0:
-                    delay = min(self.max_delay_s, self.base_delay_s * 2.0 ** (over - 1))
-                    entry.blocked_until = now + delay
+                    entry.blocked_until = now + min(cap, self.base_delay_s * 2.0 ** (over - 1))
 
     def succeeded(self, username: str, address: str) -> None:
+        """A right password: that name starts afresh (the address keeps its record)."""
         with self._lock:
             self._failures.pop(f"user:{username.lower()}", None)
-            self._failures.pop(f"addr:{address}", None)
 
     def _expire(self, now: float) -> None:
         if len(self._failures) < 10_000:

@@ -164,8 +164,11 @@ class _Connection:
         try:
             if kind == "heartbeat":
                 return {"type": "ack", "of": "heartbeat"}
-            if kind == "estop":  # on the event loop: no thread, no database
-                ticks = await self.manager.estop_ticks(self.manager.estop(self.principal))
+            if kind == "estop":  # on the event loop: no thread pool, no database
+                generations = self.manager.estop(self.principal)
+                ticks, _ = await asyncio.gather(
+                    self.manager.estop_ticks(generations), self.manager.persist_latch()
+                )
                 return {"type": "ack", "of": "estop", "latched": True, "ticks": ticks}
             if kind == "set_weights":
                 alpha, beta = message.get("alpha"), message.get("beta")

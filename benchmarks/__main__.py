@@ -7,6 +7,7 @@ import json
 
 from benchmarks.bench_dynamics import bench_forward_dynamics
 from benchmarks.bench_estimation import bench_estimation
+from benchmarks.bench_estop import bench_estop
 from benchmarks.bench_loop import bench_loop
 from benchmarks.bench_simulation import bench_simulation
 from benchmarks.bench_tick import bench_ticks
@@ -26,6 +27,9 @@ def main() -> None:
         "--ws-duration", type=float, default=5.0, help="seconds per WebSocket fan-out window"
     )
     parser.add_argument("--ws-clients", type=int, default=10, help="WebSocket clients at 50 Hz")
+    parser.add_argument(
+        "--estop-presses", type=int, default=40, help="e-stop presses per condition"
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
     results = {
@@ -35,6 +39,7 @@ def main() -> None:
         "mpc_tick": bench_ticks(),
         "realtime_loop": bench_loop(args.loop_duration),
         "websocket_fan_out": bench_websocket(args.ws_duration, args.ws_clients),
+        "estop": bench_estop(args.estop_presses),
     }
     if args.json:
         print(json.dumps(results, indent=2))

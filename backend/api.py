@@ -43,6 +43,7 @@ from backend.schemas import (
     WeightsOut,
 )
 from backend.security import Admin, CurrentUser, Researcher, SignedUser, Therapist
+from backend.viewer_proxy import COOKIE, COOKIE_TTL_S, viewer_cookie
 from controller.control.base import CONTROLLER_KINDS
 from controller.model.exoskeleton import CONFIGURATIONS, RANGE_OF_MOTION_DEG
 from controller.model.gait import SPEED_RANGE_KMH
@@ -490,16 +491,26 @@ def report_pdf(session_id: SessionId, _: Therapist, request: Request) -> Respons
 
 
 @router.get("/viewer", response_model=ViewerOut, tags=["server"])
-def viewer(request: Request, _: CurrentUser) -> ViewerOut:
-    """Where the 3D leg view is served (its own port), for the dashboard's iframe."""
+def viewer(request: Request, response: Response, principal: CurrentUser) -> ViewerOut:
+    """The 3D leg view for the dashboard's iframe: on this server's origin, behind this
+    login (a cookie scoped to ``/viewer`` is set; see :mod:`backend.viewer_proxy`)."""
     view = getattr(request.app.state, "viewer", None)
     if view is None:
         return ViewerOut(enabled=False)
-    host = request.url.hostname or request.app.state.settings.viser_host
-    port = view.port
+    response.set_cookie(
+        COOKIE,
+        viewer_cookie(request.app.state.secret_key, principal),
+        max_age=COOKIE_TTL_S,
+        path="/viewer",
+        httponly=True,
+        samesite="strict",
+        secure=request.url.scheme == "https",
+    )
+    scheme = "wss" if request.url.scheme == "https" else "ws"
+    host = request.headers.get("host", f"{request.url.hostname}:{request.url.port}")
     return ViewerOut(
         enabled=True,
-        port=port,
-        url=f"http://{host}:{port}/?websocket=ws://{host}:{port}&hideViserLogo",
+        port=view.port,
+        url=f"/viewer/?websocket={scheme}://{host}/viewer/ws&hideViserLogo",
         session_id=request.app.state.manager.viewed_session(),
     )

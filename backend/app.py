@@ -22,7 +22,7 @@ from fastapi.middleware.trustedhost import TrustedHostMiddleware
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from backend import admin, api, auth, clinic, ws
+from backend import admin, api, auth, clinic, viewer_proxy, ws
 from backend.accounts import AccountCache, StreamTickets
 from backend.manager import ConflictError, SessionManager
 from backend.middleware import BodyLimit, SecurityHeaders
@@ -195,6 +195,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(clinic.router)
     app.include_router(admin.router)
     app.include_router(ws.router)
+    app.include_router(viewer_proxy.router)
     if FRONTEND_DIR.is_dir():
         app.mount("/", StaticFiles(directory=FRONTEND_DIR, html=True), name="dashboard")
     return app

@@ -86,7 +86,9 @@ async def _send_413(send: Send, max_bytes: int) -> None:
 
 NO_STORE_PREFIXES = ("/api/",)
 """Reports, exports and every other API answer: never kept in a shared cache or on disk."""
-DOC_PATHS = ("/docs", "/redoc", "/openapi.json")
+OWN_SCRIPT_PATHS = ("/docs", "/redoc", "/openapi.json", "/viewer/")
+"""Pages that bring their own inline script (the API docs, viser's bundled client): they
+get the framing and sniffing headers, not the dashboard's CSP."""
 
 
 class SecurityHeaders:
@@ -122,7 +124,7 @@ class SecurityHeaders:
                     (b"referrer-policy", b"no-referrer"),
                     (b"x-frame-options", b"SAMEORIGIN"),
                 ]
-                if not path.startswith(DOC_PATHS):  # the API docs page has its own script
+                if not path.startswith(OWN_SCRIPT_PATHS):
                     extra.append((b"content-security-policy", self.csp))
                 if path.startswith(NO_STORE_PREFIXES):
                     extra.append((b"cache-control", b"no-store"))

@@ -13,6 +13,7 @@ from typing import Any
 
 import httpx
 import pytest
+import viser
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
@@ -257,3 +258,30 @@ def test_installation_limits_can_be_lowered_never_raised(tmp_path: Path) -> None
         assert max(tau for _, tau in rows) > 6.0  # it did assist, up to the installation's limit
     finally:
         stop_server(server)
+
+
+def test_the_3d_view_is_behind_the_login(faults_server: LiveServer) -> None:
+    base = faults_server.base_url
+    assert httpx.get(f"{base}/viewer/").status_code == 401
+    with (
+        pytest.raises(ConnectionClosed) as refused,
+        connect(f"{faults_server.ws_url}/viewer/ws", open_timeout=30) as ws,
+    ):
+        ws.recv(timeout=10)
+    assert refused.value.rcvd is not None and refused.value.rcvd.code == 4401
+    api = faults_server.client("thera")
+    reply = api.get("/api/viewer")
+    body = reply.json()
+    assert body["enabled"] and body["url"].startswith("/viewer/?websocket=ws://")
+    cookie = reply.cookies.get("exotutor_viewer")
+    assert cookie and "httponly" in reply.headers["set-cookie"].lower()
+    page = httpx.get(f"{base}/viewer/", cookies={"exotutor_viewer": cookie})
+    assert page.status_code == 200 and "<script" in page.text
+    with connect(
+        f"{faults_server.ws_url}/viewer/ws",
+        additional_headers={"Cookie": f"exotutor_viewer={cookie}"},
+        subprotocols=[f"viser-v{viser.__version__}"],  # what viser's own client offers
+        open_timeout=30,
+        max_size=None,
+    ) as ws:
+        assert ws.recv(timeout=10)  # viser's first messages, relayed

@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench lint typecheck clean study-check
+.PHONY: run test bench lint typecheck clean study-check faults
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -36,6 +36,10 @@ bench: $(STAMP)
 # The 200-run sampled cohort study, locally and on a Dask LocalCluster: identical rows.
 study-check: $(STAMP)
 	$(BIN)/python -m pytest -m study tests/sim/test_cohort.py -q -s
+
+# The fault tests with the issue's 50 start/e-stop races (the suite runs a sample of 6).
+faults: $(STAMP)
+	EXOTUTOR_FAULT_RACES=50 $(BIN)/python -m pytest tests/faults -q
 
 lint: $(STAMP)
 	$(BIN)/ruff check controller backend sessions tests benchmarks

@@ -20,8 +20,8 @@ from typer.testing import CliRunner
 
 from controller.analysis import CYCLE_PCT, analyse, load_experiment
 from controller.cli import build_core_app
-from tests.paths import HOLDOUT, REPO
 from tests.analysis.test_gaitlab import emg_trial, write_experiment
+from tests.paths import HOLDOUT, REPO
 
 app = build_core_app()
 

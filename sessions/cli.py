@@ -459,6 +459,18 @@ def db_upgrade() -> None:
         typer.echo(f"{_safe_url(database)} is at revision {current_revision(database.engine)}")
 
 
+def _read_password(from_stdin: bool, prompt: str) -> str:
+    """A password from standard input, or asked for twice on the terminal."""
+    from sessions.errors import StoreConfigError
+
+    if from_stdin:
+        return sys.stdin.readline().rstrip("\r\n")
+    password = getpass.getpass(prompt)
+    if getpass.getpass("again: ") != password:
+        raise fail(StoreConfigError("user.password: the two entries differ"))
+    return password
+
+
 def users_add(
     name: Annotated[str, typer.Argument(help="Log-in name: letters, digits or _ . @ -.")],
     role: Annotated[str, typer.Option(help="therapist, researcher or admin.")] = "therapist",
@@ -467,15 +479,9 @@ def users_add(
     ] = False,
 ) -> None:
     """Add a user; the password is asked for (twice) or read from standard input."""
-    from sessions.errors import StoreConfigError
     from sessions.repository import create_user
 
-    if password_stdin:
-        password = sys.stdin.readline().rstrip("\r\n")
-    else:
-        password = getpass.getpass("password: ")
-        if getpass.getpass("again: ") != password:
-            raise fail(StoreConfigError("user.password: the two entries differ"))
+    password = _read_password(password_stdin, "password: ")
     with _store() as database:
         try:
             with database.transaction() as db:
@@ -525,15 +531,9 @@ def users_passwd(
     ] = False,
 ) -> None:
     """Set a user's password (asked for twice, or read from standard input)."""
-    from sessions.errors import StoreConfigError
-
-    if password_stdin:
-        password = sys.stdin.readline().rstrip("\r\n")
-    else:
-        password = getpass.getpass("new password: ")
-        if getpass.getpass("again: ") != password:
-            raise fail(StoreConfigError("user.password: the two entries differ"))
-    _update_account(name, "has a new password", password=password)
+    _update_account(
+        name, "has a new password", password=_read_password(password_stdin, "new password: ")
+    )
 
 
 def users_list() -> None:

@@ -117,3 +117,37 @@ def test_progress_and_sessions_list(database: Database, db_url: str, sim_runs) -
     assert result.exit_code == 0 and result.stdout.count("completed") == 2
     result = in_process(db_url, "progress", "P-404")
     assert result.exit_code == 2 and "patient 'P-404' does not exist" in result.stderr
+
+
+def test_users_disable_enable_passwd_revoke_tokens(sqlite_store) -> None:
+    from sqlalchemy import select
+
+    from sessions.models import User
+    from sessions.passwords import verify_password
+
+    url, database = sqlite_store
+
+    def state() -> tuple[bool, int, str]:
+        with database.session() as db:
+            user = db.scalar(select(User).where(User.username == "nina"))
+            assert user is not None
+            return user.disabled, user.token_version, user.password_hash
+
+    def run(*args: str, stdin: str | None = None):
+        return CliRunner().invoke(
+            app, list(args), input=stdin, env={DATABASE_URL_ENV: url}, catch_exceptions=False
+        )
+
+    assert run("users", "add", "nina", "--password-stdin", stdin="first-password\n").exit_code == 0
+    assert state()[:2] == (False, 0)
+    assert run("users", "disable", "nina").exit_code == 0
+    assert state()[:2] == (True, 1)
+    assert run("users", "enable", "nina").exit_code == 0
+    assert state()[:2] == (False, 2)
+    done = run("users", "passwd", "nina", "--password-stdin", stdin="second-password\n")
+    assert done.exit_code == 0
+    disabled, version, stored = state()
+    assert not disabled and version == 3 and verify_password("second-password", stored)
+    short = run("users", "passwd", "nina", "--password-stdin", stdin="short\n")
+    assert short.exit_code == 2 and "user.password" in short.output
+    assert run("users", "disable", "nobody").exit_code == 2

@@ -23,10 +23,17 @@ default 0.5 N m s/rad, our choice: a relaxed leg swings almost freely, while the
 above are active muscle). Joints the exoskeleton does not actuate keep the patient's own
 control. This is the seed's experiment (§7): the subject let the knee be moved during swing
 but still walked.
+
+A **schedule** lets the patient change within a session (one who recovers, or tires): a list
+of :class:`ScheduledChange`, each from a step on, with a preset's impedances and a
+participation; :meth:`Patient.at_step` gives the patient in force at a step. Before the first
+change the patient is the one the schedule belongs to.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
@@ -170,13 +177,47 @@ class StepImpedance:
         )
 
 
+MAX_SCHEDULE_STEP = 100_000
+
+
+@dataclass(frozen=True, slots=True)
+class ScheduledChange:
+    """From step ``from_step`` on (0-based), the patient walks as ``preset`` (its impedances)
+    with ``participation``."""
+
+    from_step: int
+    preset: str
+    participation: Participation = Participation.ACTIVE
+
+    def __post_init__(self) -> None:
+        if isinstance(self.from_step, bool) or not isinstance(self.from_step, int):
+            raise ConfigError(
+                f"patient.schedule.from_step = {self.from_step!r}: must be an integer"
+            )
+        if not (0 <= self.from_step <= MAX_SCHEDULE_STEP):
+            raise ConfigError(
+                f"patient.schedule.from_step = {self.from_step}: allowed range is "
+                f"0-{MAX_SCHEDULE_STEP}"
+            )
+        preset(self.preset)  # an unknown name is refused here, naming the allowed ones
+        try:
+            object.__setattr__(self, "participation", Participation(self.participation))
+        except ValueError:
+            raise ConfigError(
+                f"patient.schedule.participation = {self.participation!r}: allowed values are "
+                "active, passive"
+            ) from None
+
+
 @dataclass(frozen=True, slots=True)
 class Patient:
-    """The impedance ranges of every joint and the participation level."""
+    """The impedance ranges of every joint and the participation level (and, optionally, a
+    schedule of changes within the session)."""
 
     joints: Mapping[str, JointImpedance]
     participation: Participation = Participation.ACTIVE
     passive_damping_nms_per_rad: float = 0.5
+    schedule: tuple[ScheduledChange, ...] = ()
 
     def __post_init__(self) -> None:
         unknown = set(self.joints) - set(JOINTS)
@@ -195,6 +236,26 @@ class Patient:
                 f"allowed range is 0-{DAMPING_MAX_NMS_PER_RAD:g}"
             )
         object.__setattr__(self, "participation", Participation(self.participation))
+        object.__setattr__(self, "schedule", tuple(self.schedule))
+        for i, (before, after) in enumerate(itertools.pairwise(self.schedule), start=1):
+            if after.from_step <= before.from_step:
+                raise ConfigError(
+                    f"patient.schedule[{i}].from_step = {after.from_step}: must be greater than "
+                    f"the previous entry's ({before.from_step})"
+                )
+
+    def at_step(self, step: int) -> Patient:
+        """The patient in force at step ``step`` (0-based): the last scheduled change at or
+        before it, or this patient before any."""
+        current: ScheduledChange | None = None
+        for change in self.schedule:
+            if change.from_step <= step:
+                current = change
+        if current is None:
+            return self if not self.schedule else dataclasses.replace(self, schedule=())
+        return Patient(
+            preset(current.preset), current.participation, self.passive_damping_nms_per_rad
+        )
 
     @classmethod
     def from_preset(
@@ -203,12 +264,15 @@ class Patient:
         participation: Participation | str = Participation.ACTIVE,
         overrides: Mapping[str, JointImpedance] | None = None,
         passive_damping_nms_per_rad: float = 0.5,
+        schedule: Sequence[ScheduledChange] = (),
     ) -> Patient:
-        """A preset, with some joints replaced by explicit impedances."""
+        """A preset, with some joints replaced by explicit impedances (and a schedule)."""
         joints = dict(preset(name))
         if overrides:
             joints.update(overrides)
-        return cls(joints, Participation(participation), passive_damping_nms_per_rad)
+        return cls(
+            joints, Participation(participation), passive_damping_nms_per_rad, tuple(schedule)
+        )
 
     def draw(
         self, rng: np.random.Generator, actuated: Sequence[bool] | NDArray[np.bool_]

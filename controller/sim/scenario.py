@@ -16,6 +16,7 @@ Example (every key is optional; see ``controller/data/default_scenario.toml``)::
     dataset = "falisse2019"
     [patient]
     participation = "active"
+    schedule = [{from_step = 0, preset = "severe"}, {from_step = 18, preset = "mild"}]
     [patient.knee]
     stiffness_nm_per_rad = [120, 80]   # sub-phase 1, sub-phase 2; each may be [low, high]
     damping_nms_per_rad = [5, 5]
@@ -55,7 +56,14 @@ from controller.model.exoskeleton import (
 )
 from controller.model.gait import DEFAULT_DATASET, GaitReference
 from controller.sim.actuator import SeaParameters
-from controller.sim.patient import DEFAULT_PRESET, JointImpedance, Patient, Range
+from controller.sim.patient import (
+    DEFAULT_PRESET,
+    JointImpedance,
+    Participation,
+    Patient,
+    Range,
+    ScheduledChange,
+)
 from controller.sim.simulator import Sensors, SimulationSetup
 
 DEFAULT_STEPS = 40
@@ -105,12 +113,19 @@ class JointSection(_Section):
     damping_nms_per_rad: PhaseValue | list[PhaseValue] | None = None
 
 
+class ScheduleEntrySection(_Section):
+    from_step: int
+    preset: str
+    participation: str | None = None
+
+
 class PatientSection(_Section):
     participation: str = "active"
     passive_damping_nms_per_rad: float = 0.5
     hip: JointSection | None = None
     knee: JointSection | None = None
     ankle: JointSection | None = None
+    schedule: list[ScheduleEntrySection] | None = None
 
 
 class ControllerSection(BaseModel):
@@ -162,9 +177,16 @@ def _allowed_keys(loc: tuple[Any, ...]) -> list[str]:
     """The keys the section at ``loc`` (without its last element) accepts."""
     model: type[BaseModel] = ScenarioFile
     for part in loc[:-1]:
+        if isinstance(part, int):  # an entry of a list of tables (``patient.schedule``)
+            continue
         annotation = model.model_fields[str(part)].annotation
-        candidates = [annotation, *getattr(annotation, "__args__", ())]
-        model = next(c for c in candidates if isinstance(c, type) and issubclass(c, BaseModel))
+        candidates = [annotation]
+        while candidates:  # unwrap Optional[...] and list[...] down to the table's model
+            c = candidates.pop(0)
+            if isinstance(c, type) and issubclass(c, BaseModel):
+                model = c
+                break
+            candidates += list(getattr(c, "__args__", ()))
     return list(model.model_fields)
 
 
@@ -228,8 +250,32 @@ def _patient(doc: ScenarioFile, actuated_preset: str) -> Patient:
             f"patient.participation = {participation!r}: allowed values are active, passive"
         )
     return Patient.from_preset(
-        actuated_preset, participation, overrides, doc.patient.passive_damping_nms_per_rad
+        actuated_preset,
+        participation,
+        overrides,
+        doc.patient.passive_damping_nms_per_rad,
+        _schedule(doc.patient.schedule or [], participation),
     )
+
+
+def _schedule(entries: list[ScheduleEntrySection], participation: str) -> list[ScheduledChange]:
+    """``[patient] schedule``: each entry's participation defaults to the patient's."""
+    out: list[ScheduledChange] = []
+    for i, entry in enumerate(entries):
+        value = entry.participation or participation
+        if value not in tuple(Participation):
+            raise ScenarioError(
+                f"patient.schedule[{i}].participation = {value!r}: allowed values are "
+                f"{', '.join(tuple(Participation))}"
+            )
+        try:
+            out.append(ScheduledChange(entry.from_step, entry.preset, Participation(value)))
+        except ConfigError as err:
+            message = str(err).replace("patient.schedule.", f"patient.schedule[{i}].", 1)
+            if message.startswith("preset = "):
+                message = f"patient.schedule[{i}].{message}"
+            raise ScenarioError(message) from None
+    return out
 
 
 def _exoskeleton(section: ExoskeletonSection) -> Exoskeleton:

@@ -276,7 +276,8 @@ class SimulatedLeg:
 
     def start_step(self, index: int) -> StepImpedance:
         """Toe-off of step ``index``: draw the patient's impedance, put the leg on the reference."""
-        self.impedance = self.setup.patient.draw(self._patient_rng, self._active)
+        patient = self.setup.patient.at_step(index)  # a scheduled change takes effect here
+        self.impedance = patient.draw(self._patient_rng, self._active)
         first = self.references[0]
         self._x = np.concatenate(
             [first.q_rad, first.qd_rad_s, self.actuator.initial_state(first.q_rad, first.qd_rad_s)]

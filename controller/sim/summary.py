@@ -58,8 +58,42 @@ def summarize(result: SimulationResult, preset: str, last: int = LAST_STEPS) -> 
             for i, j in enumerate(JOINTS)
             if j in exo.active_joints
         },
+        **_schedule_summary(result),
         "estimates": estimates_summary(result),
         "saturated_ticks": result.saturated_ticks,
         "simulated_time_s": result.simulated_time_s,
         "wall_time_s": result.wall_time_s,
     }
+
+
+SEGMENT_LAST_STEPS = 6
+"""Steps at the end of each scheduled segment over which its robot stiffness is averaged."""
+
+
+def _schedule_summary(result: SimulationResult) -> dict[str, Any]:
+    """``patient_schedule`` (only for a scheduled patient): each segment's start, preset and
+    participation, and the robot's mean stiffness per actuated joint over the segment's last
+    :data:`SEGMENT_LAST_STEPS` steps: whether assistance followed the patient."""
+    setup = result.setup
+    schedule = setup.patient.schedule
+    if not schedule:
+        return {}
+    exo = setup.exoskeleton
+    starts = [c.from_step for c in schedule] + [result.steps]
+    segments = []
+    for change, end in zip(schedule, starts[1:], strict=True):
+        lo, hi = max(change.from_step, end - SEGMENT_LAST_STEPS), min(end, result.steps)
+        k = result.robot_stiffness_nm_per_rad[lo:hi]
+        segments.append(
+            {
+                "from_step": change.from_step,
+                "preset": change.preset,
+                "participation": change.participation.value,
+                "robot_stiffness_last_steps_mean_nm_per_rad": {
+                    j: float(np.mean(k[..., i])) if hi > lo else None
+                    for i, j in enumerate(JOINTS)
+                    if j in exo.active_joints
+                },
+            }
+        )
+    return {"patient_schedule": segments}

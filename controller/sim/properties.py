@@ -1,0 +1,353 @@
+"""Assist-as-needed properties of the stiffness MPC over a grid of patients and settings.
+
+Seed 002 Table 10 shows the shape at one setting (1.9 km/h, damping 0, a healthy subject):
+more stiffness for a passive patient, tracking between fixed K = 80 and K = 20. The product
+runs elsewhere (the dashboard's damping is 2 N m s/rad, patients walk at 1.5-3.5 km/h), so the
+shape is checked where it runs. Each grid point is a patient (preset, participation, seed),
+a speed, a robot damping and an exoskeleton; at each, four trials: the MPC, the MPC with
+``beta`` four times larger, and fixed K = 80 and K = 20 with the same damping. Properties:
+
+* **P1** the passive patient gets more mean stiffness than the active one;
+* **P2** the MPC's E_RMS lies between fixed K = 80's and K = 20's (within
+  :data:`E_RMS_TOLERANCE_DEG`, see there);
+* **P3** more impairment never gets less assistance: severe >= moderate >= mild in mean
+  stiffness and in the robot's assistive (spring) torque, for active patients (a passive
+  patient is relaxed at the actuated joints whatever the preset: seed 002 §7, so the presets
+  do not differ there);
+* **P4** a larger ``beta / alpha`` never raises the mean stiffness.
+
+Means are over the actuated joints and the ticks of the last :data:`LAST_STEPS` steps. The
+trials run in worker processes (at most :data:`MAX_WORKERS`); each is a pure function of its
+point, so results do not depend on the order they finish in.
+"""
+
+from __future__ import annotations
+
+import itertools
+import multiprocessing
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from controller.errors import ConfigError
+
+MAX_WORKERS = 2
+STEPS = 14
+LAST_STEPS = 10
+TRIALS = ("mpc", "mpc-beta-x4", "fixed-80", "fixed-20")
+IMPAIRMENT = ("mild", "moderate", "severe")
+E_RMS_TOLERANCE_DEG = 0.1
+"""P2's margin. Where stiffness hardly matters (a relaxed knee swinging at 3.5 km/h without
+damping: fixed K = 80 and K = 20 differ by 0.3 deg) an MPC whose stiffness varies within the
+step can land a few hundredths of a degree outside the fixed pair; the margin is about twice
+the spread of E_RMS between seeds there."""
+
+FULL = {
+    "speed_kmh": (1.5, 2.5, 3.5),
+    "damping_nms_per_rad": (0.0, 2.0, 5.0),
+    "preset": ("healthy", "mild", "moderate", "severe"),
+    "participation": ("active", "passive"),
+    "seed": (1, 2, 3),
+    "exoskeleton": ("knee", "full"),
+}
+"""The whole grid (``make grid``): 432 points, 1728 trials."""
+
+
+@dataclass(frozen=True, slots=True, order=True)
+class GridPoint:
+    """One patient and setting of the grid."""
+
+    speed_kmh: float
+    damping_nms_per_rad: float
+    preset: str
+    participation: str
+    seed: int
+    exoskeleton: str
+
+
+@dataclass(frozen=True, slots=True)
+class TrialMetrics:
+    """What the properties read from one trial."""
+
+    stiffness_mean_nm_per_rad: float
+    e_rms_deg: float
+    assistive_torque_rms_nm: float
+    robot_torque_rms_nm: float
+
+
+@dataclass(frozen=True, slots=True)
+class Violation:
+    """One failed comparison: which property, where, and the two numbers compared."""
+
+    prop: str
+    where: str
+    values: tuple[float, ...]
+
+
+@dataclass(slots=True)
+class PropertyReport:
+    """Checks and failures per property."""
+
+    checked: dict[str, int] = field(default_factory=dict)
+    failures: list[Violation] = field(default_factory=list)
+
+    def failed(self, prop: str) -> int:
+        return sum(v.prop == prop for v in self.failures)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "checked": dict(self.checked),
+            "failed": {p: self.failed(p) for p in self.checked},
+            "failures": [asdict(v) for v in self.failures],
+        }
+
+
+def grid_points(axes: dict[str, Sequence[Any]] | None = None) -> list[GridPoint]:
+    """Every combination of ``axes`` (default :data:`FULL`; missing axes take FULL's)."""
+    merged = {**FULL, **(axes or {})}
+    unknown = sorted(set(merged) - set(FULL))
+    if unknown:
+        raise ConfigError(f"grid.{unknown[0]}: unknown axis; allowed: {', '.join(FULL)}")
+    names = list(FULL)
+    return [GridPoint(*values) for values in itertools.product(*(merged[n] for n in names))]
+
+
+def sample_points() -> list[GridPoint]:
+    """A representative sample for the normal test suite (72 trials, 1-2 min on 2 cores): the
+    knee at the slow end with the product's damping and at the fast end with the most damping,
+    the full exoskeleton in between without damping; every impairment level, both
+    participations."""
+    points: list[GridPoint] = []
+    for speed, damping, exo, seed in (
+        (1.5, 2.0, "knee", 1),
+        (3.5, 5.0, "knee", 2),
+        (2.5, 0.0, "full", 3),
+    ):
+        points += grid_points(
+            {
+                "speed_kmh": (speed,),
+                "damping_nms_per_rad": (damping,),
+                "preset": IMPAIRMENT,
+                "seed": (seed,),
+                "exoskeleton": (exo,),
+            }
+        )
+    return points
+
+
+def run_trial(job: tuple[GridPoint, str, int]) -> TrialMetrics:
+    """One trial of one point (top level, so worker processes can run it)."""
+    from controller.control.base import Controller, FixedImpedance
+    from controller.control.mpc import StiffnessMPC
+    from controller.model.exoskeleton import Exoskeleton
+    from controller.model.gait import GaitReference
+    from controller.sim.metrics import assistive_torque_rms_nm, average, joint_metrics
+    from controller.sim.patient import Patient
+    from controller.sim.simulator import SimulationSetup, Simulator
+
+    point, trial, steps = job
+    exo = Exoskeleton.named(point.exoskeleton)
+    setup = SimulationSetup(
+        exoskeleton=exo,
+        gait=GaitReference.from_dataset(speed_kmh=point.speed_kmh),
+        patient=Patient.from_preset(point.preset, point.participation),
+        seed=point.seed,
+    )
+    b = point.damping_nms_per_rad
+    controller: Controller
+    if trial == "mpc":
+        controller = StiffnessMPC(damping_nms_per_rad=b)
+    elif trial == "mpc-beta-x4":
+        controller = StiffnessMPC(damping_nms_per_rad=b, beta=4.0)
+    elif trial.startswith("fixed-"):
+        controller = FixedImpedance(float(trial.removeprefix("fixed-")), b)
+    else:
+        raise ConfigError(f"grid trial {trial!r}: allowed: {', '.join(TRIALS)}")
+    result = Simulator(setup, controller).run(steps)
+    active = exo.active_mask
+    per_joint = joint_metrics(
+        result.q_desired_rad, result.q_rad, result.tau_user_nm, result.tau_robot_nm, LAST_STEPS
+    )
+    headline = average(per_joint, exo.active_joints)
+    spring = assistive_torque_rms_nm(
+        result.q_desired_rad, result.q_rad, result.robot_stiffness_nm_per_rad, LAST_STEPS
+    )
+    k = result.robot_stiffness_nm_per_rad[-LAST_STEPS:].mean(axis=(0, 1))
+    return TrialMetrics(
+        stiffness_mean_nm_per_rad=float(k[active].mean()),
+        e_rms_deg=headline.e_rms_deg,
+        assistive_torque_rms_nm=float(spring[active].mean()),
+        robot_torque_rms_nm=headline.tau_robot_rms_nm,
+    )
+
+
+Results = dict[tuple[GridPoint, str], TrialMetrics]
+
+
+def run_grid(
+    points: Iterable[GridPoint],
+    steps: int = STEPS,
+    workers: int = MAX_WORKERS,
+    progress: Callable[[int, int], None] | None = None,
+) -> Results:
+    """Every trial of every point, in up to ``workers`` processes (at most 2: the machine is
+    shared); ``progress(done, total)`` after each.
+
+    Raises:
+        ConfigError: ``workers`` outside 1-2 or ``steps`` below :data:`LAST_STEPS`.
+    """
+    if not (1 <= workers <= MAX_WORKERS):
+        raise ConfigError(f"grid.workers = {workers}: allowed range is 1-{MAX_WORKERS}")
+    if steps < LAST_STEPS:
+        raise ConfigError(f"grid.steps = {steps}: at least {LAST_STEPS}")
+    jobs = [(p, t, steps) for p in points for t in TRIALS]
+    out: Results = {}
+    if workers == 1:
+        for i, job in enumerate(jobs, 1):
+            out[(job[0], job[1])] = run_trial(job)
+            if progress is not None:
+                progress(i, len(jobs))
+        return out
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        for i, (job, metrics) in enumerate(zip(jobs, pool.map(run_trial, jobs), strict=True), 1):
+            out[(job[0], job[1])] = metrics
+            if progress is not None:
+                progress(i, len(jobs))
+    return out
+
+
+def _where(p: GridPoint, **changed: Any) -> str:
+    fields = asdict(p) | changed
+    return ", ".join(f"{k}={v}" for k, v in fields.items())
+
+
+def check_properties(results: Results) -> PropertyReport:
+    """P1-P4 (module docstring) over every point whose comparison partners ran."""
+    report = PropertyReport(checked={"P1": 0, "P2": 0, "P3": 0, "P4": 0})
+    points = sorted({p for p, _ in results})
+    have = set(points)
+
+    def m(p: GridPoint, trial: str = "mpc") -> TrialMetrics:
+        return results[(p, trial)]
+
+    for p in points:
+        mpc = m(p)
+        if p.participation == "active":
+            passive = GridPoint(**(asdict(p) | {"participation": "passive"}))
+            if passive in have:
+                report.checked["P1"] += 1
+                k_a, k_p = mpc.stiffness_mean_nm_per_rad, m(passive).stiffness_mean_nm_per_rad
+                if not k_p > k_a:
+                    report.failures.append(
+                        Violation("P1", _where(p, participation="active/passive"), (k_a, k_p))
+                    )
+        e80, e20 = m(p, "fixed-80").e_rms_deg, m(p, "fixed-20").e_rms_deg
+        report.checked["P2"] += 1
+        tol = E_RMS_TOLERANCE_DEG
+        if not (e80 - tol <= mpc.e_rms_deg <= e20 + tol):
+            report.failures.append(Violation("P2", _where(p), (e80, mpc.e_rms_deg, e20)))
+        if p.participation == "active" and p.preset in IMPAIRMENT[:-1]:
+            worse = GridPoint(
+                **(asdict(p) | {"preset": IMPAIRMENT[IMPAIRMENT.index(p.preset) + 1]})
+            )
+            if worse in have:
+                report.checked["P3"] += 1
+                for name in ("stiffness_mean_nm_per_rad", "assistive_torque_rms_nm"):
+                    mild, bad = getattr(mpc, name), getattr(m(worse), name)
+                    if not bad >= mild:
+                        report.failures.append(
+                            Violation(
+                                "P3",
+                                _where(p, preset=f"{p.preset}<{worse.preset}", metric=name),
+                                (mild, bad),
+                            )
+                        )
+        report.checked["P4"] += 1
+        k1, k4 = mpc.stiffness_mean_nm_per_rad, m(p, "mpc-beta-x4").stiffness_mean_nm_per_rad
+        if not k4 <= k1:
+            report.failures.append(Violation("P4", _where(p), (k1, k4)))
+    return report
+
+
+def summary_table(results: Results) -> dict[str, dict[str, float]]:
+    """Mean over seeds and speeds of each trial's stiffness and E_RMS, per (exoskeleton,
+    damping, participation): the README's table of the grid."""
+    groups: dict[str, list[TrialMetrics]] = {}
+    for (p, trial), metrics in results.items():
+        key = f"{p.exoskeleton}|{p.damping_nms_per_rad:g}|{p.participation}|{trial}"
+        groups.setdefault(key, []).append(metrics)
+    return {
+        key: {
+            "stiffness_mean_nm_per_rad": float(np.mean([x.stiffness_mean_nm_per_rad for x in v])),
+            "e_rms_deg": float(np.mean([x.e_rms_deg for x in v])),
+            "assistive_torque_rms_nm": float(np.mean([x.assistive_torque_rms_nm for x in v])),
+            "n": float(len(v)),
+        }
+        for key, v in sorted(groups.items())
+    }
+
+
+def markdown_report(results: Results, report: PropertyReport) -> str:
+    """The properties' counts and the grid's means as Markdown (README, ``make grid``)."""
+    names = {
+        "P1": "passive > active, mean K",
+        "P2": "K = 80 ≤ E_RMS ≤ K = 20",
+        "P3": "severe ≥ moderate ≥ mild (K and spring torque)",
+        "P4": "β × 4 never stiffer",
+    }
+    n_points = len({p for p, _ in results})
+    lines = [f"{n_points} points, {len(results)} trials", ""]
+    lines += ["| property | checked | failed |", "| --- | --- | --- |"]
+    for prop, label in names.items():
+        lines.append(f"| {prop} {label} | {report.checked[prop]} | {report.failed(prop)} |")
+    table = summary_table(results)
+    lines += [
+        "",
+        "| exoskeleton | damping | participation | MPC K | MPC E_RMS | K=80 E_RMS | K=20 E_RMS |",
+    ]
+    lines += ["| --- | --- | --- | --- | --- | --- | --- |"]
+    seen = sorted({k.rsplit("|", 1)[0] for k in table})
+    for group in seen:
+        exo, damping, participation = group.split("|")
+        mpc, k80, k20 = (table[f"{group}|{t}"] for t in ("mpc", "fixed-80", "fixed-20"))
+        lines.append(
+            f"| {exo} | {damping} | {participation} | {mpc['stiffness_mean_nm_per_rad']:.1f} | "
+            f"{mpc['e_rms_deg']:.2f} | {k80['e_rms_deg']:.2f} | {k20['e_rms_deg']:.2f} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """``python -m controller.sim.properties [--sample] [--json FILE]``: run the grid, print
+    the Markdown report (``make grid`` runs the whole grid)."""
+    import argparse
+    import json
+    import sys
+
+    parser = argparse.ArgumentParser(prog="python -m controller.sim.properties")
+    parser.add_argument("--sample", action="store_true", help="the test suite's sample only")
+    parser.add_argument("--json", metavar="FILE", help="also write every trial's metrics")
+    args = parser.parse_args(argv)
+    points = sample_points() if args.sample else grid_points()
+
+    def progress(done: int, total: int) -> None:
+        if done % 20 == 0 or done == total:
+            print(f"{done}/{total} trials", file=sys.stderr, flush=True)
+
+    results = run_grid(points, progress=progress)
+    report = check_properties(results)
+    print(markdown_report(results, report))
+    for v in report.failures:
+        print(f"{v.prop} failed at {v.where}: {', '.join(f'{x:.3f}' for x in v.values)}")
+    if args.json:
+        rows = [asdict(p) | {"trial": t} | asdict(m) for (p, t), m in results.items()]
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump({"trials": rows, "report": report.as_dict()}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,223 @@
+"""Assist-as-needed beyond the seed's exact settings (issue 17).
+
+* the cause: the seed's whole-torque effort inverts the MPC at the product's damping;
+* properties P1-P4 of :mod:`controller.sim.properties` on a sample of the grid (the whole
+  grid: ``make grid``, marker ``study``);
+* a patient who recovers or tires within a session (``[patient] schedule``);
+* the per-tick explanation under both formulations.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controller.control.mpc import StiffnessMPC
+from controller.errors import ConfigError
+from controller.model.gait import ReferenceSample
+from controller.sim.patient import Patient, ScheduledChange
+from controller.sim.properties import (
+    LAST_STEPS,
+    PropertyReport,
+    Results,
+    check_properties,
+    grid_points,
+    markdown_report,
+    run_grid,
+    sample_points,
+)
+from controller.sim.scenario import ScenarioError, load_scenario
+from controller.sim.simulator import SimulationSetup, Simulator
+from controller.sim.summary import summarize
+from controller.types import JointState
+
+
+def knee_stiffness(cost: str, participation: str, steps: int = 16) -> float:
+    """Mean knee stiffness of the last steps: the issue's run (healthy, seed 3, damping 2)."""
+    setup = SimulationSetup(patient=Patient.from_preset("healthy", participation), seed=3)
+    result = Simulator(setup, StiffnessMPC(cost=cost)).run(steps)
+    return float(result.robot_stiffness_nm_per_rad[-LAST_STEPS:, :, 1].mean())
+
+
+def test_seed_cost_inverts_at_the_default_damping_and_the_assist_cost_does_not() -> None:
+    seed_active, seed_passive = knee_stiffness("seed", "active"), knee_stiffness("seed", "passive")
+    assert seed_active > 2.0 * seed_passive  # the issue's 122 vs 32 (40 steps)
+    assist_active = knee_stiffness("assist", "active")
+    assist_passive = knee_stiffness("assist", "passive")
+    assert assist_passive > 1.1 * assist_active
+
+
+# -- properties on the grid ----------------------------------------------------------------
+
+
+def _failures(report: PropertyReport, prop: str) -> list[str]:
+    return [f"{v.where}: {v.values}" for v in report.failures if v.prop == prop]
+
+
+@pytest.fixture(scope="module")
+def sample() -> tuple[Results, PropertyReport]:
+    results = run_grid(sample_points(), workers=2)
+    return results, check_properties(results)
+
+
+@pytest.mark.parametrize("prop", ["P1", "P2", "P3", "P4"])
+def test_default_mpc_holds_the_property_on_the_sample(
+    sample: tuple[Results, PropertyReport], prop: str
+) -> None:
+    _, report = sample
+    assert report.checked[prop] >= 6  # the sample really compares something
+    assert not _failures(report, prop)
+
+
+def test_the_property_checks_can_fail(sample: tuple[Results, PropertyReport]) -> None:
+    """Swap the passive and active patients' MPC trials: P1 must then fail everywhere."""
+    results, _ = sample
+    swapped = dict(results)
+    for (point, trial), metrics in results.items():
+        if trial == "mpc":
+            other = "passive" if point.participation == "active" else "active"
+            partner = type(point)(**{**_as_dict(point), "participation": other})
+            swapped[(partner, trial)] = metrics
+    report = check_properties(swapped)
+    assert len(_failures(report, "P1")) == report.checked["P1"] > 0
+
+
+def _as_dict(point: object) -> dict[str, object]:
+    return {name: getattr(point, name) for name in point.__dataclass_fields__}  # type: ignore[attr-defined]
+
+
+def test_grid_refuses_more_than_two_workers() -> None:
+    with pytest.raises(ConfigError, match=r"grid\.workers"):
+        run_grid(sample_points()[:1], workers=3)
+    with pytest.raises(ConfigError, match=r"grid\.speed"):
+        grid_points({"speed": (1.0,)})
+
+
+@pytest.mark.study
+def test_default_mpc_holds_every_property_on_the_whole_grid() -> None:
+    """``make grid``: 432 points (speeds 1.5-3.5 km/h, damping 0-5, four presets, active and
+    passive, three seeds, knee and full exoskeleton), 1728 trials."""
+    results = run_grid(grid_points(), workers=2)
+    report = check_properties(results)
+    print(markdown_report(results, report))
+    assert not report.failures, [f"{v.prop} {v.where}: {v.values}" for v in report.failures]
+
+
+# -- a patient who changes within the session ----------------------------------------------
+
+
+def scheduled_run(first: str, then: str, seed: int = 1) -> dict:
+    scenario = load_scenario(
+        None,
+        {
+            "steps": 36,
+            "seed": seed,
+            "controller": {"kind": "mpc"},
+            "patient": {
+                "schedule": [
+                    {"from_step": 0, "preset": first},
+                    {"from_step": 18, "preset": then},
+                ]
+            },
+        },
+    )
+    result = Simulator(scenario.setup, scenario.make_controller()).run(scenario.steps)
+    return summarize(result, scenario.preset)
+
+
+def _segments(summary: dict) -> tuple[float, float]:
+    first, then = summary["patient_schedule"]
+    key = "robot_stiffness_last_steps_mean_nm_per_rad"
+    return first[key]["knee"], then[key]["knee"]
+
+
+def test_mpc_withdraws_assistance_when_the_patient_recovers() -> None:
+    severe, mild = _segments(scheduled_run("severe", "mild"))
+    assert mild <= 0.85 * severe  # measured: 28.9 -> 22.7 N m/rad
+
+
+def test_mpc_adds_assistance_back_when_the_patient_tires() -> None:
+    mild, severe = _segments(scheduled_run("mild", "severe"))
+    assert mild <= 0.85 * severe  # measured: 21.7 -> 30.0 N m/rad
+
+
+def test_schedule_changes_the_drawn_patient_at_its_step() -> None:
+    patient = Patient.from_preset(
+        "moderate",
+        schedule=(ScheduledChange(3, "severe"), ScheduledChange(5, "mild", "passive")),
+    )
+    assert patient.at_step(2).joints == patient.joints  # before the first change
+    assert patient.at_step(3).joints["knee"].stiffness_nm_per_rad == ((60.0, 80.0), (30.0, 50.0))
+    assert patient.at_step(4).participation == "active"
+    assert patient.at_step(99).participation == "passive"
+    rng = np.random.default_rng(0)
+    actuated = np.array([False, True, False])
+    assert np.all(patient.at_step(5).draw(rng, actuated).stiffness_nm_per_rad[1] == 0.0)
+
+
+@pytest.mark.parametrize(
+    ("schedule", "message"),
+    [
+        (
+            [{"from_step": 5, "preset": "mild"}, {"from_step": 5, "preset": "severe"}],
+            r"patient\.schedule\[1\]\.from_step = 5: must be greater",
+        ),
+        ([{"from_step": 0, "preset": "weak"}], r"patient\.schedule\[0\]\.preset = 'weak'"),
+        ([{"from_step": -2, "preset": "mild"}], r"patient\.schedule\[0\]\.from_step = -2"),
+        (
+            [{"from_step": 0, "preset": "mild", "participation": "tired"}],
+            r"patient\.schedule\[0\]\.participation = 'tired': allowed values are active, passive",
+        ),
+        ([{"from_step": 0, "preset": "mild", "pace": 1}], r"allowed here: from_step, preset"),
+    ],
+)
+def test_bad_schedules_name_the_field(schedule: list, message: str) -> None:
+    with pytest.raises(ScenarioError, match=message):
+        load_scenario(None, {"patient": {"schedule": schedule}})
+
+
+# -- the explanation -----------------------------------------------------------------------
+
+
+class _Recording(StiffnessMPC):
+    """The MPC, keeping the knee's explanation of every tick."""
+
+    def __init__(self, **kw: object) -> None:
+        super().__init__(**kw)  # type: ignore[arg-type]
+        self.knee: list[tuple[int, str, float]] = []
+
+    def step(self, state: JointState, reference: ReferenceSample, dt_s: float) -> np.ndarray:
+        tau = super().step(state, reference, dt_s)
+        why = self.explanation
+        assert why is not None
+        self.knee.append((int(why.stiffness_change_sign[1]), why.driver[1], why.effort_gradient[1]))
+        return tau
+
+
+def explained_run(cost: str) -> list[tuple[int, str, float]]:
+    mpc = _Recording(cost=cost)
+    setup = SimulationSetup(patient=Patient.from_preset("healthy", "active"), seed=3)
+    Simulator(setup, mpc).run(6)
+    return mpc.knee[len(mpc.knee) // 4 :]  # once the stiffness has left its start value
+
+
+def test_explanation_shows_the_seed_effort_asking_for_stiffness() -> None:
+    ticks = explained_run("seed")
+    by_effort_stiffer = [t for t in ticks if t[0] > 0 and t[1] == "effort"]
+    assert len(by_effort_stiffer) > 0.03 * len(ticks)  # measured: 8 % of the ticks
+    assert all(t[2] < 0 for t in by_effort_stiffer)
+
+
+def test_explanation_under_the_assist_cost_effort_only_ever_softens() -> None:
+    ticks = explained_run("assist")
+    assert all(g > 0 for _, _, g in ticks)
+    assert not [t for t in ticks if t[0] > 0 and t[1] == "effort"]
+    drivers = {d for s, d, _ in ticks if s != 0}
+    assert drivers == {"tracking", "effort"}  # both terms move it, each its own way
+    mpc = _Recording()
+    Simulator(SimulationSetup(seed=1), mpc).run(1)
+    assert mpc.explanation is not None
+    sentence = mpc.explanation.describe(1)
+    assert sentence.startswith(("stiffer", "softer")) and mpc.explanation.describe(0) == (
+        "stiffness held"
+    )

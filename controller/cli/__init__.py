@@ -11,7 +11,16 @@ from __future__ import annotations
 
 import typer
 
-from controller.cli import estimate, gaitlab, hardware, oscillator, simulate, study, tick
+from controller.cli import (
+    estimate,
+    gaitlab,
+    hardware,
+    oscillator,
+    simulate,
+    study,
+    suggest,
+    tick,
+)
 from controller.cli._app import ERR_CONSOLE, fail, new_app
 from controller.cli.bench import new_bench_group
 
@@ -20,7 +29,7 @@ __all__ = ["ERR_CONSOLE", "build_core_app", "fail", "main", "register"]
 
 def register(app: typer.Typer) -> None:
     """Add the core's commands to ``app``: simulate, estimate, gaitlab, can-check,
-    oscillator, hip-assist, phase, study ... and bench ...."""
+    oscillator, hip-assist, phase, study ..., suggest and bench ...."""
     bench_app = new_bench_group()
     app.add_typer(bench_app, name="bench")
     simulate.register(app)
@@ -29,6 +38,7 @@ def register(app: typer.Typer) -> None:
     hardware.register(app, bench_app)
     oscillator.register(app)
     study.register(app)
+    suggest.register(app)
     tick.register(bench_app)
 
 

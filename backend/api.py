@@ -10,10 +10,12 @@ from __future__ import annotations
 import asyncio
 import io
 import tempfile
+import warnings
 from collections.abc import Iterator
 from pathlib import Path as FilePath
 from typing import Annotated, Any
 
+import numpy as np
 from fastapi import APIRouter, Body, Depends, Path, Query, Request, Response
 from fastapi.responses import FileResponse, StreamingResponse
 from sqlalchemy import select
@@ -322,6 +324,74 @@ def patch_controller(
 ) -> ControllerOut:
     kind, params = manager.set_controller(session_id, body, principal)
     return ControllerOut(kind=kind, params=params)
+
+
+SUGGESTION_STEPS = 10
+"""The suggestion reads the mean of the patient's estimates over this many latest steps."""
+
+
+@router.get("/sessions/{session_id}/suggestion", tags=["control"])
+def read_suggestion(
+    session_id: SessionId, _: Therapist, db: ReadDB, request: Request
+) -> dict[str, Any]:
+    """Suggested stiffness and damping per actuated joint (issue 17), from the session's stored
+    per-step estimates of the patient (the mean of the latest 10 steps that have one) by the
+    per-step optimum, with the settings in force beside it and the ``PATCH .../controller``
+    body that applies it (which the installation limits and the stiffness-step rule still
+    bound). A running or finished session; 409 before a step has been estimated."""
+    from backend.limits import InstallationLimits
+    from backend.plans import plan_for
+    from controller.control.suggest import suggest_from_estimates
+    from controller.model.conventions import JOINTS
+    from sessions.repository import step_metrics
+
+    session = get_session(db, session_id)
+    index = {joint: i for i, joint in enumerate(JOINTS)}
+    per_step: dict[int, tuple[Any, Any]] = {}
+    for row in step_metrics(db, session_id):
+        if row.patient_stiffness_nm_per_rad is None:
+            continue
+        k, b = per_step.setdefault(row.step, (np.full((3, 2), np.nan), np.full((3, 2), np.nan)))
+        k[index[row.joint], row.subphase - 1] = row.patient_stiffness_nm_per_rad
+        if row.patient_damping_nms_per_rad is not None:
+            b[index[row.joint], row.subphase - 1] = row.patient_damping_nms_per_rad
+    if not per_step:
+        raise ConflictError(
+            f"session {session_id}: no per-step estimate of the patient yet; the suggestion "
+            "needs at least one finished step"
+        )
+    latest = sorted(per_step)[-SUGGESTION_STEPS:]
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a joint nobody estimated stays NaN
+        k_user = np.nanmean([per_step[s][0] for s in latest], axis=0)
+        b_user = np.nanmean([per_step[s][1] for s in latest], axis=0)
+    settings = request.app.state.settings
+    setup = plan_for(session, settings).scenario.setup
+    kind = session.controller_kind
+    in_force = effective_parameters(kind, dict(session.controller_params))
+    damping = np.atleast_1d(np.asarray(in_force.get("damping_nms_per_rad", 2.0), dtype=float))
+    k_cap = min(
+        InstallationLimits.from_settings(settings).stiffness_max_nm_per_rad,
+        float(in_force.get("stiffness_max_nm_per_rad", 150.0)),
+    )
+    found = suggest_from_estimates(
+        setup, k_user, b_user, len(latest), k_cap, float(damping.max())
+    ).as_dict()
+    stiffness = [
+        found["joints"][j]["stiffness_nm_per_rad"] if j in found["joints"] else 0.0 for j in JOINTS
+    ]
+    return {
+        "session_id": session_id,
+        **found,
+        "in_force": {
+            "controller": kind,
+            "stiffness_nm_per_rad": in_force.get("stiffness_nm_per_rad"),
+            "damping_nms_per_rad": in_force.get("damping_nms_per_rad"),
+            "alpha": in_force.get("alpha"),
+            "beta": in_force.get("beta"),
+        },
+        "apply": {"stiffness_nm_per_rad": stiffness, "damping_nms_per_rad": float(damping.max())},
+    }
 
 
 @router.post("/estop", response_model=EStopOut, tags=["control"])

@@ -26,12 +26,18 @@ def seed_table_10(
     steps: Annotated[int, typer.Option(min=10, max=2000, help="Steps per trial.")] = 60,
     seed: Annotated[int, typer.Option(help="Seed of every random draw.")] = 1,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    cost: Annotated[
+        str, typer.Option(help="MPC formulation: seed (eq. 6.3 as the seed ran it) or assist.")
+    ] = "seed",
+    damping: Annotated[
+        float, typer.Option(help="Robot damping of every trial, N m s/rad (the seed's: 0).")
+    ] = 0.0,
 ) -> None:
     """Seed 002 Table 10: knee MPC vs fixed K = 80 and K = 20, active and passive patient."""
     from controller.sim.studies import markdown_table_10
     from controller.sim.studies import seed_table_10 as study
 
-    out = _run(study, steps=steps, seed=seed)
+    out = _run(study, steps=steps, seed=seed, cost=cost, damping_nms_per_rad=damping)
     if as_json:
         typer.echo(json.dumps(out))
     else:

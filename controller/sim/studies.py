@@ -96,19 +96,40 @@ def _trial(
 
 
 def seed_table_10(
-    steps: int = 60, seed: int = 1, progress: ProgressCallback | None = None
+    steps: int = 60,
+    seed: int = 1,
+    progress: ProgressCallback | None = None,
+    cost: str = "seed",
+    damping_nms_per_rad: float = 0.0,
 ) -> dict[str, Any]:
-    """Seed 002 Table 10 in simulation (see the module docstring)."""
+    """Seed 002 Table 10 in simulation (see the module docstring).
+
+    ``cost`` is the MPC's formulation (``seed``: eq. 6.3 as the seed ran it; ``assist``: the
+    product's default) and ``damping_nms_per_rad`` the robot damping of every trial (the
+    seed's fixed trials had none; the product's MPC default is 2).
+
+    Raises:
+        ConfigError: an unknown cost or a damping outside 0-50.
+    """
     from controller.control.mpc import (
         StiffnessMPC,  # the MPC pulls in compiled kernels: import late
     )
 
+    b = damping_nms_per_rad
+    StiffnessMPC(cost=cost, damping_nms_per_rad=b)  # refuse bad values before simulating
     trials: dict[str, Callable[[], Controller]] = {
-        "mpc": lambda: StiffnessMPC(damping_nms_per_rad=0.0),
-        "fixed-80": lambda: FixedImpedance(80.0, 0.0),
-        "fixed-20": lambda: FixedImpedance(20.0, 0.0),
+        "mpc": lambda: StiffnessMPC(cost=cost, damping_nms_per_rad=b),
+        "fixed-80": lambda: FixedImpedance(80.0, b),
+        "fixed-20": lambda: FixedImpedance(20.0, b),
     }
-    out: dict[str, Any] = {"steps": steps, "seed": seed, "preset": "healthy", "trials": {}}
+    out: dict[str, Any] = {
+        "steps": steps,
+        "seed": seed,
+        "preset": "healthy",
+        "cost": cost,
+        "damping_nms_per_rad": b,
+        "trials": {},
+    }
     for name, make in trials.items():
         out["trials"][name] = {}
         for participation in ("active", "passive"):
@@ -162,6 +183,10 @@ def markdown_table_10(study: dict[str, Any]) -> str:
         lines.append(f"| {label}, seed | " + " | ".join(seed) + " |")
     mpc = study["trials"]["mpc"]
     lines.append("")
+    lines.append(
+        f"MPC cost {study.get('cost', 'seed')!r}, robot damping "
+        f"{study.get('damping_nms_per_rad', 0.0):g} N·m·s/rad in every trial."
+    )
     lines.append(
         "Adaptive stiffness, mean of the last 10 steps (final): active "
         f"{mpc['active']['stiffness_mean_last10_nm_per_rad']:.1f} "

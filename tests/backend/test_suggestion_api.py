@@ -1,0 +1,68 @@
+"""``GET /api/sessions/{id}/suggestion`` (issue 17) against a running server.
+
+Sessions are recorded with ``exotutor sessions simulate`` on the server's own database (a
+simulated session stores the patient impedance it drew with each step).
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+from pathlib import Path
+
+import httpx
+
+from backend.devserver import EXOTUTOR, LiveServer
+
+from .conftest import new_patient, new_session, unique_code
+
+
+def recorded(server: LiveServer, api: httpx.Client, preset: str, tmp: Path) -> int:
+    code = unique_code("S")
+    new_patient(api, code=code)
+    scenario = tmp / f"{preset}.toml"
+    scenario.write_text(f'preset = "{preset}"\n[controller]\nkind = "mpc"\n')
+    done = subprocess.run(
+        [EXOTUTOR, "sessions", "simulate", str(scenario), "--patient", code, "--steps", "6"],
+        env=server.env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    found = re.search(r"session (\d+) recorded", done.stdout)
+    assert found, done.stdout
+    return int(found.group(1))
+
+
+def test_suggestion_of_a_recorded_session(live_server: LiveServer, tmp_path: Path) -> None:
+    with live_server.client("thera") as api:
+        knee = {}
+        for preset in ("mild", "severe"):
+            sid = recorded(live_server, api, preset, tmp_path)
+            r = api.get(f"/api/sessions/{sid}/suggestion")
+            assert r.status_code == 200, r.text
+            out = r.json()
+            assert {"joints", "alpha", "beta", "estimated", "in_force", "apply"} <= set(out)
+            assert set(out["joints"]) == {"knee"}
+            assert set(out["joints"]["knee"]) == {
+                "stiffness_nm_per_rad",
+                "damping_nms_per_rad",
+                "reason",
+            }
+            assert out["in_force"]["controller"] == "mpc"
+            assert out["apply"]["stiffness_nm_per_rad"][0] == 0.0  # the hip is not actuated
+            knee[preset] = out["joints"]["knee"]["stiffness_nm_per_rad"]
+            assert out["apply"]["stiffness_nm_per_rad"][1] == knee[preset]
+        assert knee["severe"] > knee["mild"]
+        assert "below the healthy range" in out["joints"]["knee"]["reason"]  # the severe one
+
+
+def test_suggestion_needs_an_estimated_step(live_server: LiveServer) -> None:
+    with live_server.client("thera") as api:
+        sid = new_session(api, new_patient(api))["id"]  # created, never run
+        r = api.get(f"/api/sessions/{sid}/suggestion")
+        assert r.status_code == 409 and "no per-step estimate" in r.text
+        assert api.get("/api/sessions/999999/suggestion").status_code == 404
+    with live_server.client() as anonymous:
+        assert anonymous.get(f"/api/sessions/{sid}/suggestion").status_code == 401

@@ -31,8 +31,8 @@ from controller.sim.cohort import (
 from tests.paths import SCENARIOS
 
 EXE = shutil.which("exotutor") or str(Path(sys.executable).with_name("exotutor"))
-EXAMPLE = SCENARIOS / "cohort-example.toml"
-SAMPLE_200 = SCENARIOS / "cohort-sample-200.toml"
+EXAMPLE = SCENARIOS / "grids" / "cohort-example.toml"
+SAMPLE_200 = SCENARIOS / "grids" / "cohort-sample-200.toml"
 
 
 def exotutor(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:

@@ -37,7 +37,7 @@ bench: $(STAMP)
 study-check: $(STAMP)
 	$(BIN)/python -m pytest -m study tests/sim/test_cohort.py -q -s
 
-# The fault tests with the issue's 50 start/e-stop races (the suite runs a sample of 6).
+# The fault tests with the issue's 50 start/e-stop races (the suite runs a sample of 3).
 faults: $(STAMP)
 	EXOTUTOR_FAULT_RACES=50 $(BIN)/python -m pytest tests/faults -q
 

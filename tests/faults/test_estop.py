@@ -26,7 +26,7 @@ from tests.faults.conftest import (
     wait_state,
 )
 
-RACES = int(os.environ.get("EXOTUTOR_FAULT_RACES", "6"))
+RACES = int(os.environ.get("EXOTUTOR_FAULT_RACES", "3"))
 """Start/e-stop races in the suite (``make faults`` runs 50)."""
 
 

@@ -19,6 +19,7 @@ import { renderProgress } from "./js/progress.js";
 import { renderComparison, renderSummary } from "./js/summary.js";
 import { AdminView } from "./js/admin.js";
 import { STEPS, sliderScale } from "./js/scale.js";
+import { SuggestionPanel } from "./js/suggestion.js";
 import { TelemetryClient, telemetryUrl } from "./js/telemetry.js";
 
 const TOKEN_KEY = "exotutor.token";
@@ -60,6 +61,9 @@ const live = new LivePanel();
 const sessionParams = new KeyValueEditor($("session-param-rows"), $("session-param-add"), "session-param");
 const controllerParams = new KeyValueEditor($("controller-param-rows"), $("controller-param-add"), "controller-param");
 const admin = new AdminView($("admin"), api);
+const suggestion = new SuggestionPanel($("suggestion-panel"), api, (reply) => {
+  controllerParams.set(reply.params ?? {});
+});
 
 // ---------------------------------------------------------------- messages
 
@@ -489,6 +493,7 @@ function renderSession() {
     }
   }
   live.setFallback(s?.live ?? null, TERMINAL.has(st));
+  suggestion.setSession(s ?? null);
 }
 
 async function refreshSession(force = false) {

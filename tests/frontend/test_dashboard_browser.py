@@ -316,3 +316,31 @@ def test_researcher_tunes_a_controller_parameter(live_server: Any, page: Any) ->
     controller = api_get(page, f"/sessions/{session_id}")["body"]["controller"]
     params = controller.get("params", controller)
     assert params["horizon"] == 8
+
+
+def test_researcher_applies_the_suggested_settings(live_server: Any, page: Any) -> None:
+    """Issue 17: the suggestion beside the settings in force, and its Apply button."""
+    live_server.add_user("sid", "researcher", "sid-password-1")
+    log_in(page, live_server.base_url, "sid", "sid-password-1")
+    create_patient(page, "BRW-017")
+    session_id = create_session(page, "mpc")
+    expect(page.locator(tid("suggestion-panel"))).to_be_visible()
+    expect(page.locator(tid("suggestion-fetch"))).to_be_disabled()  # nothing walked yet
+    page.click(tid("session-start"))
+    expect(page.locator(tid("session-state"))).to_have_text("running")
+    # a few steps must be estimated and stored first: ask until the server has them
+    reason = page.locator(tid("suggestion-knee-reason"))
+    for _ in range(30):
+        page.click(tid("suggestion-fetch"))
+        page.wait_for_timeout(1000)
+        if reason.count():
+            break
+    expect(reason).to_contain_text("knee stiffness in")
+    suggested = float(page.locator(tid("suggestion-knee-k")).inner_text())
+    page.click(tid("suggestion-apply"))
+    expect(page.locator(tid("suggestion-status"))).to_contain_text("Applied")
+    expect(page.locator(tid("suggestion-error"))).to_be_hidden()
+    controller = api_get(page, f"/sessions/{session_id}")["body"]["controller"]
+    params = controller.get("params", controller)
+    assert abs(params["stiffness_nm_per_rad"][1] - suggested) < 0.06
+    page.click(tid("session-stop"))

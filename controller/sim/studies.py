@@ -200,19 +200,23 @@ def markdown_table_10(study: dict[str, Any]) -> str:
 
 
 def seed_5_2(
-    steps: int = 30, seed: int = 1, progress: ProgressCallback | None = None
+    steps: int = 30, seed: int = 1, progress: ProgressCallback | None = None, cost: str = "seed"
 ) -> dict[str, Any]:
-    """Seed 002 §5.2 in simulation: per-step optimal stiffness, three joints, three levels."""
+    """Seed 002 §5.2 in simulation: per-step optimal stiffness, three joints, three levels.
+
+    ``cost`` is the per-step optimum's effort term: ``seed`` (eq. 4.32 as the seed ran it, the
+    default here) or ``assist`` (the product's default)."""
     from controller.control.optimal import PerStepOptimal
 
-    out: dict[str, Any] = {"steps": steps, "seed": seed, "cases": {}}
+    PerStepOptimal(cost=cost)  # refuse a bad value before simulating
+    out: dict[str, Any] = {"steps": steps, "seed": seed, "cost": cost, "cases": {}}
     for preset in ("severe", "moderate", "mild"):
         if progress is not None:
             progress(preset)
         setup = SimulationSetup(
             exoskeleton=Exoskeleton.named("full"), patient=Patient.from_preset(preset), seed=seed
         )
-        controller = PerStepOptimal()
+        controller = PerStepOptimal(cost=cost)
         trial, result = _trial(setup, controller, steps)
         last = np.array(controller.history[-10:])  # (10, 3, 2)
         estimate = controller.patient_estimate

@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench lint typecheck clean study-check faults
+.PHONY: run test bench lint typecheck clean study-check faults grid
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -36,6 +36,11 @@ bench: $(STAMP)
 # The 200-run sampled cohort study, locally and on a Dask LocalCluster: identical rows.
 study-check: $(STAMP)
 	$(BIN)/python -m pytest -m study tests/sim/test_cohort.py -q -s
+
+# The MPC's assist-as-needed properties over the whole grid (432 points, 1728 trials, two
+# worker processes; about 1.5 h on 2 cores). The suite runs a 72-trial sample.
+grid: $(STAMP)
+	$(BIN)/python -m pytest -m study tests/control/test_assist_as_needed.py -q -s
 
 # The fault tests with the issue's 50 start/e-stop races (the suite runs a sample of 3).
 faults: $(STAMP)

@@ -236,6 +236,8 @@ class StiffnessMPC(BaseController):
         self.explanation: MpcExplanation | None = None
         self._patient_k: Vector | None = None  # (3, 2) running estimate, None until a step ends
         self._patient_b: Vector | None = None
+        self._tracker: Any = None
+        self._tracking_step = False
 
     # -- set-up ------------------------------------------------------------------------------
 
@@ -246,9 +248,12 @@ class StiffnessMPC(BaseController):
         self._k = np.ascontiguousarray(context.model.constants)
         self._passive_k, self._passive_b = passive_impedance(exo)
         self._rest = OFFSET_RAD.copy()
+        from controller.estimation.impedance_ls import ImpedanceTracker
         from controller.estimation.registry import make_estimator
 
         self._estimator = make_estimator(self.estimator_kind, context.model)
+        self._tracker = ImpedanceTracker(self._estimator)
+        self._tracking_step = False  # the tracker has begun the step in progress
         self._apply_parameters()
 
     def _apply_parameters(self) -> None:
@@ -288,6 +293,8 @@ class StiffnessMPC(BaseController):
         self.explanation = None
         self._patient_k = None
         self._patient_b = None
+        if getattr(self, "_tracker", None) is not None:
+            self._tracker.reset()
 
     @property
     def patient_estimate(self) -> tuple[Vector, Vector] | None:
@@ -298,23 +305,16 @@ class StiffnessMPC(BaseController):
         return self._patient_k.copy(), self._patient_b.copy()
 
     def end_step(self, record: StepRecord) -> None:
-        """Fit the patient's impedance to the finished step (seed 002 eqs. 4.30-4.31) and blend
-        it into the running estimate, so a patient who recovers or tires is followed within a
-        few steps (``patient_update_weight`` per step)."""
-        if self.context is None or self.params.cost != "assist":
+        """Take the patient's impedance as fitted so far (seed 002 eqs. 4.30-4.31, by the
+        recursive least squares the estimator feeds every tick: nothing heavy at heel strike,
+        where a real-time loop has one tick) and blend it into the estimate the prediction
+        uses for the next step (``patient_update_weight``), so a patient who recovers or tires
+        is followed within a few steps."""
+        if self.context is None or self.params.cost != "assist" or not self._tracking_step:
             return
-        # imported here: the estimators' least squares import the simulator, which imports us
-        from controller.errors import ExotutorError
-        from controller.estimation.impedance_ls import estimate_step_impedance
-
-        try:
-            est = estimate_step_impedance(
-                record, self.context.model, self.context.exoskeleton, estimator=self.estimator_kind
-            )
-        except ExotutorError:
-            return  # too short a step to fit: keep what was known
-        k = np.clip(np.nan_to_num(est.stiffness_nm_per_rad), 0.0, None)
-        b = np.clip(np.nan_to_num(est.damping_nms_per_rad), 0.0, None)
+        present = self.context.exoskeleton.present_mask[:, None]  # no encoder, no estimate
+        k = np.where(present, np.clip(self._tracker.stiffness_nm_per_rad, 0.0, None), 0.0)
+        b = np.where(present, np.clip(self._tracker.damping_nms_per_rad, 0.0, None), 0.0)
         if self._patient_k is None or self._patient_b is None:
             self._patient_k, self._patient_b = k, b
         else:
@@ -358,11 +358,21 @@ class StiffnessMPC(BaseController):
         ctx, p = self.context, self.params
         q, qd = state.q_rad, state.qd_rad_s
         if self._needs_estimator_reset:
-            self._estimator.reset(q, qd)
+            self._tracking_step = p.cost == "assist"
+            if self._tracking_step:  # resets the estimator too
+                self._tracker.begin_step(q, qd, reference.q_rad, reference.subphase)
+            else:
+                self._estimator.reset(q, qd)
             self._last_tau = np.zeros(3)
             self._needs_estimator_reset = False
         applied = self._last_tau + ctx.exoskeleton.passive_torque(q, qd)
-        tau_user_hat = np.asarray(self._estimator.update(q, qd, applied, dt_s), dtype=float)
+        if self._tracking_step:
+            estimate = self._tracker.update(
+                q, qd, applied, reference.q_rad, reference.subphase, dt_s
+            )
+        else:
+            estimate = self._estimator.update(q, qd, applied, dt_s)
+        tau_user_hat = np.asarray(estimate, dtype=float)
         step_phase = dt_s / ctx.gait.stride_time_s
         horizon_phase: Vector = reference.phase + np.arange(p.horizon + 1, dtype=float) * step_phase
         q_ref, _, _ = ctx.gait.sample_many(np.minimum(horizon_phase, 1.0 - 1e-9))

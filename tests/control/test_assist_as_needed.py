@@ -133,12 +133,12 @@ def _segments(summary: dict) -> tuple[float, float]:
 
 def test_mpc_withdraws_assistance_when_the_patient_recovers() -> None:
     severe, mild = _segments(scheduled_run("severe", "mild"))
-    assert mild <= 0.85 * severe  # measured: 28.9 -> 22.7 N m/rad
+    assert mild <= 0.85 * severe  # measured: 30.7 -> 24.6 N m/rad
 
 
 def test_mpc_adds_assistance_back_when_the_patient_tires() -> None:
     mild, severe = _segments(scheduled_run("mild", "severe"))
-    assert mild <= 0.85 * severe  # measured: 21.7 -> 30.0 N m/rad
+    assert mild <= 0.85 * severe  # measured: 23.7 -> 31.2 N m/rad
 
 
 def test_schedule_changes_the_drawn_patient_at_its_step() -> None:

@@ -66,3 +66,27 @@ def test_suggestion_needs_an_estimated_step(live_server: LiveServer) -> None:
         assert api.get("/api/sessions/999999/suggestion").status_code == 404
     with live_server.client() as anonymous:
         assert anonymous.get(f"/api/sessions/{sid}/suggestion").status_code == 401
+
+
+def test_api_scenario_takes_a_patient_schedule(live_server: LiveServer) -> None:
+    """The schedule reaches a session through the API's ``scenario`` (researchers)."""
+    schedule = [{"from_step": 0, "preset": "severe"}, {"from_step": 18, "preset": "mild"}]
+    with live_server.client("resa") as api:
+        patient = new_patient(api)
+        r = api.post(
+            "/api/sessions",
+            json={
+                "patient_id": patient,
+                "controller": {"kind": "mpc"},
+                "scenario": {"patient": {"schedule": schedule}},
+            },
+        )
+        assert r.status_code == 201, r.text
+        bad = api.post(
+            "/api/sessions",
+            json={
+                "patient_id": patient,
+                "scenario": {"patient": {"schedule": [{"from_step": 0, "preset": "weak"}]}},
+            },
+        )
+        assert bad.status_code == 422 and "patient.schedule[0].preset" in bad.text

@@ -70,7 +70,8 @@ def origin(url: str) -> str:
 
 @pytest.fixture
 def foreign_requests() -> list[str]:
-    """URLs the page asked for outside our server (blocked: the clinic reaches no CDN)."""
+    """URLs the page asked for outside our server (blocked: the clinic reaches no CDN), and
+    the 3D view's page (blocked too, see ``page``)."""
     return []
 
 
@@ -78,18 +79,19 @@ def foreign_requests() -> list[str]:
 def page(browser: Any, live_server: Any, foreign_requests: list[str]) -> Iterator[Any]:
     """A fresh page that records every script error; a test fails if the page had any.
 
-    Requests to anything but the server are recorded and refused. The 3D view (its own
-    port) is one of them: its WebGL scene, drawn in software here, would cost seconds of
-    the two CPUs; that the page embeds it is checked on the iframe's address.
+    Requests to anything but the server are recorded and refused, and so is the 3D view's
+    page (``/viewer/``, relayed by the server): its WebGL scene, drawn in software here, would
+    cost seconds of the two CPUs; that the page embeds it is checked on the iframe's address.
     """
     context = browser.new_context(accept_downloads=True, viewport={"width": 1400, "height": 1000})
     server = origin(live_server.base_url)
 
     def only_our_server(route: Any) -> None:
-        if origin(route.request.url) == server:
+        url = route.request.url
+        if origin(url) == server and not urlsplit(url).path.startswith("/viewer/"):
             route.continue_()
         else:
-            foreign_requests.append(route.request.url)
+            foreign_requests.append(url)
             route.abort()
 
     context.route("**/*", only_our_server)
@@ -264,7 +266,9 @@ def test_therapist_runs_a_session_end_to_end(
     expect(page.locator(tid("progress-chart-e_rms_deg"))).to_be_visible()
 
     assert foreign_requests, "the viewer iframe should have been requested"
-    assert {origin(url) for url in foreign_requests} == {origin(viewer["url"])}
+    # nothing but the 3D view's page behind our own login (no CDN, no other port)
+    assert {urlsplit(url).path for url in foreign_requests} == {urlsplit(viewer["url"]).path}
+    assert {origin(url) for url in foreign_requests} == {origin(live_server.base_url)}
 
 
 def test_out_of_range_alpha_shows_the_servers_message(

@@ -38,7 +38,7 @@ study-check: $(STAMP)
 	$(BIN)/python -m pytest -m study tests/sim/test_cohort.py -q -s
 
 # The MPC's assist-as-needed properties over the whole grid (432 points, 1728 trials, two
-# worker processes; about 1.5 h on 2 cores). The suite runs a 72-trial sample.
+# worker processes; about 35 min on 2 cores). The suite runs a 72-trial sample.
 grid: $(STAMP)
 	$(BIN)/python -m pytest -m study tests/control/test_assist_as_needed.py -q -s
 

@@ -200,12 +200,12 @@ def markdown_table_10(study: dict[str, Any]) -> str:
 
 
 def seed_5_2(
-    steps: int = 30, seed: int = 1, progress: ProgressCallback | None = None, cost: str = "seed"
+    steps: int = 30, seed: int = 1, progress: ProgressCallback | None = None, cost: str = "assist"
 ) -> dict[str, Any]:
     """Seed 002 §5.2 in simulation: per-step optimal stiffness, three joints, three levels.
 
-    ``cost`` is the per-step optimum's effort term: ``seed`` (eq. 4.32 as the seed ran it, the
-    default here) or ``assist`` (the product's default)."""
+    ``cost`` is the per-step optimum's effort term: ``assist`` (the product's default, as
+    docs/reproducing-the-seed.md reports it) or ``seed`` (eq. 4.32 as the seed ran it)."""
     from controller.control.optimal import PerStepOptimal
 
     PerStepOptimal(cost=cost)  # refuse a bad value before simulating

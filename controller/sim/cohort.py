@@ -37,7 +37,7 @@ import tomllib
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -408,6 +408,8 @@ def run_task(task: Task) -> dict[str, Any]:
 
 
 ProgressCallback = Callable[[int, int], None]
+W = TypeVar("W")
+R = TypeVar("R")
 
 
 def run_study(
@@ -431,60 +433,95 @@ def run_study(
     Raises:
         GridError: a bad executor or worker count, or a run whose scenario is refused.
     """
+    if executor not in EXECUTORS:  # before the runs are expanded and checked
+        raise GridError(f"--executor {executor!r}: allowed values are {', '.join(EXECUTORS)}")
+    runs = expand(grid)
+    check_runs(grid, runs)
+    rows = map_work(
+        run_task,
+        tasks(grid, runs),
+        executor=executor,
+        workers=workers,
+        scheduler=scheduler,
+        processes=processes,
+        progress=progress,
+    )
+    return sorted(rows, key=lambda r: int(r["run"]))
+
+
+def map_work(
+    function: Callable[[W], R],
+    work: Sequence[W],
+    *,
+    executor: str = "local",
+    workers: int = 1,
+    scheduler: str | None = None,
+    processes: bool = True,
+    progress: ProgressCallback | None = None,
+) -> list[R]:
+    """``function`` over ``work`` on an executor, the results in the order of ``work``.
+
+    The one engine of every study: ``local`` is a pool of spawned processes (or this
+    process for one worker); ``dask`` is Dask distributed, a ``LocalCluster`` on loopback or
+    the scheduler at ``scheduler``. ``function`` must be importable by the workers (module
+    level) and each item picklable.
+
+    Raises:
+        GridError: a bad executor or worker count, or Dask missing or unreachable.
+    """
     if executor not in EXECUTORS:
         raise GridError(f"--executor {executor!r}: allowed values are {', '.join(EXECUTORS)}")
     if not 1 <= workers <= 1024:
         raise GridError(f"--workers {workers}: allowed range is 1-1024")
     if scheduler is not None and executor != "dask":
         raise GridError("--scheduler: only with --executor dask")
-    runs = expand(grid)
-    check_runs(grid, runs)
-    work = tasks(grid, runs)
     if executor == "dask":
-        rows = _run_dask(work, workers, scheduler, processes, progress)
-    else:
-        rows = _run_local(work, workers, progress)
-    return sorted(rows, key=lambda r: int(r["run"]))
+        return _map_dask(function, work, workers, scheduler, processes, progress)
+    return _map_local(function, work, workers, progress)
 
 
-def _run_local(
-    work: Sequence[Task], workers: int, progress: ProgressCallback | None
-) -> list[dict[str, Any]]:
-    rows: list[dict[str, Any]] = []
+def _map_local(
+    function: Callable[[W], R],
+    work: Sequence[W],
+    workers: int,
+    progress: ProgressCallback | None,
+) -> list[R]:
+    results: dict[int, R] = {}
     if workers == 1 or len(work) <= 1:
-        for task in work:
-            rows.append(run_task(task))
+        for i, item in enumerate(work):
+            results[i] = function(item)
             if progress is not None:
-                progress(len(rows), len(work))
-        return rows
+                progress(len(results), len(work))
+        return [results[i] for i in range(len(work))]
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     # spawn: a clean interpreter per worker (no forked threads or numba state)
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        futures = [pool.submit(run_task, task) for task in work]
+        futures = {pool.submit(function, item): i for i, item in enumerate(work)}
         for future in as_completed(futures):
-            rows.append(future.result())
+            results[futures[future]] = future.result()
             if progress is not None:
-                progress(len(rows), len(work))
-    return rows
+                progress(len(results), len(work))
+    return [results[i] for i in range(len(work))]
 
 
-def _run_dask(
-    work: Sequence[Task],
+def _map_dask(
+    function: Callable[[W], R],
+    work: Sequence[W],
     workers: int,
     scheduler: str | None,
     processes: bool,
     progress: ProgressCallback | None,
-) -> list[dict[str, Any]]:
+) -> list[R]:
     try:
         from distributed import Client, LocalCluster, as_completed
     except ImportError:
         raise GridError(
             "--executor dask needs Dask distributed: pip install 'exotutor[research]'"
         ) from None
-    rows: list[dict[str, Any]] = []
+    results: dict[int, R] = {}
     cluster = None
     try:
         if scheduler is None:
@@ -502,15 +539,16 @@ def _run_dask(
             except OSError as err:
                 raise GridError(f"--scheduler {scheduler}: cannot connect ({err})") from None
         with client:
-            futures = client.map(run_task, list(work), pure=False)
+            futures = client.map(function, list(work), pure=False)
+            index = {f.key: i for i, f in enumerate(futures)}
             for future in as_completed(futures):
-                rows.append(future.result())
+                results[index[future.key]] = future.result()
                 if progress is not None:
-                    progress(len(rows), len(work))
+                    progress(len(results), len(work))
     finally:
         if cluster is not None:
             cluster.close()
-    return rows
+    return [results[i] for i in range(len(work))]
 
 
 # -- results --------------------------------------------------------------------------------

@@ -218,3 +218,21 @@ def test_the_200_run_sample_gives_the_same_table_locally_and_on_dask(tmp_path: P
     )
     assert len(local) == 200
     assert all(math.isfinite(r["metrics.e_rms_deg"]) for r in local if not r["error"])
+
+
+def test_the_property_grid_runs_on_the_same_engine_locally_and_on_dask() -> None:
+    from controller.sim.properties import LAST_STEPS, grid_points, run_grid
+
+    points = grid_points(
+        {
+            "speed_kmh": (1.9,),
+            "damping_nms_per_rad": (2.0,),
+            "preset": ("moderate",),
+            "participation": ("active",),
+            "seed": (1,),
+            "exoskeleton": ("knee",),
+        }
+    )
+    local = run_grid(points, steps=LAST_STEPS, workers=1)
+    dask = run_grid(points, steps=LAST_STEPS, workers=1, executor="dask")
+    assert local and local == dask

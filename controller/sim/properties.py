@@ -24,9 +24,7 @@ point, so results do not depend on the order they finish in.
 from __future__ import annotations
 
 import itertools
-import multiprocessing
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -192,32 +190,34 @@ def run_grid(
     steps: int = STEPS,
     workers: int = MAX_WORKERS,
     progress: Callable[[int, int], None] | None = None,
+    *,
+    executor: str = "local",
+    scheduler: str | None = None,
 ) -> Results:
-    """Every trial of every point, in up to ``workers`` processes (at most 2: the machine is
-    shared); ``progress(done, total)`` after each.
+    """Every trial of every point, on the cohort studies' engine
+    (:func:`controller.sim.cohort.map_work`): up to ``workers`` local processes (at most 2
+    here: the machine is shared), or Dask with ``executor = "dask"``; ``progress(done,
+    total)`` after each.
 
     Raises:
-        ConfigError: ``workers`` outside 1-2 or ``steps`` below :data:`LAST_STEPS`.
+        ConfigError: ``workers`` outside 1-2 locally or ``steps`` below :data:`LAST_STEPS`.
     """
-    if not (1 <= workers <= MAX_WORKERS):
+    from controller.sim.cohort import map_work
+
+    if executor == "local" and not (1 <= workers <= MAX_WORKERS):
         raise ConfigError(f"grid.workers = {workers}: allowed range is 1-{MAX_WORKERS}")
     if steps < LAST_STEPS:
         raise ConfigError(f"grid.steps = {steps}: at least {LAST_STEPS}")
     jobs = [(p, t, steps) for p in points for t in TRIALS]
-    out: Results = {}
-    if workers == 1:
-        for i, job in enumerate(jobs, 1):
-            out[(job[0], job[1])] = run_trial(job)
-            if progress is not None:
-                progress(i, len(jobs))
-        return out
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        for i, (job, metrics) in enumerate(zip(jobs, pool.map(run_trial, jobs), strict=True), 1):
-            out[(job[0], job[1])] = metrics
-            if progress is not None:
-                progress(i, len(jobs))
-    return out
+    metrics = map_work(
+        run_trial,
+        jobs,
+        executor=executor,
+        workers=workers,
+        scheduler=scheduler,
+        progress=progress,
+    )
+    return {(job[0], job[1]): m for job, m in zip(jobs, metrics, strict=True)}
 
 
 def _where(p: GridPoint, **changed: Any) -> str:
@@ -322,8 +322,9 @@ def markdown_report(results: Results, report: PropertyReport) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    """``python -m controller.sim.properties [--sample] [--json FILE]``: run the grid, print
-    the Markdown report (``make grid`` runs the whole grid)."""
+    """``python -m controller.sim.properties [--sample] [--json FILE] [--executor local|dask]
+    [--workers N] [--scheduler ADDRESS]``: run the grid, print the Markdown report (``make
+    grid`` runs the whole grid; on Dask the same grid runs on a cluster unchanged)."""
     import argparse
     import json
     import sys
@@ -331,6 +332,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m controller.sim.properties")
     parser.add_argument("--sample", action="store_true", help="the test suite's sample only")
     parser.add_argument("--json", metavar="FILE", help="also write every trial's metrics")
+    parser.add_argument("--executor", choices=("local", "dask"), default="local")
+    parser.add_argument("--workers", type=int, default=MAX_WORKERS)
+    parser.add_argument("--scheduler", default=None, help="a Dask scheduler's address")
     args = parser.parse_args(argv)
     points = sample_points() if args.sample else grid_points()
 
@@ -338,7 +342,13 @@ def main(argv: Sequence[str] | None = None) -> None:
         if done % 20 == 0 or done == total:
             print(f"{done}/{total} trials", file=sys.stderr, flush=True)
 
-    results = run_grid(points, progress=progress)
+    results = run_grid(
+        points,
+        workers=args.workers,
+        progress=progress,
+        executor=args.executor,
+        scheduler=args.scheduler,
+    )
     report = check_properties(results)
     print(markdown_report(results, report))
     for v in report.failures:

@@ -119,8 +119,12 @@ def decimate(
     """
     keep: list[int] = []
     t_next = next_t_s
-    for i, t in enumerate(rows[:, _T]):
-        if t + 1e-9 >= t_next:
+    times = rows[:, _T]
+    # loop times are float32 in the shared memory: a row on the grid may read a few ulps
+    # early, which must not push it (and the grid) a whole tick late
+    slack = 4.0 * np.spacing(np.abs(times).astype(np.float32)).astype(float) + 1e-9
+    for i, t in enumerate(times):
+        if t + slack[i] >= t_next:
             keep.append(i)
             # On the grid while in step; a reader that fell behind restarts it from this row.
             t_next = t_next + period_s if t - t_next < period_s else float(t) + period_s

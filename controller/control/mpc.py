@@ -324,14 +324,17 @@ class StiffnessMPC(BaseController):
 
     def _patient_model(
         self, horizon_phase: Vector, q_ref0: Vector, q: Vector, qd: Vector, tau_user_hat: Vector
-    ) -> tuple[Vector, Vector | None, Vector | None]:
+    ) -> tuple[Vector, Vector, Vector]:
         """(held torque, patient K along the horizon, patient B along it) for the rollout.
 
-        ``seed``, or no step finished yet: the estimate held, as eq. 6.3. ``assist``: the
-        estimated impedance of each tick's sub-phase acts about the reference, and the held
-        part is what it does not explain now, so the prediction starts at the estimate."""
+        ``seed``, or no step finished yet: the estimate held, as eq. 6.3 (zero impedance:
+        arrays all the same, so the kernels compile once, in the loop's warm-up step, and not
+        at the first heel strike of a live session). ``assist``: the estimated impedance of
+        each tick's sub-phase acts about the reference, and the held part is what it does not
+        explain now, so the prediction starts at the estimate."""
         if self.context is None or self._patient_k is None or self._patient_b is None:
-            return tau_user_hat, None, None
+            none = np.zeros((len(horizon_phase) - 1, 3))
+            return tau_user_hat, none, none
         phase = np.minimum(horizon_phase[:-1], 1.0 - 1e-9)
         sub = (phase >= self.context.gait.subphase_split_phase).astype(np.intp)
         user_k = np.ascontiguousarray(self._patient_k[:, sub].T)

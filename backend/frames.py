@@ -4,14 +4,16 @@ A frame (JSON form)::
 
     {"t": s, "sent_at": unix s, "tick": n, "step": n, "phase_pct": float, "run_state": str,
      "safety": {"state": "ok"|"warning"|"stopped"|"estop", "events": [str, ...]},
-     "cost": {"tracking": α Σ e², "torque": β Σ τ²},
+     "cost": {"tracking": α Σ e², "torque": effort term},
      "assistance_scale": 0-1,
      "joints": {"knee": {"q_deg", "q_ref_deg", "tau_robot_nm", "tau_user_est_nm",
                          "k_robot_nm_per_rad", "k_user_est_nm_per_rad"}, ...}}
 
 Angles are clinical degrees (:mod:`controller.model.conventions`), torques N m in the model
-convention. ``cost`` is the stage cost of the tick, the integrand of the assist-as-needed
-objective (seed 002 eq. 6.6): tracking error and robot torque weighted by α and β over the actuated
+convention. ``cost`` is the stage cost of the tick in the formulation the controller runs: the
+tracking term α Σ e² and, for ``cost = "seed"`` (seed 002 eq. 6.6), β Σ τ² of the whole robot
+torque, or for the default ``cost = "assist"`` β Σ K² (e² + tol²), the spring torque and the
+stiffness priced at the error tolerance (:mod:`controller.control.mpc`), over the actuated
 joints. Values that are unknown (no estimator yet, no measurement) are ``null``.
 """
 
@@ -54,6 +56,9 @@ class FrameContext:
     active: NDArray[np.bool_]
     alpha: float = 0.0
     beta: float = 0.0
+    cost: str = "assist"
+    """The controller's formulation of the effort term (``assist`` or ``seed``)."""
+    error_tolerance_rad: float = 0.0
     k_user_est_nm_per_rad: NDArray[np.float64] | None = None
     """Latest per-step estimate of the patient's stiffness, (3, 2): joint x sub-phase."""
     run_state: str = "running"
@@ -63,14 +68,25 @@ class FrameContext:
 
 
 def stage_cost(
-    row: NDArray[np.floating], active: NDArray[np.bool_], alpha: float, beta: float
+    row: NDArray[np.floating],
+    active: NDArray[np.bool_],
+    alpha: float,
+    beta: float,
+    cost: str = "seed",
+    error_tolerance_rad: float = 0.0,
 ) -> tuple[float, float]:
-    """(α Σ e², β Σ τ²) over the actuated joints of one row (rad, N m)."""
+    """(tracking, effort) over the actuated joints of one row (rad, N m): α Σ e² and either
+    β Σ τ² (``seed``) or β Σ K² (e² + tol²) (``assist``)."""
     e = np.asarray(row[_Q], float) - np.asarray(row[_QREF], float)
-    tau = np.asarray(row[_TAU_CMD], float)
+    if cost == "assist":
+        k = np.asarray(row[_K_ROBOT], float)
+        effort = k * k * (e * e + error_tolerance_rad**2)
+    else:
+        tau = np.asarray(row[_TAU_CMD], float)
+        effort = tau * tau
     return (
         float(alpha * np.sum(np.where(active, e * e, 0.0))),
-        float(beta * np.sum(np.where(active, tau * tau, 0.0))),
+        float(beta * np.sum(np.where(active, effort, 0.0))),
     )
 
 
@@ -94,7 +110,9 @@ def frame_json(row: NDArray[np.floating], ctx: FrameContext, sent_at: float) -> 
             "k_robot_nm_per_rad": _number(row[_K_ROBOT[i]], 2),
             "k_user_est_nm_per_rad": k_user,
         }
-    tracking, torque = stage_cost(row, ctx.active, ctx.alpha, ctx.beta)
+    tracking, torque = stage_cost(
+        row, ctx.active, ctx.alpha, ctx.beta, ctx.cost, ctx.error_tolerance_rad
+    )
     return {
         "t": _number(row[_T], 4),
         "sent_at": sent_at,

@@ -100,6 +100,8 @@ class _Connection:
         params = status.controller_params or {}
         ctx.alpha = float(params.get("alpha", 0.0) or 0.0)
         ctx.beta = float(params.get("beta", 0.0) or 0.0)
+        ctx.cost = str(params.get("cost", "assist"))
+        ctx.error_tolerance_rad = math.radians(float(params.get("error_tolerance_deg", 5.0) or 0.0))
         ctx.run_state = status.run_state
         ctx.safety_state = status.safety_state
         ctx.assistance_scale = status.assistance_scale

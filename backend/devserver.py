@@ -106,6 +106,9 @@ def start_server(
         "EXOTUTOR_PORT": str(port),
         "EXOTUTOR_VISER_PORT": "0",
         "EXOTUTOR_LINK_LOSS_POLICY": "hold",
+        # the loop warms itself up; a background warm-up beside a test's first session would
+        # take the CPUs a 2-core machine needs for that session's deadlines
+        "EXOTUTOR_WARM_UP_AT_START": "false",
         **(extra_env or {}),
     }
     log = tmp / "server.log"

@@ -219,6 +219,9 @@ WARM_KINDS: tuple[str, ...] = ("mpc", "optimal", "fixed")
 
 
 def _warm_kinds(kinds: tuple[str, ...], estimator: str) -> None:
+    # the lowest CPU priority: a session's loop that starts meanwhile must not wait for us
+    with contextlib.suppress(OSError):
+        os.nice(19)
     for kind in kinds:
         try:
             warm_up(LoopConfig(controller=kind, estimator=estimator))

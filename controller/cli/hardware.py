@@ -6,16 +6,13 @@ import contextlib
 import json
 import threading
 from collections.abc import Callable, Iterator
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
 
 from controller.cli._app import ERR_CONSOLE, fail
 from controller.errors import ConfigError, ExotutorError
-
-if TYPE_CHECKING:
-    pass
 
 SIMULATE_PLANTS = ("sim", "can-emulator")
 

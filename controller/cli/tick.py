@@ -3,16 +3,13 @@
 from __future__ import annotations
 
 import json
-from typing import TYPE_CHECKING, Annotated
+from typing import Annotated
 
 import typer
 from rich.console import Console
 
 from controller.cli._app import ERR_CONSOLE, fail
 from controller.errors import ExotutorError
-
-if TYPE_CHECKING:
-    pass
 
 
 def tick(

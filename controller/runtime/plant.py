@@ -37,7 +37,7 @@ from __future__ import annotations
 import logging
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -46,9 +46,6 @@ from controller.errors import ExotutorError
 from controller.registry import Registry
 from controller.sim.simulator import SimulationSetup
 from controller.types import JointState
-
-if TYPE_CHECKING:
-    pass
 
 LOG = logging.getLogger(__name__)
 

@@ -113,7 +113,8 @@ class RealTimeLoop:
         plant: the plant (not started yet).
         controller: the controller (``attach``-ed here).
         setup: the system description (leg model, gait reference, exoskeleton, rate).
-        safety: limits or a ready supervisor.
+        safety: limits (the supervisor then warns beyond the range of ``setup.gait``) or a
+            ready supervisor.
         clock: monotonic clock with ``sleep_until`` (default :class:`MonotonicClock`).
         estimator: optional patient-torque estimator (None: NaN estimate in telemetry).
         phase: phase stage (default :class:`SwingSchedule` of ``setup``).
@@ -159,7 +160,10 @@ class RealTimeLoop:
             self.safety = safety
         else:
             limits = safety if safety is not None else SafetyLimits(setup.torque_limit_nm)
-            self.safety = SafetySupervisor(limits, setup.exoskeleton, setup.dt_s)
+            # ROM warnings against the patient's own reference gait, not Table 1 alone
+            self.safety = SafetySupervisor.for_gait(
+                limits, setup.exoskeleton, setup.dt_s, setup.gait
+            )
         lim = self.safety.limits
         self.growth = (
             GrowthLimiter(

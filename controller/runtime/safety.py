@@ -10,17 +10,38 @@ sent. In order:
    above ``velocity_limit_rad_s``; a joint at its mechanical limit (range of motion plus
    ``rom_stop_margin_deg``); an e-stop (its own latched state, ``estop``). A stop gives zero
    torque in the same tick.
-2. **range of motion** per task (seed 002 Table 1, :data:`controller.model.exoskeleton.RANGE_OF_MOTION_DEG`):
-   past the edge a warning; past ``rom_warn_margin_deg`` the torque that pushes further out
-   fades linearly to zero at the mechanical limit (torque that pushes back in is kept).
+2. **range of motion**, in the manner of IEC 60601-1-8 (alarms that mean something):
+
+   * the *mechanical limit* of an actuated joint is the task's range (seed 002 Table 1,
+     :data:`controller.model.exoskeleton.RANGE_OF_MOTION_DEG`, or ``rom_deg``) widened by
+     ``rom_stop_margin_deg``: a stop (high priority);
+   * a *warning* (low priority, ``rom_warning``) when a joint leaves the range the patient's
+     own reference gait covers (``reference_deg``, see :func:`controller.runtime.rom.reference_range_deg`) widened by
+     ``rom_reference_margin_deg``, so normal gait never warns, even where the reference
+     itself crosses Table 1 (the Falisse knee peaks at 66 deg, Table 1 says 60). It has
+     hysteresis: it clears (``rom_warning_cleared``) only once the joint has been back inside
+     by ``rom_clear_deg`` for ``rom_clear_s``. Without a reference (or for a joint whose
+     range ``rom_deg`` sets) the task's range is the warning range, as before;
+   * past the task's edge plus ``rom_warn_margin_deg`` (never inside the warning range) the
+     torque that pushes further out fades linearly to zero at the mechanical limit
+     (``rom_fade``, medium priority; torque that pushes back in is kept);
+   * a *passive* joint (present, not actuated) is the patient's own movement, which the robot
+     neither causes nor can stop: it never fades or stops the session on its own (a foot-drop
+     ankle in plantarflexion is the pathology, not a robot hazard). It warns only within
+     ``passive_notice_deg`` of its mechanical limit (or beyond its reference range, whichever
+     is further out). Only a non-finite reading stops for a passive joint: a dead encoder
+     poisons every model-based prediction.
 3. **limits** on the command: stiffness (a controller reporting K above the limit has that
    joint's torque scaled by K_limit / K), torque per joint (clipped), and the rate at which
    the torque magnitude may grow (``torque_rate_limit_nm_per_s``; falling towards zero is
    never slowed, so a fade or a stop acts at once).
 
 Every trip and every limit that becomes active is a :class:`SafetyEvent` (timestamped, with
-the joint, the value and the limit), emitted once per episode. The state is ``ok``,
-``warning`` (a limit or ROM warning acted this tick), ``stopped`` or ``estop``.
+the joint, the value and the limit), emitted once per episode, with a priority
+(:data:`EVENT_PRIORITY`: stops ``high``; limits that change the command ``medium``; ROM
+warnings and the rate limit ``low``; resets and clearings ``info``). The state is ``ok``,
+``warning`` (a medium-priority limit acted this tick), ``stopped`` or ``estop``
+(:data:`SAFETY_STATES`, unchanged); low-priority conditions are :attr:`SafetySupervisor.notices`.
 """
 
 from __future__ import annotations
@@ -35,6 +56,8 @@ from numpy.typing import ArrayLike, NDArray
 from controller.errors import ConfigError
 from controller.model.conventions import JOINTS, SIGN, model_rad_to_clinical_deg
 from controller.model.exoskeleton import Exoskeleton, range_of_motion_deg
+from controller.model.gait import GaitReference
+from controller.runtime.rom import Band, RomBands, WarningLatch, reference_range_deg
 from controller.types import JointState
 
 SAFETY_STATES: tuple[str, ...] = ("ok", "warning", "stopped", "estop")
@@ -56,8 +79,26 @@ LIMIT_KINDS: tuple[str, ...] = (
     "torque_limit",
     "torque_rate_limit",
 )
-EVENT_KINDS: tuple[str, ...] = (*STOP_KINDS, *LIMIT_KINDS, "reset")
-"""Every event kind, in a fixed order (the loop's state channel stores the index)."""
+CLEAR_KINDS: tuple[str, ...] = ("rom_warning_cleared",)
+"""The end of a condition that has hysteresis (so a display can take its notice down)."""
+EVENT_KINDS: tuple[str, ...] = (*STOP_KINDS, *LIMIT_KINDS, "reset", *CLEAR_KINDS)
+"""Every event kind, in a fixed order (the loop's state channel stores the index; new kinds
+go at the end)."""
+
+ALARM_PRIORITIES: tuple[str, ...] = ("high", "medium", "low", "info")
+"""IEC 60601-1-8's alarm priorities, most urgent first, and information signals."""
+EVENT_PRIORITY: dict[str, str] = {
+    **dict.fromkeys(STOP_KINDS, "high"),  # zero torque: someone must act now
+    "rom_fade": "medium",  # the robot is withdrawing help: look soon
+    "stiffness_limit": "medium",
+    "torque_limit": "medium",
+    "rom_warning": "low",  # be aware: nothing the robot does has changed
+    "torque_rate_limit": "low",
+    "reset": "info",
+    **dict.fromkeys(CLEAR_KINDS, "info"),
+}
+"""The priority of each event kind (a function of the kind alone, so every reader of the
+state channel derives the same one)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,6 +113,8 @@ class SafetyEvent:
         value: the offending value (unit of the limit; EMCY code or tick count where noted).
         limit: the limit it was checked against (NaN where there is none).
         message: a sentence for a person.
+
+    Its :attr:`priority` follows from the kind (:data:`EVENT_PRIORITY`).
     """
 
     t_s: float
@@ -86,6 +129,11 @@ class SafetyEvent:
     def stops(self) -> bool:
         """True for a trip that zeroes the torque until a reset."""
         return self.kind in STOP_KINDS
+
+    @property
+    def priority(self) -> str:
+        """``high``, ``medium``, ``low`` or ``info`` (:data:`EVENT_PRIORITY`)."""
+        return EVENT_PRIORITY.get(self.kind, "info")
 
 
 def _positive(name: str, value: float, low: float, high: float) -> None:
@@ -107,8 +155,14 @@ class SafetyLimits:
         task: range-of-motion task of seed 002 Table 1 (walking, stair-ascent, stair-descent,
             sit-to-stand).
         rom_deg: per-joint (low, high) clinical degrees replacing the task's.
-        rom_warn_margin_deg: past the ROM edge by this much, assistance starts to fade, deg.
+        rom_warn_margin_deg: past the ROM edge by this much, assistance starts to fade, deg
+            (never inside the warning range).
         rom_stop_margin_deg: past the edge by this much is the mechanical limit: stop, deg.
+        rom_reference_margin_deg: how far beyond the patient's reference range a joint may go
+            before a ROM warning, deg.
+        rom_clear_deg, rom_clear_s: a ROM warning clears once the joint has been back inside
+            its warning range by ``rom_clear_deg`` for ``rom_clear_s`` (hysteresis).
+        passive_notice_deg: a passive joint warns within this of its mechanical limit, deg.
         torque_growth_nm_per_s, stiffness_growth_nm_per_rad_s: after a live change, how
             fast the torque envelope and the stiffness may grow (None: not limited; see
             :mod:`controller.runtime.growth`).
@@ -128,6 +182,10 @@ class SafetyLimits:
     stale_ticks: int = 3
     torque_growth_nm_per_s: float | None = None
     stiffness_growth_nm_per_rad_s: float | None = None
+    rom_reference_margin_deg: float = 5.0
+    rom_clear_deg: float = 2.0
+    rom_clear_s: float = 0.5
+    passive_notice_deg: float = 5.0
     _rom: dict[str, tuple[float, float]] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -148,6 +206,10 @@ class SafetyLimits:
                 f"safety.rom_stop_margin_deg = {self.rom_stop_margin_deg}: must exceed "
                 f"safety.rom_warn_margin_deg = {self.rom_warn_margin_deg}"
             )
+        _positive("rom_reference_margin_deg", self.rom_reference_margin_deg, 0.0, 90.0)
+        _positive("rom_clear_deg", self.rom_clear_deg, 0.0, 90.0)
+        _positive("rom_clear_s", self.rom_clear_s, 0.0, 60.0)
+        _positive("passive_notice_deg", self.passive_notice_deg, 0.0, 90.0)
         if not (0 <= self.stale_ticks <= 1000):
             raise ConfigError(f"safety.stale_ticks = {self.stale_ticks}: allowed range is 0-1000")
         rom = dict(range_of_motion_deg(self.task))
@@ -186,10 +248,18 @@ class SafetySupervisor:
     Args:
         limits: the limits.
         exoskeleton: which joints are present (checked) and active (commanded).
-        dt_s: the control period, s (for the rate limit).
+        dt_s: the control period, s (for the rate limit and the warnings' hysteresis).
+        reference_deg: the range the patient's reference gait covers, (low, high) clinical
+            degrees per joint (:func:`reference_range_deg`); None: warn at the task's range.
     """
 
-    def __init__(self, limits: SafetyLimits, exoskeleton: Exoskeleton, dt_s: float) -> None:
+    def __init__(
+        self,
+        limits: SafetyLimits,
+        exoskeleton: Exoskeleton,
+        dt_s: float,
+        reference_deg: Mapping[str, Band] | None = None,
+    ) -> None:
         self.limits = limits
         self._active = exoskeleton.active_mask
         self._present = exoskeleton.present_mask
@@ -199,9 +269,17 @@ class SafetySupervisor:
         self._torque_limit = np.array(
             [min(limits.torque_limit_nm, float(per_joint.get(j, math.inf))) for j in JOINTS]
         )
-        rom = limits.rom
-        self._rom_low = np.array([rom[j][0] for j in JOINTS])
-        self._rom_high = np.array([rom[j][1] for j in JOINTS])
+        self.bands = RomBands.build(
+            limits.rom,
+            self._active.tolist(),
+            fade_margin_deg=limits.rom_warn_margin_deg,
+            stop_margin_deg=limits.rom_stop_margin_deg,
+            reference=reference_deg,
+            reference_margin_deg=limits.rom_reference_margin_deg,
+            passive_notice_deg=limits.passive_notice_deg,
+            explicit=tuple(dict(limits.rom_deg or {})),
+        )
+        self._warnings = WarningLatch(limits.rom_clear_deg, limits.rom_clear_s, dt_s)
         self._previous = np.zeros(3)
         self._missing = 0
         self._stopped: set[str] = set()
@@ -211,6 +289,13 @@ class SafetySupervisor:
         self._events: list[SafetyEvent] = []
         self._outward = np.ones(3)
         self._tick, self._t_s = 0, 0.0
+
+    @classmethod
+    def for_gait(
+        cls, limits: SafetyLimits, exoskeleton: Exoskeleton, dt_s: float, gait: GaitReference
+    ) -> SafetySupervisor:
+        """A supervisor that warns beyond the range of the patient's reference ``gait``."""
+        return cls(limits, exoskeleton, dt_s, reference_range_deg(gait))
 
     @property
     def state(self) -> str:
@@ -224,6 +309,27 @@ class SafetySupervisor:
     @property
     def estop_latched(self) -> bool:
         return self._estop
+
+    @property
+    def notices(self) -> tuple[tuple[str, str], ...]:
+        """The low-priority conditions standing now, ``(kind, joint)`` (ROM warnings, with
+        their hysteresis): what a display shows as a notice, apart from :attr:`state`."""
+        return tuple(("rom_warning", JOINTS[j]) for j in np.flatnonzero(self._warnings.active))
+
+    @property
+    def priority(self) -> str | None:
+        """The most urgent condition standing now: ``high`` (stopped or e-stop), ``medium``
+        (a limit acted on the last tick), ``low`` (a notice) or None."""
+        if self.stopped:
+            return "high"
+        if self._state == "warning":
+            return "medium"
+        return "low" if self._warnings.active.any() else None
+
+    @property
+    def stop_kinds(self) -> str:
+        """The latched stops, comma-separated (empty when none)."""
+        return ", ".join(sorted(self._stopped | ({"estop"} if self._estop else set())))
 
     # -- commands ------------------------------------------------------------------------------
 
@@ -254,6 +360,7 @@ class SafetySupervisor:
         self._estop = self._estop and keep_estop
         self._stopped.clear()
         self._episodes.clear()
+        self._warnings.reset()
         self._missing = 0
         self._previous = np.zeros(3)
         self._state = "estop" if self._estop else "ok"
@@ -344,7 +451,8 @@ class SafetySupervisor:
                 f"measured angle/velocity at the {JOINTS[j]} is {q[j]}/{qd[j]}",
             )
             return fade, False
-        fast = present & (np.abs(qd) > lim.velocity_limit_rad_s)
+        # A passive joint moves as the patient moves it: only an actuated one trips on speed.
+        fast = self._active & (np.abs(qd) > lim.velocity_limit_rad_s)
         if np.any(fast):
             j = int(np.argmax(fast))
             self._trip(
@@ -355,45 +463,82 @@ class SafetySupervisor:
                 f"{JOINTS[j]} at {qd[j]:.2f} rad/s (limit {lim.velocity_limit_rad_s})",
             )
         clinical = model_rad_to_clinical_deg(q)
-        above = clinical - self._rom_high
-        below = self._rom_low - clinical
-        excess = np.maximum(above, below)
-        warning = False
-        for j in np.flatnonzero(present).tolist():
-            e = float(excess[j])
-            edge = float(self._rom_high[j] if above[j] > below[j] else self._rom_low[j])
-            if e >= lim.rom_stop_margin_deg:
+        b = self.bands
+        self._warn_rom(clinical)
+        above = clinical - b.fade_high
+        below = b.fade_low - clinical
+        fading_any = False
+        for j in np.flatnonzero(self._active).tolist():
+            value = float(clinical[j])
+            out_high = bool(above[j] > below[j])
+            if value >= b.stop_high[j] or value <= b.stop_low[j]:
+                edge = float(self.limits.rom[JOINTS[j]][1 if out_high else 0])
+                mechanical = float(b.stop_high[j] if out_high else b.stop_low[j])
                 self._trip(
                     "rom_stop",
                     j,
-                    float(clinical[j]),
+                    value,
                     edge,
-                    f"{JOINTS[j]} at {clinical[j]:.1f} deg, mechanical limit "
-                    f"{lim.rom_stop_margin_deg:g} deg past the {lim.task} range edge {edge:g}",
+                    f"{JOINTS[j]} at {value:.1f} deg, at its mechanical limit {mechanical:g} deg "
+                    f"({lim.rom_stop_margin_deg:g} deg past the {lim.task} range edge {edge:g})",
                 )
-            warning |= self._episode(
-                "rom_warning",
-                j,
-                e > 0.0,
-                float(clinical[j]),
-                edge,
-                "{joint} at {value:.1f} deg, outside the range (edge {limit:g} deg)",
-            )
-            fading = e > lim.rom_warn_margin_deg
+            e = float(max(above[j], below[j]))
+            start = float(b.fade_high[j] if out_high else b.fade_low[j])
+            fading = e > 0.0
             self._episode(
                 "rom_fade",
                 j,
                 fading,
-                float(clinical[j]),
-                edge,
-                "{joint} assistance fading out at {value:.1f} deg (edge {limit:g} deg)",
+                value,
+                start,
+                "{joint} assistance fading out at {value:.1f} deg (fade from {limit:g} deg)",
             )
             if fading:
-                span = lim.rom_stop_margin_deg - lim.rom_warn_margin_deg
-                fade[j] = max(0.0, 1.0 - (e - lim.rom_warn_margin_deg) / span)
+                span = float(b.stop_high[j] - start if out_high else start - b.stop_low[j])
+                fade[j] = max(0.0, 1.0 - e / span) if span > 0.0 else 0.0
+                fading_any = True
         # Torque pushes outward when its clinical sign points away from the range.
         self._outward = np.where(above > below, 1.0, -1.0)
-        return fade, warning
+        return fade, fading_any
+
+    def _warn_rom(self, clinical: NDArray[np.float64]) -> None:
+        """Low-priority ROM warnings with hysteresis (:class:`WarningLatch`), every present
+        joint against its warn band."""
+        b = self.bands
+        above = clinical - b.warn_high
+        below = b.warn_low - clinical
+        for j in np.flatnonzero(self._present).tolist():
+            out_high = bool(above[j] > below[j])
+            change = self._warnings.update(j, float(max(above[j], below[j])))
+            if change is None:
+                continue
+            value = float(clinical[j])
+            low, high = float(b.warn_low[j]), float(b.warn_high[j])
+            edge = high if out_high else low
+            if change == "set":
+                text = self._warning_text(j, value, edge, out_high)
+                self._emit("rom_warning", j, value, edge, text)
+            else:
+                self._emit(
+                    "rom_warning_cleared",
+                    j,
+                    value,
+                    edge,
+                    f"{JOINTS[j]} back inside {low:.1f} to {high:.1f} deg",
+                )
+
+    def _warning_text(self, j: int, value: float, edge: float, out_high: bool) -> str:
+        joint, b = JOINTS[j], self.bands
+        if self._active[j]:
+            return (
+                f"{joint} at {value:.1f} deg, outside its range of {float(b.warn_low[j]):.1f}"
+                f" to {float(b.warn_high[j]):.1f} deg (edge {edge:.1f} deg)"
+            )
+        mechanical = float(b.stop_high[j] if out_high else b.stop_low[j])
+        return (
+            f"passive {joint} at {value:.1f} deg, near its mechanical limit {mechanical:g} deg "
+            "(not driven by the robot: assistance continues; check the brace)"
+        )
 
     def _limit(
         self,
@@ -401,7 +546,8 @@ class SafetySupervisor:
         fade: NDArray[np.float64],
         stiffness: ArrayLike | None,
     ) -> bool:
-        """Stiffness, ROM fade, torque and rate limits, in place; True if any acted."""
+        """Stiffness, ROM fade, torque and rate limits, in place; True if a medium-priority
+        one (stiffness, fade, torque) acted."""
         lim = self.limits
         acted = False
         active: list[int] = np.flatnonzero(self._active).tolist()
@@ -439,9 +585,9 @@ class SafetySupervisor:
         same_sign = np.sign(command) == np.sign(prev)
         room = np.where(same_sign, np.abs(prev) + step, step)
         limited = np.minimum(np.abs(command), room)
-        for j in active:
+        for j in active:  # low priority: it smooths, it does not withhold help
             fast = bool(limited[j] < abs(command[j]) - 1e-12)
-            acted |= self._episode(
+            self._episode(
                 "torque_rate_limit",
                 j,
                 fast,

@@ -124,6 +124,10 @@ class CanPlant(Plant):
     def _start(self) -> PlantMeasurement:
         s = self.settings
         self.net = CanNetwork.from_settings(s, self._bus).connect()
+        for _, encoder in self._encoder_items:
+            attach = getattr(encoder, "attach", None)  # an encoder on the bus (BusEncoder)
+            if attach is not None:
+                attach(self.net.network)
         for joint in self._joints_active:
             node_id = s.node_ids[joint]
             drive = CanDrive(
@@ -216,6 +220,10 @@ class CanPlant(Plant):
                 problems.append(f"{drive.joint}: zero torque RxPDO: {err}")
             problems += [f"{drive.joint}: {p}" for p in drive.shutdown()]
             drive.detach()
+        for _, encoder in self._encoder_items:
+            detach = getattr(encoder, "detach", None)
+            if detach is not None and self.net is not None:
+                detach(self.net.network)
         if self.net is not None:
             self.net.close()
         if problems:

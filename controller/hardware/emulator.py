@@ -28,8 +28,8 @@ import logging
 import math
 import threading
 import time
-import uuid
 from collections import deque
+from collections.abc import Mapping
 from typing import Any
 
 import can
@@ -40,9 +40,9 @@ from canopen.objectdictionary import ODVariable
 from canopen.sdo import SdoAbortedError
 from numpy.typing import NDArray
 
-from controller.hardware.can_plant import CanPlant
 from controller.hardware.cia402 import STATUSWORD, State402, apply_controlword
 from controller.hardware.drive import NMT_PRE_OPERATIONAL, NMT_START
+from controller.hardware.encoders import BusEncoder
 from controller.hardware.network import CanNetwork
 from controller.hardware.pdo import (
     RPDO_COM,
@@ -57,7 +57,6 @@ from controller.hardware.pdo import (
 from controller.hardware.profiles import EPOS4, DriveProfile, drive_profile
 from controller.hardware.settings import CanSettings, Transmission
 from controller.model.conventions import JOINTS
-from controller.runtime.plant import PlantMeasurement
 from controller.runtime.sim_plant import WorldLog, WorldStepper
 from controller.sim.simulator import SimulationSetup
 from controller.types import JointState
@@ -274,6 +273,8 @@ class EmulatedDrive:
                 with self.emulator.lock:
                     for entry, value in zip(codec.entries, values, strict=True):
                         self._pending[(entry.index, entry.subindex)] = value
+                if self.emulator.precompute:
+                    self.emulator.compute_ahead()
 
     def commit_rpdos(self) -> None:
         """SYNC: synchronous RxPDO data take effect (controlword first)."""
@@ -285,11 +286,29 @@ class EmulatedDrive:
 
     def torque_command_nm(self) -> float:
         """The joint torque this drive holds over the next period (0 unless enabled)."""
-        if self.state is not State402.OPERATION_ENABLED or not self.operational:
+        return self._torque_in(self.state, None)
+
+    def torque_after_commit_nm(self) -> float | None:
+        """The torque it will hold once the next SYNC commits the RxPDO data received so
+        far, as :meth:`commit_rpdos` then :meth:`torque_command_nm` would give it; None
+        when no RxPDO came since the last SYNC (the host has not written yet)."""
+        if not self._pending:
+            return None
+        state = self.state
+        cw = self._pending.get((0x6040, 0))
+        if cw is not None:
+            new = apply_controlword(state, cw, self._previous_cw)
+            if state is State402.FAULT and self.fault_persistent:
+                new = State402.FAULT
+            state = new
+        return self._torque_in(state, self._pending.get((self.profile.target_index, 0)))
+
+    def _torque_in(self, state: State402, counts: int | None) -> float:
+        if state is not State402.OPERATION_ENABLED or not self.operational:
             return 0.0
         if self.get(0x6061) != self.profile.mode:
             return 0.0
-        counts = int(self.get(self.profile.target_index))
+        counts = int(self.get(self.profile.target_index) if counts is None else counts)
         if self.profile is EPOS4:
             limit = int(self.get(0x6072))
             counts = max(-limit, min(limit, counts))
@@ -397,6 +416,11 @@ class DriveEmulator:
         record: keep the world's hidden truth in :attr:`log`.
         rated_torque_unm: EPOS4 0x6076, µN m (EPOS2: continuous current 0x6410:01, mA).
         encoder_counts_per_rev: resolution of the simulated passive-joint encoders.
+        bus_encoders: joint -> CAN id: the passive joints' encoders also report on the bus
+            (:class:`~controller.hardware.encoders.BusEncoder` frames, sent at each SYNC
+            before the drives' TxPDOs), for a host in another process.
+        precompute: advance the world when the RxPDOs arrive, not at the SYNC
+            (:meth:`compute_ahead`; the emulator's own process turns it on).
     """
 
     def __init__(
@@ -408,6 +432,8 @@ class DriveEmulator:
         record: bool = False,
         rated_torque_unm: int = DEFAULT_RATED_TORQUE_UNM,
         encoder_counts_per_rev: int = 2**19,
+        bus_encoders: Mapping[str, int] | None = None,
+        precompute: bool = False,
     ) -> None:
         self.setup = setup
         self.settings = settings
@@ -439,7 +465,16 @@ class DriveEmulator:
             for joint, passive in zip(JOINTS, exo.passive_mask, strict=True)
             if passive
         }
+        self._bus_encoders = [
+            (cob_id, self.encoders[joint], BusEncoder(cob_id, encoder_counts_per_rev))
+            for joint, cob_id in (bus_encoders or {}).items()
+            if joint in self.encoders
+        ]
         self.sample: JointState | None = None
+        self.precompute = precompute
+        self._ahead: tuple[NDArray[np.float64], JointState, NDArray[np.float64]] | None = None
+        self.changed_after_rpdo = 0
+        """SYNCs whose torque changed after it was computed ahead (:meth:`compute_ahead`)."""
         self._tau_nm = np.zeros(3)
         self.syncs = 0
         self.applied_torque_nm: deque[NDArray[np.float64]] = deque(maxlen=APPLIED_HISTORY)
@@ -533,6 +568,32 @@ class DriveEmulator:
             self._send_frames(frames)
             self._stop.wait(max(0.0005, wait))
 
+    def compute_ahead(self) -> None:
+        """Advance the world as soon as every enabled drive has its RxPDO for the next SYNC.
+
+        The SYNC then only publishes, so the host's SYNC-to-TxPDO wait no longer contains
+        the leg's physics (a real drive samples at SYNC; its physics is the world's). The
+        result is the same as computing at the SYNC unless the drive's state changes in
+        between (an SDO write, an injected fault, a lost heartbeat, a second RxPDO): the
+        period then runs under the torque known at the last RxPDO, as if the change came
+        just after the SYNC. Runs on the notifier thread, as :meth:`_on_sync`.
+        """
+        if self.sample is None or self._ahead is not None:
+            return
+        with self.lock:
+            if self._bus_off:
+                return
+            command = np.zeros(3)
+            for drive in self.drives:
+                if not drive.operational or not drive._rpdos:
+                    continue
+                tau = drive.torque_after_commit_nm()
+                if tau is None:
+                    return  # not every drive has written yet
+                command[drive.index] = tau
+        sample, truth = self.world.advance(command)
+        self._ahead = (command, sample, truth.tau_robot_nm)
+
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         # The physics runs outside the lock, so the heartbeat service is never held up by it
         # (only this thread touches the world).
@@ -545,13 +606,25 @@ class DriveEmulator:
             command = np.zeros(3)
             for drive in self.drives:
                 command[drive.index] = drive.torque_command_nm()
+        ahead, self._ahead = self._ahead, None
         if self.sample is None:
             sample, delivered = self.world.first(), np.zeros(3)
+        elif ahead is not None:
+            held, sample, delivered = ahead
+            if not np.array_equal(held, command):
+                self.changed_after_rpdo += 1
+            self.applied_torque_nm.append(held)
         else:
             sample, truth = self.world.advance(command)
             self.applied_torque_nm.append(command)
             delivered = truth.tau_robot_nm
         self.sample = sample
+        encoder_frames = []
+        for cob_id, simulated, wire in self._bus_encoders:
+            q, qd = simulated.read()
+            if math.isfinite(q) and math.isfinite(qd):  # a broken transfer sends nothing
+                encoder_frames.append((cob_id, wire.encode(q, qd)))
+        self._send_frames(encoder_frames)
         with self.lock:
             frames: list[tuple[int, bytes]] = []
             for drive in self.drives:
@@ -634,48 +707,3 @@ class DriveEmulator:
             for drive in self.drives:
                 drive.fault_persistent = False
                 drive.heartbeat_stopped = False
-
-
-class EmulatedCanPlant(CanPlant):
-    """A :class:`CanPlant` with its own :class:`DriveEmulator` on a private virtual channel.
-
-    The plant behind ``exotutor simulate --plant can-emulator`` and ``exotutor bench loop``:
-    the whole CAN path (SDO bring-up, PDOs, SYNC, heartbeats) runs, in this process.
-
-    Args:
-        setup: the simulated patient and exoskeleton (the emulator's world).
-        record: keep the world's hidden truth in :attr:`log`.
-        settings: as :class:`CanPlant`; ``interface`` and ``channel`` are replaced.
-        setting_fields: single settings fields to override.
-    """
-
-    kind = "can-emulator"
-
-    def __init__(
-        self,
-        setup: SimulationSetup | None = None,
-        *,
-        record: bool = False,
-        settings: CanSettings | None = None,
-        **setting_fields: Any,
-    ) -> None:
-        setup = setup if setup is not None else SimulationSetup()
-        base = settings if settings is not None else CanSettings()
-        channel = f"exotutor-emulator-{uuid.uuid4().hex[:12]}"
-        resolved = base.replace(**{**setting_fields, "interface": "virtual", "channel": channel})
-        self.emulator = DriveEmulator(setup, resolved, record=record)
-        super().__init__(setup, settings=resolved, encoders=self.emulator.encoders)
-
-    @property
-    def log(self) -> WorldLog | None:
-        return self.emulator.log
-
-    def _start(self) -> PlantMeasurement:
-        self.emulator.start()
-        return super()._start()
-
-    def _stop(self) -> None:
-        try:
-            super()._stop()
-        finally:
-            self.emulator.close()

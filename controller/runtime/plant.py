@@ -234,7 +234,7 @@ PLANT_KINDS = Registry(
     {
         "sim": "controller.runtime.sim_plant:SimPlant",
         "can": "controller.hardware.can_plant:CanPlant",
-        "can-emulator": "controller.hardware.emulator:EmulatedCanPlant",
+        "can-emulator": "controller.hardware.emulator_process:EmulatedCanPlant",
     },
     param_prefix="plant",
     positional=("setup",),

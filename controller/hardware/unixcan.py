@@ -1,0 +1,212 @@
+"""``exotutor-unix``: a python-can bus that crosses processes over a Unix-domain socket.
+
+These machines have no SocketCAN ``vcan`` (no CAN in the kernel) and python-can's
+``virtual`` bus does not leave its process, so an emulated drive in a process of its own
+needs a wire: this plugin, registered under python-can's ``can.interface`` entry point::
+
+    bus = can.Bus(interface="exotutor-unix", channel="bench")
+
+Every bus opened on the same channel, in any process of this user, sees every frame the
+others send (not its own, unless ``receive_own_messages``), in order, with no network
+involved. The channel names a socket in :func:`bus_dir` (or is an absolute socket path);
+the first bus on a channel starts its hub (:mod:`controller.hardware.unixcan_broker`, a
+standard-library script in a session of its own) which leaves when the last bus has gone.
+Like ``virtual`` it has no bit timing or arbitration: a logic bus, not a timing model of a
+real one. On a real installation use ``socketcan`` (or ``vcan`` where the kernel has it).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import os
+import select
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import can
+from can import BusABC, CanOperationError, Message
+
+from controller.hardware import unixcan_broker
+from controller.hardware.unixcan_broker import FRAME
+
+INTERFACE = "exotutor-unix"
+FLAG_EXTENDED, FLAG_REMOTE, FLAG_ERROR = 1, 2, 4
+HUB_START_TIMEOUT_S = 5.0
+
+
+def bus_dir() -> Path:
+    """Where the channels' sockets live: ``$EXOTUTOR_CAN_DIR``, else a private temp dir."""
+    configured = os.environ.get("EXOTUTOR_CAN_DIR")
+    path = (
+        Path(configured)
+        if configured
+        else Path(tempfile.gettempdir()) / f"exotutor-can-{os.getuid()}"
+    )
+    path.mkdir(mode=0o700, parents=True, exist_ok=True)
+    return path
+
+
+def socket_path(channel: str) -> Path:
+    """The hub socket of ``channel`` (an absolute path is used as it is)."""
+    if os.path.isabs(channel):
+        return Path(channel)
+    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in channel)
+    if not safe:
+        raise ValueError("exotutor-unix: the channel needs a name")
+    return bus_dir() / f"{safe}.sock"
+
+
+def _connect(path: Path) -> socket.socket:
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    try:
+        sock.connect(str(path))
+    except OSError:
+        sock.close()
+        raise
+    return sock
+
+
+def join_hub(path: Path) -> socket.socket:
+    """A connection to the hub at ``path``, starting the hub first if there is none.
+
+    Raises:
+        CanOperationError: the hub could not be started.
+    """
+    with contextlib.suppress(FileNotFoundError, ConnectionRefusedError):
+        return _connect(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(f"{path}.lock", "w") as lock:  # one starter per channel at a time
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        with contextlib.suppress(FileNotFoundError, ConnectionRefusedError):
+            return _connect(path)
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()  # a stale socket: its hub was killed
+        subprocess.Popen(
+            [sys.executable, "-I", "-S", unixcan_broker.__file__, str(path)],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            start_new_session=True,  # outlives its starter while other buses use it
+            close_fds=True,
+        )
+        deadline = time.monotonic() + HUB_START_TIMEOUT_S
+        while True:
+            try:
+                return _connect(path)
+            except (FileNotFoundError, ConnectionRefusedError) as err:
+                if time.monotonic() > deadline:
+                    raise CanOperationError(
+                        f"{INTERFACE}: no hub on {path} after {HUB_START_TIMEOUT_S} s"
+                    ) from err
+                time.sleep(0.005)
+
+
+def encode(msg: Message) -> bytes:
+    flags = (
+        (FLAG_EXTENDED if msg.is_extended_id else 0)
+        | (FLAG_REMOTE if msg.is_remote_frame else 0)
+        | (FLAG_ERROR if msg.is_error_frame else 0)
+    )
+    return FRAME.pack(
+        msg.timestamp or time.time(), msg.arbitration_id, flags, msg.dlc, bytes(msg.data)
+    )
+
+
+def decode(packet: bytes, channel: str) -> Message:
+    timestamp, arbitration_id, flags, dlc, data = FRAME.unpack(packet)
+    return Message(
+        timestamp=timestamp,
+        arbitration_id=arbitration_id,
+        is_extended_id=bool(flags & FLAG_EXTENDED),
+        is_remote_frame=bool(flags & FLAG_REMOTE),
+        is_error_frame=bool(flags & FLAG_ERROR),
+        dlc=dlc,
+        data=data[:dlc],
+        channel=channel,
+        is_rx=True,
+    )
+
+
+class UnixCanBus(BusABC):
+    """One node's connection to an ``exotutor-unix`` channel (classic CAN 2.0 frames).
+
+    Args:
+        channel: the bus name (or an absolute socket path).
+        receive_own_messages: also receive the frames this bus sends.
+        kwargs: ``bitrate`` and the other usual options are accepted and ignored.
+    """
+
+    def __init__(
+        self,
+        channel: Any = "exotutor",
+        receive_own_messages: bool = False,
+        **kwargs: Any,
+    ) -> None:
+        if not isinstance(channel, str):
+            raise ValueError(f"{INTERFACE}: channel {channel!r} must be a string")
+        self._path = socket_path(channel)
+        self._sock = join_hub(self._path)
+        self._own: deque[Message] = deque()
+        self.receive_own_messages = receive_own_messages
+        self.channel_info = f"{INTERFACE} channel {channel} ({self._path})"
+        self._channel_name = channel
+        super().__init__(channel=channel, receive_own_messages=receive_own_messages, **kwargs)
+
+    def fileno(self) -> int:
+        return self._sock.fileno()
+
+    def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
+        if self._own:
+            return self._own.popleft(), False
+        try:
+            ready, _, _ = select.select([self._sock], [], [], timeout)
+            if not ready:
+                return None, False
+            packet = self._sock.recv(FRAME.size)
+        except (OSError, ValueError) as err:
+            raise CanOperationError(f"{INTERFACE}: receive failed: {err}") from err
+        if not packet:
+            raise CanOperationError(f"{INTERFACE}: the hub of {self._path} has gone")
+        return decode(packet, self._channel_name), False
+
+    def send(self, msg: Message, timeout: float | None = None) -> None:
+        if msg.is_fd or msg.dlc > 8:
+            raise CanOperationError(f"{INTERFACE}: classic CAN frames only (DLC <= 8)")
+        packet = encode(msg)
+        try:
+            self._sock.send(packet)
+        except OSError as err:
+            if err.errno in (errno.EPIPE, errno.ECONNRESET, errno.EBADF):
+                raise CanOperationError(f"{INTERFACE}: the hub of {self._path} has gone") from err
+            raise CanOperationError(f"{INTERFACE}: send failed: {err}") from err
+        if self.receive_own_messages:
+            own = decode(packet, self._channel_name)
+            own.is_rx = False
+            self._own.append(own)
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        with contextlib.suppress(OSError):
+            self._sock.shutdown(socket.SHUT_RDWR)
+        self._sock.close()
+
+
+def vcan_available(name: str = "vcan0") -> bool:
+    """Whether a SocketCAN interface ``name`` exists and opens (a ``vcan`` made by root)."""
+    if not Path(f"/sys/class/net/{name}").exists():
+        return False
+    try:
+        can.Bus(interface="socketcan", channel=name).shutdown()
+    except (OSError, can.CanError, ImportError):
+        return False
+    return True
+
+
+__all__ = ["INTERFACE", "UnixCanBus", "bus_dir", "socket_path", "vcan_available"]

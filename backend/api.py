@@ -253,10 +253,21 @@ def list_sessions(
     db: ReadDB,
     manager: Manager,
     patient_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
+    state: Annotated[
+        str | None,
+        Query(
+            pattern=r"^(live|created|starting|running|paused|completed|aborted|interrupted)$",
+            description="one state, or `live` for starting, running and paused (the "
+            "dashboard reconnects to these after a reload)",
+        ),
+    ] = None,
 ) -> list[SessionOut]:
     stmt = select(TherapySession).order_by(TherapySession.id)
     if patient_id is not None:
         stmt = stmt.where(TherapySession.patient_id == patient_id)
+    if state is not None:
+        states = ["starting", "running", "paused"] if state == "live" else [state]
+        stmt = stmt.where(TherapySession.state.in_(states))
     return [manager.describe(s) for s in db.scalars(stmt)]
 
 

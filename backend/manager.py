@@ -8,6 +8,17 @@ changes the loop first (where a loop runs) and the store second, so the store ne
 something the loop refused. It also holds the global e-stop latch and the link-loss
 watchdog.
 
+Re-arm: a stop (the e-stop, or one of the session's own safety stops) pauses the loop at
+zero torque; clearing it leaves the session ``paused``, and only Resume brings assistance
+back, ramping in from zero over the loop's re-arm ramp. The stored state follows the loop's
+(the runtime's pump reports each change it did not ask for).
+
+Control: each dashboard socket opened with ``control=true`` (the default) is a controlling
+client; it names its screen with ``device=…`` (kept across a page reload). A socket opened
+with ``control=false`` observes: it sees everything and may press the e-stop, but changes
+nothing. Hand-over is explicit: a ``take_control`` message makes that socket the session's
+only controlling client, and the others are told and become observers.
+
 Link loss: a session's *controlling clients* are the dashboard WebSockets open on it. Each
 must send a message (a heartbeat will do) at least every ``timeout_s``. Once a session has
 had a controlling client, and every one of them has been silent or gone for longer than
@@ -89,6 +100,9 @@ class _Client:
     session_id: int
     username: str
     last_seen: float
+    device: str = ""
+    controlling: bool = True
+    demoted_by: str = ""
 
 
 @dataclass
@@ -158,6 +172,9 @@ class SessionManager:
             misses=s.misses,
             assistance_scale=s.assistance_scale,
             link_loss=None if link is None else ("lost" if link.lost else "ok"),
+            stop=rt.active_stop if s.safety_state in ("stopped", "estop") else None,
+            controllers=self.controllers(session_id),
+            dropped_frames=rt.recorder.stats.dropped if rt.recorder is not None else 0,
         )
 
     def describe(self, session: TherapySession) -> SessionOut:
@@ -261,7 +278,13 @@ class SessionManager:
                     f"{len(self._runtimes)} sessions are running: at most "
                     f"{self.settings.max_running_sessions} may run at once"
                 )
-            runtime = SessionRuntime(session_id, plan, self.database, on_end=self._ended)
+            runtime = SessionRuntime(
+                session_id,
+                plan,
+                self.database,
+                on_end=self._ended,
+                on_run_state=self._loop_state,
+            )
             self._runtimes[session_id] = runtime
             self._links[session_id] = _LinkState(link)
         try:
@@ -294,14 +317,42 @@ class SessionManager:
         with self.database.transaction() as db:
             if get_session(db, session_id).state == SessionState.STARTING.value:
                 transition(db, session_id, SessionState.RUNNING)
+        if runtime.status().run_state == "paused":  # an e-stop during the warm-up: re-armed
+            self._loop_state(session_id, "paused")
 
     def pause(self, session_id: int, principal: Principal) -> None:
         self._command_and_transition(session_id, Pause(), SessionState.PAUSED)
+        self._log(session_id, "paused", f"paused by {principal.username}: zero torque")
 
     def resume(self, session_id: int, principal: Principal) -> None:
+        """Assist again, ramping in from zero (refused while a stop or the e-stop holds)."""
         if self.estop_latched:
             raise ConflictError("the e-stop is latched: a therapist must reset it first")
-        self._command_and_transition(session_id, Resume(), SessionState.RUNNING)
+        message = self._command_and_transition(session_id, Resume(), SessionState.RUNNING)
+        self._log(session_id, "resumed", f"resumed by {principal.username}: {message}")
+
+    def _log(self, session_id: int, kind: str, message: str) -> None:
+        runtime = self.runtime(session_id)
+        if runtime is not None:
+            runtime.log_event(kind, message)
+
+    def _loop_state(self, session_id: int, run_state: str) -> None:
+        """The loop paused (a stop) or runs: the store follows, off the pump's thread."""
+        target = SessionState.PAUSED if run_state == "paused" else SessionState.RUNNING
+
+        def follow() -> None:
+            try:
+                with self.database.transaction() as db:
+                    current = get_session(db, session_id).state
+                    if current != target.value and current in (
+                        SessionState.RUNNING.value,
+                        SessionState.PAUSED.value,
+                    ):
+                        transition(db, session_id, target)
+            except ExotutorError as err:  # it ended or changed meanwhile
+                LOG.info("session %s: stored state not followed: %s", session_id, err)
+
+        threading.Thread(target=follow, name=f"state-{session_id}", daemon=True).start()
 
     def stop(
         self,
@@ -338,7 +389,7 @@ class SessionManager:
 
     def _command_and_transition(
         self, session_id: int, command: Command, target: SessionState
-    ) -> None:
+    ) -> str:
         runtime = self._require_runtime(session_id)
         with self.database.transaction() as db:  # refuse an illegal change before the loop acts
             session = get_session(db, session_id)
@@ -353,7 +404,9 @@ class SessionManager:
         if not reply.ok:
             raise ConflictError(reply.message)
         with self.database.transaction() as db:
-            transition(db, session_id, target)
+            if get_session(db, session_id).state != target.value:  # the pump may have followed
+                transition(db, session_id, target)
+        return reply.message
 
     def _ended(self, session_id: int, how: str, _reason: str) -> None:
         """A loop ended by itself (from the runtime's thread)."""
@@ -591,8 +644,9 @@ class SessionManager:
         return out
 
     def estop_reset(self, principal: Principal) -> list[int]:
-        """Clear the e-stop latch only (a therapist, after checking the patients): assistance
-        comes back through each loop's ramp; a session's own safety stops stay."""
+        """Clear the e-stop latch only (a therapist, after checking the patients): every
+        session stays paused at zero torque until someone presses its Resume (a ramp from
+        zero); a session's own safety stops stay."""
         with self._lock:
             self.latch.mark(False, principal.username)
             runtimes = list(self._runtimes.values())
@@ -636,17 +690,62 @@ class SessionManager:
 
     # -- link loss --------------------------------------------------------------------------
 
-    def connect(self, session_id: int, principal: Principal) -> int:
-        """A controlling client opened a socket on a session; its id for :meth:`seen`."""
+    def connect(self, session_id: int, principal: Principal, device: str = "") -> int:
+        """A controlling client opened a socket on a session; its id for :meth:`seen`.
+
+        A screen that reconnects (a page reload) with the ``device`` of a screen that a
+        hand-over had made an observer stays an observer."""
         now = time.monotonic()
         with self._lock:
             client_id = next(self._client_ids)
-            self._clients[client_id] = _Client(session_id, principal.username, now)
+            client = _Client(session_id, principal.username, now, device)
+            others = [c for c in self._clients.values() if c.session_id == session_id]
+            if device and any(not c.controlling and c.device == device for c in others):
+                client.controlling = False
+            self._clients[client_id] = client
             link = self._links.get(session_id)
             if link is not None:
                 link.armed = True
                 link.last_seen = now
         return client_id
+
+    def controlling(self, client_id: int) -> bool:
+        with self._lock:
+            client = self._clients.get(client_id)
+            return client is not None and client.controlling
+
+    def demoted_by(self, client_id: int) -> str:
+        """Who took control from this client ("" while it controls)."""
+        with self._lock:
+            client = self._clients.get(client_id)
+            return "" if client is None or client.controlling else client.demoted_by
+
+    def take_control(self, client_id: int, principal: Principal) -> list[str]:
+        """Make this client the session's only controlling one; the screens it took over."""
+        with self._lock:
+            me = self._clients.get(client_id)
+            if me is None:
+                raise ConflictError("this socket is not connected to a session")
+            me.controlling, me.demoted_by = True, ""
+            others = []
+            for cid, c in self._clients.items():
+                if cid != client_id and c.session_id == me.session_id and c.controlling:
+                    c.controlling, c.demoted_by = False, principal.username
+                    others.append(f"{c.username} ({c.device or 'no device id'})")
+            session_id = me.session_id
+        self.audit.submit(
+            principal.username, "take_control", f"session {session_id}", {"from": others}
+        )
+        return others
+
+    def controllers(self, session_id: int) -> list[dict[str, str]]:
+        """The screens that control a session now (user name and device id)."""
+        with self._lock:
+            return [
+                {"username": c.username, "device": c.device}
+                for c in self._clients.values()
+                if c.session_id == session_id and c.controlling
+            ]
 
     def seen(self, client_id: int) -> None:
         """The client sent something: it is there."""
@@ -657,7 +756,7 @@ class SessionManager:
                 return
             client.last_seen = now
             link = self._links.get(client.session_id)
-            if link is not None:
+            if link is not None and client.controlling:
                 link.last_seen = now
 
     def disconnect(self, client_id: int) -> None:
@@ -680,7 +779,7 @@ class SessionManager:
                     continue
                 timeout = link.policy.timeout_s
                 present = any(
-                    c.session_id == session_id and now - c.last_seen <= timeout
+                    c.session_id == session_id and c.controlling and now - c.last_seen <= timeout
                     for c in self._clients.values()
                 )
                 if not present and not link.lost and now - link.last_seen > timeout:

@@ -28,7 +28,7 @@ from controller.estimation.impedance_ls import estimate_step_impedance
 from controller.runtime.channel import TelemetryReader
 from controller.runtime.commands import Command, CommandReply, LoopStatus, Start, Stop
 from controller.runtime.loop_process import LoopConfig, LoopProcess, LoopProcessError
-from controller.runtime.safety import SafetyLimits
+from controller.runtime.safety import STOP_KINDS, SafetyLimits
 from controller.runtime.safety_block import SafetyBlock
 from controller.runtime.telemetry import TelemetryFrame
 from controller.sim.scenario import Scenario
@@ -77,6 +77,9 @@ class SessionRuntime:
         on_end: called once, from any thread, with ``(session_id, run_state, reason)``
             when the loop has ended by itself (``finished``: the planned duration is done;
             ``died``: the loop process is gone).
+        on_run_state: called from the pump with ``(session_id, run_state)`` whenever the
+            loop's run state changes by itself (a stop or the e-stop pauses it), so the stored
+            state follows what the robot does.
     """
 
     def __init__(
@@ -85,11 +88,14 @@ class SessionRuntime:
         plan: SessionPlan,
         database: Database,
         on_end: Callable[[int, str, str], None] | None = None,
+        on_run_state: Callable[[int, str], None] | None = None,
     ) -> None:
         self.session_id = session_id
         self.plan = plan
         self.database = database
         self._on_end = on_end
+        self._on_run_state = on_run_state
+        self._run_state_seen = ""
         setup = plan.scenario.setup
         self.setup = setup
         self._model = SimulatedLeg(setup).model
@@ -121,6 +127,8 @@ class SessionRuntime:
         self.recent_events: deque[tuple[int, str]] = deque(maxlen=RECENT_EVENTS)
         """(event number, message) of the latest safety events, for the dashboard."""
         self._event_number = 0
+        self.active_stop: dict[str, Any] | None = None
+        """The stop that holds the session at zero torque (its first event), or None."""
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -202,7 +210,14 @@ class SessionRuntime:
                 self._drain()
             except Exception:  # never let one bad batch stop the recording
                 LOG.exception("session %s: pump failed", self.session_id)
-            state = self.process.channel.status().run_state
+            status = self.process.channel.status()
+            state = status.run_state
+            if status.safety_state not in ("stopped", "estop"):
+                self.active_stop = None
+            if state != self._run_state_seen:
+                self._run_state_seen = state
+                if self._on_run_state is not None and state in ("running", "paused"):
+                    self._on_run_state(self.session_id, state)
             if state == "finished" or not self.process.alive:
                 reason = "finished" if state == "finished" else "died"
                 threading.Thread(target=self._ended_by_itself, args=(reason,), daemon=True).start()
@@ -221,6 +236,15 @@ class SessionRuntime:
         for row in self._reader.read():
             self.recorder.submit_packed(row)
         for event in self._reader.events():
+            if event.kind in STOP_KINDS and self.active_stop is None:
+                self.active_stop = {
+                    "kind": event.kind,
+                    "joint": event.joint or None,
+                    "value": event.value if np.isfinite(event.value) else None,
+                    "limit": event.limit if np.isfinite(event.limit) else None,
+                    "t_s": event.t_s,
+                    "message": event.message,
+                }
             self._event_number += 1
             self.recent_events.append((self._event_number, event.message))
             self.recorder.submit_safety_event(

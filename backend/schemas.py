@@ -182,7 +182,14 @@ class LiveStatus(BaseModel):
     step: int
     misses: int
     assistance_scale: float
+    """The share of the controller's assistance the joints get now (0 while paused or stopped)."""
     link_loss: str | None = None
+    stop: dict[str, Any] | None = None
+    """The stop that holds the session at zero torque: kind, joint, value, limit, t_s, message."""
+    controllers: list[dict[str, str]] = []
+    """The screens controlling the session (username, device); the others observe."""
+    dropped_frames: int = 0
+    """Telemetry frames the recorder could not store so far (shown: never lost silently)."""
 
 
 class SessionOut(BaseModel):

@@ -10,8 +10,15 @@ blocks its own sender, which on waking reads only the newest frames (at most
 waits for it.
 
 Client messages (JSON): ``{"type": "heartbeat"}``, ``{"type": "set_weights", "alpha",
-"beta"}``, ``{"type": "estop"}``; answered ``{"type": "ack", ...}`` or ``{"type": "error",
-"detail"}``. Any message counts as a heartbeat for the link-loss policy.
+"beta"}``, ``{"type": "estop"}``, ``{"type": "take_control"}``; answered ``{"type": "ack",
+...}`` or ``{"type": "error", "detail"}``. Any message counts as a heartbeat for the
+link-loss policy, and is counted the moment it arrives: a command that waits on the loop
+(weights) is answered from a task of its own, in order, while heartbeats keep being read.
+
+Control (``?control=true``, the default, with ``?device=…`` naming the screen): see
+:mod:`backend.manager`. An observer (``control=false``, or a screen whose control another
+took) gets ``{"type": "error"}`` for ``set_weights``; the e-stop works from every socket.
+A screen that loses control is told ``{"type": "control", "controlling": false, "by": user}``.
 
 Authentication: ``?ticket=…`` (single use, from ``POST /api/stream-tickets``: no bearer
 token in the URL) or, for scripts, ``?token=…``. A browser's ``Origin`` must be the server's
@@ -86,6 +93,8 @@ class _Connection:
         exo = runtime.setup.exoskeleton
         self.context = FrameContext(present=exo.present_joints, active=exo.active_mask)
         self.event_seen = runtime.recent_events[-1][0] if runtime.recent_events else 0
+        self.client_id: int | None = None
+        self.told_demoted = False
 
     async def send(self, message: dict[str, Any]) -> None:
         async with self.send_lock:
@@ -128,6 +137,11 @@ class _Connection:
                 next_check = loop.time() + RECHECK_S
                 if self.revoked():
                     raise _RevokedError()
+            if not self.told_demoted and self.client_id is not None:
+                by = self.manager.demoted_by(self.client_id)
+                if by:
+                    self.told_demoted = True
+                    await self.send({"type": "control", "controlling": False, "by": by})
             next_wake += wake_every
             delay = next_wake - loop.time()
             if delay < 0:  # we were held up (a slow client): start a fresh schedule
@@ -151,11 +165,34 @@ class _Connection:
             await self.send(frames[0] if len(frames) == 1 else {"frames": frames})
 
     async def run_receiver(self, client_id: int | None) -> None:
+        self.client_id = client_id
+        work: asyncio.Queue[str] = asyncio.Queue(maxsize=64)
+        worker = asyncio.create_task(self._work(work))
+        try:
+            while True:
+                text = await self.ws.receive_text()
+                if client_id is not None:
+                    self.manager.seen(client_id)
+                if '"heartbeat"' in text and text.replace(" ", "") == '{"type":"heartbeat"}':
+                    await self.send({"type": "ack", "of": "heartbeat"})
+                    continue
+                if worker.done():
+                    worker.result()  # the socket's send failed: end the connection
+                if work.full():
+                    await self.send({"type": "error", "detail": "too many requests in flight"})
+                    continue
+                work.put_nowait(text)
+        finally:
+            worker.cancel()
+
+    async def _work(self, work: asyncio.Queue[str]) -> None:
+        """Answer the non-heartbeat messages one at a time, in the order they came."""
         while True:
-            text = await self.ws.receive_text()
-            if client_id is not None:
-                self.manager.seen(client_id)
+            text = await work.get()
             await self.send(await self._answer(text))
+
+    def controls(self) -> bool:
+        return self.client_id is not None and self.manager.controlling(self.client_id)
 
     async def _answer(self, text: str) -> dict[str, Any]:
         try:
@@ -166,6 +203,19 @@ class _Connection:
         try:
             if kind == "heartbeat":
                 return {"type": "ack", "of": "heartbeat"}
+            if kind == "take_control":
+                if self.client_id is None:
+                    return {
+                        "type": "error",
+                        "detail": "this socket observes (control=false): reconnect with control=true",
+                    }
+                if not self.principal.may("therapist"):
+                    return {
+                        "type": "error",
+                        "detail": f"role {self.principal.role!r} may not control",
+                    }
+                others = self.manager.take_control(self.client_id, self.principal)
+                return {"type": "ack", "of": "take_control", "controlling": True, "from": others}
             if kind == "estop":  # on the event loop: no thread pool, no database
                 generations = self.manager.estop(self.principal)
                 ticks, _ = await asyncio.gather(
@@ -182,6 +232,11 @@ class _Connection:
                         "type": "error",
                         "detail": f"role {self.principal.role!r} may not set weights",
                     }
+                if not self.controls():
+                    return {
+                        "type": "error",
+                        "detail": "this screen observes the session: take control first",
+                    }
                 values = await asyncio.to_thread(
                     self.manager.set_weights,
                     self.runtime.session_id,
@@ -194,7 +249,8 @@ class _Connection:
             return {"type": "error", "detail": str(err)}
         return {
             "type": "error",
-            "detail": f"type = {kind!r}: allowed values are heartbeat, set_weights, estop",
+            "detail": f"type = {kind!r}: allowed values are heartbeat, set_weights, estop, "
+            "take_control",
         }
 
 
@@ -253,6 +309,9 @@ async def telemetry(ws: WebSocket, session_id: int) -> None:
         if fmt not in ("json", "msgpack"):
             raise ValueError(f"format = {fmt!r}: allowed values are json, msgpack")
         control = ws.query_params.get("control", "true").lower() != "false"
+        device = ws.query_params.get("device", "")
+        if len(device) > 64 or not all(c.isalnum() or c in "-_" for c in device):
+            raise ValueError("device: at most 64 letters, digits, '-' or '_'")
     except ValueError as err:
         await ws.close(code=4422, reason=str(err)[:120])
         return
@@ -266,7 +325,8 @@ async def telemetry(ws: WebSocket, session_id: int) -> None:
         await ws.close(code=4409, reason=f"session {session_id} is not running")
         return
     conn = _Connection(ws, manager, runtime, principal, rate_hz, batch, fmt == "msgpack")
-    client_id = manager.connect(session_id, principal) if control else None
+    client_id = manager.connect(session_id, principal, device) if control else None
+    conn.client_id = client_id
     sockets[principal.user_id] = sockets.get(principal.user_id, 0) + 1
     sender = asyncio.create_task(conn.run_sender())
     receiver = asyncio.create_task(conn.run_receiver(client_id))

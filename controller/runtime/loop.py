@@ -126,8 +126,8 @@ class RealTimeLoop:
         controller_params: the parameters ``controller`` was built with (for updates).
         safety_block: the e-stop word the parent writes (read every tick before the
             controller runs; None: e-stops come as :class:`EStop` commands only).
-        rearm_ramp_s: after an e-stop is released, assistance ramps in from zero over this
-            long, s (never a torque step).
+        rearm_ramp_s: at every Resume (after a pause, an e-stop or a safety stop) assistance
+            ramps in from zero over this long, s (never a torque step).
     """
 
     def __init__(
@@ -344,8 +344,11 @@ class RealTimeLoop:
                 LOG.exception("controller %s failed", self.controller.kind)
                 fault = fault or ("controller_error", f"controller {self.controller.kind!r}: {err}")
                 command = np.zeros(3)
+        assisting = self.assisting
         stiffness = np.where(
-            self._active, self.controller.stiffness_nm_per_rad * self.assistance_scale, 0.0
+            self._active & assisting,
+            self.controller.stiffness_nm_per_rad * self.assistance_scale,
+            0.0,
         )
         if self.growth is not None:
             command, stiffness = self.growth.limit(t_s, command, stiffness)
@@ -355,6 +358,11 @@ class RealTimeLoop:
             self.growth.observe(out.command_nm)
         for event in out.events:
             self._event(event)
+        if self.safety.stopped and self.run_state is RunState.RUNNING:
+            # Re-arm: a stop (the e-stop included) leaves the session paused; assistance comes
+            # back only when someone presses Resume, and then through the ramp.
+            self.run_state = RunState.PAUSED
+            self._last_stiffness = np.zeros(3)
         self._output = out.command_nm
         try:
             self.plant.write(out.command_nm)
@@ -376,7 +384,9 @@ class RealTimeLoop:
             tau_user_estimate_nm=estimate,
             robot_stiffness_nm_per_rad=stiffness,
             robot_damping_nms_per_rad=np.where(
-                self._active, getattr(self.controller, "damping_nms_per_rad", np.zeros(3)), 0.0
+                self._active & assisting,
+                getattr(self.controller, "damping_nms_per_rad", np.zeros(3)),
+                0.0,
             ),
         )
         if self._publish is not None:
@@ -393,11 +403,14 @@ class RealTimeLoop:
             if not self.safety.estop_latched:
                 self._event(self.safety.estop(tick, t_s))
         elif self.safety.estop_latched:
+            # The session stays paused (it paused at the e-stop): Resume brings assistance in.
             self._event(self.safety.clear_estop(tick, t_s))
-            target = self._assistance_target
-            self.assistance_scale = 0.0
-            self._set_assistance(target, self.rearm_ramp_s)
         block.acknowledge(generation, tick)
+
+    @property
+    def assisting(self) -> bool:
+        """Whether the controller's torque reaches the joints this tick (running, no stop)."""
+        return self.run_state is RunState.RUNNING and not self.safety.stopped
 
     def _ramp_assistance(self) -> None:
         gap = self._assistance_target - self.assistance_scale
@@ -493,7 +506,7 @@ class RealTimeLoop:
             lateness_max_us=h.max_s * 1e6,
             controller=self.controller.kind,
             controller_params=dict(self.controller_params),
-            assistance_scale=self.assistance_scale,
+            assistance_scale=self.assistance_scale if self.assisting else 0.0,
         )
 
     def handle(self, command: Command) -> CommandReply:
@@ -533,8 +546,17 @@ class RealTimeLoop:
         if isinstance(command, Resume):
             if state is not RunState.PAUSED:
                 raise ExotutorError(f"cannot resume: the loop is {state.value}")
+            if self.safety.estop_latched:
+                raise ExotutorError("cannot resume: the e-stop is latched (reset it first)")
+            if self.safety.stopped:
+                raise ExotutorError(
+                    f"cannot resume: stopped by safety ({self.safety.stop_kinds}); "
+                    "reset this session's safety stop first"
+                )
             self.run_state = RunState.RUNNING
-            return "resumed"
+            self.assistance_scale = 0.0  # from zero, whatever the torque was before
+            self._set_assistance(self._assistance_target, self.rearm_ramp_s)
+            return f"resumed: assistance ramping in over {self.rearm_ramp_s:g} s"
         if isinstance(command, SetWeights):
             for name, value in (("alpha", command.alpha), ("beta", command.beta)):
                 if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0.0):

@@ -78,9 +78,16 @@ def test_therapist_flow_end_to_end(live_server: LiveServer) -> None:
         refused = api.post(f"/api/sessions/{other['id']}/start")
         assert refused.status_code == 409 and "e-stop" in refused.json()["detail"]
 
-        # -- reset: assistance again --------------------------------------------------------------
+        # -- reset: re-armed, paused at zero torque; Resume ramps assistance in ------------------
         assert api.post("/api/estop/reset").json()["latched"] is False
-        later = [f for m in collect(ws, 2.0) for f in frames_of(m)]
+        waiting = [f for m in collect(ws, 1.0) for f in frames_of(m)]
+        assert waiting[-1]["safety"]["state"] in ("ok", "warning")
+        assert all(f["joints"]["knee"]["tau_command_nm"] == 0.0 for f in waiting)
+        assert all(f["run_state"] == "paused" for f in waiting[-10:])
+        assert api.get(f"/api/sessions/{session_id}").json()["state"] == "paused"
+        resumed = api.post(f"/api/sessions/{session_id}/resume")
+        assert resumed.status_code == 200 and resumed.json()["state"] == "running", resumed.text
+        later = [f for m in collect(ws, 2.5) for f in frames_of(m)]
         assert later[-1]["safety"]["state"] in ("ok", "warning")
         assert any(abs(f["joints"]["knee"]["tau_command_nm"] or 0.0) > 0.1 for f in later)
 

@@ -88,8 +88,9 @@ def test_an_estop_pressed_while_a_session_starts_reaches_it(
     assert stop.status_code == 200, stop.text
     ack = stop.json()["ticks"].get(str(sid))
     assert ack is not None
-    body = wait_state(api, sid, {"running", "aborted"})
-    if body["state"] == "running":
+    # the e-stop pauses a running loop (re-arm): it is paused, or aborted if it never ran
+    body = wait_state(api, sid, {"paused", "aborted"})
+    if body["state"] == "paused":
         time.sleep(0.5)  # frames after the e-stop
     api.post(f"/api/sessions/{sid}/stop")
     rows = torque_rows(api, sid)

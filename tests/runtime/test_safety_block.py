@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from controller.control.base import FixedImpedance
-from controller.runtime.commands import ResetSafety, Start
+from controller.runtime.commands import ResetSafety, Resume, Start
 from controller.runtime.loop import RealTimeLoop
 from controller.runtime.loop_process import LoopConfig, LoopProcess
 from controller.runtime.safety import SafetyLimits
@@ -55,19 +55,34 @@ def test_estop_word_zeroes_torque_from_the_tick_it_is_read(seed: int, at_tick: i
     loop.stop()
 
 
-def test_release_ramps_assistance_in_from_zero() -> None:
+@pytest.mark.parametrize("ramp_s", [0.5, 2.0])
+def test_release_leaves_the_session_paused_and_resume_ramps_in_from_zero(ramp_s: float) -> None:
     setup = SimulationSetup(seed=2)
     block = SafetyBlock(estop=True)  # created latched: the session comes up at zero torque
     loop, frames = _loop(setup, block)
+    loop.rearm_ramp_s = ramp_s
     loop.run(40)
     assert all(np.all(f.tau_command_nm == 0.0) for f in frames)
+    assert loop.run_state.value == "paused"
+    refused = loop.handle(Resume())
+    assert not refused.ok and "e-stop" in refused.message
     generation = block.set_estop(False)
-    loop.run(150)
+    loop.run(60)
     released = block.acknowledged_tick(generation)
     assert released == 40
-    knee = np.array([abs(f.tau_command_nm[1]) for f in frames[released:]])
-    # within the first 20 ms the torque is a small fraction of what it reaches later
-    assert knee[:4].max() < 0.1 * knee[100:].max()
+    # released, yet nothing moves until someone presses Resume: re-arm, not restart
+    assert all(np.all(f.tau_command_nm == 0.0) for f in frames[released:])
+    assert all(np.all(f.robot_stiffness_nm_per_rad == 0.0) for f in frames[released:])
+    assert loop.run_state.value == "paused" and loop.status().assistance_scale == 0.0
+    reply = loop.handle(Resume())
+    assert reply.ok, reply.message
+    resumed = len(frames)
+    loop.run(int(ramp_s / setup.dt_s) + 200)
+    knee = np.array([abs(f.tau_command_nm[1]) for f in frames[resumed:]])
+    first_100ms = int(0.1 / setup.dt_s)
+    # linear ramp: within the first 100 ms at most 100 ms / ramp of the torque reached later
+    assert knee[:first_100ms].max() <= (0.1 / ramp_s) * knee[-200:].max() + 0.05
+    assert knee[:first_100ms].max() < 2.0
     assert loop.assistance_scale == 1.0 and loop.safety.state in ("ok", "warning")
     loop.stop()
 
@@ -113,5 +128,8 @@ def test_a_loop_process_created_latched_never_gives_torque() -> None:
         while block.acknowledged_tick(generation) is None and time.monotonic() < deadline:
             time.sleep(0.005)
         assert block.acknowledged_tick(generation) is not None
-        time.sleep(0.4)
+        time.sleep(0.3)
+        assert all(np.all(f.tau_command_nm == 0.0) for f in reader.frames())  # re-armed: paused
+        assert proc.command(Resume()).ok
+        time.sleep(0.6)
         assert any(abs(f.tau_command_nm[1]) > 0.1 for f in reader.frames())

@@ -50,6 +50,8 @@ from controller.control.base import CONTROLLER_KINDS
 from controller.model.exoskeleton import CONFIGURATIONS, RANGE_OF_MOTION_DEG
 from controller.model.gait import SPEED_RANGE_KMH
 from controller.sim.patient import DEFAULT_PRESET, PRESETS
+from controller.sim.scenario import exoskeleton_of
+from controller.validation import check_controller_acts, controller_joints
 from sessions.db import Database
 from sessions.errors import NotFoundError
 from sessions.models import Patient, TherapySession, User
@@ -333,8 +335,30 @@ def patch_controller(
         ),
     ],
 ) -> ControllerOut:
+    kind = body.get("kind")
+    if isinstance(kind, str) and kind in CONTROLLER_KINDS:
+        with manager.database.session() as db:  # 404 for an unknown session
+            raw = dict(get_session(db, session_id).scenario or {}).get("raw", {})
+        check_controller_acts(kind, exoskeleton_of(raw))  # 422 naming the joints it needs
     kind, params = manager.set_controller(session_id, body, principal)
     return ControllerOut(kind=kind, params=params)
+
+
+@router.get("/controllers", tags=["presets"])
+def controllers(_: CurrentUser) -> dict[str, Any]:
+    """Per controller kind: its default parameters (what the form resets to when the kind
+    changes: optimal's α is 1000, the MPC's 15000), whether it has α/β weights, and the joints
+    it can drive (an exoskeleton actuating none of them is refused with a 422)."""
+    from backend.plans import takes_weights
+
+    return {
+        kind: {
+            "defaults": effective_parameters(kind, {}),
+            "weights": takes_weights(kind),
+            "acts_on": list(controller_joints(kind)),
+        }
+        for kind in CONTROLLER_KINDS
+    }
 
 
 SUGGESTION_STEPS = 10

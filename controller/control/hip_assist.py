@@ -176,6 +176,9 @@ class OscillatorController(BaseController):
     """
 
     kind = "oscillator"
+    acts_on: tuple[str, ...] = ("hip",)
+    """The joints it can drive: an exoskeleton without an active hip is refused
+    (:func:`controller.validation.check_controller_acts`)."""
 
     def __init__(
         self,

@@ -353,6 +353,12 @@ class StiffnessMPC(BaseController):
             np.where(self._active, self._stiffness, 0.0) if self.context else self._stiffness.copy()
         )
 
+    @property
+    def damping_nms_per_rad(self) -> Vector:
+        """The robot damping in force (what :meth:`step`'s impedance law applies), per joint:
+        the loop records it, so the record says what the robot did (issue 16 point 9)."""
+        return np.where(self._active, self.params.damping_nms_per_rad, 0.0)
+
     # -- the tick ----------------------------------------------------------------------------
 
     def step(self, state: JointState, reference: ReferenceSample, dt_s: float) -> Vector:

@@ -158,12 +158,20 @@ class PerStepOptimal(BaseController):
         self._stiffness = np.where(mask, np.repeat(self._initial[:, None], 2, axis=1), 0.0)
         self._damping = np.where(mask, self.params.damping_nms_per_rad, 0.0) * np.ones((3, 2))
         self._estimates: list[tuple[Vector, Vector]] = []
+        self._column = 0  # the sub-phase column the last tick applied
         self.history: list[Vector] = []  # the robot stiffness (3, 2) used at each step
 
     @property
     def stiffness_nm_per_rad(self) -> Vector:
-        """Sub-phase 1 stiffness (the value shown between steps); see :attr:`stiffness_table`."""
-        return self._stiffness[:, 0].copy()
+        """The stiffness the last tick applied (its sub-phase's; sub-phase 1 before the first
+        tick), so what is recorded is what was in force; see :attr:`stiffness_table`."""
+        return self._stiffness[:, self._column].copy()
+
+    @property
+    def damping_nms_per_rad(self) -> Vector:
+        """The robot damping the last tick applied (its sub-phase's), per joint: what the loop
+        records (issue 16 point 9)."""
+        return self._damping[:, self._column].copy()
 
     @property
     def stiffness_table(self) -> Vector:
@@ -184,7 +192,7 @@ class PerStepOptimal(BaseController):
         self.history.append(self._stiffness.copy())
 
     def step(self, state: JointState, reference: ReferenceSample, dt_s: float) -> Vector:
-        col = max(reference.subphase, 1) - 1
+        col = self._column = max(reference.subphase, 1) - 1
         tau = impedance_torque(
             self._stiffness[:, col],
             self._damping[:, col],

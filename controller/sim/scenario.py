@@ -65,6 +65,7 @@ from controller.sim.patient import (
     ScheduledChange,
 )
 from controller.sim.simulator import Sensors, SimulationSetup
+from controller.validation import check_controller_acts
 
 DEFAULT_STEPS = 40
 
@@ -146,6 +147,14 @@ class SimulationSection(_Section):
     integrator: str = "rk4"
 
 
+class SafetySection(_Section):
+    """A patient's own range of motion (clinical degrees per joint, ``[low, high]``): a
+    therapist narrows the task's range after surgery or for a fragile joint; the supervisor
+    warns past it and stops at it plus the mechanical margin. Never wider than the task's."""
+
+    rom_deg: dict[str, tuple[float, float]] | None = None
+
+
 class ScenarioFile(_Section):
     seed: int = 0
     steps: int = DEFAULT_STEPS
@@ -157,6 +166,7 @@ class ScenarioFile(_Section):
     controller: ControllerSection = ControllerSection()
     sensors: SensorsSection = SensorsSection()
     simulation: SimulationSection = SimulationSection()
+    safety: SafetySection = SafetySection()
 
 
 @dataclass(frozen=True, slots=True)
@@ -168,6 +178,8 @@ class Scenario:
     preset: str
     controller_kind: str
     controller_params: Mapping[str, Any] = field(default_factory=dict)
+    rom_deg: Mapping[str, tuple[float, float]] | None = None
+    """The patient's own range of motion (``[safety] rom_deg``), None: the task's."""
 
     def make_controller(self) -> Controller:
         return make_controller(self.controller_kind, self.controller_params)
@@ -298,6 +310,25 @@ def _exoskeleton(section: ExoskeletonSection) -> Exoskeleton:
     )
 
 
+def exoskeleton_of(raw: Mapping[str, Any]) -> Exoskeleton:
+    """The exoskeleton of a parsed scenario's ``[exoskeleton]`` table alone (a stored
+    session's, to check a change of controller against it).
+
+    Raises:
+        ScenarioError: a malformed table or an unknown configuration.
+    """
+    try:
+        section = ExoskeletonSection.model_validate(dict(raw.get("exoskeleton") or {}))
+    except ValidationError as err:
+        raise ScenarioError(_format_validation_error(err)) from None
+    try:
+        return _exoskeleton(section)
+    except ScenarioError:
+        raise
+    except (ConfigError, ValueError) as err:
+        raise ScenarioError(str(err)) from None
+
+
 def _merge(base: dict[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
     out = dict(base)
     for key, value in overrides.items():
@@ -369,8 +400,20 @@ def build_scenario(raw: Mapping[str, Any]) -> Scenario:
                 f"controller.kind = {kind!r}: allowed values are {', '.join(CONTROLLER_KINDS)}"
             )
         params = dict(doc.controller.model_extra or {})
-        scenario = Scenario(setup, doc.steps, doc.preset, kind, params)
+        rom = doc.safety.rom_deg
+        for joint, (low, high) in (rom or {}).items():
+            if joint not in JOINTS:
+                raise ScenarioError(
+                    f"safety.rom_deg.{joint}: unknown joint; allowed: {', '.join(JOINTS)}"
+                )
+            if not -180.0 <= low < high <= 180.0:
+                raise ScenarioError(
+                    f"safety.rom_deg.{joint} = [{low:g}, {high:g}]: give [low, high] degrees, "
+                    "-180 <= low < high <= 180"
+                )
+        scenario = Scenario(setup, doc.steps, doc.preset, kind, params, rom)
         scenario.make_controller()  # refuse bad controller parameters now, not mid-run
+        check_controller_acts(kind, exoskeleton)  # nor a controller that would give nothing
     except ScenarioError:
         raise
     except (ConfigError, ValueError) as err:

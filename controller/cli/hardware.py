@@ -1,10 +1,14 @@
-"""``exotutor can-check`` (commissioning a drive) and ``exotutor bench loop`` (loop timing)."""
+"""``exotutor can-check`` (commissioning a drive), ``exotutor emulate-drive`` (an emulated
+drive on a bus, in its own process) and ``exotutor bench loop`` (loop timing)."""
 
 from __future__ import annotations
 
 import contextlib
 import json
+import math
+import sys
 import threading
+import time
 from collections.abc import Callable, Iterator
 from typing import Annotated, Any
 
@@ -65,9 +69,11 @@ def can_check(
 ) -> dict[str, Any]:
     """Bring one drive up to *operation enabled* at zero torque, then back down.
 
-    With ``emulate``, an emulated drive joins the same bus first (on ``virtual``, in this
-    process). Returns ``{"device_name", "modes", "rated_torque_nm", "state_reached",
-    "state_after", "node_id", "profile", "interface", "channel", "bitrate"}``.
+    With ``emulate``, an emulated drive joins the same bus first: in a child process
+    (``exotutor emulate-drive``'s), except on ``virtual``, which does not leave its process
+    (there it runs in this one). Returns ``{"device_name", "modes", "rated_torque_nm",
+    "state_reached", "state_after", "node_id", "profile", "interface", "channel",
+    "bitrate"}``.
 
     Raises:
         ConfigError: bad settings.
@@ -75,12 +81,9 @@ def can_check(
     """
     from controller.hardware.can_plant import load_object_dictionary
     from controller.hardware.drive import CanDrive
-    from controller.hardware.emulator import DriveEmulator
     from controller.hardware.network import CanNetwork
     from controller.hardware.profiles import drive_profile
     from controller.hardware.settings import CanSettings
-    from controller.model.exoskeleton import Exoskeleton
-    from controller.sim.simulator import SimulationSetup
 
     settings = CanSettings(
         interface=interface,
@@ -90,11 +93,7 @@ def can_check(
         node_ids={"knee": node_id},
         eds_path=eds,
     )
-    emulator = (
-        DriveEmulator(SimulationSetup(exoskeleton=Exoskeleton.named("knee")), settings)
-        if emulate
-        else None
-    )
+    emulator = _emulated_drive(settings) if emulate else None
     net: CanNetwork | None = None
     drive: CanDrive | None = None
     try:
@@ -136,6 +135,150 @@ def can_check(
         "channel": channel,
         "bitrate": bitrate,
     }
+
+
+class _InProcessEmulator:
+    """The emulated drive in this process (``virtual`` only: its bus stays in-process)."""
+
+    def __init__(self, settings: Any) -> None:
+        from controller.hardware.emulator import DriveEmulator
+
+        self._emulator = DriveEmulator(_knee_setup(), settings)
+
+    def start(self) -> None:
+        self._emulator.start()
+
+    def close(self) -> None:
+        self._emulator.close()
+
+
+class _ChildEmulator:
+    """The emulated drive in a child process, as ``exotutor emulate-drive`` runs it."""
+
+    def __init__(self, settings: Any) -> None:
+        from controller.hardware.emulator_process import EmulatorProcess, EmulatorSpec
+
+        self._process = EmulatorProcess(EmulatorSpec(_knee_setup(), settings))
+
+    def start(self) -> None:
+        self._process.wait_ready()
+
+    def close(self) -> None:
+        self._process.close()
+
+
+def _knee_setup() -> Any:
+    from controller.model.exoskeleton import Exoskeleton
+    from controller.sim.simulator import SimulationSetup
+
+    return SimulationSetup(exoskeleton=Exoskeleton.named("knee"))
+
+
+def _emulated_drive(settings: Any) -> _InProcessEmulator | _ChildEmulator:
+    if settings.interface == "virtual":
+        return _InProcessEmulator(settings)
+    return _ChildEmulator(settings)
+
+
+def emulate_drive(
+    interface: str,
+    channel: str,
+    node_id: int,
+    bitrate: int = 500_000,
+    profile: str = "epos4",
+    eds: str | None = None,
+    faults: tuple[str, ...] = (),
+    duration_s: float = 0.0,
+    on_ready: Callable[[dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """One emulated drive (a knee on a simulated leg) on a bus, until SIGINT/SIGTERM or
+    ``duration_s`` (0: no limit); returns ``{"syncs", ...}``.
+
+    Raises:
+        ConfigError: bad settings or a bad fault.
+        PlantError: the bus did not open.
+    """
+    import signal
+
+    from controller.hardware.emulator_process import EmulatorSpec, parse_fault, serve
+    from controller.hardware.settings import CanSettings
+
+    for fault in faults:
+        parse_fault(fault)
+    settings = CanSettings(
+        interface=interface,
+        channel=channel,
+        bitrate=bitrate,
+        profile=profile,
+        node_ids={"knee": node_id},
+        eds_path=eds,
+    )
+    stop = threading.Event()
+    previous = {
+        sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)
+    }
+
+    def wait() -> None:
+        limit = duration_s if duration_s > 0.0 else math.inf
+        started = time.monotonic()
+        while not stop.wait(0.2) and time.monotonic() - started < limit:
+            pass
+
+    try:
+        report = serve(EmulatorSpec(_knee_setup(), settings, faults=faults), wait, on_ready)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return {"syncs": report["syncs"], "node_id": node_id, "interface": interface}
+
+
+def emulate_drive_command(
+    interface: Annotated[
+        str, typer.Option(help="python-can interface: exotutor-unix, socketcan (vcan) ...")
+    ] = "exotutor-unix",
+    channel: Annotated[str, typer.Option(help="python-can channel, e.g. vcan0.")] = "exotutor",
+    node_id: Annotated[int, typer.Option("--node-id", help="CANopen node id of the drive.")] = 1,
+    profile: Annotated[str, typer.Option(help="Drive profile: epos4 or epos2.")] = "epos4",
+    fault: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--fault",
+            help="Inject a fault, KIND:VALUE@SECONDS (value and delay optional; repeatable): "
+            "drop-tpdos:N, delay-tpdos:S, no-heartbeat, fault:CODE, persistent-fault:CODE, "
+            "emcy:CODE, bus-off.",
+        ),
+    ] = None,
+    bitrate: Annotated[int, typer.Option(help="Bit rate: 500000 or 1000000.")] = 500_000,
+    eds: Annotated[
+        str | None, typer.Option(help="An EDS/DCF to emulate (default: the project's minimal one).")
+    ] = None,
+    duration: Annotated[
+        float, typer.Option(help="Exit after this long, s (0: until Ctrl-C / SIGTERM).")
+    ] = 0.0,
+) -> None:
+    """Emulate one EPOS4 (or EPOS2) drive on a simulated knee, on a CAN bus, until stopped."""
+
+    def ready(info: dict[str, Any]) -> None:
+        typer.echo(
+            f"emulated {profile} node {node_id} on {interface}:{channel} ready (pid {info['pid']})"
+        )
+        sys.stdout.flush()
+
+    try:
+        report = emulate_drive(
+            interface,
+            channel,
+            node_id,
+            bitrate,
+            profile,
+            eds,
+            tuple(fault or ()),
+            duration,
+            on_ready=ready,
+        )
+    except ExotutorError as err:
+        raise fail(err) from None
+    typer.echo(f"stopped after {report['syncs']} SYNCs")
 
 
 def can_check_command(
@@ -230,6 +373,7 @@ def bench_loop_command(
 
 
 def register(app: typer.Typer, bench_app: typer.Typer) -> None:
-    """Add `can-check`, `loop`."""
+    """Add `can-check`, `emulate-drive`, `loop`."""
     app.command("can-check")(can_check_command)
+    app.command("emulate-drive")(emulate_drive_command)
     bench_app.command("loop")(bench_loop_command)

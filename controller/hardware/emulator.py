@@ -155,6 +155,7 @@ class EmulatedDrive:
         self._tpdos: list[tuple[int, PdoCodec]] = []
         self._vars: dict[tuple[int, int], ODVariable] = {}
         self.fault_persistent = False
+        self._fault_code = 0
         self.heartbeat_stopped = False
         self._host_timeout_s = 0.0
         self._host_seen: float | None = None
@@ -200,6 +201,8 @@ class EmulatedDrive:
         self._set_state(State402.SWITCH_ON_DISABLED)
         nmt.send_command(NMT_RESET_NODE)  # state 0: sends the boot-up message
         nmt.send_command(NMT_PRE_OPERATIONAL)  # starts the heartbeat if 0x1017 > 0
+        if self.fault_persistent:  # its cause is still there: a reboot faults again
+            self.fault(self._fault_code, persistent=True)
 
     def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
         command, node = data[0], data[1]
@@ -333,6 +336,7 @@ class EmulatedDrive:
     def fault(self, code: int, persistent: bool) -> None:
         """Fault reaction: torque off, FAULT, EMCY with ``code``."""
         self.fault_persistent = persistent
+        self._fault_code = code
         self._set_state(State402.FAULT_REACTION_ACTIVE)
         register = (
             0x01

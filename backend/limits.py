@@ -18,6 +18,7 @@ from typing import Any
 from backend.settings import Settings
 from controller.errors import ConfigError
 from controller.model.conventions import JOINTS
+from controller.model.exoskeleton import range_of_motion_deg
 from controller.runtime.safety import SafetyLimits
 
 DEFAULT_TORQUE_LIMIT_NM = 60.0
@@ -53,10 +54,16 @@ class InstallationLimits:
         joints = [j for j in JOINTS if active is None or active.get(j, False)] or list(JOINTS)
         return min(self.torque_limit_nm[j] for j in joints)
 
-    def safety_limits(self, session_torque_limit_nm: float) -> SafetyLimits:
-        """The supervisor's limits of one session: the installation's, lowered by the session."""
+    def safety_limits(
+        self,
+        session_torque_limit_nm: float,
+        rom_deg: Mapping[str, tuple[float, float]] | None = None,
+    ) -> SafetyLimits:
+        """The supervisor's limits of one session: the installation's, lowered by the session
+        (its torque limit, and the patient's own range of motion where one is set)."""
         return SafetyLimits(
             torque_limit_nm=session_torque_limit_nm,
+            rom_deg=dict(rom_deg) if rom_deg else None,
             joint_torque_limit_nm=dict(self.torque_limit_nm),
             stiffness_limit_nm_per_rad=self.stiffness_max_nm_per_rad,
             velocity_limit_rad_s=self.velocity_limit_rad_s,
@@ -79,6 +86,22 @@ class InstallationLimits:
         controller = tables.get("controller")
         if isinstance(controller, Mapping):
             self.check_controller(controller, active)
+        safety = tables.get("safety")
+        rom = safety.get("rom_deg") if isinstance(safety, Mapping) else None
+        if isinstance(rom, Mapping):
+            task = range_of_motion_deg("walking")
+            for joint, bounds in rom.items():
+                if joint not in task or not isinstance(bounds, list | tuple) or len(bounds) != 2:
+                    continue  # the scenario's own check names the joint or the shape
+                low, high = (float(b) for b in bounds)
+                margin = self.rom_stop_margin_deg  # the mechanical stops sit this far out
+                lo_mech, hi_mech = task[joint][0] - margin, task[joint][1] + margin
+                if low < lo_mech or high > hi_mech:
+                    raise ConfigError(
+                        f"safety.rom_deg.{joint} = [{low:g}, {high:g}]: a patient's range of "
+                        f"motion must lie within the exoskeleton's mechanical range: allowed "
+                        f"within [{lo_mech:g}, {hi_mech:g}] deg"
+                    )
 
     def check_controller(self, params: Mapping[str, Any], active: Mapping[str, bool]) -> None:
         """Refuse controller parameters above the installation: stiffnesses (``*_nm_per_rad``)

@@ -100,16 +100,24 @@ def test_an_estop_pressed_while_a_session_starts_reaches_it(
 
 def test_reset_clears_only_what_it_names(faults_server: LiveServer) -> None:
     api = faults_server.client("thera")
-    # foot drop on the knee exoskeleton: the passive ankle leaves its range, a rom_stop of
-    # that session alone; the healthy patient's session has no trip of its own
-    tripped = int(new_session(api, new_patient(api), preset="foot-drop", exoskeleton="knee")["id"])
+    research = faults_server.client("resa")
+    # a patient's own knee range of 0-20 deg (after surgery, say): the mechanical margin past
+    # it is 40 deg, which the first swing passes: a rom_stop of that session alone; the
+    # healthy patient's session has no trip of its own
+    narrow = {"safety": {"rom_deg": {"knee": [0.0, 20.0]}}}
+    tripped = int(new_session(research, new_patient(api), preset="healthy", scenario=narrow)["id"])
     healthy = int(new_session(api, new_patient(api), preset="healthy")["id"])
-    start_running(api, tripped)
+    assert api.post(f"/api/sessions/{tripped}/start").status_code == 200
     start_running(api, healthy)
-    deadline = time.monotonic() + 20
-    while api.get(f"/api/sessions/{tripped}").json()["live"]["safety_state"] != "stopped":
-        assert time.monotonic() < deadline, "the foot-drop session never tripped"
+    deadline = time.monotonic() + 30
+    while (api.get(f"/api/sessions/{tripped}").json()["live"] or {}).get(
+        "safety_state"
+    ) != "stopped":
+        assert time.monotonic() < deadline, "the narrow-range session never tripped"
         time.sleep(0.1)
+    body = wait_state(api, tripped, {"paused"})  # a stop pauses it: re-armed, never restarted
+    assert body["live"]["stop"]["kind"] == "rom_stop" and body["live"]["stop"]["joint"] == "knee"
+    assert body["live"]["assistance_scale"] == 0.0
     assert api.post("/api/estop").status_code == 200
     time.sleep(0.2)
     for sid in (tripped, healthy):
@@ -124,6 +132,12 @@ def test_reset_clears_only_what_it_names(faults_server: LiveServer) -> None:
     r = api.post(f"/api/sessions/{healthy}/safety/reset", json={"reason": "checked the patient"})
     assert r.status_code == 200, r.text
     assert api.get(f"/api/sessions/{tripped}").json()["live"]["safety_state"] == "stopped"
+    # the healthy session is re-armed, paused; Resume brings assistance back
+    assert wait_state(api, healthy, {"paused"})["live"]["assistance_scale"] == 0.0
+    resumed = api.post(f"/api/sessions/{healthy}/resume")
+    assert resumed.status_code == 200 and resumed.json()["state"] == "running", resumed.text
+    refused = api.post(f"/api/sessions/{tripped}/resume")  # its own stop holds
+    assert refused.status_code == 409 and "reset this session" in refused.json()["detail"]
     # the per-session reset never clears a latched e-stop
     assert api.post("/api/estop").status_code == 200
     r = api.post(f"/api/sessions/{healthy}/safety/reset", json={"reason": "try to bypass"})

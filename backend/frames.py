@@ -3,7 +3,10 @@
 A frame (JSON form)::
 
     {"t": s, "sent_at": unix s, "tick": n, "step": n, "phase_pct": float, "run_state": str,
-     "safety": {"state": "ok"|"warning"|"stopped"|"estop", "events": [str, ...]},
+     "safety": {"state": "ok"|"warning"|"stopped"|"estop", "events": [str, ...],
+                "priority": "high"|"medium"|"low"|null,
+                "notices": [{"kind", "priority", "joint", "value", "limit", "t_s",
+                             "message"}, ...]},
      "cost": {"tracking": α Σ e², "torque": effort term},
      "assistance_scale": 0-1,
      "joints": {"knee": {"q_deg", "q_ref_deg", "tau_robot_nm", "tau_user_est_nm",
@@ -15,6 +18,12 @@ tracking term α Σ e² and, for ``cost = "seed"`` (seed 002 eq. 6.6), β Σ τ�
 torque, or for the default ``cost = "assist"`` β Σ K² (e² + tol²), the spring torque and the
 stiffness priced at the error tolerance (:mod:`controller.control.mpc`), over the actuated
 joints. Values that are unknown (no estimator yet, no measurement) are ``null``.
+
+Alarms by priority (IEC 60601-1-8, :data:`controller.runtime.safety.EVENT_PRIORITY`):
+``safety.priority`` is the most urgent condition standing (``high``: stopped or e-stop;
+``medium``: a limit is changing the command, state ``warning``; ``low``: a notice stands);
+``safety.notices`` are the low-priority conditions standing now (ROM warnings, which set and
+clear with hysteresis in the supervisor), kept by a :class:`NoticeBoard` from the events.
 """
 
 from __future__ import annotations
@@ -28,6 +37,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.model.conventions import JOINTS, model_rad_to_clinical_deg
+from controller.runtime.safety import (
+    CLEAR_KINDS,
+    EVENT_PRIORITY,
+    SafetyEvent,
+    rom_warning_text,
+)
 from controller.runtime.telemetry import PACKED_COLUMNS
 
 _COL = {name: i for i, name in enumerate(PACKED_COLUMNS)}
@@ -65,6 +80,64 @@ class FrameContext:
     safety_state: str = "ok"
     assistance_scale: float = 1.0
     events: list[str] = field(default_factory=list)
+    notices: list[dict[str, Any]] = field(default_factory=list)
+    """The low-priority conditions standing (:meth:`NoticeBoard.active`)."""
+
+
+def event_json(event: SafetyEvent) -> dict[str, Any]:
+    """A safety event as JSON, with its priority (``high``/``medium``/``low``/``info``)."""
+    return {
+        "kind": event.kind,
+        "priority": event.priority,
+        "joint": event.joint or None,
+        "value": _number(event.value, 3),
+        "limit": _number(event.limit, 3),
+        "t_s": _number(event.t_s, 4),
+        "message": event.message,
+    }
+
+
+class NoticeBoard:
+    """The low-priority notices standing in one session, followed from its events: a
+    ``rom_warning`` puts one up per joint, its ``rom_warning_cleared`` (the supervisor's
+    hysteresis) or a ``reset`` takes it down. Fed by the pump thread, read by the sockets.
+
+    Args:
+        actuated: the joints the exoskeleton drives (a passive joint's notice says so: the
+            state channel carries kind, joint, value and limit, not the loop's sentence).
+    """
+
+    def __init__(self, actuated: Sequence[str] = JOINTS) -> None:
+        self._actuated = tuple(actuated)
+        self._standing: dict[tuple[str, str], dict[str, Any]] = {}
+
+    def update(self, event: SafetyEvent) -> None:
+        if event.kind == "reset":
+            self._standing = {}
+        elif event.kind in CLEAR_KINDS:
+            kind = event.kind.removesuffix("_cleared")
+            self._standing = {k: v for k, v in self._standing.items() if k != (kind, event.joint)}
+        elif EVENT_PRIORITY.get(event.kind) == "low" and event.kind.startswith("rom_"):
+            notice = event_json(event)
+            if event.kind == "rom_warning" and event.joint:
+                actuated = event.joint in self._actuated
+                notice["message"] = rom_warning_text(
+                    event.joint, event.value, event.limit, actuated
+                )
+            self._standing = {**self._standing, (event.kind, event.joint): notice}
+
+    def active(self) -> list[dict[str, Any]]:
+        """The standing notices, oldest first (a copy: a new dict replaces the old one)."""
+        return list(self._standing.values())
+
+
+def safety_priority(state: str, notices: Sequence[object]) -> str | None:
+    """The most urgent condition standing: ``high``, ``medium``, ``low`` or None."""
+    if state in ("stopped", "estop"):
+        return "high"
+    if state == "warning":
+        return "medium"
+    return "low" if notices else None
 
 
 def stage_cost(
@@ -120,7 +193,12 @@ def frame_json(row: NDArray[np.floating], ctx: FrameContext, sent_at: float) -> 
         "step": int(row[_STEP]),
         "phase_pct": _number(100.0 * row[_PHASE], 2),
         "run_state": ctx.run_state,
-        "safety": {"state": ctx.safety_state, "events": list(ctx.events)},
+        "safety": {
+            "state": ctx.safety_state,
+            "events": list(ctx.events),
+            "priority": safety_priority(ctx.safety_state, ctx.notices),
+            "notices": list(ctx.notices),
+        },
         "cost": {"tracking": _number(tracking, 6), "torque": _number(torque, 6)},
         "assistance_scale": _number(ctx.assistance_scale, 3),
         "joints": joints,

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from backend.frames import NoticeBoard
 from controller.errors import ExotutorError
 from controller.estimation.impedance_ls import estimate_step_impedance
 from controller.runtime.channel import TelemetryReader
@@ -128,6 +129,8 @@ class SessionRuntime:
         """(event number, message) of the latest safety events, for the dashboard."""
         self._event_number = 0
         self.active_stop: dict[str, Any] | None = None
+        self.notices = NoticeBoard(setup.exoskeleton.active_joints)
+        """The low-priority notices standing (ROM warnings, until their hysteresis clears)."""
         """The stop that holds the session at zero torque (its first event), or None."""
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -247,6 +250,7 @@ class SessionRuntime:
                 }
             self._event_number += 1
             self.recent_events.append((self._event_number, event.message))
+            self.notices.update(event)
             self.recorder.submit_safety_event(
                 event.kind,
                 event.t_s,

@@ -116,6 +116,7 @@ class _Connection:
         ctx.assistance_scale = status.assistance_scale
         ctx.k_user_est_nm_per_rad = rt.k_user_est_nm_per_rad
         ctx.events = [m for n, m in list(rt.recent_events) if n > self.event_seen]
+        ctx.notices = rt.notices.active()
         if rt.recent_events:
             self.event_seen = rt.recent_events[-1][0]
 

@@ -101,6 +101,23 @@ EVENT_PRIORITY: dict[str, str] = {
 state channel derives the same one)."""
 
 
+def rom_warning_text(
+    joint: str, value: float, edge: float, actuated: bool, mechanical: float | None = None
+) -> str:
+    """What a ROM warning says to a person (the supervisor's events, and a display that
+    rebuilds them from kind, joint, value and limit)."""
+    if actuated:
+        return (
+            f"{joint} at {value:.1f} deg, beyond the patient's usual range (edge {edge:.1f} deg): "
+            "assistance continues; watch the movement"
+        )
+    limit = "" if mechanical is None else f" ({mechanical:g} deg)"
+    return (
+        f"passive {joint} at {value:.1f} deg, near its mechanical limit{limit}: the robot does "
+        "not drive it and assistance continues; check the foot and the brace"
+    )
+
+
 @dataclass(frozen=True, slots=True)
 class SafetyEvent:
     """One trip or limit episode.
@@ -528,17 +545,8 @@ class SafetySupervisor:
                 )
 
     def _warning_text(self, j: int, value: float, edge: float, out_high: bool) -> str:
-        joint, b = JOINTS[j], self.bands
-        if self._active[j]:
-            return (
-                f"{joint} at {value:.1f} deg, outside its range of {float(b.warn_low[j]):.1f}"
-                f" to {float(b.warn_high[j]):.1f} deg (edge {edge:.1f} deg)"
-            )
-        mechanical = float(b.stop_high[j] if out_high else b.stop_low[j])
-        return (
-            f"passive {joint} at {value:.1f} deg, near its mechanical limit {mechanical:g} deg "
-            "(not driven by the robot: assistance continues; check the brace)"
-        )
+        mechanical = float(self.bands.stop_high[j] if out_high else self.bands.stop_low[j])
+        return rom_warning_text(JOINTS[j], value, edge, bool(self._active[j]), mechanical)
 
     def _limit(
         self,

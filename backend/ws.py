@@ -311,6 +311,7 @@ async def telemetry(ws: WebSocket, session_id: int) -> None:
             raise ValueError(f"format = {fmt!r}: allowed values are json, msgpack")
         control = ws.query_params.get("control", "true").lower() != "false"
         device = ws.query_params.get("device", "")
+        take = ws.query_params.get("take_control", "false").lower() == "true"
         if len(device) > 64 or not all(c.isalnum() or c in "-_" for c in device):
             raise ValueError("device: at most 64 letters, digits, '-' or '_'")
     except ValueError as err:
@@ -328,6 +329,8 @@ async def telemetry(ws: WebSocket, session_id: int) -> None:
     conn = _Connection(ws, manager, runtime, principal, rate_hz, batch, fmt == "msgpack")
     client_id = manager.connect(session_id, principal, device) if control else None
     conn.client_id = client_id
+    if client_id is not None and take and principal.may("therapist"):
+        manager.take_control(client_id, principal)
     sockets[principal.user_id] = sockets.get(principal.user_id, 0) + 1
     sender = asyncio.create_task(conn.run_sender())
     receiver = asyncio.create_task(conn.run_receiver(client_id))

@@ -21,8 +21,25 @@ import { AdminView } from "./js/admin.js";
 import { STEPS, sliderScale } from "./js/scale.js";
 import { SuggestionPanel } from "./js/suggestion.js";
 import { TelemetryClient, telemetryUrl } from "./js/telemetry.js";
+import { robotState, stopAdvice, stopCause } from "./js/safety.js";
+import { LegView } from "./js/legview.js";
 
 const TOKEN_KEY = "exotutor.token";
+/** The session this screen controls (kept across a reload: the screen takes it up again). */
+const CONTROLLING_KEY = "exotutor.controlling";
+/** This screen's name for the server (a reload keeps it; another device has its own). */
+const DEVICE_KEY = "exotutor.device";
+
+function deviceId() {
+  let id = sessionStorage.getItem(DEVICE_KEY);
+  if (!id) {
+    const bytes = crypto.getRandomValues(new Uint8Array(8));
+    id = `screen-${[...bytes].map((b) => b.toString(16).padStart(2, "0")).join("")}`;
+    sessionStorage.setItem(DEVICE_KEY, id);
+  }
+  return id;
+}
+const DEVICE = deviceId();
 const TERMINAL = new Set(["completed", "aborted", "interrupted"]);
 /** States with a loop: the telemetry socket opens and Stop works ("starting": warming up). */
 const LIVE = new Set(["starting", "running", "paused"]);
@@ -54,10 +71,13 @@ const state = {
   sessions: [],
   /** @type {number | null} the session whose summary is shown */
   summaryOf: null,
+  /** whether this screen only observes the selected session (another screen controls it) */
+  observing: false,
 };
 
 const api = new Api({ onUnauthorized: () => showLogin("Your login has expired: log in again.") });
 const live = new LivePanel();
+const legView = new LegView(api);
 const sessionParams = new KeyValueEditor($("session-param-rows"), $("session-param-add"), "session-param");
 const controllerParams = new KeyValueEditor($("controller-param-rows"), $("controller-param-add"), "controller-param");
 const admin = new AdminView($("admin"), api);
@@ -129,11 +149,49 @@ async function enterWorkspace(user) {
   $("nav-admin").hidden = user.role !== "admin";
   showView("session");
   await guarded(null, loadPresets);
-  await guarded(null, loadPatients);
+  // a reload mid-session: take the session up again before anything else (the link-loss
+  // policy counts from the last heartbeat of this screen)
+  const resumed = await guarded(null, resumeLiveSession);
+  await guarded(null, () => loadPatients(resumed?.patient_id));
   await guarded(null, refreshEstop);
-  guarded(null, loadViewer);
   if (state.session) await guarded(null, () => refreshSession(true));
   startPolling();
+}
+
+/** The live sessions at login: take up the one this screen controlled; list them all. */
+async function resumeLiveSession() {
+  const sessions = await api.get("/sessions?state=live");
+  const list = Array.isArray(sessions) ? sessions : [];
+  showLiveSessions(list);
+  const mine = Number(sessionStorage.getItem(CONTROLLING_KEY));
+  const session = list.find((s) => s.id === mine);
+  if (!session) return null;
+  state.patientId = session.patient_id;
+  await selectSession(session);
+  return session;
+}
+
+function showLiveSessions(list) {
+  $("live-sessions-box").hidden = !list.length;
+  $("live-sessions").replaceChildren(
+    ...list.map((s) => {
+      const button = document.createElement("button");
+      button.type = "button";
+      button.dataset.testid = `live-session-${s.id}`;
+      const who = (s.live?.controllers ?? []).map((c) => c.username).join(", ");
+      button.textContent = `#${s.id} · ${s.state} · ${s.controller?.kind ?? "?"}${who ? ` · controlled by ${who}` : ""}`;
+      button.addEventListener("click", () =>
+        guarded(null, async () => {
+          const fresh = await api.get(`/sessions/${s.id}`);
+          if (fresh.patient_id !== state.patientId) await loadPatients(fresh.patient_id);
+          await selectSession(fresh);
+        }),
+      );
+      const item = document.createElement("li");
+      item.append(button);
+      return item;
+    }),
+  );
 }
 
 $("login-form").addEventListener("submit", async (event) => {
@@ -148,6 +206,7 @@ $("login-form").addEventListener("submit", async (event) => {
 });
 
 $("logout").addEventListener("click", () => {
+  sessionStorage.removeItem(CONTROLLING_KEY);
   stopTelemetry();
   stopPolling();
   state.session = null;
@@ -218,10 +277,18 @@ function takesWeights(kind) {
 }
 
 /** α and β only mean something to the optimising controllers: disable them for the others. */
-function syncWeightInputs() {
+function syncWeightInputs({ resetWeights = false } = {}) {
   const kind = $("session-controller").value;
   const weighted = takesWeights(kind);
   for (const id of ["session-alpha", "session-beta"]) $(id).disabled = !weighted;
+  if (resetWeights && weighted) {
+    // each kind's own defaults: optimal's α is not the MPC's
+    const own = state.presets?.controller_defaults?.[kind] ?? {};
+    for (const name of ["alpha", "beta"]) {
+      const value = own[name] ?? state.presets?.defaults?.[name];
+      if (typeof value === "number") $(`session-${name}`).value = String(value);
+    }
+  }
   // researchers see the kind's defaults; only the rows they change are sent
   const defaults = { ...(state.presets?.controller_defaults?.[kind] ?? {}) };
   delete defaults.alpha;
@@ -229,7 +296,7 @@ function syncWeightInputs() {
   sessionParams.set(defaults);
 }
 
-$("session-controller").addEventListener("change", syncWeightInputs);
+$("session-controller").addEventListener("change", () => syncWeightInputs({ resetWeights: true }));
 
 // ---------------------------------------------------------------- patients
 
@@ -259,6 +326,9 @@ async function loadPatients(preferred) {
     [["", state.patients.length ? "— choose a patient —" : "— no patient yet —"], ...state.patients.map((p) => [p.id, patientLabel(p)])],
     preferred ?? state.patientId,
   );
+  // the patient asked for (just created, or a live session's) wins over the one shown before
+  const wanted = preferred ?? state.patientId;
+  if (wanted !== null && wanted !== undefined && state.patients.some((p) => p.id === wanted)) select.value = String(wanted);
   await selectPatient(select.value ? Number(select.value) : null);
 }
 
@@ -267,6 +337,7 @@ async function selectPatient(id) {
   state.patientId = id;
   const patient = state.patients.find((p) => p.id === id);
   $("patient-detail").textContent = patient ? patientDetail(patient) : "";
+  $("session-form-title").textContent = patient ? `New session for ${patient.code}` : "New session";
   $("session-create").disabled = id === null;
   if (changed) $("progress").replaceChildren();
   await loadSessions();
@@ -419,6 +490,13 @@ async function selectSession(session) {
   const other = state.session?.id !== session.id;
   state.session = session;
   if (other) {
+    // another screen controls it (and this one did not): observe until control is handed over
+    const elsewhere = (session.live?.controllers ?? []).filter((c) => c.device !== DEVICE);
+    const mine = Number(sessionStorage.getItem(CONTROLLING_KEY)) === session.id;
+    state.observing = LIVE.has(session.state) && elsewhere.length > 0 && !mine;
+    if (!state.observing && LIVE.has(session.state)) sessionStorage.setItem(CONTROLLING_KEY, String(session.id));
+  }
+  if (other) {
     stopTelemetry();
     live.reset(bedsideOf(session));
     state.summaryOf = null;
@@ -457,8 +535,17 @@ function controllerParamsOf(controller) {
 function renderSession() {
   const s = state.session;
   const st = s?.state ?? null;
+  const safety = s?.live?.safety_state ?? null;
+  const held = safety === "stopped" || safety === "estop";
+  const watching = state.observing && LIVE.has(st);
   $("session-id").textContent = s ? String(s.id) : "–";
-  $("session-state").textContent = st ?? "no session selected";
+  $("session-state").textContent = s ? robotState(s) : "no session selected";
+  $("session-state").dataset.state = held ? safety : (st ?? "");
+  renderSafetyBanner(s);
+  renderControlBanner(s, watching);
+  const dropped = Math.max(s?.live?.dropped_frames ?? 0, s?.dropped_frames ?? 0);
+  $("dropped").hidden = !(dropped > 0);
+  $("dropped").textContent = dropped > 0 ? `${dropped} telemetry frames could not be stored (the report shows when).` : "";
   $("session-summary").textContent = s
     ? `${s.controller?.kind ?? "?"} controller · preset ${s.preset} · ${s.exoskeleton} exoskeleton · ` +
       `${formatNumber(s.speed_kmh)} km/h · ${formatNumber(s.duration_s)} s planned` +
@@ -466,9 +553,12 @@ function renderSession() {
       (s.live?.link_loss ? ` · dashboard link lost: ${s.live.link_loss}` : "")
     : "";
   $("session-start").disabled = st !== "created";
-  $("session-pause").disabled = st !== "running";
-  $("session-resume").disabled = st !== "paused";
-  $("session-stop").disabled = !LIVE.has(st);
+  $("session-pause").disabled = st !== "running" || held || watching;
+  $("session-resume").disabled = st !== "paused" || held || state.latched || watching;
+  $("session-resume").title = held
+    ? "A safety stop or the e-stop holds: reset it first"
+    : "Assistance ramps back in from zero over 2 s";
+  $("session-stop").disabled = !LIVE.has(st) || watching;
   $("session-discard").disabled = st !== "created";
   $("reports").hidden = !TERMINAL.has(st);
   $("summary-panel").hidden = !TERMINAL.has(st);
@@ -482,7 +572,7 @@ function renderSession() {
   for (const name of ["alpha", "beta"]) {
     const slider = $(`${name}-slider`);
     const scale = state.scales[name];
-    slider.disabled = !LIVE.has(st) || st === "starting" || !weighted || !scale;
+    slider.disabled = !LIVE.has(st) || st === "starting" || !weighted || !scale || watching;
     const value = s ? (s[name] ?? state.presets?.defaults?.[name]) : null;
     if (scale && typeof value === "number" && !slider.matches(":active, :focus")) {
       slider.value = String(scale.toSlider(value));
@@ -495,6 +585,68 @@ function renderSession() {
   live.setFallback(s?.live ?? null, TERMINAL.has(st));
   suggestion.setSession(s ?? null);
 }
+
+/** A stop holds the session: say what, where, how far, and what to do (never scrolls away). */
+function renderSafetyBanner(s) {
+  const live = s?.live ?? null;
+  const safety = live?.safety_state ?? null;
+  const stop = live?.stop ?? (safety === "estop" ? { kind: "estop" } : null);
+  const show = LIVE.has(s?.state) && (safety === "stopped" || safety === "estop");
+  $("safety-banner").hidden = !show;
+  if (!show) {
+    $("safety-reset-ask").hidden = true;
+    return;
+  }
+  const shown = stop ?? { kind: "unknown", message: "a safety stop" };
+  const cause = `Stopped by safety: ${stopCause(shown)}${typeof shown.t_s === "number" ? ` at ${shown.t_s.toFixed(2)} s` : ""}.`;
+  if ($("safety-banner-cause").textContent !== cause) $("safety-banner-cause").textContent = cause;
+  const advice = stopAdvice(shown);
+  if ($("safety-banner-advice").textContent !== advice) $("safety-banner-advice").textContent = advice;
+  // the e-stop has its own reset, apart (top of the page); this one is the session's own
+  $("safety-reset").hidden = safety !== "stopped" || state.observing;
+}
+
+function renderControlBanner(s, watching) {
+  $("control-banner").hidden = !watching;
+  if (!watching) return;
+  const who = (s.live?.controllers ?? []).filter((c) => c.device !== DEVICE).map((c) => c.username);
+  $("control-text").textContent = who.length
+    ? `Observing: ${[...new Set(who)].join(", ")} controls this session from another screen. The E-STOP works from here.`
+    : "Observing: this screen changes nothing. The E-STOP works from here.";
+}
+
+$("take-control").addEventListener("click", () =>
+  guarded($("control-error"), async () => {
+    if (!state.session) return;
+    state.observing = false;
+    sessionStorage.setItem(CONTROLLING_KEY, String(state.session.id));
+    stopTelemetry();
+    ensureTelemetry({ takeControl: true });
+    renderSession();
+    message(`This screen now controls session ${state.session.id}.`);
+  }),
+);
+
+$("safety-reset").addEventListener("click", () => {
+  $("safety-reset-ask").hidden = false;
+  $("safety-reset-reason").focus();
+});
+$("safety-reset-cancel").addEventListener("click", () => {
+  $("safety-reset-ask").hidden = true;
+});
+$("safety-reset-confirm").addEventListener("click", () =>
+  guarded($("safety-reset-error"), async () => {
+    const s = state.session;
+    if (!s) return;
+    const reason = $("safety-reset-reason").value.trim();
+    if (!reason) throw new Error("Give a reason for the reset (what was checked).");
+    await api.post(`/sessions/${s.id}/safety/reset`, { reason });
+    $("safety-reset-ask").hidden = true;
+    $("safety-reset-reason").value = "";
+    message(`Safety reset for session ${s.id}: it is paused at zero torque. Press Resume to ramp assistance back in.`, { sticky: true });
+    await refreshSession(true);
+  }),
+);
 
 async function refreshSession(force = false) {
   if (!state.session || !api.token) return;
@@ -530,10 +682,16 @@ for (const action of ["start", "pause", "resume", "stop"]) {
       try {
         const reply = await api.post(`/sessions/${state.session.id}/${action}`);
         state.session = reply;
+        if (action === "start") {
+          state.observing = false;
+          sessionStorage.setItem(CONTROLLING_KEY, String(reply.id));
+        }
+        if (action === "resume") message("Resumed: assistance ramps back in from zero over 2 s.");
       } finally {
         button.removeAttribute("aria-busy");
         delete $("session-state").dataset.busy;
         if ($("message").textContent === BUSY_TEXT[action]) message(null);
+        if (action === "stop") sessionStorage.removeItem(CONTROLLING_KEY);
         renderSession();
       }
       ensureTelemetry();
@@ -559,7 +717,7 @@ function setConnection(status, info) {
 }
 
 /** Open the socket while the selected session runs (or is paused), close it once it ended. */
-function ensureTelemetry() {
+function ensureTelemetry({ takeControl = false } = {}) {
   const s = state.session;
   if (!s || !LIVE.has(s.state)) {
     // let the last frames arrive, then close
@@ -570,11 +728,26 @@ function ensureTelemetry() {
   if (!api.token) return;
   const id = s.id;
   const client = state.telemetry ?? new TelemetryClient({
-    url: async () => telemetryUrl(id, await api.post("/stream-tickets")),
-    onFrame: (frame) => live.onFrame(frame),
+    url: async () => {
+      const url = telemetryUrl(id, await api.post("/stream-tickets"), { control: !state.observing, device: DEVICE, takeControl });
+      takeControl = false; // once: a reconnection keeps what the server holds
+      return url;
+    },
+    onFrame: (frame) => {
+      live.onFrame(frame);
+      legView.onFrame(frame);
+    },
     onReply: onSocketReply,
     // the loop has ended (duration reached, a fault): the REST state says how
-    onNotice: (notice) => notice.type === "end" && guarded(null, () => refreshSession()),
+    onNotice: (notice) => {
+      if (notice.type === "end") guarded(null, () => refreshSession());
+      if (notice.type === "control" && notice.controlling === false) {
+        state.observing = true;
+        if (Number(sessionStorage.getItem(CONTROLLING_KEY)) === id) sessionStorage.removeItem(CONTROLLING_KEY);
+        message(`${notice.by ?? "Another screen"} took control of session ${id}: this screen now observes.`, { sticky: true });
+        renderSession();
+      }
+    },
     onStatus: (status, info) => {
       state.telemetryStatus = status;
       if (status === "refused") setConnection("refused", info);
@@ -695,6 +868,8 @@ $("controller-apply").addEventListener("click", () =>
 function setLatched(latched) {
   state.latched = Boolean(latched);
   $("estop-latched").hidden = !state.latched;
+  $("estop-reset-panel").hidden = !state.latched;
+  if (!state.latched) $("estop-reset-ask").hidden = true;
 }
 
 async function estop() {
@@ -737,12 +912,25 @@ document.addEventListener("keydown", (event) => {
   }
 });
 
-$("estop-reset").addEventListener("click", () =>
+// Resetting is two clicks, apart from the E-STOP button: a reset must be meant.
+$("estop-reset").addEventListener("click", () => {
+  $("estop-reset-ask").hidden = false;
+});
+$("estop-reset-cancel").addEventListener("click", () => {
+  $("estop-reset-ask").hidden = true;
+});
+$("estop-reset-confirm").addEventListener("click", () =>
   guarded(null, async () => {
     const reply = await api.post("/estop/reset");
     setLatched(reply.latched);
-    message(reply.latched ? "E-stop still latched." : "E-stop reset.");
-    await refreshSession();
+    const ids = Array.isArray(reply.sessions) && reply.sessions.length ? `Sessions ${reply.sessions.join(", ")} are` : "Every session is";
+    message(
+      reply.latched
+        ? "E-stop still latched."
+        : `E-stop reset. ${ids} paused at zero torque: press Resume on each to ramp assistance back in over 2 s.`,
+      { sticky: true },
+    );
+    await refreshSession(true);
   }),
 );
 
@@ -789,16 +977,7 @@ for (const link of document.querySelectorAll("[data-path]")) {
 
 // ---------------------------------------------------------------- viewer
 
-async function loadViewer() {
-  const reply = await api.get("/viewer");
-  const frame = $("viewer");
-  if (reply?.enabled && reply.url) {
-    if (frame.src !== reply.url) frame.src = reply.url;
-    $("viewer-box").hidden = false;
-  } else {
-    $("viewer-box").hidden = true;
-  }
-}
+// The leg view (3D or its 2D fallback) is opt-in per screen: js/legview.js.
 
 // ---------------------------------------------------------------- polling and drawing
 
@@ -828,6 +1007,7 @@ setInterval(() => {
 
 function frameLoop() {
   live.render();
+  legView.render();
   requestAnimationFrame(frameLoop);
 }
 requestAnimationFrame(frameLoop);

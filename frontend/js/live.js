@@ -63,6 +63,7 @@ export class LivePanel {
     this.root = root;
     this.badge = byTestId("safety-state", root);
     this.events = byTestId("safety-events", root);
+    this.notices = byTestId("safety-notices", root);
     this.jointSelect = byTestId("plot-joint", root);
     this.bedside = new Bedside(byTestId("effort-gauges", root), root);
     this.hosts = {
@@ -113,6 +114,8 @@ export class LivePanel {
     this.activeEvents = new Set();
     this.markedAt = new Map();
     this.events.replaceChildren();
+    this.notices.replaceChildren();
+    this.noticeKey = "";
     this.fallback = null;
     this.safety = null;
     this.lastSafety = null;
@@ -164,7 +167,9 @@ export class LivePanel {
     }
     const shown = this.held.state;
     if (shown !== this.badge.textContent || this.badge.classList.contains("badge-stale")) this.setBadge(shown, false);
-    this.logEvents(frame.t, frame.safety?.events);
+    const stopping = (state === "stopped" || state === "estop") && this.lastSafety !== state;
+    this.logEvents(frame.t, frame.safety?.events, stopping);
+    this.showNotices(frame.safety?.notices);
     const joints = frame.joints && typeof frame.joints === "object" ? frame.joints : {};
     const names = Object.keys(joints);
     if (names.some((j) => !this.joints.includes(j))) {
@@ -204,12 +209,25 @@ export class LivePanel {
     }
   }
 
-  logEvents(t, events) {
+  /**
+   * The low-priority notices standing (ROM warnings with hysteresis): a quiet list that
+   * clears by itself, not a badge that never does.
+   */
+  showNotices(notices) {
+    const list = Array.isArray(notices) ? notices : [];
+    const key = list.map((n) => n?.message ?? "").join("\n");
+    if (key === this.noticeKey) return;
+    this.noticeKey = key;
+    this.notices.replaceChildren(...list.map((n) => el("li", { "data-priority": n?.priority ?? "low" }, String(n?.message ?? ""))));
+  }
+
+  /** Events, newest first; a stop (high priority) is kept for the whole session. */
+  logEvents(t, events, stopping = false) {
     const now = new Set(Array.isArray(events) ? events.map(String) : []);
     for (const event of now) {
       if (this.activeEvents.has(event)) continue;
       const stamp = typeof t === "number" ? `t = ${t.toFixed(2)} s: ` : "";
-      this.events.prepend(el("li", {}, stamp + event));
+      this.events.prepend(el("li", { class: stopping ? "stop" : false, "data-testid": stopping ? "stop-event" : false }, stamp + event));
       // one marker per kind of event every SAFETY_MARK_S: a limit brushed at every step
       // would otherwise bury the curves
       const kind = event.split(/[:( ]/)[0];
@@ -217,7 +235,8 @@ export class LivePanel {
         this.markedAt.set(kind, t);
         this.mark("safety", kind.replace(/_/g, " "), t);
       }
-      while (this.events.children.length > MAX_EVENTS) this.events.lastElementChild.remove();
+      const routine = [...this.events.children].filter((li) => !li.classList.contains("stop"));
+      for (const li of routine.slice(MAX_EVENTS)) li.remove();
     }
     this.activeEvents = now;
   }

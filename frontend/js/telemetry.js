@@ -40,11 +40,16 @@ export class RateMeter {
  * @param {number|string} sessionId
  * @param {{ticket: string} | string} auth a single-use stream ticket (POST /api/stream-tickets;
  *   the dashboard's way: no bearer token in a URL), or a bearer token (scripts)
+ * @param {{rateHz?: number, format?: string, control?: boolean, device?: string, takeControl?: boolean}} [options]
+ *   `control: false` observes; `device` names this screen (kept across a reload);
+ *   `takeControl` makes this socket the session's only controlling one
  */
-export function telemetryUrl(sessionId, auth, { rateHz = 50, format = "json" } = {}) {
+export function telemetryUrl(sessionId, auth, { rateHz = 50, format = "json", control = true, device = "", takeControl = false } = {}) {
   const scheme = window.location.protocol === "https:" ? "wss" : "ws";
   const credential = typeof auth === "string" ? { token: auth } : { ticket: auth.ticket };
-  const query = new URLSearchParams({ ...credential, rate_hz: String(rateHz), format });
+  const query = new URLSearchParams({ ...credential, rate_hz: String(rateHz), format, control: String(control) });
+  if (device) query.set("device", device);
+  if (takeControl && control) query.set("take_control", "true");
   return `${scheme}://${window.location.host}/ws/sessions/${sessionId}/telemetry?${query}`;
 }
 

@@ -178,11 +178,19 @@ def test_therapist_runs_a_session_end_to_end(
     expect(page.locator(tid("estop"))).to_be_visible()
     expect(page.locator(tid("controller-panel"))).to_be_hidden()  # researcher only
 
-    # the 3D view is embedded where the server says it is; nothing else is fetched elsewhere
+    # the leg view is opt-in: nothing loads until asked; headless Chromium renders WebGL in
+    # software, so the page offers the 2D stick figure, and the 3D view one click further
     viewer = api_get(page, "/viewer")["body"]
     assert viewer["enabled"] is True  # live_server serves it (on a free port)
-    expect(page.locator(tid("viewer"))).to_have_attribute("src", viewer["url"])
     expect(page.locator(tid("viewer-box"))).to_be_visible()
+    assert page.locator(tid("viewer")).get_attribute("src") in (None, "about:blank")
+    page.click(tid("viewer-toggle"))
+    expect(page.locator(tid("stick-figure"))).to_be_visible()
+    expect(page.locator(tid("viewer-note"))).to_contain_text("no graphics hardware")
+    page.click(tid("viewer-3d-anyway"))
+    expect(page.locator(tid("viewer"))).to_have_attribute("src", viewer["url"])
+    page.click(tid("viewer-toggle"))  # off again: the rest of the test needs the CPUs
+    expect(page.locator(tid("viewer"))).to_have_attribute("src", "about:blank")
 
     create_patient(page, "BRW-001")
     session_id = create_session(page, "mpc")
@@ -233,7 +241,7 @@ def test_therapist_runs_a_session_end_to_end(
     )
 
     page.click(tid("session-pause"))
-    expect(page.locator(tid("session-state"))).to_have_text("paused")
+    expect(page.locator(tid("session-state"))).to_have_text(re.compile("^paused"))
     expect(page.locator(tid("session-resume"))).to_be_enabled()
     page.click(tid("session-resume"))
     expect(page.locator(tid("session-state"))).to_have_text("running")
@@ -245,8 +253,10 @@ def test_therapist_runs_a_session_end_to_end(
     assert api_get(page, "/estop")["body"]["latched"] is True
 
     page.click(tid("estop-reset"))
+    page.click(tid("estop-reset-confirm"))
     expect(page.locator(tid("estop-latched"))).to_be_hidden()
     assert api_get(page, "/estop")["body"]["latched"] is False
+    expect(page.locator(tid("session-state"))).to_have_text(re.compile("^paused"))
 
     expect(page.locator(tid("session-stop"))).to_be_enabled()
     page.click(tid("session-stop"))
@@ -292,6 +302,7 @@ def test_out_of_range_alpha_shows_the_servers_message(
     expect(page.locator(tid("estop-latched"))).to_be_visible()
     assert api_get(page, "/estop")["body"]["latched"] is True
     page.click(tid("estop-reset"))
+    page.click(tid("estop-reset-confirm"))
     expect(page.locator(tid("estop-latched"))).to_be_hidden()
     assert api_get(page, "/estop")["body"]["latched"] is False
 

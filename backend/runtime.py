@@ -44,6 +44,9 @@ PUMP_PERIOD_S = 0.02
 START_TIMEOUT_S = 180.0
 """A first session on a fresh install compiles the numba kernels in its warm-up."""
 RECENT_EVENTS = 50
+RECORDER_QUEUE_S = 12.0
+"""Telemetry the recorder may hold while its writer is held up (a locked database): sized in
+time, so seconds of delay cost no frame."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -120,6 +123,7 @@ class SessionRuntime:
         )
         self.recorder: Recorder | None = None
         self._reader: TelemetryReader | None = None
+        self._reader_lost = 0
         self._pump: threading.Thread | None = None
         self._stop_pump = threading.Event()
         self._end_lock = threading.Lock()
@@ -151,7 +155,13 @@ class SessionRuntime:
             self.process.close()
             raise SessionRuntimeError(f"session {self.session_id}: stopped while starting")
         self._reader = self.process.reader(from_start=True)
-        self.recorder = Recorder(self.database, self.session_id).start()
+        rate_hz = self.setup.control_rate_hz
+        self.recorder = Recorder(
+            self.database,
+            self.session_id,
+            capacity_frames=min(100_000, round(RECORDER_QUEUE_S * rate_hz)),
+        ).start()
+        self._reader_lost = 0
         self._pump = threading.Thread(
             target=self._run_pump, name=f"pump-{self.session_id}", daemon=True
         )
@@ -236,7 +246,14 @@ class SessionRuntime:
     def _drain(self) -> None:
         if self._reader is None or self.recorder is None:
             return
-        for row in self._reader.read():
+        rows = self._reader.read()
+        lost = self._reader.dropped - self._reader_lost
+        if lost > 0 and len(rows):  # the pump fell a whole ring behind: say where
+            self._reader_lost += lost
+            dt = self.setup.dt_s
+            first_t = float(rows[0][0])
+            self.recorder.note_lost(lost, first_t - lost * dt, first_t - dt)
+        for row in rows:
             self.recorder.submit_packed(row)
         for event in self._reader.events():
             if event.kind in STOP_KINDS and self.active_stop is None:

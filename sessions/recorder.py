@@ -10,11 +10,14 @@ Guarantees:
 
 * **never blocks**: if the writer falls behind (a slow disk, a locked database, a server far
   away) and ``capacity_frames`` frames are waiting, new frames are dropped and counted; the
-  count is stored in the session (``dropped_frames``) with the next commit. Events (safety,
-  patient estimates) are never dropped: they are rare;
+  count is stored in the session (``dropped_frames``) with the next commit, and each run of
+  dropped frames becomes a ``telemetry_dropped`` event with its time span (the session view
+  and the report show it: nothing is lost silently). The server sizes the queue in time
+  (12 s of frames): a writer held up for seconds catches up and loses nothing. Events
+  (safety, patient estimates) are never dropped: they are rare;
 * **at most about a second lost on a crash**: the writer commits at least every
-  ``flush_interval_s`` (0.5 s) and at most ``capacity_frames`` (0.5 s at 200 Hz) wait in
-  the queue, so a process killed with SIGKILL loses at most ~1 s of telemetry; SQLite's WAL
+  ``flush_interval_s`` (0.5 s), so a process killed with SIGKILL while the writer keeps up
+  loses at most ~1 s of telemetry (what waits in the queue beyond that); SQLite's WAL
   and PostgreSQL keep every committed transaction;
 * **a dead owner is found**: each commit refreshes the session's heartbeat; the next start
   marks a session whose process died ``interrupted`` (:func:`sessions.repository.mark_interrupted`).
@@ -53,6 +56,7 @@ from sessions.telemetry import chunk_values, next_seq
 log = logging.getLogger(__name__)
 
 _STEP = PACKED_COLUMNS.index("step")
+_T = PACKED_COLUMNS.index("t_s")
 _POLL_S = 0.05
 """Longest the writer sleeps on an empty queue (so heartbeats and flushes stay on time)."""
 
@@ -162,6 +166,7 @@ class Recorder:
         self._failed_commits = 0  # writer thread
         self._lost = 0  # writer thread: frames taken but never stored
         self._error: BaseException | None = None
+        self._gap: list[float] | None = None  # loop thread: [first t, last t, count] dropped
         self._thread: threading.Thread | None = None
         self._accepting = False
         self._closed = False
@@ -187,10 +192,42 @@ class Recorder:
         if self._submitted - self._dropped - self._taken >= self.capacity_frames:
             self._submitted += 1
             self._dropped += 1
+            t = float(item.t_s if isinstance(item, TelemetryFrame) else item[_T])
+            self._note_gap(t, t, 1)
             return False
         self._submitted += 1
+        self._end_gap()
         self._queue.put(item)
         return True
+
+    def note_lost(self, count: int, first_t_s: float, last_t_s: float) -> None:
+        """Frames lost before they reached this recorder (a reader that fell a whole ring
+        behind): counted and recorded as a gap like the recorder's own drops."""
+        if count <= 0:
+            return
+        self._submitted += count
+        self._dropped += count
+        self._note_gap(first_t_s, last_t_s, count)
+        self._end_gap()
+
+    def _note_gap(self, first_t: float, last_t: float, count: int) -> None:
+        if self._gap is None:
+            self._gap = [first_t, last_t, float(count)]
+        else:
+            self._gap[1], self._gap[2] = last_t, self._gap[2] + count
+
+    def _end_gap(self) -> None:
+        """A run of dropped frames ended: one event with its span (events are never dropped)."""
+        if self._gap is None:
+            return
+        first, last, count = self._gap
+        self._gap = None
+        self.submit_safety_event(
+            "telemetry_dropped",
+            first,
+            value=count,
+            message=f"{int(count)} telemetry frames not stored, {first:.3f}-{last:.3f} s",
+        )
 
     def submit_patient_estimate(
         self,
@@ -274,6 +311,7 @@ class Recorder:
                 or did not finish within ``timeout_s``.
         """
         self._accepting = False
+        self._end_gap()
         if self._thread is not None and not self._closed:
             self._queue.put(_STOP)
             self._thread.join(timeout_s)

@@ -9,13 +9,13 @@ import time
 
 import numpy as np
 import pytest
-from sqlalchemy import delete, text
+from sqlalchemy import delete, select, text
 
 from controller.runtime.telemetry import TelemetryFrame, frames_from_result
 from controller.sim.metrics import rms_per_step
 from sessions.db import Database, make_engine
 from sessions.errors import RecorderError, SessionClosedError, StoreConfigError
-from sessions.models import TherapySession
+from sessions.models import SafetyEvent, TherapySession
 from sessions.progress import step_series
 from sessions.recorder import Recorder
 from sessions.repository import create_patient, create_session, get_session, transition
@@ -185,11 +185,52 @@ def test_slow_writer_drops_are_counted_and_the_loop_never_blocks(
     np.testing.assert_array_equal(stored.rows, np.stack([frames[i].pack() for i in index]))
     before = index[index < lock_from]
     assert before.size >= 0.95 * lock_from  # before the lock the writer kept up
+    # every dropped frame is in a telemetry_dropped event whose span holds it: nothing silent
+    gaps = _drop_events(database, sid)
+    assert sum(int(g.value) for g in gaps) == stats.dropped
+    missing = sorted(set(range(total)) - set(index.tolist()))
+    for i in missing:
+        t = i / RATE_HZ
+        assert any(g.t_s - 1e-6 <= t <= _span_end(g) + 1e-6 for g in gaps), t
     print(
         f"\n[{database.engine.dialect.name}] submit latency p50 {np.median(latency_s) * 1e6:.1f} us, "
         f"p99.9 {np.percentile(latency_s, 99.9) * 1e6:.1f} us, max {latency_s.max() * 1e6:.1f} us; "
         f"dropped {stats.dropped} of {total} ({locked} submitted while locked)"
     )
+
+
+def _drop_events(database: Database, sid: int) -> list[SafetyEvent]:
+    with database.session() as db:
+        return list(
+            db.scalars(
+                select(SafetyEvent)
+                .where(SafetyEvent.session_id == sid, SafetyEvent.kind == "telemetry_dropped")
+                .order_by(SafetyEvent.t_s)
+            )
+        )
+
+
+def _span_end(event: SafetyEvent) -> float:
+    """The last dropped frame's time, from the event's message (``…, a-b s``)."""
+    return float(event.message.rsplit("-", 1)[1].removesuffix(" s"))
+
+
+def test_frames_lost_upstream_are_counted_with_their_span(database: Database, sim_runs) -> None:
+    frames = list(frames_from_result(sim_runs[40.0]))[:300]
+    sid = _running_session(database, "P-GAP")
+    with Recorder(database, sid, capacity_frames=len(frames)) as rec:
+        for frame in frames[:100]:
+            rec.submit(frame)
+        rec.note_lost(50, frames[100].t_s, frames[149].t_s)  # a reader a ring behind
+        for frame in frames[150:]:
+            rec.submit(frame)
+    assert rec.stats.dropped == 50 and rec.stats.recorded == 250
+    (gap,) = _drop_events(database, sid)
+    assert int(gap.value) == 50
+    assert gap.t_s == pytest.approx(frames[100].t_s)
+    assert _span_end(gap) == pytest.approx(frames[149].t_s, abs=1e-3)
+    with database.session() as db:
+        assert get_session(db, sid).dropped_frames == 50
 
 
 def test_a_failing_writer_never_stops_the_loop_and_close_reports_it(

@@ -1,17 +1,36 @@
-"""Run every benchmark and print one table (``--json`` for machine-readable output)."""
+"""Run every benchmark and print one table (``--json`` for machine-readable output).
+
+The last table, ``under_load``, is the real-time loop on the CAN emulator idle and while a
+server streams to 10 sockets, renders a report and takes a login flood (bench_load.py).
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
+from typing import Any
 
 from benchmarks.bench_dynamics import bench_forward_dynamics
 from benchmarks.bench_estimation import bench_estimation
 from benchmarks.bench_estop import bench_estop
+from benchmarks.bench_load import bench_load
+from benchmarks.bench_load import print_table as print_load_table
 from benchmarks.bench_loop import bench_loop
 from benchmarks.bench_simulation import bench_simulation
 from benchmarks.bench_tick import bench_ticks
 from benchmarks.bench_websocket import bench_websocket
+
+BENCHMARKS: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
+    "forward_dynamics": lambda a: bench_forward_dynamics(),
+    "simulation": lambda a: bench_simulation(a.steps),
+    "estimation": lambda a: bench_estimation(),
+    "mpc_tick": lambda a: bench_ticks(),
+    "realtime_loop": lambda a: bench_loop(a.loop_duration),
+    "websocket_fan_out": lambda a: bench_websocket(a.ws_duration, a.ws_clients),
+    "estop": lambda a: bench_estop(a.estop_presses),
+    "under_load": lambda a: bench_load(a.load_duration, a.ws_clients),
+}
 
 
 def main() -> None:
@@ -30,20 +49,24 @@ def main() -> None:
     parser.add_argument(
         "--estop-presses", type=int, default=40, help="e-stop presses per condition"
     )
+    parser.add_argument(
+        "--load-duration",
+        type=float,
+        default=20.0,
+        help="seconds of the loop per condition of the under-load table",
+    )
+    parser.add_argument(
+        "--only", action="append", choices=sorted(BENCHMARKS), help="run only these (repeatable)"
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
     results = {
-        "forward_dynamics": bench_forward_dynamics(),
-        "simulation": bench_simulation(args.steps),
-        "estimation": bench_estimation(),
-        "mpc_tick": bench_ticks(),
-        "realtime_loop": bench_loop(args.loop_duration),
-        "websocket_fan_out": bench_websocket(args.ws_duration, args.ws_clients),
-        "estop": bench_estop(args.estop_presses),
+        name: BENCHMARKS[name](args) for name in BENCHMARKS if name in (args.only or BENCHMARKS)
     }
     if args.json:
         print(json.dumps(results, indent=2))
         return
+    load = results.pop("under_load", None)
     for name, rows in results.items():
         print(f"\n== {name}")
         for key, value in rows.items():
@@ -52,6 +75,9 @@ def main() -> None:
                 if isinstance(value, float)
                 else f"  {key:<40} {value!s:>12}"
             )
+    if load is not None:
+        print("\n== under_load")
+        print_load_table(load)
 
 
 if __name__ == "__main__":

@@ -104,9 +104,9 @@ def benchmark_loop(
         spin_s: sleep-then-spin margin (0: sleep only, the baseline).
         progress: ``progress(done_ticks, total_ticks)`` while it runs.
         realtime_priority: SCHED_FIFO priority of the loop process (None: normal).
-        plant_options: options of the plant; for ``can-emulator`` the TxPDO timeout defaults
-            to 90 % of the period here (the emulator computes the leg's physics in the same
-            process, about 0.3 ms per SYNC, which a real drive does not).
+        plant_options: options of the plant (``can-emulator``: the drive is emulated in a
+            child process of the loop process, on a private ``exotutor-unix`` bus, so the
+            loop process holds only what an installation runs).
 
     Returns:
         ``{"rate_hz", "lateness_p50_us", "lateness_p99_us", "misses", "ticks", "skipped",
@@ -123,7 +123,15 @@ def benchmark_loop(
         raise ConfigError(f"plant = {plant!r}: allowed values are sim, can-emulator")
     setup = SimulationSetup(control_rate_hz=rate_hz)
     ticks = max(1, round(rate_hz * duration_s))
-    config = LoopConfig(setup=setup, plant=plant, max_ticks=ticks, spin_s=spin_s, autostart=False)
+    config = LoopConfig(
+        setup=setup,
+        plant=plant,
+        plant_options=dict(plant_options or {}),
+        max_ticks=ticks,
+        spin_s=spin_s,
+        autostart=False,
+        realtime_priority=realtime_priority,
+    )
     streamed = 0
     with LoopProcess(config) as proc:
         streamer = TelemetryStreamer(proc.channel).start() if stream else None

@@ -113,6 +113,7 @@ class CanPlant(Plant):
         self._drive_index: list[int] = []
         self._heartbeat_period_s = self.settings.host_heartbeat_ms / 1000.0
         self._heartbeat_t = 0.0
+        self._heartbeat_payload = bytes([NMT_STATE_OPERATIONAL])
         self._t0 = 0.0
         self._timeout_s = self.settings.tpdo_timeout_for(self.setup.dt_s)
 
@@ -151,15 +152,19 @@ class CanPlant(Plant):
 
     def _send_heartbeat(self, now: float) -> None:
         assert self.net is not None
-        self.net.send(0x700 + self.settings.host_node_id, bytes([NMT_STATE_OPERATIONAL]))
+        self.net.send(*self._heartbeat_frame(now))
+
+    def _heartbeat_frame(self, now: float) -> tuple[int, bytes]:
         self._heartbeat_t = now
+        return 0x700 + self.settings.host_node_id, self._heartbeat_payload
 
     def _read(self) -> PlantMeasurement:
         # The SYNC goes out even when a drive's heartbeat is lost: the zero torque the loop
         # wrote after the trip takes effect only at a SYNC (synchronous RxPDO).
         now = self._clock()
+        before: list[tuple[int, bytes]] = []  # sent in one batch with the SYNC
         if now - self._heartbeat_t >= self._heartbeat_period_s:
-            self._send_heartbeat(now)
+            before.append(self._heartbeat_frame(now))
         lost: PlantError | None = None
         for drive in self.drives:
             try:
@@ -167,7 +172,7 @@ class CanPlant(Plant):
             except PlantError as err:
                 lost = lost or err
         try:
-            measurement = self._sample()
+            measurement = self._sample(before=before)
         except PlantError:
             if lost is not None:
                 raise lost from None
@@ -176,7 +181,9 @@ class CanPlant(Plant):
             raise lost
         return measurement
 
-    def _sample(self, timeout_s: float | None = None) -> PlantMeasurement:
+    def _sample(
+        self, timeout_s: float | None = None, before: list[tuple[int, bytes]] | None = None
+    ) -> PlantMeasurement:
         assert self.net is not None
         timeout_s = self._timeout_s if timeout_s is None else timeout_s
         drives = self.drives
@@ -184,9 +191,12 @@ class CanPlant(Plant):
             for drive in drives:
                 drive.got = 0
         t_s = self._clock() - self._t0
-        self.net.send(SYNC_COB_ID, b"")
+        if before:
+            self.net.send_many([*before, (SYNC_COB_ID, b"")])
+        else:
+            self.net.send(SYNC_COB_ID, b"")
         with self._received:
-            arrived = self._received.wait_for(lambda: all(d.got == 3 for d in drives), timeout_s)
+            arrived = self._received.wait_for(self._all_received, timeout_s)
         if not arrived:
             late = [f"{d.joint} (node {d.node_id})" for d in drives if d.got != 3]
             raise PlantTimeoutError(
@@ -202,9 +212,18 @@ class CanPlant(Plant):
             q[index], qd[index] = encoder.read()
         return PlantMeasurement(JointState(t_s, q, qd), tau)
 
+    def _all_received(self) -> bool:
+        return all(d.got == 3 for d in self.drives)
+
     def _write(self, command_nm: NDArray[np.float64]) -> None:
-        for index, drive in zip(self._drive_index, self.drives, strict=True):
-            drive.send_torque(float(command_nm[index]))
+        assert self.net is not None
+        commands = command_nm.tolist()
+        self.net.send_many(
+            [
+                drive.torque_frame(commands[index])
+                for index, drive in zip(self._drive_index, self.drives, strict=True)
+            ]
+        )
 
     def _recover(self) -> None:
         for drive in self.drives:

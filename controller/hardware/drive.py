@@ -439,9 +439,15 @@ class CanDrive:
         Raises:
             PlantConnectionError: the frame was not sent.
         """
+        self.net.send(*self.torque_frame(tau_nm, controlword))
+
+    def torque_frame(
+        self, tau_nm: float, controlword: int = CW_ENABLE_OPERATION
+    ) -> tuple[int, bytes]:
+        """The RxPDO of :meth:`send_torque`, to send (the plant batches all drives')."""
         counts = round(self.transmission.joint_to_motor_nm(tau_nm) / self._torque_unit_nm)
         counts = max(-self._target_limit, min(self._target_limit, counts))
-        self.net.send(0x200 + self.node_id, self._rx.pack(controlword, counts))
+        return 0x200 + self.node_id, self._rx.pack(controlword, counts)
 
     def check_alive(self, now: float) -> None:
         """Heartbeat supervision.

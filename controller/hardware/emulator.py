@@ -24,6 +24,7 @@ to the drive's quantisation (‰ of rated torque, encoder increments, rpm).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import threading
@@ -57,6 +58,7 @@ from controller.hardware.pdo import (
 from controller.hardware.profiles import EPOS4, DriveProfile, drive_profile
 from controller.hardware.settings import CanSettings, Transmission
 from controller.model.conventions import JOINTS
+from controller.runtime.plant import PlantConnectionError
 from controller.runtime.sim_plant import WorldLog, WorldStepper
 from controller.sim.simulator import SimulationSetup
 from controller.types import JointState
@@ -628,7 +630,6 @@ class DriveEmulator:
             q, qd = simulated.read()
             if math.isfinite(q) and math.isfinite(qd):  # a broken transfer sends nothing
                 encoder_frames.append((cob_id, wire.encode(q, qd)))
-        self._send_frames(encoder_frames)
         with self.lock:
             frames: list[tuple[int, bytes]] = []
             for drive in self.drives:
@@ -636,30 +637,37 @@ class DriveEmulator:
                 frames += drive.publish(
                     float(sample.q_rad[i]), float(sample.qd_rad_s[i]), float(delivered[i])
                 )
-            self.transmit(frames)
+            self.transmit(frames, encoder_frames)
 
-    def transmit(self, frames: list[tuple[int, bytes]]) -> None:
-        """Send one SYNC's TxPDOs, or drop or delay them as injected."""
+    def transmit(
+        self, frames: list[tuple[int, bytes]], others: list[tuple[int, bytes]] | None = None
+    ) -> None:
+        """Send one SYNC's TxPDOs, or drop or delay them as injected; ``others`` (the bus
+        encoders' frames, which no injection touches) go first, in the same batch."""
+        others = others or []
         if self._drop_tpdos is None:
+            self._send_frames(others)
             return
         if self._drop_tpdos > 0:
             self._drop_tpdos -= 1
+            self._send_frames(others)
             return
         if self._delay_s > 0.0:
+            self._send_frames(others)
             timer = threading.Timer(self._delay_s, self._send_frames, args=(frames,))
             timer.daemon = True
             self._timers = [t for t in self._timers if t.is_alive()]
             self._timers.append(timer)
             timer.start()
             return
-        self._send_frames(frames)
+        self._send_frames(others + frames)
 
     def _send_frames(self, frames: list[tuple[int, bytes]]) -> None:
-        for cob_id, payload in frames:
-            try:
-                self.net.network.send_message(cob_id, payload)
-            except (can.CanError, RuntimeError):
-                return  # a drive that cannot send is a silent drive
+        """In order, in one batch where the bus allows (one wake-up of the host)."""
+        if not frames:
+            return
+        with contextlib.suppress(PlantConnectionError):  # a drive that cannot send is silent
+            self.net.send_many(frames)
 
     # -- fault injection ---------------------------------------------------------------------------
 

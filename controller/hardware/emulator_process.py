@@ -284,8 +284,7 @@ class EmulatorProcess:
             status, info = self._conn.recv()
         except (EOFError, OSError) as err:
             raise PlantConnectionError(
-                f"drive emulator (pid {self.pid}) died while starting "
-                f"(exit {self._process.poll()})"
+                f"drive emulator (pid {self.pid}) died while starting (exit {self._process.poll()})"
             ) from err
         if status != "ready":
             raise PlantConnectionError(f"drive emulator failed: {info}")

@@ -90,6 +90,29 @@ class CanNetwork:
         except (can.CanError, RuntimeError, OSError) as err:
             raise PlantConnectionError(f"CAN frame 0x{cob_id:03X} not sent: {err}") from err
 
+    def send_many(self, frames: list[tuple[int, bytes]]) -> None:
+        """Frames back to back, in order: in one packet on a bus that takes several at once
+        (``exotutor-unix``: one wake-up of every reader instead of one per frame).
+
+        Raises:
+            PlantConnectionError: as :meth:`send`.
+        """
+        send_many = getattr(self.bus, "send_many", None)
+        if send_many is None or len(frames) < 2:
+            for cob_id, data in frames:
+                self.send(cob_id, data)
+            return
+        msgs = [can.Message(arbitration_id=c, data=d, is_extended_id=False) for c, d in frames]
+        try:
+            if not self.network.bus:
+                raise RuntimeError("not connected to CAN bus")
+            with self.network.send_lock:
+                send_many(msgs)
+            self.network.check()
+        except (can.CanError, RuntimeError, OSError) as err:
+            ids = ", ".join(f"0x{c:03X}" for c, _ in frames)
+            raise PlantConnectionError(f"CAN frames {ids} not sent: {err}") from err
+
     def close(self) -> None:
         """Stop the notifier and, if we own it, the bus. Idempotent."""
         if self.network.notifier is not None:

@@ -35,7 +35,7 @@ import can
 from can import BusABC, CanOperationError, Message
 
 from controller.hardware import unixcan_broker
-from controller.hardware.unixcan_broker import FRAME
+from controller.hardware.unixcan_broker import FRAME, MAX_BATCH
 
 INTERFACE = "exotutor-unix"
 FLAG_EXTENDED, FLAG_REMOTE, FLAG_ERROR = 1, 2, 4
@@ -119,8 +119,13 @@ def encode(msg: Message) -> bytes:
     )
 
 
-def decode(packet: bytes, channel: str) -> Message:
-    timestamp, arbitration_id, flags, dlc, data = FRAME.unpack(packet)
+def decode(packet: bytes, channel: str) -> list[Message]:
+    """The frames of one packet."""
+    return [_message(fields, channel) for fields in FRAME.iter_unpack(packet)]
+
+
+def _message(fields: tuple[float, int, int, int, bytes], channel: str) -> Message:
+    timestamp, arbitration_id, flags, dlc, data = fields
     return Message(
         timestamp=timestamp,
         arbitration_id=arbitration_id,
@@ -153,7 +158,7 @@ class UnixCanBus(BusABC):
             raise ValueError(f"{INTERFACE}: channel {channel!r} must be a string")
         self._path = socket_path(channel)
         self._sock = join_hub(self._path)
-        self._own: deque[Message] = deque()
+        self._queued: deque[Message] = deque()  # received, or own frames to hear
         self.receive_own_messages = receive_own_messages
         self.channel_info = f"{INTERFACE} channel {channel} ({self._path})"
         self._channel_name = channel
@@ -163,23 +168,35 @@ class UnixCanBus(BusABC):
         return self._sock.fileno()
 
     def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
-        if self._own:
-            return self._own.popleft(), False
+        if self._queued:
+            return self._queued.popleft(), False
         try:
             ready, _, _ = select.select([self._sock], [], [], timeout)
             if not ready:
                 return None, False
-            packet = self._sock.recv(FRAME.size)
+            packet = self._sock.recv(FRAME.size * MAX_BATCH)
         except (OSError, ValueError) as err:
             raise CanOperationError(f"{INTERFACE}: receive failed: {err}") from err
         if not packet:
             raise CanOperationError(f"{INTERFACE}: the hub of {self._path} has gone")
-        return decode(packet, self._channel_name), False
+        first, *rest = decode(packet, self._channel_name)
+        self._queued.extend(rest)
+        return first, False
 
     def send(self, msg: Message, timeout: float | None = None) -> None:
-        if msg.is_fd or msg.dlc > 8:
-            raise CanOperationError(f"{INTERFACE}: classic CAN frames only (DLC <= 8)")
-        packet = encode(msg)
+        self.send_many([msg])
+
+    def send_many(self, msgs: list[Message]) -> None:
+        """Frames sent back to back, in order, in one packet (one wake-up of each reader):
+        a node's TxPDOs after a SYNC, or the host's heartbeat and SYNC."""
+        for start in range(0, len(msgs), MAX_BATCH):
+            self._send_packet(msgs[start : start + MAX_BATCH])
+
+    def _send_packet(self, msgs: list[Message]) -> None:
+        for msg in msgs:
+            if msg.is_fd or msg.dlc > 8:
+                raise CanOperationError(f"{INTERFACE}: classic CAN frames only (DLC <= 8)")
+        packet = b"".join(encode(msg) for msg in msgs)
         try:
             self._sock.send(packet)
         except OSError as err:
@@ -187,9 +204,9 @@ class UnixCanBus(BusABC):
                 raise CanOperationError(f"{INTERFACE}: the hub of {self._path} has gone") from err
             raise CanOperationError(f"{INTERFACE}: send failed: {err}") from err
         if self.receive_own_messages:
-            own = decode(packet, self._channel_name)
-            own.is_rx = False
-            self._own.append(own)
+            for own in decode(packet, self._channel_name):
+                own.is_rx = False
+                self._queued.append(own)
 
     def shutdown(self) -> None:
         super().shutdown()

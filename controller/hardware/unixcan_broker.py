@@ -3,8 +3,8 @@
 A CAN bus is a broadcast medium; across processes on one machine without SocketCAN's
 ``vcan`` (docs/hardware.md), this process plays the wire. It listens on one Unix-domain
 ``SOCK_SEQPACKET`` socket (reliable, ordered, message boundaries kept, no network), and
-forwards each packet (one frame, :data:`FRAME` below) to every client but its sender, in
-the order it received them. It imports the standard library only, and is run as a script
+forwards each packet (one to :data:`MAX_BATCH` frames, :data:`FRAME` below, e.g. a drive's
+TxPDOs after one SYNC) to every client but its sender, in the order it received them. It imports the standard library only, and is run as a script
 (``python unixcan_broker.py PATH``) so it starts in tens of milliseconds.
 
 It exits, removing its socket, once its last client has left (after :data:`LINGER_S`, so a
@@ -23,6 +23,8 @@ import time
 
 FRAME = struct.Struct("<dIBB2x8s")
 """One frame on the wire: timestamp (s), arbitration id, flags, DLC, data (8 bytes)."""
+MAX_BATCH = 16
+"""Frames one packet may carry (the frames one node sends at once: one wake-up per packet)."""
 LINGER_S = 1.0
 """How long the hub outlives its last client (or waits for a first one: 5 x this)."""
 
@@ -53,7 +55,7 @@ def serve(path: str, linger_s: float = LINGER_S) -> None:
                         sel.register(client, selectors.EVENT_READ)
                     continue
                 try:
-                    packet = sock.recv(FRAME.size)
+                    packet = sock.recv(FRAME.size * MAX_BATCH)
                 except OSError:
                     packet = b""
                 if not packet:

@@ -211,7 +211,7 @@ def test_emulate_drive_injects_a_fault(can_dir: Path) -> None:
     channel = f"fault-{uuid.uuid4().hex[:6]}"
     emulator = _emulate(channel, 4, "--fault", "persistent-fault:0x2310")
     try:
-        with pytest.raises(PlantError, match="FAULT|0x2310|fault"):
+        with pytest.raises(PlantError, match=r"FAULT|0x2310|fault"):
             can_check("exotutor-unix", channel, 4)
     finally:
         emulator.terminate()
@@ -228,4 +228,3 @@ def test_emulate_drive_injects_a_fault(can_dir: Path) -> None:
 def test_can_check_emulate_starts_the_drive_in_a_child(can_dir: Path) -> None:
     found = can_check("exotutor-unix", f"chk-{uuid.uuid4().hex[:6]}", 9, emulate=True)
     assert found["node_id"] == 9 and found["state_reached"] == "OPERATION ENABLED"
-

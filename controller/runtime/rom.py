@@ -33,7 +33,6 @@ def reference_range_deg(gait: GaitReference, samples: int = 1000) -> dict[str, B
     """(low, high) clinical degrees per joint that the reference gait covers over a whole
     cycle (stance included: a phase estimator on hardware tracks all of it)."""
     angles = np.asarray(gait.clinical_deg(np.linspace(0.0, 1.0, samples, endpoint=False)))
-    angles = angles.reshape(samples, 3) if angles.shape != (samples, 3) else angles
     return {j: (float(angles[:, i].min()), float(angles[:, i].max())) for i, j in enumerate(JOINTS)}
 
 

@@ -147,7 +147,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.database = database
         app.state.accounts = AccountCache(database)
         app.state.manager = SessionManager(settings, database)
-        if settings.warm_up_at_start:
+        if settings.warm_up_at_start and not settings.standby_loop:
             from controller.runtime.loop_process import warm_up_in_background
 
             warm_up_in_background()

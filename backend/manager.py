@@ -70,6 +70,7 @@ from controller.runtime.commands import (
     SetControllerParams,
     SetWeights,
 )
+from controller.runtime.loop_process import StandbyLoop
 from controller.sim.scenario import build_scenario
 from sessions.db import Database, data_dir
 from sessions.errors import NotFoundError
@@ -132,6 +133,34 @@ class SessionManager:
         self._stop = threading.Event()
         self._watchdog = threading.Thread(target=self._watch, name="link-loss", daemon=True)
         self._watchdog.start()
+        self._standby: StandbyLoop | None = None
+        if settings.standby_loop:
+            self._spawn_standby()
+
+    def _spawn_standby(self) -> None:
+        """A loop process warmed up ahead of the next start (at idle priority)."""
+        if self._stop.is_set():
+            return
+        try:
+            standby = StandbyLoop()
+        except (OSError, ExotutorError) as err:
+            LOG.warning("no standby loop process: %s", err)
+            return
+        with self._lock:
+            old, self._standby = self._standby, standby
+        if old is not None:
+            old.close()
+
+    def _take_standby(self) -> StandbyLoop | None:
+        """The standby (warm, or still warming: ahead of a fresh spawn either way; the caller
+        owns it), and spawn the next."""
+        with self._lock:
+            standby = self._standby
+            if standby is None or not standby.usable:
+                return None
+            self._standby = None
+        threading.Thread(target=self._spawn_standby, name="standby", daemon=True).start()
+        return standby
 
     # -- reading ----------------------------------------------------------------------------
 
@@ -284,6 +313,7 @@ class SessionManager:
                 self.database,
                 on_end=self._ended,
                 on_run_state=self._loop_state,
+                standby=self._take_standby(),
             )
             self._runtimes[session_id] = runtime
             self._links[session_id] = _LinkState(link)
@@ -824,6 +854,10 @@ class SessionManager:
     def close(self) -> None:
         """Stop every loop (zero torque) and mark its session interrupted."""
         self._stop.set()
+        with self._lock:
+            standby, self._standby = self._standby, None
+        if standby is not None:
+            standby.close()
         self.audit.close()
         self._latch_writer.shutdown(wait=True)
         for session_id in self.running_ids():

@@ -28,7 +28,12 @@ from controller.errors import ExotutorError
 from controller.estimation.impedance_ls import estimate_step_impedance
 from controller.runtime.channel import TelemetryReader
 from controller.runtime.commands import Command, CommandReply, LoopStatus, Start, Stop
-from controller.runtime.loop_process import LoopConfig, LoopProcess, LoopProcessError
+from controller.runtime.loop_process import (
+    LoopConfig,
+    LoopProcess,
+    LoopProcessError,
+    StandbyLoop,
+)
 from controller.runtime.safety import STOP_KINDS, SafetyLimits
 from controller.runtime.safety_block import SafetyBlock
 from controller.runtime.telemetry import TelemetryFrame
@@ -84,6 +89,8 @@ class SessionRuntime:
         on_run_state: called from the pump with ``(session_id, run_state)`` whenever the
             loop's run state changes by itself (a stop or the e-stop pauses it), so the stored
             state follows what the robot does.
+        standby: a warmed-up loop process to take up (a start then costs well under a
+            second); None, or one that does not fit: a process is spawned.
     """
 
     def __init__(
@@ -93,6 +100,7 @@ class SessionRuntime:
         database: Database,
         on_end: Callable[[int, str, str], None] | None = None,
         on_run_state: Callable[[int, str], None] | None = None,
+        standby: StandbyLoop | None = None,
     ) -> None:
         self.session_id = session_id
         self.plan = plan
@@ -103,10 +111,7 @@ class SessionRuntime:
         setup = plan.scenario.setup
         self.setup = setup
         self._model = SimulatedLeg(setup).model
-        self.safety_block = SafetyBlock()
-        """The e-stop word its loop reads every tick (the manager writes it, nothing waits)."""
-        self.process = LoopProcess(
-            LoopConfig(
+        config = LoopConfig(
                 setup=setup,
                 plant=plan.plant,
                 plant_options=dict(plan.plant_options),
@@ -116,11 +121,22 @@ class SessionRuntime:
                 safety=plan.safety,
                 max_ticks=plan.max_ticks,
                 realtime_priority=plan.realtime_priority,
-            ),
-            start_timeout_s=START_TIMEOUT_S,
-            step_records=True,
-            safety_block=self.safety_block,
         )
+        if standby is not None and standby.usable and standby.fits(config, True):
+            self.process = LoopProcess(
+                config, start_timeout_s=START_TIMEOUT_S, step_records=True, standby=standby
+            )
+        else:
+            if standby is not None:
+                standby.close()
+            self.process = LoopProcess(
+                config,
+                start_timeout_s=START_TIMEOUT_S,
+                step_records=True,
+                safety_block=SafetyBlock(),
+            )
+        self.safety_block = self.process.safety_block
+        """The e-stop word its loop reads every tick (the manager writes it, nothing waits)."""
         self.recorder: Recorder | None = None
         self._reader: TelemetryReader | None = None
         self._reader_lost = 0

@@ -105,7 +105,11 @@ class Settings(BaseSettings):
     """Host names the server answers to (an empty list: loopback names and ``host``; with
     ``host = 0.0.0.0`` any name)."""
     warm_up_at_start: bool = True
-    """Compile the loop's kernels (numba's cache) in the background when the server starts."""
+    """Compile the loop's kernels (numba's cache) in the background when the server starts
+    (where no standby loop does it)."""
+    standby_loop: bool = True
+    """Keep one loop process warmed up (at idle priority) ahead of the next start: a start
+    then reaches its first tick in well under a second instead of seconds."""
     max_running_sessions: int = Field(default=4, ge=1, le=32)
     """Sessions whose loops may run at once (each is a process on its own core, ideally)."""
 

@@ -241,6 +241,127 @@ def warm_up_in_background(kinds: tuple[str, ...] = WARM_KINDS, estimator: str = 
     return process
 
 
+def _scheduler(pid: int, idle: bool) -> None:
+    """``SCHED_IDLE`` (only the CPU time nobody else wants) or back to the normal scheduler.
+
+    An unprivileged process may go back from ``SCHED_IDLE`` to ``SCHED_OTHER`` (its nice value
+    is unchanged), unlike a raised nice value: the standby can warm up without taking a
+    running loop's CPU, and then run its own session at the normal priority."""
+    with contextlib.suppress(AttributeError, PermissionError, OSError):
+        policy = os.SCHED_IDLE if idle else os.SCHED_OTHER
+        os.sched_setscheduler(pid, policy, os.sched_param(0))
+
+
+def _standby(
+    conn: Connection,
+    channel: StateChannel,
+    steps: Any,
+    safety_block: SafetyBlock,
+    estimator: str | None,
+) -> None:
+    """A loop process ahead of its session: imports and compiled kernels loaded at idle
+    priority, then it waits for its session's :class:`LoopConfig` and serves it."""
+    for kind in WARM_KINDS:
+        if conn.poll(0):  # taken up before it finished: its session's warm-up does the rest
+            break
+        try:
+            warm_up(LoopConfig(controller=kind, estimator=estimator))
+        except Exception as err:  # only slower: the session's own warm-up compiles it
+            LOG.warning("standby warm-up of %s failed: %s", kind, err)
+    _scheduler(0, idle=False)
+    conn.send(CommandReply(True, "standby"))
+    try:
+        config = conn.recv()
+    except (EOFError, OSError):
+        return  # the server let it go unused
+    if isinstance(config, LoopConfig):
+        _serve(config, conn, channel, steps, safety_block)
+
+
+class StandbyLoop:
+    """A loop process spawned before its session, so that a start does not wait for Python's
+    imports and the kernels' warm-up (seconds on a loaded 2-core machine): taking it up costs
+    the session's own short warm-up and the first tick.
+
+    It warms up under ``SCHED_IDLE``, so spawning the next one beside a running session never
+    takes that session's CPU. A :class:`LoopProcess` adopts it (``standby=``) when its ring
+    sizes and step records match (:meth:`fits`); otherwise a fresh process is spawned.
+
+    Args:
+        frame_capacity, event_capacity: ring sizes of its state channel.
+        step_records: whether it passes step records back (the server's sessions do).
+        estimator: the estimator kind to warm up with the controllers.
+    """
+
+    def __init__(
+        self,
+        frame_capacity: int = 4096,
+        event_capacity: int = 1024,
+        step_records: bool = True,
+        estimator: str | None = "augmented",
+    ) -> None:
+        self._ctx = mp.get_context("spawn")
+        self.frame_capacity, self.event_capacity = frame_capacity, event_capacity
+        self.step_records = step_records
+        self.safety_block = SafetyBlock(self._ctx)
+        self.channel = StateChannel(self._ctx, frame_capacity, event_capacity)
+        self.steps: Any = self._ctx.Queue(maxsize=64) if step_records else None
+        self.conn, child = self._ctx.Pipe(duplex=True)
+        self.process: Any = self._ctx.Process(
+            target=_standby,
+            args=(child, self.channel, self.steps, self.safety_block, estimator),
+            name="exotutor-loop-standby",
+            daemon=True,
+        )
+        self.process.start()
+        if self.process.pid is not None:
+            _scheduler(self.process.pid, idle=True)
+        child.close()
+        self._ready = False
+        self.taken = False
+
+    def take(self) -> StandbyLoop:
+        """Take it up, warm or still warming (it is then ahead of a fresh spawn all the same):
+        back to the normal scheduler at once."""
+        self.taken = True
+        if self.process.pid is not None:
+            _scheduler(self.process.pid, idle=False)
+        return self
+
+    @property
+    def usable(self) -> bool:
+        return self.process.is_alive() and not self.taken
+
+    @property
+    def ready(self) -> bool:
+        """Warmed up and waiting (never blocks)."""
+        if not self._ready and self.process.is_alive():
+            with contextlib.suppress(EOFError, OSError):
+                if self.conn.poll(0):
+                    reply = self.conn.recv()
+                    self._ready = isinstance(reply, CommandReply) and reply.ok
+        return self._ready and self.process.is_alive() and not self.taken
+
+    def fits(self, config: LoopConfig, step_records: bool) -> bool:
+        return (
+            config.frame_capacity == self.frame_capacity
+            and config.event_capacity == self.event_capacity
+            and step_records == self.step_records
+        )
+
+    def close(self) -> None:
+        """Let an unused standby go (idempotent; one taken up is its session's to close)."""
+        if self.taken:
+            return
+        self.taken = True
+        with contextlib.suppress(OSError):
+            self.conn.close()
+        self.process.join(2.0)
+        if self.process.is_alive():
+            self.process.terminate()
+            self.process.join(2.0)
+
+
 def _offer(steps: Any) -> Callable[[StepRecord], None]:
     """Hand step records to the parent without ever waiting (a full queue drops the record)."""
 
@@ -306,6 +427,9 @@ class LoopProcess:
         step_records: also pass each finished step's record back (:meth:`step_records`).
         safety_block: the e-stop word this process's loop reads every tick (default: a new,
             released one); the parent latches it with :meth:`SafetyBlock.set_estop`.
+        standby: a ready :class:`StandbyLoop` to adopt instead of spawning a process (its
+            e-stop word, channel and step queue become this one's: ``safety_block`` must be
+            None).
 
     Raises:
         LoopProcessError: (from :meth:`start`) the process failed to build its session.
@@ -317,13 +441,25 @@ class LoopProcess:
         start_timeout_s: float = 60.0,
         step_records: bool = False,
         safety_block: SafetyBlock | None = None,
+        standby: StandbyLoop | None = None,
     ) -> None:
         self.config = config
         self.start_timeout_s = start_timeout_s
         self._ctx = mp.get_context("spawn")
-        self.safety_block = safety_block if safety_block is not None else SafetyBlock(self._ctx)
-        self.channel = StateChannel(self._ctx, config.frame_capacity, config.event_capacity)
-        self._steps: Any = self._ctx.Queue(maxsize=64) if step_records else None
+        self._standby = standby
+        if standby is not None:
+            if safety_block is not None or not standby.fits(config, step_records):
+                raise LoopProcessError("this standby loop does not fit the configuration")
+            standby.take()
+            self.safety_block = standby.safety_block
+            self.channel = standby.channel
+            self._steps: Any = standby.steps
+        else:
+            self.safety_block = (
+                safety_block if safety_block is not None else SafetyBlock(self._ctx)
+            )
+            self.channel = StateChannel(self._ctx, config.frame_capacity, config.event_capacity)
+            self._steps = self._ctx.Queue(maxsize=64) if step_records else None
         self._conn: Connection | None = None
         self._process: Any = None
         self._lock = threading.Lock()
@@ -333,21 +469,36 @@ class LoopProcess:
         self.last_reply: CommandReply | None = None
 
     def start(self) -> CommandReply:
-        """Spawn the process and wait until its session is built (plant not started)."""
-        parent, child = self._ctx.Pipe(duplex=True)
-        self._process = self._ctx.Process(
-            target=_serve,
-            args=(self.config, child, self.channel, self._steps, self.safety_block),
-            name="exotutor-loop",
-            daemon=True,
-        )
-        self._process.start()
-        child.close()
+        """Spawn the process (or hand a standby its configuration) and wait until its session
+        is built (plant not started)."""
+        if self._standby is not None:
+            parent = self._standby.conn
+            self._process = self._standby.process
+            try:
+                parent.send(self.config)
+            except (OSError, BrokenPipeError) as err:
+                raise LoopProcessError(f"the standby loop process is gone: {err!r}") from err
+        else:
+            parent, child = self._ctx.Pipe(duplex=True)
+            self._process = self._ctx.Process(
+                target=_serve,
+                args=(self.config, child, self.channel, self._steps, self.safety_block),
+                name="exotutor-loop",
+                daemon=True,
+            )
+            self._process.start()
+            child.close()
         self._conn = parent
         try:
             if not parent.poll(self.start_timeout_s):
                 raise LoopProcessError(f"loop process not ready within {self.start_timeout_s} s")
             reply: CommandReply = parent.recv()
+            if reply.ok and reply.message == "standby":  # taken up while still warming up
+                if not parent.poll(self.start_timeout_s):
+                    raise LoopProcessError(
+                        f"loop process not ready within {self.start_timeout_s} s"
+                    )
+                reply = parent.recv()
             if not reply.ok:
                 raise LoopProcessError(reply.message)
             if self.config.autostart:
@@ -466,4 +617,5 @@ __all__ = [
     "LoopConfig",
     "LoopProcess",
     "LoopProcessError",
+    "StandbyLoop",
 ]

@@ -13,10 +13,11 @@ from controller.runtime.commands import (
     GetStatus,
     Pause,
     ResetSafety,
+    Resume,
     SetControllerParams,
     Start,
 )
-from controller.runtime.loop_process import LoopConfig, LoopProcess, LoopProcessError
+from controller.runtime.loop_process import LoopConfig, LoopProcess, LoopProcessError, StandbyLoop
 from controller.runtime.safety import SafetyEvent
 from controller.runtime.telemetry import PACKED_COLUMNS, TelemetryFrame
 from controller.sim.simulator import SimulationSetup
@@ -71,6 +72,9 @@ def test_loop_process_round_trip(plant: str) -> None:
         assert any(abs(f.tau_command_nm[1]) > 0.1 for f in frames)  # it did assist before
         assert "estop" in [e.kind for e in reader.events()]
         assert proc.command(ResetSafety()).ok
+        # re-armed: the e-stop paused the loop; Resume (a ramp from zero) before a pause
+        assert proc.command(GetStatus()).status.run_state == "paused"
+        assert proc.command(Resume()).ok
         assert proc.command(Pause()).ok
         status = proc.command(GetStatus()).status
         assert status.run_state == "paused" and status.tick > 100
@@ -82,3 +86,42 @@ def test_a_bad_configuration_is_reported_by_the_process() -> None:
     with pytest.raises(LoopProcessError, match=r"controller\.kind = 'magic'"):
         proc.start()
     assert not proc.alive
+
+
+@pytest.mark.parametrize("warm", [True, False])
+def test_a_standby_loop_becomes_a_sessions_loop(warm: bool) -> None:
+    """Warmed up (or taken up while still warming), it runs its session as a fresh process
+    does: frames from tick 0 and its e-stop word acting on the loop."""
+    standby = StandbyLoop(step_records=False, estimator=None)
+    if warm:
+        deadline = time.monotonic() + 120
+        while not standby.ready:
+            assert time.monotonic() < deadline, "the standby never finished its warm-up"
+            time.sleep(0.05)
+    config = LoopConfig(setup=SimulationSetup(seed=4), controller="fixed")
+    with pytest.raises(LoopProcessError, match="does not fit"):
+        LoopProcess(LoopConfig(frame_capacity=8192), standby=standby)
+    assert standby.usable
+    with LoopProcess(config, standby=standby) as proc:
+        assert not standby.usable and proc.safety_block is standby.safety_block
+        reader = proc.reader(from_start=True)
+        assert proc.command(Start()).ok
+        time.sleep(0.4)
+        generation = proc.safety_block.set_estop(True)
+        deadline = time.monotonic() + 2
+        while proc.safety_block.acknowledged_tick(generation) is None:
+            assert time.monotonic() < deadline
+            time.sleep(0.005)
+        acted = proc.safety_block.acknowledged_tick(generation)
+        time.sleep(0.1)
+        frames = reader.frames()
+        assert [round(f.t_s / config.setup.dt_s) for f in frames] == list(range(len(frames)))
+        assert any(abs(f.tau_command_nm[1]) > 0.1 for f in frames[:acted])
+        assert all(np.all(f.tau_command_nm == 0.0) for f in frames[acted:])
+    assert not proc.alive
+
+
+def test_an_unused_standby_goes_away() -> None:
+    standby = StandbyLoop(step_records=False, estimator=None)
+    standby.close()
+    assert not standby.process.is_alive() and not standby.usable

@@ -42,6 +42,8 @@ from controller.hardware.can_plant import CanPlant
 from controller.hardware.encoders import BusEncoder
 from controller.hardware.settings import CanSettings
 from controller.hardware.unixcan import INTERFACE as UNIX_INTERFACE
+from controller.hardware.unixcan import UnixCanBus
+from controller.hardware.unixcan_broker import raise_priority
 from controller.model.conventions import JOINTS
 from controller.runtime.plant import PlantConnectionError, PlantMeasurement
 from controller.runtime.sim_plant import WorldLog
@@ -67,6 +69,8 @@ class EmulatorSpec:
         record: keep the world's hidden truth and hand it back at close.
         faults: injections (:func:`parse_fault`), e.g. ``drop-tpdos:3@2.0``.
         bus_encoders: the passive joints' encoders report on the bus (joint -> CAN id).
+        host_bus: on ``exotutor-unix``, host the channel's hub in the emulator's own bus
+            (a private channel: a frame reaches the drive in one wake-up, not two).
     """
 
     setup: SimulationSetup
@@ -74,6 +78,7 @@ class EmulatorSpec:
     record: bool = False
     faults: tuple[str, ...] = ()
     bus_encoders: dict[str, int] = field(default_factory=dict)
+    host_bus: bool = False
 
 
 def encoder_cob_ids(setup: SimulationSetup, settings: CanSettings) -> dict[str, int]:
@@ -161,15 +166,22 @@ def serve(
     from controller.hardware.emulator import DriveEmulator  # the physics: only here
 
     faults = [parse_fault(f) for f in spec.faults]
+    bus = None
+    if spec.host_bus and spec.settings.interface == UNIX_INTERFACE:
+        bus = UnixCanBus(channel=spec.settings.channel, hub=True)
     emulator = DriveEmulator(
         spec.setup,
         spec.settings,
+        bus,
         record=spec.record,
         bus_encoders=spec.bus_encoders,
         precompute=True,
     )
     timers: list[threading.Timer] = []
-    with emulator:
+    with contextlib.ExitStack() as stack:
+        if bus is not None:
+            stack.callback(bus.shutdown)
+        stack.enter_context(emulator)
         for kind, value, delay in faults:
             if delay <= 0.0:
                 _inject(emulator, kind, value)
@@ -213,6 +225,7 @@ def child_main(argv: Sequence[str]) -> None:
     """``python -m controller.hardware.emulator_process FD PARENT_PID``."""
     fd, parent_pid = int(argv[0]), int(argv[1])
     _die_with_parent(parent_pid)
+    raise_priority()  # a drive answers within its cycle whatever else the host runs
     logging.basicConfig(level=logging.WARNING, format="emulator: %(levelname)s %(message)s")
     conn = Connection(fd)
     spec: EmulatorSpec = conn.recv()
@@ -364,7 +377,14 @@ class EmulatedCanPlant(CanPlant):
         super().__init__(setup, settings=resolved, encoders=encoders)
         self._log = WorldLog(0) if record else None
         self.emulator = EmulatorProcess(
-            EmulatorSpec(setup, resolved, record, tuple(faults), cob_ids)
+            EmulatorSpec(
+                setup,
+                resolved,
+                record,
+                tuple(faults),
+                cob_ids,
+                host_bus=resolved.interface == UNIX_INTERFACE,
+            )
         )
 
     @property

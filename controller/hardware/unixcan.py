@@ -26,6 +26,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections import deque
 from pathlib import Path
@@ -139,12 +140,80 @@ def _message(fields: tuple[float, int, int, int, bytes], channel: str) -> Messag
     )
 
 
+class _InlineHub:
+    """The hub of a channel inside the bus that hosts it (``UnixCanBus(hub=True)``).
+
+    The hosting bus's own reads do the relaying (no hub process, no extra thread): a frame
+    from one client reaches the host in one wake-up instead of two, and the other clients
+    too. The channel lives as long as its host.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(f"{path}.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            with contextlib.suppress(FileNotFoundError, ConnectionRefusedError):
+                _connect(path).close()
+                raise CanOperationError(f"{INTERFACE}: {path} already has a hub")
+            with contextlib.suppress(FileNotFoundError):
+                path.unlink()
+            self.listener = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+            self.listener.bind(str(path))
+        self.listener.listen(64)
+        self.clients: list[socket.socket] = []
+        self._lock = threading.Lock()
+
+    def poll(self, timeout: float | None) -> bytes | None:
+        """One packet from a client (relayed to the others first), or None on timeout."""
+        with self._lock:
+            watched = [self.listener, *self.clients]
+        ready, _, _ = select.select(watched, [], [], timeout)
+        packet: bytes | None = None
+        for sock in ready:
+            if sock is self.listener:
+                client, _ = self.listener.accept()
+                with self._lock:
+                    self.clients.append(client)
+                continue
+            data = b""
+            with contextlib.suppress(OSError):
+                data = sock.recv(FRAME.size * MAX_BATCH)
+            if not data:
+                with self._lock:
+                    self.clients.remove(sock)
+                sock.close()
+                continue
+            self.broadcast(data, sock)
+            packet = data if packet is None else packet + data
+        return packet
+
+    def broadcast(self, packet: bytes, sender: socket.socket | None = None) -> None:
+        with self._lock:
+            clients = list(self.clients)
+        for client in clients:
+            if client is not sender:
+                with contextlib.suppress(OSError):  # never wait for a reader (as the hub)
+                    client.send(packet, socket.MSG_DONTWAIT)
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            self.path.unlink()
+        self.listener.close()
+        with self._lock:
+            for client in self.clients:
+                client.close()
+            self.clients.clear()
+
+
 class UnixCanBus(BusABC):
     """One node's connection to an ``exotutor-unix`` channel (classic CAN 2.0 frames).
 
     Args:
         channel: the bus name (or an absolute socket path).
         receive_own_messages: also receive the frames this bus sends.
+        hub: host the channel's hub in this bus (a private channel of its owner, e.g. the
+            drive emulator's), instead of joining (or starting) a hub process.
         kwargs: ``bitrate`` and the other usual options are accepted and ignored.
     """
 
@@ -152,12 +221,14 @@ class UnixCanBus(BusABC):
         self,
         channel: Any = "exotutor",
         receive_own_messages: bool = False,
+        hub: bool = False,
         **kwargs: Any,
     ) -> None:
         if not isinstance(channel, str):
             raise ValueError(f"{INTERFACE}: channel {channel!r} must be a string")
         self._path = socket_path(channel)
-        self._sock = join_hub(self._path)
+        self._hub = _InlineHub(self._path) if hub else None
+        self._sock = None if hub else join_hub(self._path)
         self._queued: deque[Message] = deque()  # received, or own frames to hear
         self.receive_own_messages = receive_own_messages
         self.channel_info = f"{INTERFACE} channel {channel} ({self._path})"
@@ -165,23 +236,39 @@ class UnixCanBus(BusABC):
         super().__init__(channel=channel, receive_own_messages=receive_own_messages, **kwargs)
 
     def fileno(self) -> int:
+        if self._sock is None:
+            raise NotImplementedError(f"{INTERFACE}: a hosting bus has no single descriptor")
         return self._sock.fileno()
 
     def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
         if self._queued:
             return self._queued.popleft(), False
         try:
-            ready, _, _ = select.select([self._sock], [], [], timeout)
-            if not ready:
-                return None, False
-            packet = self._sock.recv(FRAME.size * MAX_BATCH)
+            packet = self._read_packet(timeout)
         except (OSError, ValueError) as err:
             raise CanOperationError(f"{INTERFACE}: receive failed: {err}") from err
-        if not packet:
-            raise CanOperationError(f"{INTERFACE}: the hub of {self._path} has gone")
+        if packet is None:
+            return None, False
         first, *rest = decode(packet, self._channel_name)
         self._queued.extend(rest)
         return first, False
+
+    def _read_packet(self, timeout: float | None) -> bytes | None:
+        if self._hub is not None:
+            deadline = None if timeout is None else time.monotonic() + timeout
+            while True:
+                left = None if deadline is None else max(0.0, deadline - time.monotonic())
+                packet = self._hub.poll(left)
+                if packet is not None or (left is not None and left <= 0.0):
+                    return packet
+        assert self._sock is not None
+        ready, _, _ = select.select([self._sock], [], [], timeout)
+        if not ready:
+            return None
+        packet = self._sock.recv(FRAME.size * MAX_BATCH)
+        if not packet:
+            raise CanOperationError(f"{INTERFACE}: the hub of {self._path} has gone")
+        return packet
 
     def send(self, msg: Message, timeout: float | None = None) -> None:
         self.send_many([msg])
@@ -197,12 +284,18 @@ class UnixCanBus(BusABC):
             if msg.is_fd or msg.dlc > 8:
                 raise CanOperationError(f"{INTERFACE}: classic CAN frames only (DLC <= 8)")
         packet = b"".join(encode(msg) for msg in msgs)
-        try:
-            self._sock.send(packet)
-        except OSError as err:
-            if err.errno in (errno.EPIPE, errno.ECONNRESET, errno.EBADF):
-                raise CanOperationError(f"{INTERFACE}: the hub of {self._path} has gone") from err
-            raise CanOperationError(f"{INTERFACE}: send failed: {err}") from err
+        if self._hub is not None:
+            self._hub.broadcast(packet)
+        else:
+            assert self._sock is not None
+            try:
+                self._sock.send(packet)
+            except OSError as err:
+                if err.errno in (errno.EPIPE, errno.ECONNRESET, errno.EBADF):
+                    raise CanOperationError(
+                        f"{INTERFACE}: the hub of {self._path} has gone"
+                    ) from err
+                raise CanOperationError(f"{INTERFACE}: send failed: {err}") from err
         if self.receive_own_messages:
             for own in decode(packet, self._channel_name):
                 own.is_rx = False
@@ -210,9 +303,12 @@ class UnixCanBus(BusABC):
 
     def shutdown(self) -> None:
         super().shutdown()
-        with contextlib.suppress(OSError):
-            self._sock.shutdown(socket.SHUT_RDWR)
-        self._sock.close()
+        if self._hub is not None:
+            self._hub.close()
+        if self._sock is not None:
+            with contextlib.suppress(OSError):
+                self._sock.shutdown(socket.SHUT_RDWR)
+            self._sock.close()
 
 
 def vcan_available(name: str = "vcan0") -> bool:

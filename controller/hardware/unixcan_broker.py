@@ -25,6 +25,9 @@ FRAME = struct.Struct("<dIBB2x8s")
 """One frame on the wire: timestamp (s), arbitration id, flags, DLC, data (8 bytes)."""
 MAX_BATCH = 16
 """Frames one packet may carry (the frames one node sends at once: one wake-up per packet)."""
+HUB_NICE = -10
+"""Where allowed (root, CAP_SYS_NICE): the bus's relay runs ahead of ordinary work, as a wire
+does not wait for the host's other processes; elsewhere it keeps the default."""
 LINGER_S = 1.0
 """How long the hub outlives its last client (or waits for a first one: 5 x this)."""
 
@@ -97,5 +100,15 @@ def serve(path: str, linger_s: float = LINGER_S) -> None:
             client.close()
 
 
+def raise_priority(nice: int = HUB_NICE) -> bool:
+    """Lower our nice value to ``nice`` if the system allows it; whether it did."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+    except (OSError, AttributeError):
+        return False
+    return True
+
+
 if __name__ == "__main__":
+    raise_priority()
     serve(sys.argv[1])

@@ -26,7 +26,7 @@ import pytest
 from controller.cli.hardware import can_check
 from controller.hardware.emulator_process import EmulatedCanPlant, EmulatorProcess, EmulatorSpec
 from controller.hardware.settings import CanSettings
-from controller.hardware.unixcan import socket_path
+from controller.hardware.unixcan import UnixCanBus, socket_path
 from controller.runtime.plant import PlantError
 from controller.sim.simulator import SimulationSetup
 
@@ -97,6 +97,39 @@ def test_the_bus_plugin_carries_frames_between_processes_in_order(can_dir: Path)
     assert all(m is not None and m.arbitration_id == 0x201 for m in got)
     assert [int.from_bytes(m.data, "little") for m in got if m is not None] == list(range(n))
     assert socket_path(channel).parent == can_dir
+
+
+def test_a_bus_can_host_its_channel_hub_for_other_processes(can_dir: Path) -> None:
+    channel = f"host-{uuid.uuid4().hex[:6]}"
+    host = UnixCanBus(channel=channel, hub=True)  # the emulator's way: no hub process
+    try:
+        sniffer = can.Bus(interface="exotutor-unix", channel=channel)
+        echo = subprocess.Popen(
+            [sys.executable, "-c", ECHO, channel, "3"], stdout=subprocess.PIPE, text=True
+        )
+        try:
+            assert echo.stdout is not None and echo.stdout.readline().strip() == "up"
+            assert host.recv(0.5) is None  # its reads accept the newcomers (nothing was sent)
+            host.send_many([can.Message(arbitration_id=0x80 + k, data=b"") for k in range(3)])
+            back = [host.recv(10.0) for _ in range(3)]
+            assert echo.wait(20) == 0
+            heard = [sniffer.recv(5.0) for _ in range(6)]  # both directions reach a third node
+        finally:
+            sniffer.shutdown()
+            if echo.poll() is None:
+                echo.kill()
+    finally:
+        host.shutdown()
+    assert [m.arbitration_id for m in back if m is not None] == [0x81, 0x82, 0x83]
+    assert sorted(m.arbitration_id for m in heard if m is not None) == [
+        0x80,
+        0x81,
+        0x81,
+        0x82,
+        0x82,
+        0x83,
+    ]
+    assert not socket_path(channel).exists()
 
 
 def test_a_bus_does_not_hear_itself_unless_asked(can_dir: Path) -> None:

@@ -42,6 +42,7 @@ from sessions.outcomes import (
     session_outcome,
     settings_in_words,
     stiffness_ceiling,
+    without_assistance,
 )
 from sessions.progress import JointSeries, active_joints, present_joints, step_series
 from sessions.repository import get_session
@@ -265,6 +266,11 @@ def _page_one(
     )
     therapist = session.therapist.username if session.therapist else "–"
     state = session.state + (f" ({session.end_reason})" if session.end_reason else "")
+    unassisted = without_assistance(session, outcome.duration_s)
+    if unassisted["ended_stopped"]:
+        last = unassisted["spans"][-1]
+        where = f" at the {last['joint']}" if last["joint"] else ""
+        state = f"{session.state}, but ended stopped by safety: {last['words']}{where}"
     header = [
         ("Patient", session.patient.code),
         ("Therapist", therapist),
@@ -465,12 +471,22 @@ def _page_two(
     fig.text(0.06, 0.6, "Safety", fontsize=10, fontweight="bold", va="top")
     groups = group_events(session.safety_events)
     rows = _events_rows(groups)
+    unassisted = without_assistance(session, outcome.duration_s)
     if rows:
         stopped = sum(g.count for g in groups if g.stops)
+        spans = unassisted["spans"]
+        causes = (
+            f"first from {duration_words(spans[0]['from_t_s'])}: {spans[0]['words']}"
+            + (f", {len(spans) - 1} more" if len(spans) > 1 else "")
+            if spans
+            else ""
+        )
         fig.text(
             0.06,
             0.578,
-            f"{sum(g.count for g in groups)} events, {stopped} of which stopped the robot.",
+            f"{sum(g.count for g in groups)} events, {stopped} of which stopped the robot. "
+            f"Without assistance: {duration_words(unassisted['seconds'])} of "
+            f"{duration_words(unassisted['of_seconds'])}" + (f" ({causes})." if spans else "."),
             fontsize=8,
             va="top",
         )

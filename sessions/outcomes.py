@@ -67,6 +67,10 @@ EVENT_WORDS = {
     "reset": "safety stop reset",
     "link_loss": "dashboard link lost",
     "link_restored": "dashboard link restored",
+    "paused": "paused by the therapist",
+    "resumed": "resumed: help ramped back in",
+    "telemetry_dropped": "recording gap: frames not stored",
+    "rom_warning_cleared": "joint back inside its range",
 }
 """A safety event kind (controller/runtime/safety.py, backend/manager.py) in plain words."""
 
@@ -82,6 +86,12 @@ STOPPING_EVENTS = frozenset(
         "estop",
     }
 )
+
+QUIET_EVENTS = frozenset({"rom_warning_cleared"})
+"""Events that only close another (a notice's hysteresis): kept in the record, not counted."""
+
+UNASSISTED_FROM = STOPPING_EVENTS | {"paused", "link_loss"}
+"""Events after which the robot gives no help until a Resume (or the link's return)."""
 
 GROUP_GAP_S = 5.0
 """Changes of one parameter less than this apart are one adjustment (a slider drag)."""
@@ -347,11 +357,72 @@ class EventGroup:
         }
 
 
+@dataclass(frozen=True, slots=True)
+class UnassistedSpan:
+    """A stretch of a session in which the robot gave no help, and what began it."""
+
+    from_t_s: float
+    to_t_s: float
+    cause: str
+    """The event kind that began it (a stop, ``estop``, ``paused``, ``link_loss``)."""
+    joint: str | None = None
+    message: str = ""
+
+    @property
+    def seconds(self) -> float:
+        return max(0.0, self.to_t_s - self.from_t_s)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "from_t_s": self.from_t_s,
+            "to_t_s": self.to_t_s,
+            "seconds": self.seconds,
+            "cause": self.cause,
+            "words": EVENT_WORDS.get(self.cause, self.cause.replace("_", " ")),
+            "joint": self.joint,
+            "message": self.message,
+        }
+
+
+def unassisted_spans(events: Sequence[SafetyEvent], end_t_s: float) -> list[UnassistedSpan]:
+    """When the robot gave no help: from a stop, the e-stop, a pause or a lost link, to the
+    next Resume (or the link's return, for a link loss), or to ``end_t_s``. A stop clears only
+    with a Resume after its reset (the loop re-arms paused), so a reset alone does not end it."""
+    spans: list[UnassistedSpan] = []
+    open_from: SafetyEvent | None = None
+    for e in sorted(events, key=lambda e: (e.t_s, e.id or 0)):
+        if open_from is None and e.kind in UNASSISTED_FROM:
+            open_from = e
+        elif open_from is not None and (
+            e.kind == "resumed" or (open_from.kind == "link_loss" and e.kind == "link_restored")
+        ):
+            spans.append(
+                UnassistedSpan(
+                    float(open_from.t_s),
+                    float(e.t_s),
+                    open_from.kind,
+                    open_from.joint,
+                    open_from.message,
+                )
+            )
+            open_from = None
+    if open_from is not None:
+        end = max(float(end_t_s), float(open_from.t_s))
+        spans.append(
+            UnassistedSpan(
+                float(open_from.t_s), end, open_from.kind, open_from.joint, open_from.message
+            )
+        )
+    return spans
+
+
 def group_events(events: Sequence[SafetyEvent]) -> list[EventGroup]:
-    """One group per (kind, joint), in the order each first happened. The worst value is the
-    one farthest beyond (or nearest to) the limit."""
+    """One group per (kind, joint), in the order each first happened (the quiet ones left
+    out). The worst value is the one farthest beyond (or nearest to) the limit."""
     groups: dict[tuple[str, str | None], list[SafetyEvent]] = {}
     for e in sorted(events, key=lambda e: (e.t_s, e.id or 0)):
+        if e.kind in QUIET_EVENTS:
+            continue
         groups.setdefault((e.kind, e.joint), []).append(e)
     out = []
     for (kind, joint), items in groups.items():
@@ -518,6 +589,20 @@ def _duration(seconds: float | None) -> str:
 duration_words = _duration
 
 
+def without_assistance(session: TherapySession, duration_s: float | None) -> dict[str, Any]:
+    """How long the robot gave no help, each stretch with its cause (the report's line)."""
+    end = duration_s if duration_s is not None and math.isfinite(duration_s) else 0.0
+    spans = unassisted_spans(session.safety_events, end)
+    return {
+        "seconds": sum(s.seconds for s in spans),
+        "of_seconds": end,
+        "spans": [s.as_dict() for s in spans],
+        "ended_stopped": bool(spans)
+        and spans[-1].cause in STOPPING_EVENTS
+        and spans[-1].to_t_s >= end,
+    }
+
+
 def clinical_summary(db: Session, session_id: int) -> dict[str, Any]:
     """The end-of-session summary: figures, the same against the patient's earlier sessions,
     settings in words, safety events grouped, notes and sign-off.
@@ -539,6 +624,7 @@ def clinical_summary(db: Session, session_id: int) -> dict[str, Any]:
         "against_earlier": against_earlier(outcome, earlier),
         "settings": settings_in_words(session),
         "safety": [g.as_dict() for g in group_events(session.safety_events)],
+        "without_assistance": without_assistance(session, outcome.duration_s),
         "notes": session.notes,
         "signed_off_by": session.signed_off_by,
         "signed_off_at": None

@@ -198,3 +198,30 @@ def test_reports_are_built_once_and_rebuilt_when_the_notes_change(
         p.extract_text() for p in pypdf.PdfReader(io.BytesIO(signed.data)).pages
     )
     assert report_cache.report_pdf(sqlite_db, sid, "clinical").cached
+
+
+@pytest.mark.parametrize("end_t_s", [60.0, 120.0])
+def test_time_without_assistance_runs_from_each_stop_to_its_resume(end_t_s: float) -> None:
+    from sessions.models import SafetyEvent
+    from sessions.outcomes import unassisted_spans
+
+    def ev(i: int, kind: str, t_s: float, joint: str | None = None) -> SafetyEvent:
+        return SafetyEvent(id=i, kind=kind, t_s=t_s, joint=joint, message=kind)
+
+    events = [
+        ev(1, "rom_warning", 5.0, "knee"),  # a notice: help goes on
+        ev(2, "rom_stop", 10.0, "knee"),
+        ev(3, "reset", 20.0),  # re-armed, still paused: no help yet
+        ev(4, "resumed", 25.0),
+        ev(5, "paused", 40.0),
+        ev(6, "resumed", 45.0),
+        ev(7, "estop", 50.0),  # never resumed: to the end
+    ]
+    spans = unassisted_spans(events, end_t_s)
+    assert [(s.from_t_s, s.to_t_s, s.cause) for s in spans] == [
+        (10.0, 25.0, "rom_stop"),
+        (40.0, 45.0, "paused"),
+        (50.0, end_t_s, "estop"),
+    ]
+    assert sum(s.seconds for s in spans) == pytest.approx(15 + 5 + end_t_s - 50)
+    assert spans[0].joint == "knee"

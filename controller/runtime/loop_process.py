@@ -211,7 +211,8 @@ def warm_up(config: LoopConfig) -> float:
         estimator = make_estimator_stage(config.estimator, model)
         q = np.asarray(config.setup.gait.sample(config.setup.gait.toe_off_phase).q_rad)
         estimator.reset(q, np.zeros(3))
-        estimator.update(q, np.zeros(3), np.zeros(3), config.setup.dt_s)
+        for i in range(1, 4):  # two intervals past the reset: the filter's compiled step runs
+            estimator.update(q + 1e-3 * i, np.zeros(3), np.zeros(3), config.setup.dt_s)
     return time.perf_counter() - started
 
 

@@ -189,5 +189,5 @@ def test_the_build_step_compiles_the_numba_kernels_into_the_cache_dir(tmp_path: 
     assert done.returncode == 0, done.stderr
     json.loads(done.stdout)
     index = {p.name.split(".")[1].split("-")[0] for p in cache.rglob("*.nbi")}
-    for kernel in ("rollout_cost", "projected_gradient_descent", "forward_dynamics_terms"):
+    for kernel in ("rollout_cost", "mpc_solve", "forward_dynamics_terms"):
         assert kernel in index, sorted(index)

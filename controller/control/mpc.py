@@ -46,16 +46,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from controller.control.base import BaseController, ControlContext, passive_impedance, per_joint
-from controller.control.rollout import (
-    EFFORT_ASSIST,
-    EFFORT_TOTAL,
-    cost_term_gradients,
-    projected_gradient_descent,
-)
+from controller.control.rollout import EFFORT_ASSIST, EFFORT_TOTAL, mpc_solve
 from controller.errors import ConfigError
 from controller.model.conventions import OFFSET_RAD
 from controller.model.gait import ReferenceSample
-from controller.model.impedance import impedance_torque
 from controller.types import JointState, StepRecord
 from controller.validation import check_ranges
 
@@ -238,6 +232,8 @@ class StiffnessMPC(BaseController):
         self._patient_b: Vector | None = None
         self._tracker: Any = None
         self._tracking_step = False
+        self._solution = np.zeros((6, 3))  # mpc_solve's output, reused every tick
+        self._q_desired = np.zeros(3)  # a writable copy: one compiled signature, warm-up's
 
     # -- set-up ------------------------------------------------------------------------------
 
@@ -387,34 +383,28 @@ class StiffnessMPC(BaseController):
         q_ref, _, _ = ctx.gait.sample_many(np.minimum(horizon_phase, 1.0 - 1e-9))
         x0 = np.concatenate([q, qd])
         held, user_k, user_b = self._patient_model(horizon_phase, q_ref[0], q, qd, tau_user_hat)
-        mode, tol = self._effort_mode, self._tolerance_rad
-        g_track, g_effort = cost_term_gradients(
-            self._k, x0, q_ref, self._stiffness, self._active, self._damping, self._passive_k,
-            self._passive_b, self._rest, held, self._alpha, self._beta, dt_s, p.substeps, 0.01,
-            mode, tol, user_k, user_b,
-        )  # fmt: skip
-        optimum, _cost, track, effort = projected_gradient_descent(
+        out, q_desired = self._solution, self._q_desired
+        q_desired[:] = reference.q_rad
+        _cost, track, effort = mpc_solve(
             self._k, x0, q_ref, self._stiffness, p.stiffness_max_nm_per_rad, self._active,
             self._damping, self._passive_k, self._passive_b, self._rest, held,
             self._alpha, self._beta, dt_s, p.substeps, p.learning_rate, p.iterations, 0.01,
-            mode, tol, user_k, user_b,
+            self._effort_mode, self._tolerance_rad, user_k, user_b,
+            p.stiffness_rate_limit_nm_per_rad_s * dt_s, q_desired, out,
         )  # fmt: skip
-        max_change = p.stiffness_rate_limit_nm_per_rad_s * dt_s
-        change = np.clip(optimum - self._stiffness, -max_change, max_change)
-        limited = np.abs(optimum - self._stiffness) > max_change
-        self._stiffness = np.where(self._active, self._stiffness + change, 0.0)
-        tau = impedance_torque(self._stiffness, self._damping, reference.q_rad, q, qd)
-        tau = np.where(self._active, tau, 0.0)
+        self._stiffness = out[0].copy()
+        tau = out[1].copy()
+        change = out[2]
         self._last_tau = tau
         self.explanation = MpcExplanation(
             tracking_cost=float(track),
             effort_cost=float(effort),
             stiffness_nm_per_rad=self._stiffness.copy(),
             stiffness_change_sign=np.sign(np.round(change, 9)).astype(np.int8),
-            rate_limited=limited & self._active,
+            rate_limited=out[3] > 0.0,
             patient_torque_estimate_nm=tau_user_hat,
-            tracking_gradient=np.where(self._active, g_track, 0.0),
-            effort_gradient=np.where(self._active, g_effort, 0.0),
+            tracking_gradient=out[4].copy(),
+            effort_gradient=out[5].copy(),
             cost=p.cost,
         )
         return tau

@@ -41,7 +41,12 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from controller.model.dynamics import forward_dynamics_terms
+from controller.model.dynamics import (
+    forward_dynamics_terms,
+    forward_dynamics_trig,
+    rotate_trig,
+    trig_of,
+)
 
 Vector = NDArray[np.float64]
 
@@ -69,6 +74,7 @@ def rollout_cost(
     substeps: int,
     effort_mode: int = EFFORT_TOTAL,
     tolerance_rad: float = 0.0,
+    carry_trig: bool = False,
 ) -> tuple[float, float, float]:
     """Predict ``q_ref.shape[0] - 1`` ticks from ``x0 = [q, q']``; returns (J, sum of alpha
     terms, sum of beta terms).
@@ -86,6 +92,11 @@ def rollout_cost(
         effort_mode: :data:`EFFORT_TOTAL`, :data:`EFFORT_ASSIST` or
             :data:`EFFORT_ASSIST_AND_DAMPER` (module docstring).
         tolerance_rad: the error tolerance ``tol`` of the assist modes (rad).
+        carry_trig: carry the sines and cosines of the angles along the rollout by the
+            addition theorems (:func:`~controller.model.dynamics.rotate_trig`) instead of
+            calling libm at every sub-step: the same prediction to about 1e-13, in half the
+            time. The MPC's kernels carry them; the default keeps the libm form bit for bit
+            (the per-step optimum's L-BFGS-B over a whole swing is sensitive to the last bits).
 
     The cost sums ticks 1..N: the error the chosen stiffness leads to and the torque the
     robot would apply there, as in eq. 6.3.
@@ -94,6 +105,7 @@ def rollout_cost(
     h = dt / substeps
     q0, q1, q2 = x0[0], x0[1], x0[2]
     w0, w1, w2 = x0[3], x0[4], x0[5]
+    sc = trig_of(q0, q1, q2) if carry_trig else (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     track = 0.0
     effort = 0.0
     for j in range(n):
@@ -108,13 +120,18 @@ def rollout_cost(
             t0 += user_k[j, 0] * (q_ref[j, 0] - q0) - user_b[j, 0] * w0
             t1 += user_k[j, 1] * (q_ref[j, 1] - q1) - user_b[j, 1] * w1
             t2 += user_k[j, 2] * (q_ref[j, 2] - q2) - user_b[j, 2] * w2
-            a0, a1, a2 = forward_dynamics_terms(k, q0, q1, q2, w0, w1, w2, t0, t1, t2)
+            if carry_trig:
+                a0, a1, a2 = forward_dynamics_trig(k, sc, w0, w1, w2, t0, t1, t2)
+            else:
+                a0, a1, a2 = forward_dynamics_terms(k, q0, q1, q2, w0, w1, w2, t0, t1, t2)
             w0 += h * a0
             w1 += h * a1
             w2 += h * a2
             q0 += h * w0
             q1 += h * w1
             q2 += h * w2
+            if carry_trig:
+                sc = rotate_trig(sc, h * w0, h * w1, h * w2)
         # Score tick j + 1 with the stiffness in force there (the last one held at the end).
         jn = j + 1 if j + 1 < n else n - 1
         e0 = q_ref[j + 1, 0] - q0
@@ -137,6 +154,83 @@ def rollout_cost(
             if effort_mode == EFFORT_ASSIST_AND_DAMPER:
                 effort += beta[0] * d0 * d0 + beta[1] * d1 * d1 + beta[2] * d2 * d2
     return track + effort, track, effort
+
+
+@njit(cache=True)
+def _impedance_arrays(
+    n: int,
+    stiffness: Vector,
+    active: NDArray[np.bool_],
+    robot_b: Vector,
+    user_k: NDArray[np.float64] | None,
+    user_b: NDArray[np.float64] | None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """(robot K, robot B, patient K, patient B), each (n, 3), for a stiffness held over
+    ``n`` ticks (zero at joints not ``active``; a missing patient impedance is zero)."""
+    robot_k = np.empty((n, 3))
+    damping = np.empty((n, 3))
+    if user_k is None or user_b is None:
+        uk = np.zeros((n, 3))
+        ub = np.zeros((n, 3))
+    else:
+        uk = user_k
+        ub = user_b
+    for j in range(n):
+        for i in range(3):
+            robot_k[j, i] = stiffness[i] if active[i] else 0.0
+            damping[j, i] = robot_b[i]
+    return robot_k, damping, uk, ub
+
+
+@njit(cache=True)
+def _set_joint(robot_k: NDArray[np.float64], i: int, value: float) -> None:
+    """Hold joint ``i``'s stiffness at ``value`` over the whole horizon."""
+    for j in range(robot_k.shape[0]):
+        robot_k[j, i] = value
+
+
+@njit(cache=True)
+def _central_gradient(
+    k: Vector,
+    x0: Vector,
+    q_ref: NDArray[np.float64],
+    stiffness: Vector,
+    active: NDArray[np.bool_],
+    robot_k: NDArray[np.float64],
+    damping: NDArray[np.float64],
+    passive_k: Vector,
+    passive_b: Vector,
+    passive_rest: Vector,
+    uk: NDArray[np.float64],
+    ub: NDArray[np.float64],
+    user_tau: Vector,
+    alpha: Vector,
+    beta: Vector,
+    dt: float,
+    substeps: int,
+    delta: float,
+    effort_mode: int,
+    tolerance_rad: float,
+) -> Vector:
+    """dJ/dK (3,) by central differences of ``delta`` about ``stiffness`` (``robot_k`` holds
+    it on entry and on return); zero at joints not ``active``."""
+    grad = np.zeros(3)
+    for i in range(3):
+        if not active[i]:
+            continue
+        _set_joint(robot_k, i, stiffness[i] + delta)
+        up = rollout_cost(
+            k, x0, q_ref, robot_k, damping, passive_k, passive_b, passive_rest,
+            uk, ub, user_tau, alpha, beta, dt, substeps, effort_mode, tolerance_rad, True,
+        )[0]  # fmt: skip
+        _set_joint(robot_k, i, stiffness[i] - delta)
+        down = rollout_cost(
+            k, x0, q_ref, robot_k, damping, passive_k, passive_b, passive_rest,
+            uk, ub, user_tau, alpha, beta, dt, substeps, effort_mode, tolerance_rad, True,
+        )[0]  # fmt: skip
+        _set_joint(robot_k, i, stiffness[i])
+        grad[i] = (up - down) / (2.0 * delta)
+    return grad
 
 
 @njit(cache=True)
@@ -168,42 +262,17 @@ def constant_stiffness_cost_and_gradient(
 
     Returns (J, tracking part, effort part, gradient (3,) — zero at joints not ``active``).
     """
-    n = q_ref.shape[0] - 1
-    robot_k = np.empty((n, 3))
-    damping = np.empty((n, 3))
-    if user_k is None or user_b is None:
-        uk = np.zeros((n, 3))
-        ub = np.zeros((n, 3))
-    else:
-        uk = user_k
-        ub = user_b
-    for j in range(n):
-        for i in range(3):
-            robot_k[j, i] = stiffness[i] if active[i] else 0.0
-            damping[j, i] = robot_b[i]
+    robot_k, damping, uk, ub = _impedance_arrays(
+        q_ref.shape[0] - 1, stiffness, active, robot_b, user_k, user_b
+    )
     cost, track, effort = rollout_cost(
         k, x0, q_ref, robot_k, damping, passive_k, passive_b, passive_rest,
-        uk, ub, user_tau, alpha, beta, dt, substeps, effort_mode, tolerance_rad,
+        uk, ub, user_tau, alpha, beta, dt, substeps, effort_mode, tolerance_rad, True,
     )  # fmt: skip
-    grad = np.zeros(3)
-    for i in range(3):
-        if not active[i]:
-            continue
-        for j in range(n):
-            robot_k[j, i] = stiffness[i] + delta
-        up = rollout_cost(
-            k, x0, q_ref, robot_k, damping, passive_k, passive_b, passive_rest,
-            uk, ub, user_tau, alpha, beta, dt, substeps, effort_mode, tolerance_rad,
-        )[0]  # fmt: skip
-        for j in range(n):
-            robot_k[j, i] = stiffness[i] - delta
-        down = rollout_cost(
-            k, x0, q_ref, robot_k, damping, passive_k, passive_b, passive_rest,
-            uk, ub, user_tau, alpha, beta, dt, substeps, effort_mode, tolerance_rad,
-        )[0]  # fmt: skip
-        for j in range(n):
-            robot_k[j, i] = stiffness[i]
-        grad[i] = (up - down) / (2.0 * delta)
+    grad = _central_gradient(
+        k, x0, q_ref, stiffness, active, robot_k, damping, passive_k, passive_b, passive_rest,
+        uk, ub, user_tau, alpha, beta, dt, substeps, delta, effort_mode, tolerance_rad,
+    )  # fmt: skip
     return cost, track, effort, grad
 
 
@@ -234,42 +303,144 @@ def cost_term_gradients(
     What the MPC's explanation reads: a negative tracking gradient pushes the stiffness up (a
     stiffer robot would cut the predicted error), a positive effort gradient pushes it down.
     """
-    n = q_ref.shape[0] - 1
-    robot_k = np.empty((n, 3))
-    damping = np.empty((n, 3))
-    if user_k is None or user_b is None:
-        uk = np.zeros((n, 3))
-        ub = np.zeros((n, 3))
-    else:
-        uk = user_k
-        ub = user_b
-    for j in range(n):
-        for i in range(3):
-            robot_k[j, i] = stiffness[i] if active[i] else 0.0
-            damping[j, i] = robot_b[i]
+    robot_k, damping, uk, ub = _impedance_arrays(
+        q_ref.shape[0] - 1, stiffness, active, robot_b, user_k, user_b
+    )
+    g_track, g_effort, _ = _term_gradients(
+        k, x0, q_ref, stiffness, active, robot_k, damping, passive_k, passive_b, passive_rest,
+        uk, ub, user_tau, alpha, beta, dt, substeps, delta, effort_mode, tolerance_rad,
+    )  # fmt: skip
+    return g_track, g_effort
+
+
+@njit(cache=True)
+def _term_gradients(
+    k: Vector,
+    x0: Vector,
+    q_ref: NDArray[np.float64],
+    stiffness: Vector,
+    active: NDArray[np.bool_],
+    robot_k: NDArray[np.float64],
+    damping: NDArray[np.float64],
+    passive_k: Vector,
+    passive_b: Vector,
+    passive_rest: Vector,
+    uk: NDArray[np.float64],
+    ub: NDArray[np.float64],
+    user_tau: Vector,
+    alpha: Vector,
+    beta: Vector,
+    dt: float,
+    substeps: int,
+    delta: float,
+    effort_mode: int,
+    tolerance_rad: float,
+) -> tuple[Vector, Vector, Vector]:
+    """(d tracking/dK, d effort/dK, dJ/dK) at ``stiffness`` (held in ``robot_k``).
+
+    The term gradients step down to ``max(K - delta, 0)`` (a stiffness the robot can have);
+    dJ/dK is :func:`_central_gradient`'s, whose rollouts are the same ones where
+    ``K >= delta``, so they are shared (the MPC's tick needs both).
+    """
     g_track = np.zeros(3)
     g_effort = np.zeros(3)
+    grad = np.zeros(3)
     for i in range(3):
         if not active[i]:
             continue
-        for j in range(n):
-            robot_k[j, i] = stiffness[i] + delta
-        _, t_up, e_up = rollout_cost(
+        _set_joint(robot_k, i, stiffness[i] + delta)
+        up, t_up, e_up = rollout_cost(
             k, x0, q_ref, robot_k, damping, passive_k, passive_b, passive_rest,
-            uk, ub, user_tau, alpha, beta, dt, substeps, effort_mode, tolerance_rad,
+            uk, ub, user_tau, alpha, beta, dt, substeps, effort_mode, tolerance_rad, True,
         )  # fmt: skip
-        for j in range(n):
-            robot_k[j, i] = max(stiffness[i] - delta, 0.0)
-        _, t_down, e_down = rollout_cost(
+        low = max(stiffness[i] - delta, 0.0)
+        _set_joint(robot_k, i, low)
+        down, t_down, e_down = rollout_cost(
             k, x0, q_ref, robot_k, damping, passive_k, passive_b, passive_rest,
-            uk, ub, user_tau, alpha, beta, dt, substeps, effort_mode, tolerance_rad,
+            uk, ub, user_tau, alpha, beta, dt, substeps, effort_mode, tolerance_rad, True,
         )  # fmt: skip
-        step = stiffness[i] + delta - max(stiffness[i] - delta, 0.0)
-        for j in range(n):
-            robot_k[j, i] = stiffness[i]
+        if low != stiffness[i] - delta:  # clipped at zero: J's difference needs K - delta
+            _set_joint(robot_k, i, stiffness[i] - delta)
+            down = rollout_cost(
+                k, x0, q_ref, robot_k, damping, passive_k, passive_b, passive_rest,
+                uk, ub, user_tau, alpha, beta, dt, substeps, effort_mode, tolerance_rad, True,
+            )[0]  # fmt: skip
+        _set_joint(robot_k, i, stiffness[i])
+        step = stiffness[i] + delta - low
         g_track[i] = (t_up - t_down) / step
         g_effort[i] = (e_up - e_down) / step
-    return g_track, g_effort
+        grad[i] = (up - down) / (2.0 * delta)
+    return g_track, g_effort, grad
+
+
+@njit(cache=True)
+def _descend(
+    k: Vector,
+    x0: Vector,
+    q_ref: NDArray[np.float64],
+    stiffness: Vector,
+    cost: float,
+    track: float,
+    effort: float,
+    grad: Vector,
+    stiffness_max: float,
+    active: NDArray[np.bool_],
+    robot_k: NDArray[np.float64],
+    damping: NDArray[np.float64],
+    passive_k: Vector,
+    passive_b: Vector,
+    passive_rest: Vector,
+    uk: NDArray[np.float64],
+    ub: NDArray[np.float64],
+    user_tau: Vector,
+    alpha: Vector,
+    beta: Vector,
+    dt: float,
+    substeps: int,
+    learning_rate: float,
+    iterations: int,
+    delta: float,
+    effort_mode: int,
+    tolerance_rad: float,
+) -> tuple[float, float, float]:
+    """The iterations of :func:`projected_gradient_descent` from ``stiffness`` (changed in
+    place) with its cost terms and gradient; returns (J, tracking part, effort part).
+
+    A trial is scored by its cost alone; its gradient is computed only once it is accepted
+    (a refused trial needs none), which is what the descent did before, for fewer rollouts.
+    """
+    trial = np.empty(3)
+    step = learning_rate
+    for _ in range(iterations):
+        accepted = False
+        for _halving in range(9):
+            for i in range(3):
+                value = stiffness[i] - step * grad[i]
+                trial[i] = min(max(value, 0.0), stiffness_max) if active[i] else 0.0
+            for i in range(3):
+                _set_joint(robot_k, i, trial[i])
+            c, t, e = rollout_cost(
+                k, x0, q_ref, robot_k, damping, passive_k, passive_b, passive_rest,
+                uk, ub, user_tau, alpha, beta, dt, substeps, effort_mode, tolerance_rad, True,
+            )  # fmt: skip
+            if c <= cost:
+                moved = 0.0
+                for i in range(3):
+                    moved += abs(trial[i] - stiffness[i])
+                stiffness[:] = trial
+                cost, track, effort = c, t, e
+                grad = _central_gradient(
+                    k, x0, q_ref, stiffness, active, robot_k, damping, passive_k, passive_b,
+                    passive_rest, uk, ub, user_tau, alpha, beta, dt, substeps, delta,
+                    effort_mode, tolerance_rad,
+                )  # fmt: skip
+                accepted = moved > 1e-9
+                step *= 2.0
+                break
+            step *= 0.5
+        if not accepted:
+            break
+    return cost, track, effort
 
 
 @njit(cache=True)
@@ -305,33 +476,90 @@ def projected_gradient_descent(
     instead of making it oscillate or stall. Returns (K, J, tracking part, effort part).
     """
     stiffness = stiffness0.copy()
-    cost, track, effort, grad = constant_stiffness_cost_and_gradient(
-        k, x0, q_ref, stiffness, active, robot_b, passive_k, passive_b, passive_rest,
-        user_tau, alpha, beta, dt, substeps, delta, effort_mode, tolerance_rad, user_k, user_b,
+    robot_k, damping, uk, ub = _impedance_arrays(
+        q_ref.shape[0] - 1, stiffness, active, robot_b, user_k, user_b
+    )
+    cost, track, effort = rollout_cost(
+        k, x0, q_ref, robot_k, damping, passive_k, passive_b, passive_rest,
+        uk, ub, user_tau, alpha, beta, dt, substeps, effort_mode, tolerance_rad, True,
     )  # fmt: skip
-    trial = np.empty(3)
-    step = learning_rate
-    for _ in range(iterations):
-        accepted = False
-        for _halving in range(9):
-            for i in range(3):
-                value = stiffness[i] - step * grad[i]
-                trial[i] = min(max(value, 0.0), stiffness_max) if active[i] else 0.0
-            c, t, e, g = constant_stiffness_cost_and_gradient(
-                k, x0, q_ref, trial, active, robot_b, passive_k, passive_b, passive_rest,
-                user_tau, alpha, beta, dt, substeps, delta, effort_mode, tolerance_rad,
-                user_k, user_b,
-            )  # fmt: skip
-            if c <= cost:
-                moved = 0.0
-                for i in range(3):
-                    moved += abs(trial[i] - stiffness[i])
-                stiffness[:] = trial
-                cost, track, effort, grad = c, t, e, g
-                accepted = moved > 1e-9
-                step *= 2.0
-                break
-            step *= 0.5
-        if not accepted:
-            break
+    grad = _central_gradient(
+        k, x0, q_ref, stiffness, active, robot_k, damping, passive_k, passive_b, passive_rest,
+        uk, ub, user_tau, alpha, beta, dt, substeps, delta, effort_mode, tolerance_rad,
+    )  # fmt: skip
+    cost, track, effort = _descend(
+        k, x0, q_ref, stiffness, cost, track, effort, grad, stiffness_max, active, robot_k,
+        damping, passive_k, passive_b, passive_rest, uk, ub, user_tau, alpha, beta, dt,
+        substeps, learning_rate, iterations, delta, effort_mode, tolerance_rad,
+    )  # fmt: skip
     return stiffness, cost, track, effort
+
+
+@njit(cache=True)
+def mpc_solve(
+    k: Vector,
+    x0: Vector,
+    q_ref: NDArray[np.float64],
+    stiffness0: Vector,
+    stiffness_max: float,
+    active: NDArray[np.bool_],
+    robot_b: Vector,
+    passive_k: Vector,
+    passive_b: Vector,
+    passive_rest: Vector,
+    user_tau: Vector,
+    alpha: Vector,
+    beta: Vector,
+    dt: float,
+    substeps: int,
+    learning_rate: float,
+    iterations: int,
+    delta: float,
+    effort_mode: int,
+    tolerance_rad: float,
+    user_k: NDArray[np.float64],
+    user_b: NDArray[np.float64],
+    max_change: float,
+    q_desired: Vector,
+    out: NDArray[np.float64],
+) -> tuple[float, float, float]:
+    """The MPC's whole solve in one compiled call (one dispatch per tick instead of one per
+    kernel, and the start's rollouts shared between the explanation and the descent).
+
+    The cost-term gradients at ``stiffness0`` (:func:`cost_term_gradients`), the descent
+    (:func:`projected_gradient_descent`), then the rate limit: the stiffness moves towards the
+    optimum by at most ``max_change`` (N m/rad per tick) and is zero at joints not ``active``;
+    the robot's torque at ``x0`` follows from the impedance law about ``q_desired``.
+
+    ``out`` (6, 3) receives: the new stiffness, the robot torque, the change (new - old), the
+    rate-limited joints (1.0 / 0.0), the tracking and the effort gradient. Returns (J,
+    tracking part, effort part) at the optimum before the rate limit.
+    """
+    stiffness = stiffness0.copy()
+    robot_k, damping, uk, ub = _impedance_arrays(
+        q_ref.shape[0] - 1, stiffness, active, robot_b, user_k, user_b
+    )
+    cost, track, effort = rollout_cost(
+        k, x0, q_ref, robot_k, damping, passive_k, passive_b, passive_rest,
+        uk, ub, user_tau, alpha, beta, dt, substeps, effort_mode, tolerance_rad, True,
+    )  # fmt: skip
+    g_track, g_effort, grad = _term_gradients(
+        k, x0, q_ref, stiffness, active, robot_k, damping, passive_k, passive_b, passive_rest,
+        uk, ub, user_tau, alpha, beta, dt, substeps, delta, effort_mode, tolerance_rad,
+    )  # fmt: skip
+    cost, track, effort = _descend(
+        k, x0, q_ref, stiffness, cost, track, effort, grad, stiffness_max, active, robot_k,
+        damping, passive_k, passive_b, passive_rest, uk, ub, user_tau, alpha, beta, dt,
+        substeps, learning_rate, iterations, delta, effort_mode, tolerance_rad,
+    )  # fmt: skip
+    for i in range(3):
+        wanted = stiffness[i] - stiffness0[i]
+        change = min(max(wanted, -max_change), max_change)
+        new = stiffness0[i] + change if active[i] else 0.0
+        out[0, i] = new
+        out[1, i] = new * (q_desired[i] - x0[i]) - robot_b[i] * x0[3 + i] if active[i] else 0.0
+        out[2, i] = change
+        out[3, i] = 1.0 if abs(wanted) > max_change and active[i] else 0.0
+        out[4, i] = g_track[i] if active[i] else 0.0
+        out[5, i] = g_effort[i] if active[i] else 0.0
+    return cost, track, effort

@@ -70,13 +70,13 @@ def model_constants(params: LegParameters) -> Vector:
 
 
 @njit(cache=True)
-def inertia_terms(
-    k: Vector, qk: float, qa: float
+def inertia_from_cosines(
+    k: Vector, cos_k: float, cos_ka: float, cos_a: float
 ) -> tuple[float, float, float, float, float, float]:
-    """(h11, h12, h13, h22, h23, h33) of the symmetric H(q)."""
-    a2 = k[_A2] * math.cos(qk)
-    a3 = k[_A3] * math.cos(qk + qa)
-    a4 = k[_A4] * math.cos(qa)
+    """(h11, h12, h13, h22, h23, h33) from cos(th_K), cos(th_K + th_A), cos(th_A)."""
+    a2 = k[_A2] * cos_k
+    a3 = k[_A3] * cos_ka
+    a4 = k[_A4] * cos_a
     h33 = k[_I3]
     h23 = h33 + a4
     h22 = k[_I2] + 2.0 * a4
@@ -87,24 +87,59 @@ def inertia_terms(
 
 
 @njit(cache=True)
+def inertia_terms(
+    k: Vector, qk: float, qa: float
+) -> tuple[float, float, float, float, float, float]:
+    """(h11, h12, h13, h22, h23, h33) of the symmetric H(q)."""
+    return inertia_from_cosines(k, math.cos(qk), math.cos(qk + qa), math.cos(qa))
+
+
+@njit(cache=True)
+def coriolis_from_sines(
+    k: Vector, sin_k: float, sin_ka: float, sin_a: float
+) -> tuple[float, float, float]:
+    """(a, b, c) of :func:`coriolis_coefficients` from sin(th_K), sin(th_K + th_A), sin(th_A)."""
+    c = k[_A4] * sin_a
+    b = k[_A3] * sin_ka + c
+    a = k[_A2] * sin_k + k[_A3] * sin_ka
+    return a, b, c
+
+
+@njit(cache=True)
 def coriolis_coefficients(k: Vector, qk: float, qa: float) -> tuple[float, float, float]:
     """(a, b, c): C(q, q') is linear in q' with these three sine combinations."""
-    sk = math.sin(qk)
-    ska = math.sin(qk + qa)
-    sa = math.sin(qa)
-    c = k[_A4] * sa
-    b = k[_A3] * ska + c
-    a = k[_A2] * sk + k[_A3] * ska
-    return a, b, c
+    return coriolis_from_sines(k, math.sin(qk), math.sin(qk + qa), math.sin(qa))
+
+
+@njit(cache=True)
+def gravity_from_cosines(
+    k: Vector, cos_h: float, cos_hk: float, cos_hka: float
+) -> tuple[float, float, float]:
+    """G(q) from cos(th_H), cos(th_H + th_K), cos(th_H + th_K + th_A), N m."""
+    g3 = k[_G3] * cos_hka
+    g2 = k[_G2] * cos_hk + g3
+    g1 = k[_G1] * cos_h + g2
+    return g1, g2, g3
 
 
 @njit(cache=True)
 def gravity_terms(k: Vector, qh: float, qk: float, qa: float) -> tuple[float, float, float]:
     """G(q), N m."""
-    g3 = k[_G3] * math.cos(qh + qk + qa)
-    g2 = k[_G2] * math.cos(qh + qk) + g3
-    g1 = k[_G1] * math.cos(qh) + g2
-    return g1, g2, g3
+    return gravity_from_cosines(k, math.cos(qh), math.cos(qh + qk), math.cos(qh + qk + qa))
+
+
+@njit(cache=True)
+def _bias(
+    a: float, b: float, c: float, g: tuple[float, float, float], w1: float, w2: float, w3: float
+) -> tuple[float, float, float]:
+    """C(q, q') q' + G(q) from the Coriolis coefficients and G."""
+    w12 = w1 + w2
+    w123 = w12 + w3
+    g1, g2, g3 = g
+    r1 = (-a * w2 - b * w3) * w1 + (-a * w12 - b * w3) * w2 - b * w123 * w3 + g1
+    r2 = (a * w1 - c * w3) * w1 - c * w3 * w2 - c * w123 * w3 + g2
+    r3 = (b * w1 + c * w2) * w1 + c * w12 * w2 + g3
+    return r1, r2, r3
 
 
 @njit(cache=True)
@@ -113,13 +148,27 @@ def bias_terms(
 ) -> tuple[float, float, float]:
     """C(q, q') q' + G(q): the torque that holds the motion with q'' = 0."""
     a, b, c = coriolis_coefficients(k, qk, qa)
-    w12 = w1 + w2
-    w123 = w12 + w3
-    g1, g2, g3 = gravity_terms(k, qh, qk, qa)
-    r1 = (-a * w2 - b * w3) * w1 + (-a * w12 - b * w3) * w2 - b * w123 * w3 + g1
-    r2 = (a * w1 - c * w3) * w1 - c * w3 * w2 - c * w123 * w3 + g2
-    r3 = (b * w1 + c * w2) * w1 + c * w12 * w2 + g3
-    return r1, r2, r3
+    return _bias(a, b, c, gravity_terms(k, qh, qk, qa), w1, w2, w3)
+
+
+@njit(cache=True)
+def _solve_symmetric(
+    h: tuple[float, float, float, float, float, float], b1: float, b2: float, b3: float
+) -> tuple[float, float, float]:
+    """H^-1 b by the cofactors of the symmetric 3x3 H = (h11, h12, h13, h22, h23, h33)."""
+    h11, h12, h13, h22, h23, h33 = h
+    k11 = h22 * h33 - h23 * h23
+    k12 = h13 * h23 - h12 * h33
+    k13 = h12 * h23 - h13 * h22
+    k22 = h11 * h33 - h13 * h13
+    k23 = h12 * h13 - h11 * h23
+    k33 = h11 * h22 - h12 * h12
+    det = h11 * k11 + h12 * k12 + h13 * k13
+    return (
+        (k11 * b1 + k12 * b2 + k13 * b3) / det,
+        (k12 * b1 + k22 * b2 + k23 * b3) / det,
+        (k13 * b1 + k23 * b2 + k33 * b3) / det,
+    )
 
 
 @njit(cache=True)
@@ -136,23 +185,79 @@ def forward_dynamics_terms(
     t3: float,
 ) -> tuple[float, float, float]:
     """q'' = H^-1 (tau - C q' - G) by a cofactor solve of the symmetric 3x3 system."""
-    h11, h12, h13, h22, h23, h33 = inertia_terms(k, qk, qa)
     r1, r2, r3 = bias_terms(k, qh, qk, qa, w1, w2, w3)
-    b1 = t1 - r1
-    b2 = t2 - r2
-    b3 = t3 - r3
-    k11 = h22 * h33 - h23 * h23
-    k12 = h13 * h23 - h12 * h33
-    k13 = h12 * h23 - h13 * h22
-    k22 = h11 * h33 - h13 * h13
-    k23 = h12 * h13 - h11 * h23
-    k33 = h11 * h22 - h12 * h12
-    det = h11 * k11 + h12 * k12 + h13 * k13
+    return _solve_symmetric(inertia_terms(k, qk, qa), t1 - r1, t2 - r2, t3 - r3)
+
+
+Trig = tuple[float, float, float, float, float, float]
+"""``(sin th_H, cos th_H, sin th_K, cos th_K, sin th_A, cos th_A)``: a value, not an array, so
+compiled callers pass it without reference counting."""
+
+
+@njit(cache=True)
+def forward_dynamics_trig(
+    k: Vector,
+    sc: Trig,
+    w1: float,
+    w2: float,
+    w3: float,
+    t1: float,
+    t2: float,
+    t3: float,
+) -> tuple[float, float, float]:
+    """:func:`forward_dynamics_terms` at the angles whose sines and cosines are ``sc``.
+
+    The sums of angles come from the addition theorems, so a caller that carries ``sc``
+    along a trajectory (:func:`rotate_trig`) spends no transcendental call per step; the
+    result equals the angle form to rounding (about 1e-15 relative).
+    """
+    sh, ch, sk, ck, sa, ca = sc
+    cka = ck * ca - sk * sa
+    ska = sk * ca + ck * sa
+    chk = ch * ck - sh * sk
+    shk = sh * ck + ch * sk
+    chka = chk * ca - shk * sa
+    a, b, c = coriolis_from_sines(k, sk, ska, sa)
+    r1, r2, r3 = _bias(a, b, c, gravity_from_cosines(k, ch, chk, chka), w1, w2, w3)
+    return _solve_symmetric(inertia_from_cosines(k, ck, cka, ca), t1 - r1, t2 - r2, t3 - r3)
+
+
+_SMALL_ANGLE = 0.1
+"""rad: below it the Taylor series of :func:`rotate_trig` are exact to rounding."""
+_S3, _S5, _S7, _S9 = -1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362880.0
+_C2, _C4, _C6, _C8 = -0.5, 1.0 / 24.0, -1.0 / 720.0, 1.0 / 40320.0
+
+
+@njit(cache=True)
+def _rotate(s: float, c: float, d: float) -> tuple[float, float]:
+    """(sin, cos) of ``x + d`` from those of ``x``."""
+    if abs(d) < _SMALL_ANGLE:  # Horner with the reciprocals: no division on the chain
+        d2 = d * d
+        sd = d * (1.0 + d2 * (_S3 + d2 * (_S5 + d2 * (_S7 + d2 * _S9))))
+        cd = 1.0 + d2 * (_C2 + d2 * (_C4 + d2 * (_C6 + d2 * _C8)))
+    else:
+        sd = math.sin(d)
+        cd = math.cos(d)
+    return s * cd + c * sd, c * cd - s * sd
+
+
+@njit(cache=True)
+def trig_of(qh: float, qk: float, qa: float) -> Trig:
+    """``sc`` (see :data:`Trig`) of the angles ``qh, qk, qa``."""
     return (
-        (k11 * b1 + k12 * b2 + k13 * b3) / det,
-        (k12 * b1 + k22 * b2 + k23 * b3) / det,
-        (k13 * b1 + k23 * b2 + k33 * b3) / det,
-    )
+        math.sin(qh), math.cos(qh), math.sin(qk), math.cos(qk), math.sin(qa), math.cos(qa)
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def rotate_trig(sc: Trig, d1: float, d2: float, d3: float) -> Trig:
+    """``sc`` advanced by the angle steps ``d1, d2, d3``: the addition theorems, with sin and
+    cos of a step by their Taylor series (error below 1e-16 for steps under 0.1 rad; a larger
+    step calls libm)."""
+    s1, c1 = _rotate(sc[0], sc[1], d1)
+    s2, c2 = _rotate(sc[2], sc[3], d2)
+    s3, c3 = _rotate(sc[4], sc[5], d3)
+    return s1, c1, s2, c2, s3, c3
 
 
 class LegModel:

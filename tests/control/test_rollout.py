@@ -123,3 +123,92 @@ def test_projected_gradient_reaches_scipy_cost_within_bounds(problem) -> None:
         model.constants, x0, q_ref, np.array([0.0, 1.0, 0.0]), 2.0, *common, 2.0, 50, 0.01
     )
     assert k_low[1] <= 2.0
+
+
+def test_carried_sines_follow_the_angles_along_a_fast_swing(problem) -> None:
+    # The rollout carries sin/cos of the joint angles by the addition theorems instead of
+    # calling libm at every sub-step: along 400 steps (the small-angle series and, for a fast
+    # step, libm) the dynamics stay those of the angle form to rounding.
+    from controller.model.dynamics import (
+        forward_dynamics_terms,
+        forward_dynamics_trig,
+        rotate_trig,
+        trig_of,
+    )
+
+    model = problem[0]
+    rng = np.random.default_rng(2)
+    q = np.array([-1.4, 0.3, 1.6])
+    sc = trig_of(*q)
+    for step in range(400):
+        d = rng.normal(0.0, 0.3 if step % 50 == 0 else 0.02, 3)  # now and then > 0.1 rad
+        q += d
+        sc = rotate_trig(sc, *d)
+        w, t = rng.normal(0.0, 3.0, 3), rng.normal(0.0, 20.0, 3)
+        exact = np.array(forward_dynamics_terms(model.constants, *q, *w, *t))
+        carried = np.array(forward_dynamics_trig(model.constants, sc, *w, *t))
+        np.testing.assert_allclose(carried, exact, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(sc, trig_of(*q), atol=1e-13)
+
+
+def _random_mpc_problem(model, q_ref, x0, rng):
+    n = len(q_ref) - 1
+    active = rng.random(3) < 0.6
+    active[rng.integers(3)] = True
+    return dict(
+        k=model.constants,
+        x0=x0 + np.concatenate([rng.normal(0, 0.05, 3), rng.normal(0, 0.5, 3)]),
+        q_ref=q_ref,
+        stiffness0=np.where(active, rng.uniform(0.0, 150.0, 3), 0.0),
+        stiffness_max=150.0,
+        active=active,
+        robot_b=np.where(active, rng.uniform(0.0, 4.0), 0.0),
+        passive_k=PASSIVE_K,
+        passive_b=PASSIVE_B,
+        passive_rest=OFFSET_RAD,
+        user_tau=rng.normal(0.0, 5.0, 3),
+        alpha=np.where(active, 10 ** rng.uniform(3, 5), 0.0),
+        beta=np.where(active, 10 ** rng.uniform(-1, 1), 0.0),
+        dt=DT,
+        substeps=SUB,
+        learning_rate=2.0,
+        iterations=10,
+        delta=0.01,
+        effort_mode=int(rng.integers(2)),
+        tolerance_rad=float(rng.uniform(0.0, 0.15)),
+        user_k=rng.uniform(0.0, 100.0, (n, 3)),
+        user_b=rng.uniform(0.0, 5.0, (n, 3)),
+    )
+
+
+def test_the_one_call_solve_is_the_kernels_composed(problem) -> None:
+    # mpc_solve = the explanation's term gradients + the projected descent + the rate limit
+    # and the impedance law, which StiffnessMPC.step ran as separate calls before.
+    from controller.control.rollout import cost_term_gradients, mpc_solve
+
+    model, q_ref, x0, _ = problem
+    rng = np.random.default_rng(7)
+    limited_seen = 0
+    for _ in range(40):
+        pr = _random_mpc_problem(model, q_ref, x0, rng)
+        max_change = float(rng.choice([0.5, 1e9]))
+        q_desired = q_ref[0] + rng.normal(0.0, 0.01, 3)
+        out = np.zeros((6, 3))
+        cost, track, effort = mpc_solve(*pr.values(), max_change, q_desired, out)
+        args = list(pr.values())
+        optimum, c_ref, t_ref, e_ref = projected_gradient_descent(*args)
+        g_track, g_effort = cost_term_gradients(*args[:4], *args[5:15], *args[17:])
+        s0, act = pr["stiffness0"], pr["active"]
+        change = np.clip(optimum - s0, -max_change, max_change)
+        new = np.where(act, s0 + change, 0.0)
+        tau = np.where(act, new * (q_desired - pr["x0"][:3]) - pr["robot_b"] * pr["x0"][3:], 0.0)
+        limited = (np.abs(optimum - s0) > max_change) & act
+        limited_seen += int(limited.any())
+        np.testing.assert_allclose(out[0], new, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(out[1], tau, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(out[2], change, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(out[3] > 0.0, limited)
+        np.testing.assert_allclose(out[4], np.where(act, g_track, 0.0), rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(out[5], np.where(act, g_effort, 0.0), rtol=1e-12, atol=1e-9)
+        assert (cost, track, effort) == pytest.approx((c_ref, t_ref, e_ref), rel=1e-12)
+    assert 0 < limited_seen < 40  # both sides of the rate limit were exercised

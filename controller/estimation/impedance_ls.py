@@ -42,6 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from controller.errors import ConfigError
 from controller.estimation.base import MomentumEstimator
+from controller.estimation.kernels import rls_update
 from controller.estimation.registry import DEFAULT_ESTIMATOR, make_estimator
 from controller.model.anthropometry import leg_parameters
 from controller.model.dynamics import LegModel
@@ -122,13 +123,10 @@ class RecursiveLeastSquares:
 
     def update(self, a: NDArray[np.float64], y: NDArray[np.float64]) -> None:
         """One sample: the rows ``a`` (m, params) of the model and their targets ``y`` (m,)."""
-        pa = self.covariance @ a.T
-        s = a @ pa
-        s[np.diag_indices_from(s)] += self.forgetting
-        gain = np.linalg.solve(s, pa.T).T
-        self.theta += gain @ (y - a @ self.theta)
-        p = (self.covariance - gain @ s @ gain.T) / self.forgetting
-        self.covariance = 0.5 * (p + p.T)  # rounding must not break the symmetry
+        rls_update(  # compiled: the controller's tracker calls this every tick
+            self.theta, self.covariance, np.ascontiguousarray(a, dtype=float),
+            np.ascontiguousarray(y, dtype=float), self.forgetting,
+        )  # fmt: skip
 
 
 class ImpedanceTracker:

@@ -1,4 +1,4 @@
-"""Kalman filters on the generalised momentum, both on filterpy.
+"""Kalman filters on the generalised momentum.
 
 :class:`SeedKalmanEstimator` is seed 002's filter (§4.1.2, seed 002 eqs. 4.12-4.29): the state is
 the momentum alone, ``p' = f(p) + w`` with ``f(p) = tau_robot + C^T(q, q') q' - G(q)`` (*fix*:
@@ -22,7 +22,9 @@ the velocity from angle differences the model is linear (docs/science.md §3)::
     p_{k+1} = p_k + dt (u_k + tau_k),   tau_{k+1} = tau_k + w,   z_k = p_k + v
 
 Its measurement noise follows from the encoder noise it is told, and its process noise from
-how fast the patient's torque is expected to change (see the class).
+how fast the patient's torque is expected to change (see the class). It runs every control
+tick, so its step is compiled (:mod:`~controller.estimation.kernels`); filterpy, which the
+seed's filter uses, stays its reference (``reference=True``, equal to 1e-9 in the tests).
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from controller.errors import ConfigError
 from controller.estimation.base import MomentumEstimator, Vector, check_positive
+from controller.estimation.kernels import augmented_kalman_step
 from controller.model.dynamics import LegModel
 
 _EYE3 = np.eye(3)
@@ -154,6 +157,7 @@ class AugmentedKalmanEstimator(MomentumEstimator):
         angle_noise_std_deg: float = 0.02,
         initial_torque_std_nm: float = 10.0,
         model_error_nm: float = 0.05,
+        reference: bool = False,
     ) -> None:
         """Args:
             model: the leg the filter predicts with.
@@ -162,6 +166,9 @@ class AugmentedKalmanEstimator(MomentumEstimator):
             angle_noise_std_deg: the encoders' noise (degrees, one standard deviation).
             initial_torque_std_nm: uncertainty of the patient torque at a reset (N m).
             model_error_nm: unmodelled torque in the momentum balance (N m).
+            reference: run the filter through filterpy (the reference the compiled kernel,
+                used otherwise, is tested against) instead of
+                :func:`~controller.estimation.kernels.augmented_kalman_step`.
 
         Raises:
             ConfigError: a value outside its range; the message names it.
@@ -179,43 +186,64 @@ class AugmentedKalmanEstimator(MomentumEstimator):
             check_positive("initial_torque_std_nm", initial_torque_std_nm, 1e4)[0]
         )
         self.model_error_nm = float(check_positive("model_error_nm", model_error_nm, 1e3)[0])
-        self._kf = KalmanFilter(dim_x=6, dim_z=3, dim_u=3)
-        self._kf.H = np.hstack([_EYE3, np.zeros((3, 3))])
+        self.reference = reference
+        self._kf = KalmanFilter(dim_x=6, dim_z=3, dim_u=3) if reference else None
+        self._x = np.zeros(6)
+        self._p = np.zeros((6, 6))
+        self._f = np.eye(6)
+        self._b = np.zeros((6, 3))
+        self._q = np.zeros((6, 6))
         self._h = -1.0
         self._gain = np.zeros((6, 3))
+        self._k = np.ascontiguousarray(model.constants)
 
     def _matrices(self, h: float) -> None:
         """F, B and Q for a tick of ``h`` s (cached: the loop runs at a fixed rate)."""
         if h == self._h:
             return
         self._h = h
-        kf = self._kf
-        kf.F = np.block([[_EYE3, h * _EYE3], [np.zeros((3, 3)), _EYE3]])
-        kf.B = np.vstack([h * _EYE3, np.zeros((3, 3))])
+        self._f = np.block([[_EYE3, h * _EYE3], [np.zeros((3, 3)), _EYE3]])
+        self._b = np.vstack([h * _EYE3, np.zeros((3, 3))])
         q_p = (self.model_error_nm * h) ** 2 * np.ones(3)
         q_tau = (self.torque_rate_nm_per_s * h) ** 2
-        kf.Q = np.diag(np.concatenate([q_p, q_tau]))
+        self._q = np.diag(np.concatenate([q_p, q_tau]))
+        if self._kf is not None:
+            self._kf.F = self._f
+            self._kf.B = self._b
+            self._kf.Q = self._q
+            self._kf.H = np.hstack([_EYE3, np.zeros((3, 3))])
+
+    def _momentum_var(self, h: float) -> float:
+        """The variance of one backward-difference velocity, (rad/s)^2 (see the class)."""
+        return 2.0 * (self.angle_noise_std_rad / h) ** 2 + _R_FLOOR
 
     def _measurement_noise(self, q_rad: Vector, h: float) -> NDArray[np.float64]:
         """R at posture ``q_rad`` (see the class notes), (kg m^2/s)^2."""
         inertia = self.model.inertia(q_rad)
-        var = 2.0 * (self.angle_noise_std_rad / h) ** 2 + _R_FLOOR
-        return var * (inertia @ inertia.T)
+        return self._momentum_var(h) * (inertia @ inertia.T)
 
     def _start(self, z: Vector) -> None:
-        kf = self._kf
-        kf.x = np.concatenate([z, np.zeros(3)])
-        kf.P = np.diag([_INITIAL_MOMENTUM_VAR] * 3 + [self.initial_torque_std_nm**2] * 3)
+        self._x = np.concatenate([z, np.zeros(3)])
+        self._p = np.diag([_INITIAL_MOMENTUM_VAR] * 3 + [self.initial_torque_std_nm**2] * 3)
+        if self._kf is not None:
+            self._kf.x = self._x.copy()
+            self._kf.P = self._p.copy()
 
     def _step(
         self, z: Vector, z_prev: Vector, u: Vector, h: float, q_s: Vector, v: Vector
     ) -> Vector:
-        kf = self._kf
         self._matrices(h)
+        if self._kf is None:
+            augmented_kalman_step(
+                self._k, self._x, self._p, self._f, self._b, self._q, u, z, q_s,
+                self._momentum_var(h), self._gain,
+            )  # fmt: skip
+            return self._x[3:].copy()
+        kf = self._kf
         kf.predict(u=u)
         kf.update(z, R=self._measurement_noise(q_s, h))
         self._gain = kf.K
-        return kf.x[3:].copy()
+        return np.asarray(kf.x[3:], dtype=float).copy()
 
     def _response_init(self, shape: tuple[int, ...]) -> dict[str, NDArray[np.float64]]:
         return {"z": np.zeros(shape), "x": np.zeros((6, *shape[1:]))}
@@ -224,6 +252,6 @@ class AugmentedKalmanEstimator(MomentumEstimator):
         s = self._response_state
         assert s is not None
         s["z"] += h * x
-        prior = self._kf.F @ s["x"]
+        prior = self._f @ s["x"]
         s["x"] = prior + self._gain @ (s["z"] - prior[:3])
         return s["x"][3:].copy()

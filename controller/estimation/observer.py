@@ -7,7 +7,9 @@ torque through a first-order lag of time constant ``1 / K_I``, per joint, withou
 acceleration or inverting the inertia matrix. Each tick steps that first-order law exactly
 (``r += (1 - exp(-K_I dt)) (y - r)``, with ``y`` the momentum residual of
 :mod:`~controller.estimation.base`): for ``K_I dt`` small this is the rectangle rule of (4.8),
-and unlike the rectangle rule it stays stable at any gain.
+and unlike the rectangle rule it stays stable at any gain. The step is compiled
+(:func:`~controller.estimation.kernels.observer_step`; ``reference=True`` keeps the NumPy form
+the tests compare it with).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from controller.estimation.base import MomentumEstimator, Vector, check_positive, discrete_pole
+from controller.estimation.kernels import observer_step
 from controller.model.dynamics import LegModel
 
 GAIN_MAX_PER_S = 10_000.0
@@ -29,16 +32,22 @@ class MomentumObserver(MomentumEstimator):
 
     kind = "observer"
 
-    def __init__(self, model: LegModel, gain_per_s: float | ArrayLike = 50.0) -> None:
+    def __init__(
+        self, model: LegModel, gain_per_s: float | ArrayLike = 50.0, reference: bool = False
+    ) -> None:
         """Args:
             model: the leg the observer balances the momentum with.
             gain_per_s: ``K_I``, one value or one per joint (1/s).
+            reference: step in NumPy (the reference the compiled
+                :func:`~controller.estimation.kernels.observer_step`, used otherwise, is
+                tested against).
 
         Raises:
             ConfigError: a gain that is not in 0 < K_I <= 10000 1/s.
         """
         super().__init__(model)
         self.gain_per_s = check_positive("gain_per_s", gain_per_s, GAIN_MAX_PER_S)
+        self.reference = reference
         self._r = np.zeros(3)
         self._h = -1.0
         self._alpha = np.zeros(3)
@@ -55,6 +64,9 @@ class MomentumObserver(MomentumEstimator):
     def _step(
         self, z: Vector, z_prev: Vector, u: Vector, h: float, q_s: Vector, v: Vector
     ) -> Vector:
+        if not self.reference:
+            observer_step(self._r, z, z_prev, u, h, self._pole(h))
+            return self._r.copy()
         residual = (z - z_prev) / h - u
         self._r = self._r + self._pole(h) * (residual - self._r)
         return self._r

@@ -112,3 +112,48 @@ def test_mpc_runs_on_three_joints_and_from_a_scenario() -> None:
     assert np.all(k[-1, -1] > 0.0)
     with pytest.raises(ConfigError, match=r"controller\.stiffness_nm_per_rad"):
         StiffnessMPC(stiffness_nm_per_rad=200.0, stiffness_max_nm_per_rad=150.0)
+
+
+@pytest.mark.parametrize("cost", ["assist", "seed"])
+def test_casadi_baseline_solves_the_mpcs_own_problem(cost: str) -> None:
+    # bench tick's CasADi baseline must be the same problem: the same cost at any stiffness,
+    # and its optimum no better than ours (the projected descent reaches it).
+    pytest.importorskip("casadi")
+    from controller.bench.casadi_mpc import CasadiStiffnessProblem
+    from controller.bench.tick import _TimedMPC
+    from controller.control.rollout import mpc_solve, rollout_cost
+    from controller.model.conventions import OFFSET_RAD
+
+    exo = Exoskeleton.named("hip-knee")
+    setup = SimulationSetup(exoskeleton=exo, patient=Patient.from_preset("moderate"), seed=2)
+    mpc = _TimedMPC(cost=cost)
+    Simulator(setup, mpc).run(3)
+    p, k = mpc.params, mpc.context.model.constants
+    passive = (mpc._passive_k, mpc._passive_b, OFFSET_RAD)
+    weights = (mpc._alpha, mpc._beta)
+    mode, tol = mpc._effort_mode, mpc._tolerance_rad
+    casadi = CasadiStiffnessProblem(
+        k, p.horizon, setup.dt_s, p.substeps, exo.active_mask, mpc._damping, *passive,
+        *weights, mode, tol, p.stiffness_max_nm_per_rad,
+    )  # fmt: skip
+    rng = np.random.default_rng(0)
+    gaps = []
+    for x0, q_ref, warm, held, user_k, user_b, q_des in mpc.problems[::40]:
+        n = p.horizon
+        stiffness = np.where(exo.active_mask, rng.uniform(0.0, 150.0, 3), 0.0)
+        ours = rollout_cost(
+            k, x0, q_ref, np.tile(stiffness, (n, 1)), np.tile(mpc._damping, (n, 1)), *passive,
+            user_k, user_b, held, *weights, setup.dt_s, p.substeps, mode, tol,
+        )[0]  # fmt: skip
+        assert casadi.cost(stiffness, x0, q_ref, held, user_k, user_b) == pytest.approx(
+            ours, rel=1e-9
+        )
+        _, theirs = casadi.solve(warm, x0, q_ref, held, user_k, user_b)
+        best, _, _ = mpc_solve(
+            k, x0, q_ref, warm, p.stiffness_max_nm_per_rad, exo.active_mask, mpc._damping,
+            *passive, held, *weights, setup.dt_s, p.substeps, p.learning_rate, p.iterations,
+            0.01, mode, tol, user_k, user_b, 1e9, q_des, np.zeros((6, 3)),
+        )  # fmt: skip
+        gaps.append(best / theirs - 1.0)
+    # the descent stops after 10 iterations: within 5 % of the solver's optimum on every tick
+    assert len(gaps) >= 5 and max(gaps) < 5e-2 and np.median(gaps) < 1e-3, gaps

@@ -9,8 +9,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 from tests.paths import REPO
 
 PACKAGES = ("controller", "backend", "sessions")
@@ -146,18 +144,38 @@ def test_architecture_table_matches_the_tree() -> None:
     assert listed == packages
 
 
-@pytest.mark.parametrize("argv", [["--help"], ["simulate", "--help"], ["serve", "--help"]])
-def test_help_imports_no_heavy_module(argv: list[str]) -> None:
-    probe = (
-        "import sys\n"
-        "from backend.cli import build_app\n"
-        "from typer.testing import CliRunner\n"
-        f"result = CliRunner().invoke(build_app(), {argv!r})\n"
-        "assert result.exit_code == 0, result.output\n"
-        "heavy = ('numba', 'scipy', 'fastapi', 'sqlalchemy', 'viser', 'matplotlib', 'can')\n"
-        "print(','.join(m for m in heavy if m in sys.modules))\n"
-    )
+HELP_PROBE = """
+import sys
+from backend.cli import build_app
+from typer.main import get_command
+from typer.testing import CliRunner
+
+def walk(command, path):
+    yield path
+    for name, sub in getattr(command, "commands", {}).items():
+        yield from walk(sub, [*path, name])
+
+app = build_app()
+heavy = ("numpy", "numba", "scipy", "fastapi", "sqlalchemy", "viser", "matplotlib", "can")
+paths = list(walk(get_command(app), []))
+for path in paths:
+    result = CliRunner().invoke(app, [*path, "--help"])
+    assert result.exit_code == 0, (path, result.output)
+    loaded = [m for m in heavy if m in sys.modules]
+    if loaded:  # the first command whose help imported them is the culprit
+        print("exotutor", *path, "--help imports", ",".join(loaded))
+        break
+else:
+    print(len(paths), "commands")
+"""
+
+
+def test_no_help_imports_a_heavy_module() -> None:
+    # `exotutor --help` and every command's and group's --help, in one process, in the
+    # order of the tree: each command imports its numerical and web code when it runs.
     out = subprocess.run(
-        [sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, check=True
+        [sys.executable, "-c", HELP_PROBE], cwd=REPO, capture_output=True, text=True, check=True
     )
-    assert out.stdout.strip() == ""
+    count, _, tail = out.stdout.strip().partition(" ")
+    assert tail == "commands", out.stdout
+    assert int(count) > 30  # the walk reached the whole tree, groups' commands included

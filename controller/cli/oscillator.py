@@ -25,8 +25,8 @@ from rich.console import Console
 
 from controller.cli._app import ERR_CONSOLE, fail
 from controller.errors import ConfigError, DataError, ExotutorError
-from controller.model.gait import HIP_CURVE_DATASETS
-from controller.phase.oscillator import SEED_C_A_NM, SEED_D_A_NM, SEED_OMEGA_N_RAD_S, SEED_ZETA
+from controller.model.gait_sources import HIP_CURVE_DATASETS
+from controller.phase.seed_values import SEED_C_A_NM, SEED_D_A_NM, SEED_OMEGA_N_RAD_S, SEED_ZETA
 
 if TYPE_CHECKING:
     from controller.control.hip_assist import HipAssistResult

@@ -1,4 +1,5 @@
-"""``exotutor bench tick``: one MPC control tick against its 5 ms (and 1 ms) budget."""
+"""``exotutor bench tick``: one MPC control tick against its 5 ms (and 1 ms) budget; ``exotutor
+bench help``: how long every ``--help`` takes (the command line must answer at once)."""
 
 from __future__ import annotations
 
@@ -40,6 +41,30 @@ def tick(
     Console().print(table)
 
 
+def help_times(
+    ctx: typer.Context,
+    repeats: Annotated[int, typer.Option(min=1, max=20, help="Runs per command.")] = 3,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Time `exotutor --help` and every command's --help, each a fresh process (target < 0.5 s)."""
+    from rich.table import Table
+
+    from controller.bench.help import bench_help
+
+    with ERR_CONSOLE.status("timing every --help…"):
+        out = bench_help(ctx.find_root().command, repeats)
+    if as_json:
+        typer.echo(json.dumps(out))
+        return
+    table = Table(title="--help, median wall time of a fresh process")
+    table.add_column("command")
+    table.add_column("s", justify="right")
+    for key, value in out.items():
+        table.add_row(key, f"{value:.3f}" if key != "commands" else f"{value:.0f}")
+    Console().print(table)
+
+
 def register(bench_app: typer.Typer) -> None:
-    """Add `tick`."""
+    """Add `tick` and `help`."""
     bench_app.command("tick")(tick)
+    bench_app.command("help")(help_times)

@@ -34,21 +34,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from controller.errors import ConfigError
 from controller.model.integrators import rk4_step
-
-SEED_C_A_NM = 0.1144
-"""Seed 000 §3.5, the hip assistance of eqs. (30)-(36): sine (velocity) component of the hip assistance, N m."""
-SEED_D_A_NM = 9.0665
-"""Seed 000 §3.5, the hip assistance of eqs. (30)-(36): cosine (position) component of the hip assistance, N m."""
-SEED_OMEGA_RAD_S = 2.0 * math.pi
-"""The 1 s gait cycle of the hip assistance, seed 000 eqs. (30)-(31)."""
-
-SEED_ZETA = 0.06782
-"""Damping ratio of the seed's pendulum, identified from a step response (seed 000 §3)."""
-SEED_OMEGA_N_RAD_S = 4.882
-"""Natural frequency of the seed's pendulum, rad/s (seed 000 §3)."""
-SEED_GAIN = 0.465
-"""The actuation gain the seed reports; by its own eq. (18) it is the reciprocal of G (see
-:func:`controller.phase.oscillator_analysis.gain_from_amplitude`)."""
+from controller.phase.seed_values import (  # noqa: F401  (defined apart: the CLI shows them)
+    SEED_C_A_NM,
+    SEED_D_A_NM,
+    SEED_GAIN,
+    SEED_OMEGA_N_RAD_S,
+    SEED_OMEGA_RAD_S,
+    SEED_ZETA,
+)
 
 DEFAULT_DT_S = 0.002
 """Integration step of the simulation library, s (ω h ≤ 0.02 for ω ≤ 10 rad/s)."""

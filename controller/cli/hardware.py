@@ -330,9 +330,13 @@ def bench_loop_command(
         float, typer.Option(help="Spin this long before each deadline, µs (0: sleep only).")
     ] = 300.0,
     realtime_priority: Annotated[
-        int | None,
-        typer.Option(help="Run the loop under SCHED_FIFO at this priority (1-99, Linux)."),
-    ] = None,
+        int,
+        typer.Option(
+            help="Run the loop under SCHED_FIFO at this priority (1-99, Linux; where the "
+            "system refuses it, the normal scheduler); 0: the normal scheduler. Default: the "
+            "server's loop_realtime_priority, so the figure is the loop as a session runs it."
+        ),
+    ] = 50,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Time the real-time loop in its own process: lateness p50/p99 and deadline misses."""
@@ -348,7 +352,7 @@ def bench_loop_command(
                 plant,
                 stream=stream,
                 spin_s=spin_us * 1e-6,
-                realtime_priority=realtime_priority,
+                realtime_priority=realtime_priority or None,
                 progress=update,
             )
     except ExotutorError as err:

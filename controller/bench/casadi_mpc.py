@@ -121,13 +121,15 @@ class CasadiStiffnessProblem:
         params = ca.vertcat(x0, ca.vec(q_ref), user_tau, ca.vec(user_k), ca.vec(user_b))
         self._cost = ca.Function("J", [x, params], [cost])
         nlp = {"x": x, "p": params, "f": cost}
-        quiet = {"print_time": False, "error_on_fail": False}
+        quiet: dict[str, Any] = {"print_time": False, "error_on_fail": False}
         if self.solver == "ipopt":
             options = quiet | {"ipopt.print_level": 0, "ipopt.sb": "yes"}
             options["ipopt.hessian_approximation"] = self.hessian
             self._solver = ca.nlpsol("stiffness", "ipopt", nlp, options)
         else:
-            qp = {"qpsol": "qrqp", "qpsol_options": {"print_iter": False, "print_header": False}}
+            qp: dict[str, Any] = {
+                "qpsol": "qrqp", "qpsol_options": {"print_iter": False, "print_header": False},
+            }  # fmt: skip
             if self.solver == "sqp-qpoases":
                 qp = {"qpsol": "qpoases", "qpsol_options": {"printLevel": "none"}}
             options = quiet | qp | {

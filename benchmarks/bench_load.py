@@ -1,11 +1,12 @@
 """The real-time loop on the CAN emulator, idle and while a real server is busy, in one table.
 
-**Idle**: ``benchmark_loop`` (a 200 Hz fixed-impedance session in its loop process, the
-drive emulated in its own process on ``exotutor-unix``) with nothing else of ours running,
+**Idle**: ``benchmark_loop`` (a 200 Hz fixed-impedance session in its loop process, under
+SCHED_FIFO 50 where allowed as the server runs it, the drive emulated in its own process on
+``exotutor-unix``) with nothing else of ours running,
 and e-stop presses against an idle server. **Under load**, the same loop run while, on the
 same machine, a real server (``exotutor serve``, SQLite, its own session running on the
 simulator) streams that session to ``clients`` WebSocket clients at 50 Hz, renders the PDF
-report of a finished session over and over, takes a flood of 300 wrong-password logins from
+report of a finished session every 0.5 s, takes a flood of 300 wrong-password logins from
 40 clients in another process, and is e-stopped (``POST /api/estop``, then a reset)
 meanwhile.
 
@@ -38,6 +39,8 @@ from tests.backend.conftest import new_patient, new_session, start_running
 from tests.faults.test_attacks import _flood_into
 
 RATE = 200.0
+REALTIME_PRIORITY = 50
+REPORT_EVERY_S = 0.5
 COLUMNS = (
     ("ticks", "ticks", "{:.0f}"),
     ("misses", "misses", "{:.0f}"),
@@ -54,7 +57,8 @@ COLUMNS = (
 
 
 def _loop_row(duration_s: float) -> dict[str, Any]:
-    r = benchmark_loop(RATE, duration_s, "can-emulator")
+    # SCHED_FIFO 50 where allowed, as the server runs a session's loop (loop_realtime_priority)
+    r = benchmark_loop(RATE, duration_s, "can-emulator", realtime_priority=REALTIME_PRIORITY)
     return {
         "ticks": float(r["ticks"]),
         "misses": float(r["misses"]),
@@ -114,6 +118,7 @@ def _under_load(
         while not stop.is_set():
             client.get(f"/api/sessions/{report_sid}/report.pdf").raise_for_status()
             n += 1
+            stop.wait(REPORT_EVERY_S)
         out["reports"] = n
 
     def estops() -> None:

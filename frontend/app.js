@@ -588,9 +588,9 @@ function renderSession() {
 
 /** A stop holds the session: say what, where, how far, and what to do (never scrolls away). */
 function renderSafetyBanner(s) {
-  const live = s?.live ?? null;
-  const safety = live?.safety_state ?? null;
-  const stop = live?.stop ?? (safety === "estop" ? { kind: "estop" } : null);
+  const status = s?.live ?? null;
+  const safety = status?.safety_state ?? null;
+  const stop = status?.stop ?? (safety === "estop" ? { kind: "estop" } : null);
   const show = LIVE.has(s?.state) && (safety === "stopped" || safety === "estop");
   $("safety-banner").hidden = !show;
   if (!show) {
@@ -598,12 +598,20 @@ function renderSafetyBanner(s) {
     return;
   }
   const shown = stop ?? { kind: "unknown", message: "a safety stop" };
-  const cause = `Stopped by safety: ${stopCause(shown)}${typeof shown.t_s === "number" ? ` at ${shown.t_s.toFixed(2)} s` : ""}.`;
+  const at = typeof shown.t_s === "number" ? ` at ${shown.t_s.toFixed(2)} s` : "";
+  const cause = `Stopped by safety: ${stopCause(shown)}${at}.`;
+  if (status?.stop) liveStop(status.stop);
   if ($("safety-banner-cause").textContent !== cause) $("safety-banner-cause").textContent = cause;
   const advice = stopAdvice(shown);
   if ($("safety-banner-advice").textContent !== advice) $("safety-banner-advice").textContent = advice;
   // the e-stop has its own reset, apart (top of the page); this one is the session's own
   $("safety-reset").hidden = safety !== "stopped" || state.observing;
+}
+
+/** Keep the server's stop in the event list (a stop before this page connected included). */
+function liveStop(stop) {
+  const stamp = typeof stop.t_s === "number" ? `t = ${stop.t_s.toFixed(2)} s: ` : "";
+  live.noteStop(`${stop.kind}|${stop.t_s}`, `${stamp}${stop.message ?? stopCause(stop)}`);
 }
 
 function renderControlBanner(s, watching) {

@@ -116,6 +116,7 @@ export class LivePanel {
     this.events.replaceChildren();
     this.notices.replaceChildren();
     this.noticeKey = "";
+    this.stopsNoted = new Set();
     this.fallback = null;
     this.safety = null;
     this.lastSafety = null;
@@ -219,6 +220,14 @@ export class LivePanel {
     if (key === this.noticeKey) return;
     this.noticeKey = key;
     this.notices.replaceChildren(...list.map((n) => el("li", { "data-priority": n?.priority ?? "low" }, String(n?.message ?? ""))));
+  }
+
+  /** A stop the server reports (it may predate this page's socket): listed once, kept. */
+  noteStop(key, text) {
+    if (this.stopsNoted.has(key)) return;
+    this.stopsNoted.add(key);
+    if ([...this.events.querySelectorAll("li.stop")].some((li) => li.textContent.includes(text))) return;
+    this.events.prepend(el("li", { class: "stop", "data-testid": "stop-event" }, text));
   }
 
   /** Events, newest first; a stop (high priority) is kept for the whole session. */

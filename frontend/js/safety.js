@@ -24,7 +24,7 @@ export function stopCause(stop) {
     case "estop":
       return "E-STOP pressed";
     case "rom_stop":
-      return `range of motion${at}: ${num(stop.value)}° (mechanical limit ${num(stop.limit)}°)`;
+      return `range of motion${at}: ${num(stop.value)}°, at its mechanical limit (the allowed range ends at ${num(stop.limit)}°)`;
     case "velocity_limit":
       return `joint speed${at}: ${num((stop.value ?? NaN) * RAD_TO_DEG)}°/s (limit ${num((stop.limit ?? NaN) * RAD_TO_DEG)}°/s)`;
     case "stale_measurement":

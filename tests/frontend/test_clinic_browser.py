@@ -22,34 +22,10 @@ import pypdf
 import pytest
 
 from backend.devserver import PASSWORD
-from tests.frontend.test_dashboard_browser import (
-    CHROMIUM,
-    CHROMIUM_ARGS,
-    TIMEOUT_MS,
-    api_get,
-    create_patient,
-    log_in,
-    tid,
-)
+from tests.frontend.pages import TIMEOUT_MS, api_get, create_patient, expect, log_in, tid
 
-sync_api = pytest.importorskip("playwright.sync_api")
-expect = sync_api.expect
 PATIENT = "CLN-001"
 SCRIPT_ERRORS: list[str] = []
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
-    if not CHROMIUM.exists():
-        pytest.skip(f"{CHROMIUM} not found")
-    with sync_api.sync_playwright() as playwright:
-        browser = playwright.chromium.launch(
-            executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS
-        )
-        try:
-            yield browser
-        finally:
-            browser.close()
 
 
 @pytest.fixture(scope="module")

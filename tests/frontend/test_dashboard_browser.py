@@ -8,167 +8,31 @@ server's range message for a bad α is shown next to the form, and a third that 
 tunes a controller parameter live. Every step goes through the page (``data-testid``
 selectors), against the ``live_server`` fixture (tests/conftest.py): uvicorn on loopback with the simulator.
 
-Playwright drives Debian's ``/usr/bin/chromium`` (its own browser download does not work
-on these machines); without either, the tests skip and say why.
+The fixtures (Chromium, a page that fails the test on any script error) are in
+``tests/frontend/conftest.py``, the shared steps in ``tests/frontend/pages.py``.
 """
 
 from __future__ import annotations
 
 import json
 import re
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
 import pytest
 
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--no-first-run",
-]
-TIMEOUT_MS = 20_000
-"""Longest wait for one thing to show (a loop starting, a stream arriving), ms."""
-
-sync_api = pytest.importorskip(
-    "playwright.sync_api", reason="playwright is not installed (pip install playwright)"
+from tests.frontend.pages import (
+    TIMEOUT_MS,
+    api_get,
+    create_patient,
+    create_session,
+    expect,
+    log_in,
+    number_in,
+    origin,
+    tid,
 )
-if not CHROMIUM.exists():
-    pytest.skip(
-        f"{CHROMIUM} not found: install Debian's chromium (apt-get install chromium)",
-        allow_module_level=True,
-    )
-
-expect = sync_api.expect
-expect.set_options(timeout=TIMEOUT_MS)
-
-
-def tid(name: str) -> str:
-    return f'[data-testid="{name}"]'
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
-    """One Chromium for the module (a launch takes seconds of the two cores)."""
-    with sync_api.sync_playwright() as playwright:
-        browser = playwright.chromium.launch(
-            executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS
-        )
-        try:
-            yield browser
-        finally:
-            browser.close()
-
-
-def origin(url: str) -> str:
-    parts = urlsplit(url)
-    return f"{parts.scheme}://{parts.netloc}"
-
-
-@pytest.fixture
-def foreign_requests() -> list[str]:
-    """URLs the page asked for outside our server (blocked: the clinic reaches no CDN), and
-    the 3D view's page (blocked too, see ``page``)."""
-    return []
-
-
-@pytest.fixture
-def page(browser: Any, live_server: Any, foreign_requests: list[str]) -> Iterator[Any]:
-    """A fresh page that records every script error; a test fails if the page had any.
-
-    Requests to anything but the server are recorded and refused, and so is the 3D view's
-    page (``/viewer/``, relayed by the server): its WebGL scene, drawn in software here, would
-    cost seconds of the two CPUs; that the page embeds it is checked on the iframe's address.
-    """
-    context = browser.new_context(accept_downloads=True, viewport={"width": 1400, "height": 1000})
-    server = origin(live_server.base_url)
-
-    def only_our_server(route: Any) -> None:
-        url = route.request.url
-        if origin(url) == server and not urlsplit(url).path.startswith("/viewer/"):
-            route.continue_()
-        else:
-            foreign_requests.append(url)
-            route.abort()
-
-    context.route("**/*", only_our_server)
-    page = context.new_page()
-    page.set_default_timeout(TIMEOUT_MS)
-    errors: list[str] = []
-    page.on("pageerror", lambda exc: errors.append(f"page error: {exc}"))
-    page.on(
-        "console",
-        lambda msg: (
-            errors.append(f"console {msg.type}: {msg.text}") if msg.type == "error" else None
-        ),
-    )
-    try:
-        yield page
-    finally:
-        context.close()
-    # A 4xx the page asked for and showed (a refused α) is logged by Chromium as a failed
-    # resource; only script errors count.
-    script_errors = [e for e in errors if "Failed to load resource" not in e]
-    assert not script_errors, script_errors
-
-
-def log_in(page: Any, base_url: str, username: str, password: str) -> None:
-    """Log in through the form; the workspace shows and names the user."""
-    page.goto(base_url + "/")
-    expect(page.locator(tid("estop"))).to_be_visible()  # on the login form too
-    page.fill(tid("login-username"), username)
-    page.fill(tid("login-password"), password)
-    page.click(tid("login-submit"))
-    expect(page.locator(tid("workspace"))).to_be_visible()
-    expect(page.locator(tid("current-user"))).to_contain_text(username)
-
-
-def create_patient(page: Any, code: str) -> None:
-    page.click(tid("patient-new"))
-    page.fill(tid("patient-code"), code)
-    page.fill(tid("patient-birth-year"), "1961")
-    page.fill(tid("patient-height"), "1.74")
-    page.fill(tid("patient-mass"), "78")
-    page.select_option(tid("patient-affected-side"), "left")
-    page.click(tid("patient-submit"))
-    expect(page.locator(tid("patient-form"))).to_be_hidden()
-    selected = page.locator(f"{tid('patient-select')} option:checked")
-    expect(selected).to_contain_text(code)
-
-
-def create_session(page: Any, controller: str, duration_s: float = 120.0) -> int:
-    page.select_option(tid("session-controller"), controller)
-    page.fill(tid("session-duration"), str(duration_s))
-    page.click(tid("session-create"))
-    expect(page.locator(tid("session-state"))).to_have_text("created")
-    return int(page.locator(tid("session-id")).inner_text())
-
-
-def api_get(page: Any, path: str) -> Any:
-    """GET through the page's own token: what the server holds, not what the page shows."""
-    return page.evaluate(
-        """async (path) => {
-            const token = sessionStorage.getItem("exotutor.token");
-            const r = await fetch("/api" + path, {headers: {Authorization: `Bearer ${token}`}});
-            return {status: r.status, body: await r.json()};
-        }""",
-        path,
-    )
-
-
-def number_in(page: Any, name: str) -> float:
-    text = page.locator(tid(name)).inner_text()
-    return float(text.replace("–", "nan"))
-
-
-@pytest.fixture(scope="module")
-def therapist(live_server: Any) -> tuple[str, str]:
-    """A therapist's name and password (added once: the CLI takes seconds)."""
-    live_server.add_user("tess", "therapist", "tess-password-1")
-    return "tess", "tess-password-1"
 
 
 def test_therapist_runs_a_session_end_to_end(

@@ -64,7 +64,7 @@ class Settings(BaseSettings):
     viser_host: str = "127.0.0.1"
     viser_port: int = Field(default=8080, ge=0, le=65535)
     """Port of the 3D leg view (0: any free port); viser steps to the next port if busy."""
-    viewer_rate_hz: float = Field(default=30.0, ge=30.0, le=60.0)
+    viewer_rate_hz: float = Field(default=20.0, ge=10.0, le=60.0)
     link_loss_policy: Literal["hold", "ramp", "stop"] = "ramp"
     """What a session does when its controlling clients are gone (default per session)."""
     link_loss_timeout_s: float = Field(default=3.0, ge=0.5, le=120.0)

@@ -53,9 +53,10 @@ logger = logging.getLogger(__name__)
 SAFETY_STATES: tuple[str, ...] = ("ok", "warning", "stopped", "estop")
 """Safety states the view knows how to show."""
 
-RATE_RANGE_HZ: tuple[float, float] = (30.0, 60.0)
-"""Feed rates accepted by :class:`ViewerFeed`: the browser draws at 60 Hz at most, and below
-30 Hz a 1 s stride looks jerky."""
+RATE_RANGE_HZ: tuple[float, float] = (10.0, 60.0)
+"""Feed rates accepted by :class:`ViewerFeed`: the browser draws at 60 Hz at most; 10-20 Hz
+keeps a clinic PC's page and telemetry fluid (each update is a scene redraw there), and is
+still a readable stride."""
 
 SEGMENT_LENGTH_RANGE_M: tuple[float, float] = (0.01, 1.5)
 """Accepted segment lengths, m (a 1.90 m subject's thigh is 0.47 m)."""
@@ -529,7 +530,7 @@ class LegViewer:
         """Draw one snapshot: both legs, the ghost, torques and the safety state.
 
         Non-finite angles keep that leg's last pose. Cheap (about 0.2 ms of CPU back to
-        back, a few numpy calls and seven viser property writes): call it from a 30-60 Hz
+        back, a few numpy calls and seven viser property writes): call it from a 10-60 Hz
         feed thread, never from the control loop.
         """
         with self._lock:
@@ -643,7 +644,7 @@ class ViewerFeed:
         viewer: the view to draw into.
         source: returns the latest snapshot or ``None``; called from the feed thread, so
             it must only read shared state (e.g. the latest telemetry frame).
-        rate_hz: 30..60 Hz.
+        rate_hz: 10..60 Hz.
         idle_message: the label shown while ``source()`` returns ``None``.
 
     Attributes:
@@ -652,14 +653,14 @@ class ViewerFeed:
         errors: ticks that raised.
 
     Raises:
-        ConfigError: ``rate_hz`` outside 30..60 Hz (the message names ``viewer.rate_hz``).
+        ConfigError: ``rate_hz`` outside 10..60 Hz (the message names ``viewer.rate_hz``).
     """
 
     def __init__(
         self,
         viewer: LegViewer,
         source: Callable[[], ViewSnapshot | None],
-        rate_hz: float = 30.0,
+        rate_hz: float = 20.0,
         idle_message: str = DEFAULT_IDLE_MESSAGE,
     ) -> None:
         self.rate_hz = _check_rate(rate_hz)

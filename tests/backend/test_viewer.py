@@ -288,9 +288,9 @@ def test_non_finite_angles_keep_the_last_pose(viewer: LegViewer) -> None:
 # -- the feed -------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("rate_hz", [10.0, 120.0, math.nan, "fast"])
-def test_feed_rejects_a_rate_outside_30_to_60_hz(viewer: LegViewer, rate_hz: Any) -> None:
-    with pytest.raises(ConfigError, match=r"viewer\.rate_hz.*30\.\.60"):
+@pytest.mark.parametrize("rate_hz", [5.0, 120.0, math.nan, "fast"])
+def test_feed_rejects_a_rate_outside_10_to_60_hz(viewer: LegViewer, rate_hz: Any) -> None:
+    with pytest.raises(ConfigError, match=r"viewer\.rate_hz.*10\.\.60"):
         ViewerFeed(viewer, lambda: None, rate_hz=rate_hz)
 
 

@@ -80,10 +80,22 @@ export function renderSummary(container, summary) {
       el("tbody", {}, rows),
     ]),
     el("h4", {}, "Safety"),
+    withoutAssistance(summary.without_assistance),
     safety.length ? el("ul", { class: "plain", "data-testid": "summary-safety" }, safety) : el("p", { "data-testid": "summary-safety" }, "No safety event."),
     el("h4", {}, "Settings"),
     el("ul", { class: "plain settings" }, (summary.settings ?? []).map((line) => el("li", {}, line))),
   );
+}
+
+/** "Without assistance: 1 min 40 s of 5 min (from 0:24 range of motion stop …)", or nothing. */
+function withoutAssistance(info) {
+  if (!info || !(info.seconds > 0)) return el("p", { "data-testid": "summary-unassisted" }, "The robot assisted throughout.");
+  const spans = (info.spans ?? []).map((sp) => `${durationWords(sp.from_t_s)}: ${sp.words}${sp.joint ? ` (${sp.joint})` : ""}, ${durationWords(sp.seconds)}`);
+  return el("p", { "data-testid": "summary-unassisted", class: info.ended_stopped ? "error" : "" }, [
+    `Without assistance: ${durationWords(info.seconds)} of ${durationWords(info.of_seconds)}`,
+    info.ended_stopped ? " — the session ended stopped by safety" : "",
+    spans.length ? ` (from ${spans.slice(0, 4).join("; from ")}${spans.length > 4 ? "; …" : ""}).` : ".",
+  ]);
 }
 
 /** Two summaries side by side, one row per figure and per joint's tracking error. */

@@ -20,7 +20,13 @@ def tick(
     ] = "knee",
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
-    """Time the MPC tick in a closed-loop run, with scipy.optimize.minimize as the baseline."""
+    """Time the MPC tick in a closed-loop run, with SciPy (and CasADi) as the baselines."""
+    import os
+
+    # One BLAS thread: on a loaded machine a second one spins for a core that is busy and
+    # made SciPy's solve (BLAS inside) 1-25x slower from run to run. Set before NumPy loads.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
     from rich.table import Table
 
     from controller.bench.tick import bench_tick

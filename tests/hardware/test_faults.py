@@ -19,7 +19,7 @@ from controller.control.base import FixedImpedance
 from controller.hardware.cia402 import State402
 from controller.hardware.emulator import DriveEmulator
 from controller.hardware.settings import CanSettings
-from controller.runtime.commands import EStop, ResetSafety
+from controller.runtime.commands import EStop, ResetSafety, Resume
 from controller.runtime.loop import RealTimeLoop
 from controller.runtime.plant import Plant, make_plant
 from controller.runtime.safety import SafetyEvent, SafetyLimits
@@ -126,7 +126,8 @@ def test_dropped_txpdos_stop_after_the_tolerated_ticks(rig: Rig) -> None:
     rig.emulator.clear_faults()
     rig.run(1)
     assert rig.loop.handle(ResetSafety()).ok
-    rig.run(20)
+    assert rig.loop.handle(Resume()).ok  # a stop pauses: assistance comes back through the ramp
+    rig.run(60)
     assert abs(rig.command(rig.loop.tick_index - 1)) > 0.1
 
 
@@ -152,7 +153,8 @@ def test_drive_fault_stops_and_fault_reset_recovers(rig: Rig) -> None:
     reply = rig.loop.handle(ResetSafety())  # CiA 402 fault reset, re-enable, clear the trip
     assert reply.ok, reply.message
     assert rig.emulator.drive().state is State402.OPERATION_ENABLED
-    rig.run(20)
+    assert rig.loop.handle(Resume()).ok  # a stop pauses: assistance comes back through the ramp
+    rig.run(60)
     assert abs(rig.command(rig.loop.tick_index - 1)) > 0.1
     assert rig.loop.safety.state in ("ok", "warning")
 
@@ -260,7 +262,8 @@ def test_estop_zeroes_within_one_tick_and_latches(rig: Rig) -> None:
     assert all(f.tau_command_nm[KNEE] == 0.0 for f in rig.frames[tick:])
     assert all(a[KNEE] == 0.0 for a in list(rig.emulator.applied_torque_nm)[tick:])
     assert rig.loop.handle(ResetSafety()).ok
-    rig.run(20)
+    assert rig.loop.handle(Resume()).ok  # the e-stop paused: assistance comes back through the ramp
+    rig.run(60)
     assert abs(rig.command(rig.loop.tick_index - 1)) > 0.1
     assert np.isfinite([f.q_rad for f in rig.frames]).all()
 

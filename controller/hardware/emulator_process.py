@@ -54,6 +54,8 @@ LOG = logging.getLogger(__name__)
 ENCODER_NODE_IDS: dict[str, int] = {"hip": 0x70, "knee": 0x71, "ankle": 0x72}
 """Node ids of the emulated passive-joint encoders (their frames: 0x180 + id)."""
 ENCODER_COUNTS_PER_REV = 2**19
+EMULATOR_RT_PRIORITY = 40
+"""SCHED_FIFO priority of the emulator process where allowed: below the loop's default 50."""
 READY_TIMEOUT_S = 60.0
 CLOSE_TIMEOUT_S = 10.0
 _PR_SET_PDEATHSIG = 1
@@ -211,6 +213,21 @@ def serve(
     }
 
 
+def schedule_like_a_drive(priority: int = EMULATOR_RT_PRIORITY) -> str:
+    """A drive answers within its cycle whatever else the host runs: SCHED_FIFO at
+    ``priority`` (below the loop's 50, so it never preempts the loop) where allowed, else the
+    normal scheduler at nice -10 where allowed. Never what the spawning process happened to
+    run under (a standby loop warms up under SCHED_IDLE). Returns the policy it got."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return "fifo"
+    except (OSError, AttributeError):
+        pass
+    with contextlib.suppress(OSError, AttributeError):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return "nice" if raise_priority() else "normal"
+
+
 def _die_with_parent(parent_pid: int) -> None:
     """Linux: SIGTERM when the parent's thread that spawned us ends; then check it is not
     already gone (the race between fork and prctl)."""
@@ -225,7 +242,7 @@ def child_main(argv: Sequence[str]) -> None:
     """``python -m controller.hardware.emulator_process FD PARENT_PID``."""
     fd, parent_pid = int(argv[0]), int(argv[1])
     _die_with_parent(parent_pid)
-    raise_priority()  # a drive answers within its cycle whatever else the host runs
+    schedule_like_a_drive()
     logging.basicConfig(level=logging.WARNING, format="emulator: %(levelname)s %(message)s")
     conn = Connection(fd)
     spec: EmulatorSpec = conn.recv()

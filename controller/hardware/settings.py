@@ -116,7 +116,8 @@ class CanSettings:
 
     Attributes:
         interface: python-can interface name (``socketcan``, ``pcan``, ``kvaser``, ``virtual``,
-            ``udp_multicast`` ...). The default ``virtual`` needs no hardware.
+            ``exotutor-unix`` ...). The default ``virtual`` needs no hardware;
+            ``exotutor-unix`` (ours) crosses processes on one machine (docs/hardware.md).
         channel: python-can channel (``can0``, ``PCAN_USBBUS1`` ...).
         bitrate: 500000 or 1000000 bit/s.
         profile: ``epos4`` (cyclic synchronous torque) or ``epos2`` (current mode).

@@ -32,7 +32,6 @@ from collections import deque
 from pathlib import Path
 from typing import Any
 
-import can
 from can import BusABC, CanOperationError, Message
 
 from controller.hardware import unixcan_broker
@@ -311,15 +310,4 @@ class UnixCanBus(BusABC):
             self._sock.close()
 
 
-def vcan_available(name: str = "vcan0") -> bool:
-    """Whether a SocketCAN interface ``name`` exists and opens (a ``vcan`` made by root)."""
-    if not Path(f"/sys/class/net/{name}").exists():
-        return False
-    try:
-        can.Bus(interface="socketcan", channel=name).shutdown()
-    except (OSError, can.CanError, ImportError):
-        return False
-    return True
-
-
-__all__ = ["INTERFACE", "UnixCanBus", "bus_dir", "socket_path", "vcan_available"]
+__all__ = ["INTERFACE", "UnixCanBus", "bus_dir", "socket_path"]

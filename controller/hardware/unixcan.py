@@ -29,6 +29,7 @@ import tempfile
 import threading
 import time
 from collections import deque
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -74,6 +75,21 @@ def _connect(path: Path) -> socket.socket:
     return sock
 
 
+@contextlib.contextmanager
+def _starter_lock(path: Path) -> Iterator[None]:
+    """One starter of a channel's hub at a time; the lock file goes with it (a starter that
+    opened it just before sees the hub up; one that comes after makes a new file, and a second
+    hub on the same path would fail to bind)."""
+    lock_path = f"{path}.lock"
+    with open(lock_path, "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            with contextlib.suppress(OSError):
+                os.unlink(lock_path)
+
+
 def join_hub(path: Path) -> socket.socket:
     """A connection to the hub at ``path``, starting the hub first if there is none.
 
@@ -83,8 +99,7 @@ def join_hub(path: Path) -> socket.socket:
     with contextlib.suppress(FileNotFoundError, ConnectionRefusedError):
         return _connect(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(f"{path}.lock", "w") as lock:  # one starter per channel at a time
-        fcntl.flock(lock, fcntl.LOCK_EX)
+    with _starter_lock(path):
         with contextlib.suppress(FileNotFoundError, ConnectionRefusedError):
             return _connect(path)
         with contextlib.suppress(FileNotFoundError):
@@ -150,8 +165,7 @@ class _InlineHub:
     def __init__(self, path: Path) -> None:
         self.path = path
         path.parent.mkdir(parents=True, exist_ok=True)
-        with open(f"{path}.lock", "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)
+        with _starter_lock(path):
             with contextlib.suppress(FileNotFoundError, ConnectionRefusedError):
                 _connect(path).close()
                 raise CanOperationError(f"{INTERFACE}: {path} already has a hub")

@@ -59,6 +59,7 @@ def can_dir(monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
         while list(path.glob("*.sock")) and time.monotonic() < deadline:
             time.sleep(0.05)
         assert not list(path.glob("*.sock")), "a hub outlived its buses"
+        assert not list(path.glob("*.lock")), "a hub's start left its lock file"
     finally:
         shutil.rmtree(path, ignore_errors=True)
 

@@ -23,7 +23,7 @@ from sqlalchemy.orm import Session
 from starlette.background import BackgroundTask
 
 from backend.jobs import JOBS, JobOut, ReplayIn
-from backend.manager import ConflictError, SessionManager
+from backend.manager import LATCH_REPLY_WAIT_S, ConflictError, SessionManager
 from backend.schemas import (
     CLINICAL_ALPHA_RANGE,
     CLINICAL_BETA_RANGE,
@@ -67,7 +67,9 @@ def _database(request: Request) -> Database:
     return request.app.state.database
 
 
-def _manager(request: Request) -> SessionManager:
+# ``async``: FastAPI runs a plain ``def`` dependency on its worker threads, and the e-stop,
+# which uses the manager, must never wait for one (a login flood fills them).
+async def _manager(request: Request) -> SessionManager:
     return request.app.state.manager
 
 
@@ -435,10 +437,17 @@ async def estop(principal: SignedUser, manager: Manager) -> EStopOut:
     disk, across restarts) until reset. Runs on the event loop: no database, no worker
     thread; the audit entry is written afterwards."""
     generations = manager.estop(principal)  # every loop's word is set: zero torque now
-    ticks, _ = await asyncio.gather(manager.estop_ticks(generations), manager.persist_latch())
+    ticks, durable = await asyncio.gather(
+        manager.estop_ticks(generations), manager.persist_latch(LATCH_REPLY_WAIT_S)
+    )
     state = manager.latch.state
     return EStopOut(
-        latched=True, sessions=sorted(generations), ticks=ticks, by=state.by, at=state.at
+        latched=True,
+        sessions=sorted(generations),
+        ticks=ticks,
+        by=state.by,
+        at=state.at,
+        durable=durable,
     )
 
 

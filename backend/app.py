@@ -158,6 +158,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             app.state.manager.close()
             app.state.accounts.close()
+            from sessions.report_cache import shutdown_workers
+
+            shutdown_workers()
             if view is not None:
                 view[1].stop()
                 view[0].close()

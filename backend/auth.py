@@ -24,7 +24,7 @@ from backend.accounts import AccountState
 from backend.manager import ConflictError
 from backend.schemas import Token, UserOut
 from backend.security import Admin, CurrentUser, issue_token, oauth2_scheme, unauthorized
-from backend.throttle import LoginGuard
+from backend.throttle import LoginGuard, lower_this_thread
 from sessions.db import Database
 from sessions.errors import NotFoundError
 from sessions.models import User
@@ -73,6 +73,7 @@ def _client_address(request: Request) -> str:
 def login(request: Request, form: Annotated[OAuth2PasswordRequestForm, Depends()]) -> Token:
     """OAuth2 password flow: a bearer token for a user name and password (429 with
     ``Retry-After`` when the server is busy or this name or address keeps failing)."""
+    lower_this_thread()  # a login flood must not take the event loop's CPU (the e-stop's)
     guard: LoginGuard = request.app.state.login_guard
     address = _client_address(request)
     guard.check_allowed(form.username, address)

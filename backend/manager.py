@@ -86,6 +86,8 @@ from sessions.state import SessionState
 
 LOG = logging.getLogger(__name__)
 WATCHDOG_PERIOD_S = 0.1
+LATCH_REPLY_WAIT_S = 0.1
+"""Longest an e-stop's reply waits for the latch's fsync (it says whether it was done)."""
 
 
 def _active_joints(mask: Any) -> dict[str, bool]:
@@ -646,10 +648,28 @@ class SessionManager:
         )
         return generations
 
-    async def persist_latch(self) -> None:
+    async def persist_latch(self, wait_s: float | None = None) -> bool:
         """Make the latch durable (fsync) on a thread of its own: neither the event loop nor
-        the web server's thread pool waits on the disk."""
-        await asyncio.get_running_loop().run_in_executor(self._latch_writer, self.latch.persist)
+        the web server's thread pool waits on the disk.
+
+        Args:
+            wait_s: wait at most this long (None: until done). A busy disk can take seconds
+                to fsync; the e-stop acted already (shared memory), so its reply waits a
+                bounded time and says whether the latch was on disk by then (the write
+                goes on; a shutdown waits for it).
+
+        Returns:
+            Whether the latch is on disk.
+        """
+        write = asyncio.get_running_loop().run_in_executor(self._latch_writer, self.latch.persist)
+        if wait_s is None:
+            await write
+            return True
+        try:
+            await asyncio.wait_for(asyncio.shield(write), wait_s)
+        except TimeoutError:
+            return False
+        return True
 
     async def estop_ticks(
         self, generations: dict[int, int], timeout_s: float = 0.05

@@ -240,6 +240,11 @@ class EStopOut(BaseModel):
     )
     by: str | None = Field(default=None, description="Who last latched or reset the e-stop.")
     at: str | None = Field(default=None, description="When (UTC, ISO 8601).")
+    durable: bool = Field(
+        default=True,
+        description="Whether the latch was on disk when the reply left (the write goes on "
+        "if not: a busy disk may take seconds to fsync; the e-stop itself acted already).",
+    )
 
 
 class SafetyResetIn(BaseModel):

@@ -195,3 +195,19 @@ class LoginGuard:
             stale = sorted(self._failures, key=lambda k: self._failures[k].last)[:5_000]
         for key in stale:
             del self._failures[key]
+
+
+_lowered = threading.local()
+WORKER_NICE = 5
+"""How much lower than the event loop a thread that served a login runs: a flood of logins
+is then served with the CPU the event loop (the e-stop, the telemetry sockets) leaves."""
+
+
+def lower_this_thread(nice: int = WORKER_NICE) -> None:
+    """Lower the calling worker thread's CPU priority, once per thread (Linux: per thread)."""
+    if getattr(_lowered, "done", False):
+        return
+    _lowered.done = True
+    with contextlib.suppress(OSError, AttributeError):
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, max(os.getpriority(os.PRIO_PROCESS, tid), nice))

@@ -42,7 +42,7 @@ import msgpack
 from fastapi import APIRouter, HTTPException, WebSocket, WebSocketDisconnect
 
 from backend.frames import FrameContext, decimate, frame_json
-from backend.manager import ConflictError, SessionManager
+from backend.manager import LATCH_REPLY_WAIT_S, ConflictError, SessionManager
 from backend.runtime import SessionRuntime
 from backend.security import Principal, read_token
 from controller.errors import ExotutorError
@@ -219,10 +219,17 @@ class _Connection:
                 return {"type": "ack", "of": "take_control", "controlling": True, "from": others}
             if kind == "estop":  # on the event loop: no thread pool, no database
                 generations = self.manager.estop(self.principal)
-                ticks, _ = await asyncio.gather(
-                    self.manager.estop_ticks(generations), self.manager.persist_latch()
+                ticks, durable = await asyncio.gather(
+                    self.manager.estop_ticks(generations),
+                    self.manager.persist_latch(LATCH_REPLY_WAIT_S),
                 )
-                return {"type": "ack", "of": "estop", "latched": True, "ticks": ticks}
+                return {
+                    "type": "ack",
+                    "of": "estop",
+                    "latched": True,
+                    "ticks": ticks,
+                    "durable": durable,
+                }
             if kind == "set_weights":
                 alpha, beta = message.get("alpha"), message.get("beta")
                 for name, value in (("alpha", alpha), ("beta", beta)):

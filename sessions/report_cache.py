@@ -5,16 +5,25 @@ What a report is drawn from is summed up in a *fingerprint* (:func:`fingerprint`
 session's record (state, end, frames, metrics, events and changes counted), its notes and
 sign-off, the earlier sessions of the patient it is compared with, and the software version.
 A session still running is never cached: it changes every second.
+
+A PDF is drawn in a worker process of its own (at a lower CPU priority), never in the web
+server's: seconds of matplotlib holding the server's GIL would hold up everything its event
+loop does meanwhile, the e-stop's reply and the telemetry sockets included. (An in-memory
+SQLite store, which another process cannot open, is drawn in-process.)
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
+import multiprocessing as mp
+import os
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 from sqlalchemy import delete, func, select
@@ -40,6 +49,76 @@ def _writer(kind: str) -> Callable[[Session, int, io.BytesIO], int]:
     if kind == "clinical":
         return clinical_report.write_pdf
     return reports.write_technical_pdf
+
+
+_pool: ProcessPoolExecutor | None = None
+_pool_guard = threading.Lock()
+WORKER_NICE = 10
+
+
+def _worker_start(parent_pid: int) -> None:
+    """A report worker: a lower CPU priority, and gone within a second of its server."""
+    with contextlib.suppress(OSError):
+        os.nice(WORKER_NICE)
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(1.0)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+def shutdown_workers() -> None:
+    """End the report workers (the server calls this when it stops)."""
+    global _pool
+    with _pool_guard:
+        pool, _pool = _pool, None
+    if pool is not None:
+        pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _draw_in_worker(url: str, session_id: int, kind: str) -> tuple[bytes, int]:
+    """In a report worker: open the store, draw the PDF, hand its bytes back."""
+    from sessions.db import Database, make_engine
+
+    database = Database.from_engine(make_engine(url))
+    try:
+        with database.session() as db:
+            buffer = io.BytesIO()
+            pages = _writer(kind)(db, session_id, buffer)
+        return buffer.getvalue(), pages
+    finally:
+        database.close()
+
+
+def _workers() -> ProcessPoolExecutor:
+    global _pool
+    with _pool_guard:
+        if _pool is None:
+            _pool = ProcessPoolExecutor(
+                MAX_PARALLEL_BUILDS,
+                mp_context=mp.get_context("spawn"),
+                initializer=_worker_start,
+                initargs=(os.getpid(),),
+            )
+        return _pool
+
+
+def _draw(database: Database, db: Session, session_id: int, kind: str) -> tuple[bytes, int]:
+    url = database.url
+    if url.get_backend_name() == "sqlite" and url.database in (None, "", ":memory:"):
+        return _draw_here(db, session_id, kind, io.BytesIO())
+    return (
+        _workers()
+        .submit(_draw_in_worker, url.render_as_string(hide_password=False), session_id, kind)
+        .result()
+    )
+
+
+def _draw_here(db: Session, session_id: int, kind: str, buffer: io.BytesIO) -> tuple[bytes, int]:
+    pages = _writer(kind)(db, session_id, buffer)
+    return buffer.getvalue(), pages
 
 
 def fingerprint(db: Session, session: TherapySession, kind: str) -> str:
@@ -134,12 +213,10 @@ def report_pdf(database: Database, session_id: int, kind: str = "clinical") -> B
                 )
             try:
                 started = time.perf_counter()
-                buffer = io.BytesIO()
-                pages = _writer(kind)(db, session_id, buffer)
+                data, pages = _draw(database, db, session_id, kind)
                 build_s = time.perf_counter() - started
             finally:
                 _builders.release()
-        data = buffer.getvalue()
         if final:
             _keep(database, session_id, kind, digest, data, pages, build_s)
         return BuiltReport(data, pages, False, build_s)

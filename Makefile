@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench lint typecheck clean study-check faults grid
+.PHONY: run test bench lint typecheck clean study-check faults grid bedside
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -45,6 +45,10 @@ grid: $(STAMP)
 # The fault tests with the issue's 50 start/e-stop races (the suite runs a sample of 3).
 faults: $(STAMP)
 	EXOTUTOR_FAULT_RACES=50 $(BIN)/python -m pytest tests/faults -q
+
+# The bedside browser tests with the issue's 60 s of healthy walking (the suite walks 30 s).
+bedside: $(STAMP) $(CHROMIUM)
+	EXOTUTOR_BROWSER_WALK_S=60 $(BIN)/python -m pytest tests/frontend/test_bedside_browser.py -q -s
 
 lint: $(STAMP)
 	$(BIN)/ruff check controller backend sessions tests benchmarks

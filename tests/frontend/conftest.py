@@ -82,7 +82,7 @@ def page(browser: Any, live_server: Any, foreign_requests: list[str]) -> Iterato
     assert not script_errors, script_errors
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def therapist(live_server: Any) -> tuple[str, str]:
     """A therapist's name and password (added once: the CLI takes seconds)."""
     live_server.add_user("tess", "therapist", "tess-password-1")

@@ -112,15 +112,15 @@ class SessionRuntime:
         self.setup = setup
         self._model = SimulatedLeg(setup).model
         config = LoopConfig(
-                setup=setup,
-                plant=plan.plant,
-                plant_options=dict(plan.plant_options),
-                controller=plan.scenario.controller_kind,
-                controller_params=dict(plan.scenario.controller_params),
-                estimator=plan.estimator,
-                safety=plan.safety,
-                max_ticks=plan.max_ticks,
-                realtime_priority=plan.realtime_priority,
+            setup=setup,
+            plant=plan.plant,
+            plant_options=dict(plan.plant_options),
+            controller=plan.scenario.controller_kind,
+            controller_params=dict(plan.scenario.controller_params),
+            estimator=plan.estimator,
+            safety=plan.safety,
+            max_ticks=plan.max_ticks,
+            realtime_priority=plan.realtime_priority,
         )
         if standby is not None and standby.usable and standby.fits(config, True):
             self.process = LoopProcess(

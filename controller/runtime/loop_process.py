@@ -456,9 +456,7 @@ class LoopProcess:
             self.channel = standby.channel
             self._steps: Any = standby.steps
         else:
-            self.safety_block = (
-                safety_block if safety_block is not None else SafetyBlock(self._ctx)
-            )
+            self.safety_block = safety_block if safety_block is not None else SafetyBlock(self._ctx)
             self.channel = StateChannel(self._ctx, config.frame_capacity, config.event_capacity)
             self._steps = self._ctx.Queue(maxsize=64) if step_records else None
         self._conn: Connection | None = None

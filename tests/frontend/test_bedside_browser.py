@@ -69,6 +69,18 @@ def _start(page: Any) -> float:
     return time.perf_counter() - clicked
 
 
+def _session_of(live_server: Any, page: Any, code: str, user: str, **body: Any) -> tuple[int, int]:
+    """(patient id, session id): an MPC session on the knee for the patient ``code``, created
+    over REST by ``user`` with ``body``'s fields (what the page's form does not offer)."""
+    patients = {p["code"]: p["id"] for p in api_get(page, "/patients")["body"]}
+    fields = {"preset": "moderate", "exoskeleton": "knee", "controller": {"kind": "mpc"}}
+    r = live_server.client(user).post(
+        "/api/sessions", json={"patient_id": patients[code], **fields, **body}
+    )
+    assert r.status_code == 201, r.text
+    return patients[code], int(r.json()["id"])
+
+
 def _telemetry(live_server: Any, session_id: int) -> list[dict[str, str]]:
     api = live_server.client("thera")
     r = api.get(f"/api/sessions/{session_id}/telemetry.csv")
@@ -170,26 +182,20 @@ def test_a_safety_stop_shows_a_banner_and_resets_with_a_reason(
 ) -> None:
     log_in(page, live_server.base_url, *therapist)
     create_patient(page, "BED-S")
-    patients = {p["code"]: p["id"] for p in api_get(page, "/patients")["body"]}
     # a researcher sets this patient's own knee range to 0-20 deg: the first swing passes
     # its mechanical margin (40 deg), a rom_stop at the knee
-    research = live_server.client("resa")
-    r = research.post(
-        "/api/sessions",
-        json={
-            "patient_id": patients["BED-S"],
-            "preset": "healthy",
-            "exoskeleton": "knee",
-            "controller": {"kind": "mpc"},
-            "duration_s": 60.0,
-            "scenario": {"safety": {"rom_deg": {"knee": [0.0, 20.0]}}},
-        },
+    patient_id, session_id = _session_of(
+        live_server,
+        page,
+        "BED-S",
+        "resa",
+        preset="healthy",
+        duration_s=60.0,
+        scenario={"safety": {"rom_deg": {"knee": [0.0, 20.0]}}},
     )
-    assert r.status_code == 201, r.text
-    session_id = r.json()["id"]
     page.reload()
     expect(page.locator(tid("workspace"))).to_be_visible()
-    page.select_option(tid("patient-select"), str(patients["BED-S"]))
+    page.select_option(tid("patient-select"), str(patient_id))
     page.click(tid(f"session-item-{session_id}"))
     page.click(tid("session-start"))
     banner = page.locator(tid("safety-banner"))
@@ -231,23 +237,17 @@ def test_a_reload_keeps_the_session_and_a_second_screen_observes(
     create_patient(page, "BED-R")
     # the ramp policy with an 8 s timeout: the reload must come back well within it even on
     # a loaded 2-core machine (the default is 3 s)
-    patients = {p["code"]: p["id"] for p in api_get(page, "/patients")["body"]}
-    r = live_server.client("thera").post(
-        "/api/sessions",
-        json={
-            "patient_id": patients["BED-R"],
-            "preset": "moderate",
-            "exoskeleton": "knee",
-            "controller": {"kind": "mpc"},
-            "duration_s": 90.0,
-            "link_loss": {"policy": "ramp", "timeout_s": 8.0, "ramp_s": 2.0},
-        },
+    patient_id, session_id = _session_of(
+        live_server,
+        page,
+        "BED-R",
+        "thera",
+        duration_s=90.0,
+        link_loss={"policy": "ramp", "timeout_s": 8.0, "ramp_s": 2.0},
     )
-    assert r.status_code == 201, r.text
-    session_id = r.json()["id"]
     page.reload()
     expect(page.locator(tid("workspace"))).to_be_visible()
-    page.select_option(tid("patient-select"), str(patients["BED-R"]))
+    page.select_option(tid("patient-select"), str(patient_id))
     page.click(tid(f"session-item-{session_id}"))
     _start(page)
     _wait_text(page, "session-state", "^running$")

@@ -54,10 +54,12 @@ class WorldLog:
 
 
 def warm_up(setup: SimulationSetup) -> None:
-    """Run one tick of a throw-away leg, so the compiled dynamics are loaded now.
+    """Run one tick of a throw-away leg, so the compiled period is loaded now.
 
-    The first call of the numba kernels loads (or compiles) them, about 0.2 s: done inside
-    a control tick it would overrun the tick and stop the host's heartbeat.
+    The first call of the numba kernels (:func:`controller.sim.kernels.advance_period` and
+    the dynamics it calls) loads them from the cache, or compiles them, 0.2 s to a few
+    seconds: done inside a control tick it would overrun the tick and stop the host's
+    heartbeat.
     """
     leg = SimulatedLeg(setup)
     leg.start_step(0)

@@ -31,6 +31,7 @@ from scipy.integrate import solve_ivp
 from controller.control.base import ControlContext, Controller
 from controller.errors import ConfigError, ExotutorError
 from controller.model.anthropometry import Subject, leg_parameters
+from controller.model.conventions import OFFSET_RAD
 from controller.model.dynamics import LegModel
 from controller.model.exoskeleton import Exoskeleton
 from controller.model.gait import GaitReference, ReferenceSample
@@ -42,6 +43,7 @@ from controller.sim.actuator import (
     SeriesElasticActuator,
 )
 from controller.sim.filters import VelocityFilter
+from controller.sim.kernels import N_PARAMS, advance_period
 from controller.sim.patient import Patient, StepImpedance
 from controller.types import JointState, StepRecord
 
@@ -206,7 +208,9 @@ class SimulatedLeg:
             truth = leg.apply(torque_command)     # hold the torque for one tick
     """
 
-    def __init__(self, setup: SimulationSetup) -> None:
+    def __init__(self, setup: SimulationSetup, *, compiled: bool = True) -> None:
+        """``compiled``: advance a period with :func:`controller.sim.kernels.advance_period`
+        (the ``rk4`` integrator); False runs the same arithmetic in Python (the reference)."""
         self.setup = setup
         exo = setup.exoskeleton
         self.model = LegModel(leg_parameters(setup.subject, exo.links, exo.worn_segments))
@@ -222,7 +226,9 @@ class SimulatedLeg:
         self._noise_rad = math.radians(setup.sensors.angle_noise_std_deg)
         self._velocity = VelocityFilter(setup.sensors.velocity_cutoff_hz, setup.dt_s)
         self._advance = self._advance_scipy if setup.integrator == "scipy" else self._advance_rk4
+        self.compiled = compiled and setup.integrator == "rk4"
         self._build_reference_grid()
+        self._build_kernel_parameters()
         self.step_index = -1
         self.tick = self.ticks_per_step  # no step started yet
         self.impedance: StepImpedance | None = None
@@ -239,7 +245,7 @@ class SimulatedLeg:
         t_grid = np.arange(halves, dtype=np.float64) * (0.5 * self._h)
         phase = s.gait.toe_off_phase + t_grid / s.gait.stride_time_s
         q_d, qd_d, qdd_d = s.gait.sample_many(np.minimum(phase, 1.0 - 1e-12))
-        self._grid_q = q_d
+        self._grid_q = np.ascontiguousarray(q_d, dtype=np.float64)
         self._grid_sub = np.where(phase < s.gait.subphase_split_phase, 1, 2).astype(np.int8)
         tick = np.arange(n) * 2 * s.substeps
         self.tick_phase = phase[tick]
@@ -248,6 +254,27 @@ class SimulatedLeg:
             ReferenceSample(float(phase[i]), int(self._grid_sub[i]), q_d[i], qd_d[i], qdd_d[i])
             for i in tick
         ]
+
+    def _build_kernel_parameters(self) -> None:
+        """The arrays :func:`~controller.sim.kernels.advance_period` reads, built once."""
+        exo = self.setup.exoskeleton
+        p = np.zeros(N_PARAMS)
+        p[0] = exo.passive.stiffness_nm_per_rad
+        p[1] = exo.passive.damping_nms_per_rad
+        if isinstance(self.actuator, SeriesElasticActuator):
+            sea = self.actuator.params
+            p[2:8] = (
+                sea.spring_nm_per_rad,
+                sea.motor_inertia_kg_m2,
+                sea.motor_friction_nms_per_rad,
+                sea.torque_gain,
+                sea.torque_damping,
+                sea.motor_torque_limit_nm,
+            )
+        self._kernel_p = p
+        self._passive_mask = np.ascontiguousarray(exo.passive_mask)
+        self._rest = np.ascontiguousarray(OFFSET_RAD, dtype=np.float64)
+        self._torques = np.zeros((3, 3))
 
     @property
     def ticks_per_step(self) -> int:
@@ -323,6 +350,8 @@ class SimulatedLeg:
         command = np.where(self._active, command, 0.0)
         clipped = np.clip(command, -limit, limit)
         self._tau_cmd = clipped
+        if self.compiled:
+            return self._apply_compiled(command, clipped)
         x = self._x
         q, qd = x[:3].copy(), x[3:6].copy()
         _, tau_act = self.actuator.derivative(x[6:], q, qd, clipped)
@@ -337,6 +366,46 @@ class SimulatedLeg:
             saturated=bool(np.any(clipped != command)),
         )
         self._x = self._advance(self._derivative, self.tick * self.dt_s, x)
+        self.tick += 1
+        return truth
+
+    def _apply_compiled(
+        self, command: NDArray[np.float64], clipped: NDArray[np.float64]
+    ) -> TickTruth:
+        """:meth:`apply`'s period in one call of the compiled kernel (same arithmetic)."""
+        assert self.impedance is not None
+        x = self._x
+        x_next = np.empty_like(x)
+        torques = self._torques
+        advance_period(
+            self.model.constants,
+            self._kernel_p,
+            self._passive_mask,
+            self._rest,
+            self._active,
+            self.actuator.n_states,
+            np.ascontiguousarray(self.impedance.stiffness_nm_per_rad, dtype=np.float64),
+            np.ascontiguousarray(self.impedance.damping_nms_per_rad, dtype=np.float64),
+            self._grid_q,
+            self._grid_sub,
+            self.tick,
+            self.setup.substeps,
+            self._h,
+            clipped,
+            x,
+            x_next,
+            torques,
+        )
+        truth = TickTruth(
+            q_rad=x[:3].copy(),
+            qd_rad_s=x[3:6].copy(),
+            tau_command_nm=clipped,
+            tau_robot_nm=torques[0] + torques[1],
+            tau_actuator_nm=torques[0].copy(),
+            tau_user_nm=torques[2].copy(),
+            saturated=bool(np.any(clipped != command)),
+        )
+        self._x = x_next
         self.tick += 1
         return truth
 

@@ -156,7 +156,8 @@ def walk(command, path):
         yield from walk(sub, [*path, name])
 
 app = build_app()
-heavy = ("numpy", "numba", "scipy", "fastapi", "sqlalchemy", "viser", "matplotlib", "can")
+# pydantic: Typer (0.29) imported it for the parent groups' --help flags (controller.cli._app)
+heavy = ("numpy", "numba", "scipy", "fastapi", "sqlalchemy", "viser", "matplotlib", "can", "pydantic")
 paths = list(walk(get_command(app), []))
 for path in paths:
     result = CliRunner().invoke(app, [*path, "--help"])

@@ -7,8 +7,6 @@ commands to :func:`build_core_app`'s application; ``python -m controller`` runs 
 commands alone.
 """
 
-from __future__ import annotations
-
 import typer
 
 from controller.cli import (

@@ -1,7 +1,5 @@
 """``exotutor bench ...``: the group that benchmark commands register on."""
 
-from __future__ import annotations
-
 import typer
 
 

@@ -1,7 +1,5 @@
 """``exotutor estimate``: simulate a session and estimate the patient from its measured signals."""
 
-from __future__ import annotations
-
 import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -59,7 +57,9 @@ def estimate(
         _print(report, sc.steps, plot)
 
 
-def _run(sim: Simulator, steps: int, estimator: str) -> tuple[SimulationResult, ImpedanceEstimate]:
+def _run(
+    sim: "Simulator", steps: int, estimator: str
+) -> "tuple[SimulationResult, ImpedanceEstimate]":
     """Simulate, then estimate, with one progress bar each on a terminal (stderr)."""
     from rich.progress import BarColumn, Progress, TextColumn
 
@@ -124,7 +124,7 @@ def _print(report: dict[str, Any], steps: int, plot: Path | None) -> None:
         console.print(f"plot written to {plot}", highlight=False)
 
 
-def _plot(result: SimulationResult, found: ImpedanceEstimate, path: Path) -> None:
+def _plot(result: "SimulationResult", found: "ImpedanceEstimate", path: Path) -> None:
     """True and estimated patient torque over the last step, one panel per present joint."""
     import numpy as np
     from matplotlib.figure import Figure  # Agg canvas: no display needed

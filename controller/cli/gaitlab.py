@@ -8,8 +8,6 @@ per-condition summary values ``summary.csv``, the curves ``profiles.csv`` and, w
 (:func:`controller.analysis.report.summary`, plus ``files``).
 """
 
-from __future__ import annotations
-
 import json
 import math
 from pathlib import Path
@@ -28,7 +26,7 @@ if TYPE_CHECKING:
     )
 
 
-def _run(experiment: Experiment) -> GaitLabResult:
+def _run(experiment: "Experiment") -> "GaitLabResult":
     """Analyse, with a progress bar over the trials on a terminal (stderr)."""
     from rich.progress import BarColumn, Progress, TextColumn
 
@@ -47,7 +45,7 @@ def _run(experiment: Experiment) -> GaitLabResult:
         return analyse(experiment, lambda done, _n: progress.update(task, completed=done))
 
 
-def _write(result: GaitLabResult, out: Path) -> dict[str, str]:
+def _write(result: "GaitLabResult", out: Path) -> dict[str, str]:
     """Every file of the analysis into ``out``: name -> path."""
     from controller.analysis.gaitlab import ANGLES, EMG
     from controller.analysis.plots import plot_group
@@ -105,7 +103,7 @@ def _fmt(x: float, spec: str = ".2f") -> str:
     return "-" if math.isnan(x) else format(x, spec)
 
 
-def _print(result: GaitLabResult, files: dict[str, str]) -> None:
+def _print(result: "GaitLabResult", files: dict[str, str]) -> None:
     from rich.table import Table
 
     from controller.analysis.report import difference_rows, summary_rows

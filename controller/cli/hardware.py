@@ -1,8 +1,6 @@
 """``exotutor can-check`` (commissioning a drive), ``exotutor emulate-drive`` (an emulated
 drive on a bus, in its own process) and ``exotutor bench loop`` (loop timing)."""
 
-from __future__ import annotations
-
 import contextlib
 import json
 import math

@@ -14,8 +14,6 @@ Each takes ``--plot FILE.png`` for the figure a person would rather look at (pha
 and time series, like seed 000's Figs. 5–13).
 """
 
-from __future__ import annotations
-
 import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -63,7 +61,7 @@ def _figure():
 # -- exotutor oscillator ----------------------------------------------------------------------
 
 
-def _steady(run: OscillatorRun, k: int) -> tuple[CycleMeasurement, slice]:
+def _steady(run: "OscillatorRun", k: int) -> "tuple[CycleMeasurement, slice]":
     """Measure setting ``k`` over the last (up to 10) whole cycles of its second half."""
     from controller.phase.oscillator_analysis import DEFAULT_CYCLES, measure_cycles
 
@@ -82,7 +80,7 @@ def _steady(run: OscillatorRun, k: int) -> tuple[CycleMeasurement, slice]:
     )
 
 
-def _run_with_progress(**kwargs: Any) -> OscillatorRun:
+def _run_with_progress(**kwargs: Any) -> "OscillatorRun":
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     from controller.phase.oscillator import simulate_oscillator
@@ -102,7 +100,7 @@ def _run_with_progress(**kwargs: Any) -> OscillatorRun:
         )
 
 
-def _plot_oscillator(run: OscillatorRun, path: Path, title: str) -> None:
+def _plot_oscillator(run: "OscillatorRun", path: Path, title: str) -> None:
     plt = _figure()
     fig, (ax_p, ax_t) = plt.subplots(
         1, 2, figsize=(11, 4.5), gridspec_kw={"width_ratios": [1, 1.6]}
@@ -128,7 +126,7 @@ def _plot_oscillator(run: OscillatorRun, path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def _measurement_dict(m: CycleMeasurement) -> dict[str, float]:
+def _measurement_dict(m: "CycleMeasurement") -> dict[str, float]:
     return {"amplitude_rad": m.amplitude_rad, "omega_rad_s": m.omega_rad_s}
 
 
@@ -266,7 +264,7 @@ def _print_oscillator(
 # -- exotutor hip-assist -----------------------------------------------------------------------
 
 
-def _plot_hip(result: HipAssistResult, path: Path, c_a: float, d_a: float) -> None:
+def _plot_hip(result: "HipAssistResult", path: Path, c_a: float, d_a: float) -> None:
     import numpy as np
 
     plt = _figure()
@@ -348,7 +346,7 @@ def hip_assist(
 # -- exotutor phase ------------------------------------------------------------------------------
 
 
-def _plot_phase(trial: Trial, track: PhaseTrack, path: Path, name: str, title: str) -> None:
+def _plot_phase(trial: "Trial", track: "PhaseTrack", path: Path, name: str, title: str) -> None:
     plt = _figure()
     fig, (ax_a, ax_p) = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True)
     ax_a.plot(trial.t_s, trial.angle_deg, color="tab:blue")

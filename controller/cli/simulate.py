@@ -1,7 +1,5 @@
 """``exotutor simulate``: one simulated walking session."""
 
-from __future__ import annotations
-
 import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -131,7 +129,7 @@ def simulate(
         _print_summary(summary, out)
 
 
-def run_with_progress(sim: Simulator, steps: int) -> SimulationResult:
+def run_with_progress(sim: "Simulator", steps: int) -> "SimulationResult":
     """Run ``sim``, with a progress bar on stderr when it is a terminal."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 

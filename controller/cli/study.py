@@ -1,8 +1,6 @@
 """``exotutor study``: the seed's studies re-run in simulation, ours next to the seed's, and
 cohort studies over a grid file (``study run``, :mod:`controller.sim.cohort`)."""
 
-from __future__ import annotations
-
 import json
 from collections.abc import Callable
 from pathlib import Path

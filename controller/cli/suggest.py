@@ -1,7 +1,5 @@
 """``exotutor suggest``: suggested assistance settings from a short assessment walk."""
 
-from __future__ import annotations
-
 import json
 from typing import Annotated
 

@@ -1,8 +1,6 @@
 """``exotutor bench tick``: one MPC control tick against its 5 ms (and 1 ms) budget; ``exotutor
 bench help``: how long every ``--help`` takes (the command line must answer at once)."""
 
-from __future__ import annotations
-
 import json
 from typing import Annotated
 

@@ -31,12 +31,12 @@ class RootGroup(TyperGroup):
     A Typer without that attribute is left alone (correct, only slower).
     """
 
-    def parse_args(self, ctx: typer.Context, args: list[str]) -> list[str]:
+    def parse_args(self, ctx: Any, args: list[str]) -> list[str]:  # Typer's own Context
         _skip_help_flag_coercion(self, ctx)
         return super().parse_args(ctx, args)
 
 
-def _skip_help_flag_coercion(group: Any, ctx: typer.Context) -> None:
+def _skip_help_flag_coercion(group: Any, ctx: Any) -> None:
     """Give ``group``'s and its subgroups' help options the pass-through (see RootGroup)."""
     if "help_option_names" in (group.context_settings or {}):
         return  # its own help names: its option is made with its own context, later

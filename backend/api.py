@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import io
 import tempfile
+import time
 import warnings
 from collections.abc import Iterator
 from pathlib import Path as FilePath
@@ -432,15 +433,18 @@ def read_suggestion(
 
 
 @router.post("/estop", response_model=EStopOut, tags=["control"])
-async def estop(principal: SignedUser, manager: Manager) -> EStopOut:
+async def estop(principal: SignedUser, manager: Manager, response: Response) -> EStopOut:
     """Zero torque on every running or starting session from its next tick; latched (on
     disk, across restarts) until reset. Runs on the event loop: no database, no worker
-    thread; the audit entry is written afterwards."""
+    thread; the audit entry is written afterwards. The reply's ``Server-Timing`` (``estop``,
+    ms) is the handler's own time, so a slow reply can be told from a slow queue before it."""
+    started = time.perf_counter()
     generations = manager.estop(principal)  # every loop's word is set: zero torque now
     ticks, durable = await asyncio.gather(
         manager.estop_ticks(generations), manager.persist_latch(LATCH_REPLY_WAIT_S)
     )
     state = manager.latch.state
+    response.headers["Server-Timing"] = f"estop;dur={1e3 * (time.perf_counter() - started):.1f}"
     return EStopOut(
         latched=True,
         sessions=sorted(generations),

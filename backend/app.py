@@ -9,6 +9,7 @@ before anything else closes.
 from __future__ import annotations
 
 import logging
+import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -123,6 +124,12 @@ def _start_viewer(app: FastAPI, settings: Settings) -> tuple[Any, Any] | None:
     return viewer, feed
 
 
+GIL_SWITCH_INTERVAL_S = 0.001
+"""How long a thread of the server may hold the GIL while another waits for it (Python's
+default: 5 ms). The event loop (the e-stop's reply, the sockets) wakes dozens of times per
+request; behind a busy pump or recorder thread each wake-up waited up to 5 ms."""
+
+
 def trusted_hosts(settings: Settings) -> list[str]:
     """Host names the server answers to (a guard against DNS rebinding)."""
     if settings.allowed_hosts:
@@ -143,6 +150,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         database = open_database(settings.database_url)
         app.state.database = database
         app.state.accounts = AccountCache(database)
@@ -158,9 +166,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             app.state.manager.close()
             app.state.accounts.close()
+            from backend.estimates import shutdown_estimators
             from sessions.report_cache import shutdown_workers
 
             shutdown_workers()
+            shutdown_estimators()
             if view is not None:
                 view[1].stop()
                 view[0].close()

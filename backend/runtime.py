@@ -3,29 +3,33 @@
 The loop runs in its own process (:class:`controller.runtime.loop_process.LoopProcess`): nothing the
 web side does can delay a tick. The server's side of a session is one *pump* thread that,
 every 20 ms, moves the new telemetry rows and safety events from the loop's shared memory
-into the recorder, turns each finished step into an estimate of the patient's impedance
-(off the loop, here), and notices when the loop has ended by itself (planned duration
-reached, or the process died). Dashboard clients do not go through the pump: each reads the
+into the recorder, hands each finished step to a worker process that estimates the
+patient's impedance (:mod:`backend.estimates`), and notices when the loop has ended by
+itself (planned duration reached, or the process died). Dashboard clients do not go through the pump: each reads the
 shared memory with its own cursor (:meth:`SessionRuntime.reader`), so a slow client only
 ever delays itself.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
+from concurrent import futures
+from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from backend.estimates import estimate_step
 from backend.frames import NoticeBoard
 from controller.errors import ExotutorError
-from controller.estimation.impedance_ls import estimate_step_impedance
+from controller.estimation.impedance_ls import StepImpedanceEstimate
 from controller.runtime.channel import TelemetryReader
 from controller.runtime.commands import Command, CommandReply, LoopStatus, Start, Stop
 from controller.runtime.loop_process import (
@@ -49,6 +53,8 @@ PUMP_PERIOD_S = 0.02
 START_TIMEOUT_S = 180.0
 """A first session on a fresh install compiles the numba kernels in its warm-up."""
 RECENT_EVENTS = 50
+ESTIMATE_WAIT_S = 10.0
+"""At a session's end, how long its last steps' estimates may take to reach the record."""
 RECORDER_QUEUE_S = 12.0
 """Telemetry the recorder may hold while its writer is held up (a locked database): sized in
 time, so seconds of delay cost no frame."""
@@ -145,6 +151,8 @@ class SessionRuntime:
         self._end_lock = threading.Lock()
         self.ended = False
         self.k_user_est_nm_per_rad: NDArray[np.float64] | None = None
+        self._estimates: list[Future[StepImpedanceEstimate | None]] = []
+        self._estimates_lock = threading.Lock()
         self.recent_events: deque[tuple[int, str]] = deque(maxlen=RECENT_EVENTS)
         """(event number, message) of the latest safety events, for the dashboard."""
         self._event_number = 0
@@ -225,6 +233,7 @@ class SessionRuntime:
         if self._pump is not None and self._pump is not threading.current_thread():
             self._pump.join(10.0)
         self._drain()
+        self._wait_estimates()
         if self.recorder is not None:
             try:
                 self.recorder.close()
@@ -296,17 +305,34 @@ class SessionRuntime:
             self._estimate(record)
 
     def _estimate(self, record: StepRecord) -> None:
-        """The patient's impedance from one finished step, stored with that step."""
-        try:
-            est = estimate_step_impedance(record, self._model, self.setup.exoskeleton)
-        except ExotutorError as err:
-            LOG.warning("session %s step %s: no estimate: %s", self.session_id, record.index, err)
-            return
-        k = np.asarray(est.stiffness_nm_per_rad, float)
-        b = np.asarray(est.damping_nms_per_rad, float)
-        self.k_user_est_nm_per_rad = k
-        if self.recorder is not None:
-            self.recorder.submit_patient_estimate(record.index, np.nan_to_num(k), np.nan_to_num(b))
+        """The patient's impedance from one finished step, stored with that step: estimated
+        in the server's worker process (:mod:`backend.estimates`), never on this thread."""
+        future = estimate_step(record, self._model, self.setup.exoskeleton, self._estimated(record))
+        if future is not None:
+            with self._estimates_lock:
+                self._estimates = [f for f in self._estimates if not f.done()] + [future]
+
+    def _estimated(self, record: StepRecord) -> Callable[[StepImpedanceEstimate | None], None]:
+        def store(est: StepImpedanceEstimate | None) -> None:
+            if est is None:
+                return
+            k = np.asarray(est.stiffness_nm_per_rad, float)
+            b = np.asarray(est.damping_nms_per_rad, float)
+            self.k_user_est_nm_per_rad = k
+            if self.recorder is not None:
+                with contextlib.suppress(ExotutorError):  # closed: the session has ended
+                    self.recorder.submit_patient_estimate(
+                        record.index, np.nan_to_num(k), np.nan_to_num(b)
+                    )
+
+        return store
+
+    def _wait_estimates(self, timeout_s: float = ESTIMATE_WAIT_S) -> None:
+        """The last steps' estimates into the record before it closes (bounded)."""
+        with self._estimates_lock:
+            pending = list(self._estimates)
+        if pending:
+            futures.wait(pending, timeout_s)
 
     def log_event(self, kind: str, message: str) -> None:
         """A server-side event (link loss ...) into the session's safety record."""

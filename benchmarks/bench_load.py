@@ -8,7 +8,8 @@ same machine, a real server (``exotutor serve``, SQLite, its own session running
 simulator) streams that session to ``clients`` WebSocket clients at 50 Hz, renders the PDF
 report of a finished session every 0.5 s, takes a flood of 300 wrong-password logins from
 40 clients in another process, and is e-stopped (``POST /api/estop``, then a reset)
-meanwhile.
+meanwhile. Every client (sockets, logins, e-stop presses) runs in a process of its own, so a
+reply time is the server's, not the GIL of the benchmark that measures it.
 
 Reported per condition: the loop's misses (ticks whose work ran past the next deadline),
 lateness p50/p99/max, its safety state at the end, the e-stop reply p50/p99 and the share
@@ -51,6 +52,7 @@ COLUMNS = (
     ("safety_state", "safety", "{}"),
     ("estop_p50_ms", "e-stop p50 ms", "{:.1f}"),
     ("estop_p99_ms", "e-stop p99 ms", "{:.1f}"),
+    ("estop_server_p50_ms", "handler p50 ms", "{:.1f}"),
     ("estop_acknowledged", "acked", "{:.2f}"),
     ("server_misses", "server misses", "{:.0f}"),
 )
@@ -71,8 +73,13 @@ def _loop_row(duration_s: float) -> dict[str, Any]:
 
 
 def _presses(api: httpx.Client, presses: int, keep_going: Callable[[], bool]) -> dict[str, float]:
-    """E-stop and reset ``presses`` times (while ``keep_going``): reply times, acknowledged."""
+    """E-stop and reset ``presses`` times (while ``keep_going``): reply times, acknowledged.
+
+    ``estop_server_p50_ms`` is the handler's own time (the reply's ``Server-Timing``), so the
+    rest of a reply's time is the queue in front of it: the event loop, the socket, the OS.
+    """
     replies: list[float] = []
+    handler: list[float] = []
     acknowledged = 0
     for _ in range(presses):
         if not keep_going():
@@ -80,6 +87,7 @@ def _presses(api: httpx.Client, presses: int, keep_going: Callable[[], bool]) ->
         t0 = time.perf_counter()
         r = api.post("/api/estop")
         replies.append(time.perf_counter() - t0)
+        handler += _server_timing_s(r.headers.get("server-timing", ""))
         acknowledged += any(isinstance(t, int) for t in r.json().get("ticks", {}).values())
         api.post("/api/estop/reset")
         time.sleep(0.1)
@@ -89,8 +97,35 @@ def _presses(api: httpx.Client, presses: int, keep_going: Callable[[], bool]) ->
     return {
         "estop_p50_ms": 1e3 * statistics.median(replies),
         "estop_p99_ms": 1e3 * p99,
+        "estop_server_p50_ms": 1e3 * statistics.median(handler) if handler else float("nan"),
+        "estop_server_max_ms": 1e3 * max(handler) if handler else float("nan"),
         "estop_acknowledged": acknowledged / len(replies),
     }
+
+
+def _server_timing_s(header: str) -> list[float]:
+    """The ``dur`` of the ``estop`` entry of a ``Server-Timing`` header, in seconds."""
+    for entry in header.split(","):
+        name, *params = (part.strip() for part in entry.split(";"))
+        if name == "estop":
+            for param in params:
+                if param.startswith("dur="):
+                    return [float(param[4:]) / 1e3]
+    return []
+
+
+def _presses_into(base_url: str, token: str, presses: int, stop: Any, out: Any) -> None:
+    """:func:`_presses` in a process of its own: the client's reply times are the server's,
+    not this benchmark's GIL shared with the socket clients."""
+    headers = {"Authorization": f"Bearer {token}"}
+    with httpx.Client(base_url=base_url, headers=headers, timeout=60) as api:
+        out.put(_presses(api, presses, lambda: not stop.is_set()))
+
+
+def _sockets_into(url: str, clients: int, duration_s: float, out: Any) -> None:
+    """The WebSocket clients in a process of their own (one asyncio loop)."""
+    streams = asyncio.run(_fan_out(url, clients, duration_s))
+    out.put([n for n, _ in streams])
 
 
 def _live(api: httpx.Client, sid: int) -> dict[str, Any]:
@@ -109,9 +144,6 @@ def _under_load(
     stop = threading.Event()
     out: dict[str, Any] = {}
 
-    def sockets() -> None:
-        out["streams"] = asyncio.run(_fan_out(url, clients, duration_s + 4.0))
-
     def reports() -> None:
         client = server.client("bench")
         n = 0
@@ -121,29 +153,41 @@ def _under_load(
             stop.wait(REPORT_EVERY_S)
         out["reports"] = n
 
-    def estops() -> None:
-        out.update(_presses(server.client("bench"), presses, lambda: not stop.is_set()))
-
     ctx = multiprocessing.get_context("spawn")
     codes: Any = ctx.Queue()
-    flood = ctx.Process(target=_flood_into, args=(server.base_url, codes), daemon=True)
-    threads = [threading.Thread(target=f, daemon=True) for f in (sockets, reports, estops)]
+    streams: Any = ctx.Queue()
+    pressed: Any = ctx.Queue()
+    stop_pressing = ctx.Event()
+    children = [
+        ctx.Process(target=_flood_into, args=(server.base_url, codes), daemon=True),
+        ctx.Process(
+            target=_sockets_into, args=(url, clients, duration_s + 4.0, streams), daemon=True
+        ),
+        ctx.Process(
+            target=_presses_into,
+            args=(server.base_url, server.token("bench"), presses, stop_pressing, pressed),
+            daemon=True,
+        ),
+    ]
+    report_thread = threading.Thread(target=reports, daemon=True)
     before = _live(api, sid)
-    flood.start()
-    for t in threads:
-        t.start()
-    time.sleep(2.0)  # the load is under way (the flood's process imports first)
+    for child in children:
+        child.start()
+    report_thread.start()
+    time.sleep(2.0)  # the load is under way (the children import first)
     row = _loop_row(duration_s)
     stop.set()
-    for t in threads:
-        t.join(120.0)
-    after = _live(api, sid)
+    stop_pressing.set()
+    report_thread.join(120.0)
+    row.update(pressed.get(timeout=120))
+    frames = streams.get(timeout=120)
     logins = codes.get(timeout=180)
-    flood.join(30)
-    row.update({k: out[k] for k in ("estop_p50_ms", "estop_p99_ms", "estop_acknowledged")})
+    for child in children:
+        child.join(30)
+    after = _live(api, sid)
     row["server_misses"] = float(after["misses"] - before["misses"])
     row["reports_rendered"] = float(out.get("reports", 0))
-    row["frames_per_client"] = float(statistics.median(n for n, _ in out.get("streams", [(0, [])])))
+    row["frames_per_client"] = float(statistics.median(frames or [0]))
     row["logins"] = float(len(logins))
     row["logins_5xx"] = float(sum(1 for c in logins if c >= 500))
     return row

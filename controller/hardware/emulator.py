@@ -31,6 +31,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import can
@@ -155,6 +156,7 @@ class EmulatedDrive:
         self._pending: dict[tuple[int, int], int] = {}
         self._rpdos: list[tuple[int, PdoCodec]] = []
         self._tpdos: list[tuple[int, PdoCodec]] = []
+        self._tpdo_keys: list[tuple[int, PdoCodec, list[tuple[int, int]]]] = []
         self._vars: dict[tuple[int, int], ODVariable] = {}
         self.fault_persistent = False
         self._fault_code = 0
@@ -192,7 +194,7 @@ class EmulatedDrive:
         self.node.data_store.clear()
         self._pending.clear()
         self._unsubscribe_rpdos()
-        self._tpdos = []
+        self._tpdos, self._tpdo_keys = [], []
         self._previous_cw = 0
         self._host_timeout_s = 0.0
         self._host_seen = None
@@ -217,7 +219,7 @@ class EmulatedDrive:
                 self._enter_operational()
             elif command in (NMT_STOP, NMT_PRE_OPERATIONAL):
                 self._unsubscribe_rpdos()
-                self._tpdos = []
+                self._tpdos, self._tpdo_keys = [], []
 
     def _enter_operational(self) -> None:
         """Read the PDO mapping the host wrote, subscribe the RxPDOs."""
@@ -226,6 +228,10 @@ class EmulatedDrive:
         layouts_tx = [read_layout(self.get, TPDO_COM + n, TPDO_MAP + n) for n in range(2)]
         self._rpdos = [(lay.cob_id, PdoCodec(lay.entries, self.od)) for lay in _usable(layouts_rx)]
         self._tpdos = [(lay.cob_id, PdoCodec(lay.entries, self.od)) for lay in _usable(layouts_tx)]
+        self._tpdo_keys = [
+            (cob, codec, [(e.index, e.subindex) for e in codec.entries])
+            for cob, codec in self._tpdos
+        ]
         network = self.emulator.net.network
         for cob_id, _ in self._rpdos:
             network.subscribe(cob_id, self._on_rpdo)
@@ -293,10 +299,11 @@ class EmulatedDrive:
         """The joint torque this drive holds over the next period (0 unless enabled)."""
         return self._torque_in(self.state, None)
 
-    def torque_after_commit_nm(self) -> float | None:
-        """The torque it will hold once the next SYNC commits the RxPDO data received so
-        far, as :meth:`commit_rpdos` then :meth:`torque_command_nm` would give it; None
-        when no RxPDO came since the last SYNC (the host has not written yet)."""
+    def after_commit(self) -> tuple[State402, float] | None:
+        """The 402 state and the torque it will hold once the next SYNC commits the RxPDO
+        data received so far, as :meth:`commit_rpdos` then :meth:`torque_command_nm` would
+        give them; None when no RxPDO came since the last SYNC (the host has not written
+        yet)."""
         if not self._pending:
             return None
         state = self.state
@@ -306,7 +313,12 @@ class EmulatedDrive:
             if state is State402.FAULT and self.fault_persistent:
                 new = State402.FAULT
             state = new
-        return self._torque_in(state, self._pending.get((self.profile.target_index, 0)))
+        return state, self._torque_in(state, self._pending.get((self.profile.target_index, 0)))
+
+    def torque_after_commit_nm(self) -> float | None:
+        """The torque of :meth:`after_commit` (None before the host's RxPDO)."""
+        ahead = self.after_commit()
+        return None if ahead is None else ahead[1]
 
     def _torque_in(self, state: State402, counts: int | None) -> float:
         if state is not State402.OPERATION_ENABLED or not self.operational:
@@ -321,16 +333,38 @@ class EmulatedDrive:
 
     def publish(self, q_rad: float, qd_rad_s: float, tau_nm: float) -> list[tuple[int, bytes]]:
         """Update the process values; the TxPDO frames to send (none unless OPERATIONAL)."""
+        values = self.process_values(q_rad, qd_rad_s, tau_nm)
+        self.store_process_values(values)
+        return self.tpdo_frames(self.state, values) if self.operational else []
+
+    def process_values(
+        self, q_rad: float, qd_rad_s: float, tau_nm: float
+    ) -> dict[tuple[int, int], int]:
+        """Position (increments), velocity (rpm) and torque actual (counts) at a sample."""
         t = self.transmission
-        self.set(0x6064, 0, t.rad_to_position(q_rad))
-        self.set(0x606C, 0, t.rad_s_to_rpm(qd_rad_s))
         counts = round(t.joint_to_motor_nm(tau_nm) / self.emulator.torque_per_count_nm)
-        self.set(self.profile.actual_index, 0, max(-32768, min(32767, counts)))
-        if not self.operational:
-            return []
+        return {
+            (0x6064, 0): t.rad_to_position(q_rad),
+            (0x606C, 0): t.rad_s_to_rpm(qd_rad_s),
+            (self.profile.actual_index, 0): max(-32768, min(32767, counts)),
+        }
+
+    def store_process_values(self, values: dict[tuple[int, int], int]) -> None:
+        """Into the object dictionary, for SDO reads (no write callback watches them: the
+        drive writes them itself, so :meth:`set`'s callbacks are skipped)."""
+        store = self.node.data_store
+        for (index, subindex), value in values.items():
+            store.setdefault(index, {})[subindex] = self.var(index, subindex).encode_raw(value)
+
+    def tpdo_frames(
+        self, state: State402, values: dict[tuple[int, int], int]
+    ) -> list[tuple[int, bytes]]:
+        """The TxPDOs in 402 state ``state`` with the process values ``values`` (any other
+        mapped object read from the object dictionary): what :meth:`publish` sends."""
+        known = {**values, (0x6041, 0): STATUSWORD[state]}
         return [
-            (cob, codec.pack(*(self.get(e.index, e.subindex) for e in codec.entries)))
-            for cob, codec in self._tpdos
+            (cob, codec.pack(*(known[k] if k in known else self.get(*k) for k in keys)))
+            for cob, codec, keys in self._tpdo_keys
         ]
 
     # -- faults ----------------------------------------------------------------------------------
@@ -401,14 +435,28 @@ class SimulatedEncoder:
     def inject_nan(self, on: bool = True) -> None:
         self.nan = on
 
-    def read(self) -> tuple[float, float]:
+    def read(self, sample: JointState | None = None) -> tuple[float, float]:
+        """The reading at ``sample`` (default: the emulator's latest)."""
         if self.nan:
             return math.nan, math.nan
-        state = self._emulator.sample
+        state = self._emulator.sample if sample is None else sample
         if state is None:
             return math.nan, math.nan
         q = round(float(state.q_rad[self._index]) / self._rad_per_count) * self._rad_per_count
         return q, float(state.qd_rad_s[self._index])
+
+
+@dataclass(frozen=True, slots=True)
+class _Ahead:
+    """A period computed when the RxPDOs came (:meth:`DriveEmulator.compute_ahead`)."""
+
+    command: NDArray[np.float64]
+    sample: JointState
+    delivered: NDArray[np.float64]
+    encoder_frames: list[tuple[int, bytes]]
+    values: list[dict[tuple[int, int], int]]
+    frames: list[tuple[int, bytes]]
+    signature: tuple[Any, ...]
 
 
 class DriveEmulator:
@@ -478,7 +526,7 @@ class DriveEmulator:
         ]
         self.sample: JointState | None = None
         self.precompute = precompute
-        self._ahead: tuple[NDArray[np.float64], JointState, NDArray[np.float64]] | None = None
+        self._ahead: _Ahead | None = None
         self.changed_after_rpdo = 0
         """SYNCs whose torque changed after it was computed ahead (:meth:`compute_ahead`)."""
         self._tau_nm = np.zeros(3)
@@ -577,12 +625,15 @@ class DriveEmulator:
     def compute_ahead(self) -> None:
         """Advance the world as soon as every enabled drive has its RxPDO for the next SYNC.
 
-        The SYNC then only publishes, so the host's SYNC-to-TxPDO wait no longer contains
-        the leg's physics (a real drive samples at SYNC; its physics is the world's). The
-        result is the same as computing at the SYNC unless the drive's state changes in
-        between (an SDO write, an injected fault, a lost heartbeat, a second RxPDO): the
-        period then runs under the torque known at the last RxPDO, as if the change came
-        just after the SYNC. Runs on the notifier thread, as :meth:`_on_sync`.
+        The SYNC then only sends, so the host's SYNC-to-TxPDO wait no longer contains the
+        leg's physics nor the packing of the frames (a real drive samples at SYNC; its
+        physics is the world's): the TxPDOs (and the bus encoders' frames) are packed here,
+        for the 402 state each drive will be in once the SYNC commits its RxPDO. The result
+        is the same as computing at the SYNC unless the drive's state changes in between (an
+        SDO write, an injected fault, a lost heartbeat, a second RxPDO): the period then runs
+        under the torque known at the last RxPDO, as if the change came just after the SYNC,
+        and the frames are packed again at the SYNC. Runs on the notifier thread, as
+        :meth:`_on_sync`.
         """
         if self.sample is None or self._ahead is not None:
             return
@@ -590,15 +641,48 @@ class DriveEmulator:
             if self._bus_off:
                 return
             command = np.zeros(3)
+            states: list[State402] = []
             for drive in self.drives:
-                if not drive.operational or not drive._rpdos:
-                    continue
-                tau = drive.torque_after_commit_nm()
-                if tau is None:
-                    return  # not every drive has written yet
-                command[drive.index] = tau
+                state = drive.state
+                if drive.operational and drive._rpdos:
+                    after = drive.after_commit()
+                    if after is None:
+                        return  # not every drive has written yet
+                    state, command[drive.index] = after
+                states.append(state)
         sample, truth = self.world.advance(command)
-        self._ahead = (command, sample, truth.tau_robot_nm)
+        delivered = truth.tau_robot_nm
+        encoder_frames = self._encoder_frames(sample)
+        with self.lock:
+            values = [
+                drive.process_values(*self._joint_sample(drive, sample, delivered))
+                for drive in self.drives
+            ]
+            frames: list[tuple[int, bytes]] = []
+            for drive, state, v in zip(self.drives, states, values, strict=True):
+                if drive.operational:
+                    frames += drive.tpdo_frames(state, v)
+            expected = self._signature(states, [d.operational for d in self.drives])
+        self._ahead = _Ahead(command, sample, delivered, encoder_frames, values, frames, expected)
+
+    @staticmethod
+    def _joint_sample(
+        drive: EmulatedDrive, sample: JointState, delivered: NDArray[np.float64]
+    ) -> tuple[float, float, float]:
+        i = drive.index
+        return float(sample.q_rad[i]), float(sample.qd_rad_s[i]), float(delivered[i])
+
+    def _signature(self, states: list[State402], operational: list[bool]) -> tuple[Any, ...]:
+        """What the frames packed ahead depend on besides the sample."""
+        return (*states, *operational, *(e.nan for e in self.encoders.values()))
+
+    def _encoder_frames(self, sample: JointState) -> list[tuple[int, bytes]]:
+        frames = []
+        for cob_id, simulated, wire in self._bus_encoders:
+            q, qd = simulated.read(sample)
+            if math.isfinite(q) and math.isfinite(qd):  # a broken transfer sends nothing
+                frames.append((cob_id, wire.encode(q, qd)))
+        return frames
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         # The physics runs outside the lock, so the heartbeat service is never held up by it
@@ -612,11 +696,14 @@ class DriveEmulator:
             command = np.zeros(3)
             for drive in self.drives:
                 command[drive.index] = drive.torque_command_nm()
+            signature = self._signature(
+                [d.state for d in self.drives], [d.operational for d in self.drives]
+            )
         ahead, self._ahead = self._ahead, None
         if self.sample is None:
             sample, delivered = self.world.first(), np.zeros(3)
         elif ahead is not None:
-            held, sample, delivered = ahead
+            held, sample, delivered = ahead.command, ahead.sample, ahead.delivered
             if not np.array_equal(held, command):
                 self.changed_after_rpdo += 1
             self.applied_torque_nm.append(held)
@@ -625,18 +712,17 @@ class DriveEmulator:
             self.applied_torque_nm.append(command)
             delivered = truth.tau_robot_nm
         self.sample = sample
-        encoder_frames = []
-        for cob_id, simulated, wire in self._bus_encoders:
-            q, qd = simulated.read()
-            if math.isfinite(q) and math.isfinite(qd):  # a broken transfer sends nothing
-                encoder_frames.append((cob_id, wire.encode(q, qd)))
+        with self.lock:
+            if ahead is not None and ahead.signature == signature:
+                self.transmit(ahead.frames, ahead.encoder_frames)  # first: the host waits
+                for drive, values in zip(self.drives, ahead.values, strict=True):
+                    drive.store_process_values(values)
+                return
+        encoder_frames = self._encoder_frames(sample)
         with self.lock:
             frames: list[tuple[int, bytes]] = []
             for drive in self.drives:
-                i = drive.index
-                frames += drive.publish(
-                    float(sample.q_rad[i]), float(sample.qd_rad_s[i]), float(delivered[i])
-                )
+                frames += drive.publish(*self._joint_sample(drive, sample, delivered))
             self.transmit(frames, encoder_frames)
 
     def transmit(

@@ -341,14 +341,14 @@ class SimulatedLeg:
         if self.step_done or self.impedance is None:
             raise RuntimeError("SimulatedLeg.apply: call start_step() first")
         command = np.asarray(command_nm, dtype=float)
-        if command.shape != (3,) or not np.all(np.isfinite(command)):
+        if command.shape != (3,) or not np.isfinite(command).all():
             raise ControllerOutputError(
                 f"torque command {command!r} at step {self.step_index}, tick {self.tick}: a "
                 "finite torque per joint is required; joint stopped"
             )
         limit = self.setup.torque_limit_nm
         command = np.where(self._active, command, 0.0)
-        clipped = np.clip(command, -limit, limit)
+        clipped = np.minimum(np.maximum(command, -limit), limit)  # np.clip, at a third the cost
         self._tau_cmd = clipped
         if self.compiled:
             return self._apply_compiled(command, clipped)
@@ -403,7 +403,7 @@ class SimulatedLeg:
             tau_robot_nm=torques[0] + torques[1],
             tau_actuator_nm=torques[0].copy(),
             tau_user_nm=torques[2].copy(),
-            saturated=bool(np.any(clipped != command)),
+            saturated=bool((clipped != command).any()),
         )
         self._x = x_next
         self.tick += 1

@@ -45,32 +45,19 @@ class _TimedMPC(StiffnessMPC):
         super().__init__(**kw)
         self.tick_s: list[float] = []
         self.problems: list[tuple[Vector, ...]] = []
-        self._patient: tuple[Vector, Vector, Vector] | None = None
-
-    def _patient_model(
-        self, horizon_phase: Vector, q_ref0: Vector, q: Vector, qd: Vector, tau_user_hat: Vector
-    ) -> tuple[Vector, Vector, Vector]:
-        self._patient = super()._patient_model(horizon_phase, q_ref0, q, qd, tau_user_hat)
-        return self._patient
 
     def step(self, state: JointState, reference: ReferenceSample, dt_s: float) -> Vector:
         before = self._stiffness.copy()
         started = time.perf_counter()
         tau = super().step(state, reference, dt_s)
         self.tick_s.append(time.perf_counter() - started)
-        if len(self.problems) < _PROBLEMS and self._patient is not None:
-            ctx = self.context
-            if ctx is None:  # super().step() has already refused an unattached controller
-                raise RuntimeError("_TimedMPC.step: attach() the controller to a system first")
-            phase = reference.phase + np.arange(self.params.horizon + 1) * (
-                dt_s / ctx.gait.stride_time_s
-            )
-            q_ref, _, _ = ctx.gait.sample_many(np.minimum(phase, 1.0 - 1e-9))
-            x0 = np.concatenate([state.q_rad, state.qd_rad_s])
-            held, user_k, user_b = self._patient
+        if len(self.problems) < _PROBLEMS:  # the inputs the tick's solve was given
             self.problems.append(
-                (x0, q_ref, before, held, user_k, user_b, np.asarray(reference.q_rad, float))
-            )
+                (
+                    self._x0.copy(), self._q_ref.copy(), before, self._held.copy(),
+                    self._user_k.copy(), self._user_b.copy(), self._q_desired.copy(),
+                )
+            )  # fmt: skip
         return tau
 
 

@@ -8,8 +8,9 @@ Each tick:
 2. the leg is predicted ``horizon`` ticks ahead with the model (eq. 6.1) and the robot's
    impedance law (6.2), along the reference, with the patient's torque predicted as below;
 3. ``J(K) = sum_j alpha (q_d - q)^2 + beta * effort`` over the actuated joints (6.3, 6.6) is
-   lowered by projected gradient descent in ``[0, K_max]`` (6.4), warm-started from the last
-   tick's stiffness;
+   lowered by projected descent in ``[0, K_max]`` (6.4, with Newton's step: the curvature
+   comes with the gradient's own finite differences), warm-started from the last tick's
+   stiffness;
 4. the new stiffness is rate-limited (it never jumps) and the impedance law is applied.
 
 Two formulations (``cost``):
@@ -46,6 +47,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from controller.control.base import BaseController, ControlContext, passive_impedance, per_joint
+from controller.control.horizon import (
+    applied_torque,
+    gait_series,
+    horizon_reference,
+    patient_model,
+)
 from controller.control.rollout import EFFORT_ASSIST, EFFORT_TOTAL, mpc_solve
 from controller.errors import ConfigError
 from controller.model.conventions import OFFSET_RAD
@@ -234,6 +241,8 @@ class StiffnessMPC(BaseController):
         self._tracking_step = False
         self._solution = np.zeros((6, 3))  # mpc_solve's output, reused every tick
         self._q_desired = np.zeros(3)  # a writable copy: one compiled signature, warm-up's
+        self._x0 = np.zeros(6)  # [q, q'] of the tick, C-contiguous whatever the plant sends
+        self._applied = np.zeros(3)
 
     # -- set-up ------------------------------------------------------------------------------
 
@@ -244,6 +253,7 @@ class StiffnessMPC(BaseController):
         self._k = np.ascontiguousarray(context.model.constants)
         self._passive_k, self._passive_b = passive_impedance(exo)
         self._rest = OFFSET_RAD.copy()
+        self._series = gait_series(context.gait)
         from controller.estimation.impedance_ls import ImpedanceTracker
         from controller.estimation.registry import make_estimator
 
@@ -261,6 +271,12 @@ class StiffnessMPC(BaseController):
         self._tolerance_rad = (
             float(np.deg2rad(p.error_tolerance_deg)) if p.cost == "assist" else 0.0
         )
+        n = p.horizon  # the tick's inputs to the solve, written in place every tick
+        self._phases = np.zeros(n + 1)
+        self._q_ref = np.zeros((n + 1, 3))
+        self._held = np.zeros(3)
+        self._user_k = np.zeros((n, 3))
+        self._user_b = np.zeros((n, 3))
 
     live_parameters: frozenset[str] = frozenset(MpcParameters.__dataclass_fields__)
     """What :meth:`set_parameters` changes between ticks (the loop rebuilds for the rest)."""
@@ -318,10 +334,9 @@ class StiffnessMPC(BaseController):
             self._patient_k = (1.0 - w) * self._patient_k + w * k
             self._patient_b = (1.0 - w) * self._patient_b + w * b
 
-    def _patient_model(
-        self, horizon_phase: Vector, q_ref0: Vector, q: Vector, qd: Vector, tau_user_hat: Vector
-    ) -> tuple[Vector, Vector, Vector]:
-        """(held torque, patient K along the horizon, patient B along it) for the rollout.
+    def _patient_model(self, x0: Vector, tau_user_hat: Vector) -> None:
+        """The held torque and the patient's K and B along the horizon, for the rollout, into
+        ``_held``, ``_user_k``, ``_user_b`` (after ``_phases`` and ``_q_ref`` are written).
 
         ``seed``, or no step finished yet: the estimate held, as eq. 6.3 (zero impedance:
         arrays all the same, so the kernels compile once, in the loop's warm-up step, and not
@@ -329,14 +344,15 @@ class StiffnessMPC(BaseController):
         each tick's sub-phase acts about the reference, and the held part is what it does not
         explain now, so the prediction starts at the estimate."""
         if self.context is None or self._patient_k is None or self._patient_b is None:
-            none = np.zeros((len(horizon_phase) - 1, 3))
-            return tau_user_hat, none, none
-        phase = np.minimum(horizon_phase[:-1], 1.0 - 1e-9)
-        sub = (phase >= self.context.gait.subphase_split_phase).astype(np.intp)
-        user_k = np.ascontiguousarray(self._patient_k[:, sub].T)
-        user_b = np.ascontiguousarray(self._patient_b[:, sub].T)
-        now = user_k[0] * (q_ref0 - q) - user_b[0] * qd
-        return tau_user_hat - now, user_k, user_b
+            self._held[:] = tau_user_hat
+            self._user_k[:] = 0.0
+            self._user_b[:] = 0.0
+            return
+        patient_model(
+            self._phases, self.context.gait.subphase_split_phase, self._patient_k,
+            self._patient_b, self._q_ref[0], x0, tau_user_hat, self._held, self._user_k,
+            self._user_b,
+        )  # fmt: skip
 
     def begin_step(self, index: int) -> None:
         """Each swing starts from toe-off with the estimator re-initialised (stance is not
@@ -370,7 +386,11 @@ class StiffnessMPC(BaseController):
                 self._estimator.reset(q, qd)
             self._last_tau = np.zeros(3)
             self._needs_estimator_reset = False
-        applied = self._last_tau + ctx.exoskeleton.passive_torque(q, qd)
+        x0 = self._x0
+        x0[:3] = q
+        x0[3:] = qd
+        applied = self._applied
+        applied_torque(self._last_tau, self._passive_k, self._passive_b, self._rest, x0, applied)
         if self._tracking_step:
             estimate = self._tracker.update(
                 q, qd, applied, reference.q_rad, reference.subphase, dt_s
@@ -378,18 +398,18 @@ class StiffnessMPC(BaseController):
         else:
             estimate = self._estimator.update(q, qd, applied, dt_s)
         tau_user_hat = np.asarray(estimate, dtype=float)
-        step_phase = dt_s / ctx.gait.stride_time_s
-        horizon_phase: Vector = reference.phase + np.arange(p.horizon + 1, dtype=float) * step_phase
-        q_ref, _, _ = ctx.gait.sample_many(np.minimum(horizon_phase, 1.0 - 1e-9))
-        x0 = np.concatenate([q, qd])
-        held, user_k, user_b = self._patient_model(horizon_phase, q_ref[0], q, qd, tau_user_hat)
+        horizon_reference(
+            reference.phase, dt_s / ctx.gait.stride_time_s, *self._series, self._phases,
+            self._q_ref,
+        )  # fmt: skip
+        self._patient_model(x0, tau_user_hat)
         out, q_desired = self._solution, self._q_desired
         q_desired[:] = reference.q_rad
         _cost, track, effort = mpc_solve(
-            self._k, x0, q_ref, self._stiffness, p.stiffness_max_nm_per_rad, self._active,
-            self._damping, self._passive_k, self._passive_b, self._rest, held,
+            self._k, x0, self._q_ref, self._stiffness, p.stiffness_max_nm_per_rad, self._active,
+            self._damping, self._passive_k, self._passive_b, self._rest, self._held,
             self._alpha, self._beta, dt_s, p.substeps, p.learning_rate, p.iterations, 0.01,
-            self._effort_mode, self._tolerance_rad, user_k, user_b,
+            self._effort_mode, self._tolerance_rad, self._user_k, self._user_b,
             p.stiffness_rate_limit_nm_per_rad_s * dt_s, q_desired, out,
         )  # fmt: skip
         self._stiffness = out[0].copy()

@@ -42,7 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from controller.errors import ConfigError
 from controller.estimation.base import MomentumEstimator
-from controller.estimation.kernels import rls_update
+from controller.estimation.kernels import fill_regressors, rls_update, weighted_rows
 from controller.estimation.registry import DEFAULT_ESTIMATOR, make_estimator
 from controller.model.anthropometry import leg_parameters
 from controller.model.dynamics import LegModel
@@ -62,6 +62,11 @@ MIN_SAMPLES = 6
 """Fewer usable samples than this in a sub-phase of a step: no estimate (NaN) for it."""
 
 
+def _check_subphase(subphase: int) -> None:
+    if subphase not in (1, 2):
+        raise ConfigError(f"subphase = {subphase!r}: allowed values are 1, 2")
+
+
 def regressors(
     q_desired_rad: NDArray[np.float64],
     q_rad: NDArray[np.float64],
@@ -74,16 +79,13 @@ def regressors(
     Raises:
         ConfigError: a sub-phase other than 1 or 2.
     """
-    if subphase not in (1, 2):
-        raise ConfigError(f"subphase = {subphase!r}: allowed values are 1, 2")
+    _check_subphase(subphase)
     out = np.zeros((3, PARAMETERS))
-    cols = np.arange(3) * PER_JOINT + 2 * (subphase - 1)
-    out[_JOINT_ROWS, cols] = q_desired_rad - q_rad
-    out[_JOINT_ROWS, cols + 1] = -qd_rad_s
+    fill_regressors(
+        np.asarray(q_desired_rad, dtype=float), np.asarray(q_rad, dtype=float),
+        np.asarray(qd_rad_s, dtype=float), int(subphase), PER_JOINT, out,
+    )  # fmt: skip
     return out
-
-
-_JOINT_ROWS = np.arange(3)
 
 
 class RecursiveLeastSquares:
@@ -170,6 +172,7 @@ class ImpedanceTracker:
         """The latest sample's weighted torque estimate, the left side of those rows."""
         self.usable = False
         """Whether the latest sample went into the fit (a real estimate, outside transients)."""
+        self._regressors = np.zeros((3, PARAMETERS))
 
     def reset(self) -> None:
         """A new session: forget the recursive estimate."""
@@ -211,13 +214,19 @@ class ImpedanceTracker:
         if sub != self._subphase:
             self._subphase = sub
             self._switch_t_s = t_s
-        filtered = est.response(regressors(q_d, est.sample_q_rad, est.sample_qd_rad_s, sub))
-        weight = np.linalg.inv(est.model.inertia(est.sample_q_rad))
-        self.rows = weight @ filtered
-        self.target = weight @ self.tau_hat_nm
+        _check_subphase(sub)
+        regressors = self._regressors  # compiled in place: this runs every control tick
+        fill_regressors(q_d, est.sample_q_rad, est.sample_qd_rad_s, sub, PER_JOINT, regressors)
+        filtered = est.response(regressors)
+        self.rows = np.empty((3, PARAMETERS))
+        self.target = np.empty(3)
+        any_set = weighted_rows(
+            est.model.constants, est.sample_q_rad, filtered, self.tau_hat_nm, self.rows,
+            self.target,
+        )  # fmt: skip
         # Times are sums of ticks: compare them with a margin far below one tick.
         self.usable = bool(
-            np.any(filtered)
+            any_set
             and t_s >= self.transient_s - _TIME_EPS_S
             and t_s - self._switch_t_s >= self.transient_s - _TIME_EPS_S
         )

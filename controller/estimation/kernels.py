@@ -146,3 +146,56 @@ def rls_update(theta: Vector, cov: Matrix, a: Matrix, y: Vector, forgetting: flo
             value = 0.5 * (p_ij + p_ji)  # rounding must not break the symmetry
             cov[i, j] = value
             cov[j, i] = value
+
+
+@njit(cache=True)
+def fill_regressors(
+    q_desired: Vector, q: Vector, qd: Vector, subphase: int, per_joint: int, out: Matrix
+) -> None:
+    """The regressors of eq. 4.30 at one sample into ``out`` (3 joints, parameters): row ``i``
+    holds joint ``i``'s ``q_d - q`` and ``-q'`` in the columns of its sub-phase (1 or 2)."""
+    out[:, :] = 0.0
+    for i in range(3):
+        col = i * per_joint + 2 * (subphase - 1)
+        out[i, col] = q_desired[i] - q[i]
+        out[i, col + 1] = -qd[i]
+
+
+@njit(cache=True)
+def observer_respond(r: Matrix, x: Matrix, pole: Vector) -> None:
+    """The observer's response to ``x`` (3, columns), ``r`` in place: ``r += pole (x - r)``
+    per joint (row), :meth:`MomentumObserver._respond`'s law."""
+    for i in range(r.shape[0]):
+        for j in range(r.shape[1]):
+            r[i, j] = r[i, j] + pole[i] * (x[i, j] - r[i, j])
+
+
+@njit(cache=True)
+def weighted_rows(
+    k: Vector, q_sample: Vector, filtered: Matrix, tau_hat: Vector, rows: Matrix, target: Vector
+) -> bool:
+    """``rows = H(q)^-1 filtered`` and ``target = H(q)^-1 tau_hat`` at the sample's angles (the
+    decorrelating weight of :class:`~controller.estimation.impedance_ls.ImpedanceTracker`);
+    returns whether ``filtered`` has any non-zero entry (a real estimate to fit)."""
+    h11, h12, h13, h22, h23, h33 = inertia_terms(k, q_sample[1], q_sample[2])
+    s = np.empty((3, 3))
+    s[0, 0], s[0, 1], s[0, 2] = h11, h12, h13
+    s[1, 0], s[1, 1], s[1, 2] = h12, h22, h23
+    s[2, 0], s[2, 1], s[2, 2] = h13, h23, h33
+    w = np.empty((3, 3))
+    _inverse_sym3(s, w)
+    any_set = False
+    for i in range(3):
+        acc_t = 0.0
+        for c in range(3):
+            acc_t += w[i, c] * tau_hat[c]
+        target[i] = acc_t
+        for j in range(filtered.shape[1]):
+            acc = 0.0
+            for c in range(3):
+                acc += w[i, c] * filtered[c, j]
+            rows[i, j] = acc
+    for i in range(filtered.shape[0]):
+        for j in range(filtered.shape[1]):
+            any_set = any_set or filtered[i, j] != 0.0
+    return any_set

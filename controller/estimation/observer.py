@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from controller.estimation.base import MomentumEstimator, Vector, check_positive, discrete_pole
-from controller.estimation.kernels import observer_step
+from controller.estimation.kernels import observer_respond, observer_step
 from controller.model.dynamics import LegModel
 
 GAIN_MAX_PER_S = 10_000.0
@@ -77,6 +77,9 @@ class MomentumObserver(MomentumEstimator):
     def _respond(self, x: NDArray[np.float64], h: float) -> NDArray[np.float64]:
         assert self._response_state is not None
         r = self._response_state["r"]
+        if not self.reference and x.ndim == 2:  # the impedance tracker's rows, every tick
+            observer_respond(r, x, self._pole(h))
+            return r.copy()
         alpha = self._pole(h).reshape((3,) + (1,) * (x.ndim - 1))
         r += alpha * (x - r)
         return r.copy()

@@ -1,0 +1,109 @@
+"""The MPC tick's inputs to its solve, compiled: the reference along the horizon, the patient
+model the ``assist`` cost predicts with, and the torque the estimator is told was applied.
+
+In NumPy these were a dozen array operations and temporaries per tick (the gait's Fourier
+series for all nine columns of every horizon tick, fancy indexing for the patient's
+sub-phases, the passive springs' mask), about 80 us of interpreter on the 2-core machine; here
+each is one call that writes preallocated arrays. The formulas are those of
+:meth:`controller.model.gait.GaitReference.sample_many` and
+:meth:`controller.control.mpc.StiffnessMPC._patient_model` (the tests compare them).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from controller.model.gait import GaitReference
+
+Vector = NDArray[np.float64]
+
+LAST_PHASE = 1.0 - 1e-9
+"""The horizon stops at the end of the swing's cycle (its phase never wraps into stance)."""
+
+
+def gait_series(gait: GaitReference) -> tuple[Vector, Vector, Vector, Vector]:
+    """(omega, shift, angle coefficients (2H, 3), angle constants (3,)) of ``gait``'s Fourier
+    series: ``q(phase) = sum cos(phase omega - shift) coef + constant`` (only the angles: the
+    horizon needs no velocity or acceleration)."""
+    coef = np.ascontiguousarray(gait._coef[:, :3], dtype=float)
+    constant = np.ascontiguousarray(gait._constant[:3], dtype=float)
+    omega = np.ascontiguousarray(gait._omega, dtype=float)
+    shift = np.ascontiguousarray(gait._shift, dtype=float)
+    return omega, shift, coef, constant
+
+
+@njit(cache=True)
+def horizon_reference(
+    phase0: float,
+    step_phase: float,
+    omega: Vector,
+    shift: Vector,
+    coef: NDArray[np.float64],
+    constant: Vector,
+    phases: Vector,
+    q_ref: NDArray[np.float64],
+) -> None:
+    """The reference angles at ``phase0 + j step_phase`` (held at :data:`LAST_PHASE`), for
+    ``j = 0..N``: ``phases`` (N + 1,) and ``q_ref`` (N + 1, 3) are written."""
+    for j in range(q_ref.shape[0]):
+        phase = min(phase0 + float(j) * step_phase, LAST_PHASE)
+        phases[j] = phase
+        wrapped = phase % 1.0
+        q0, q1, q2 = constant[0], constant[1], constant[2]
+        for m in range(omega.shape[0]):
+            c = math.cos(wrapped * omega[m] - shift[m])
+            q0 += c * coef[m, 0]
+            q1 += c * coef[m, 1]
+            q2 += c * coef[m, 2]
+        q_ref[j, 0] = q0
+        q_ref[j, 1] = q1
+        q_ref[j, 2] = q2
+
+
+@njit(cache=True)
+def patient_model(
+    phases: Vector,
+    split_phase: float,
+    patient_k: NDArray[np.float64],
+    patient_b: NDArray[np.float64],
+    q_ref0: Vector,
+    x0: Vector,
+    tau_user_hat: Vector,
+    held: Vector,
+    user_k: NDArray[np.float64],
+    user_b: NDArray[np.float64],
+) -> None:
+    """The ``assist`` cost's patient along the horizon (see ``StiffnessMPC._patient_model``):
+    the estimated impedance (3, 2) of each tick's sub-phase into ``user_k``, ``user_b``
+    (N, 3), and the held torque, what it does not explain at ``x0`` (``[q, q']``), into
+    ``held``."""
+    for j in range(user_k.shape[0]):
+        column = 1 if phases[j] >= split_phase else 0
+        for i in range(3):
+            user_k[j, i] = patient_k[i, column]
+            user_b[j, i] = patient_b[i, column]
+    for i in range(3):
+        now = user_k[0, i] * (q_ref0[i] - x0[i]) - user_b[0, i] * x0[3 + i]
+        held[i] = tau_user_hat[i] - now
+
+
+@njit(cache=True)
+def applied_torque(
+    last_tau: Vector,
+    passive_k: Vector,
+    passive_b: Vector,
+    passive_rest: Vector,
+    x0: Vector,
+    out: Vector,
+) -> None:
+    """The torque at the joints over the tick that ends at ``x0``: the robot's last command
+    plus the passive joints' springs and dampers about their rest (zero gains elsewhere), as
+    :meth:`~controller.model.exoskeleton.Exoskeleton.passive_torque` adds them."""
+    for i in range(3):
+        out[i] = last_tau[i] + (
+            -passive_k[i] * (x0[i] - passive_rest[i]) - passive_b[i] * x0[3 + i]
+        )

@@ -212,3 +212,38 @@ def test_the_one_call_solve_is_the_kernels_composed(problem) -> None:
         np.testing.assert_allclose(out[5], np.where(act, g_effort, 0.0), rtol=1e-12, atol=1e-9)
         assert (cost, track, effort) == pytest.approx((c_ref, t_ref, e_ref), rel=1e-12)
     assert 0 < limited_seen < 40  # both sides of the rate limit were exercised
+
+
+def test_the_descent_reaches_lbfgsb_optimum_on_random_problems(problem) -> None:
+    # The projected Newton descent against L-BFGS-B on the same cost and gradient, from the
+    # same start: never worse than 1e-9 relative, over convex and non-convex problems (seed
+    # cost with damping), one to three actuated joints, optima inside and on the bounds.
+    model, q_ref, x0, _ = problem
+    rng = np.random.default_rng(11)
+    gaps, on_bound = [], 0
+    for _ in range(30):
+        pr = _random_mpc_problem(model, q_ref, x0, rng)
+        args = list(pr.values())
+        optimum, cost, *_ = projected_gradient_descent(*args)
+        active = np.flatnonzero(pr["active"])
+
+        def fun(x, pr=pr, active=active):
+            full = np.zeros(3)
+            full[active] = x
+            c, *_, g = constant_stiffness_cost_and_gradient(
+                pr["k"], pr["x0"], pr["q_ref"], full, pr["active"], pr["robot_b"],
+                pr["passive_k"], pr["passive_b"], pr["passive_rest"], pr["user_tau"],
+                pr["alpha"], pr["beta"], pr["dt"], pr["substeps"], pr["delta"],
+                pr["effort_mode"], pr["tolerance_rad"], pr["user_k"], pr["user_b"],
+            )  # fmt: skip
+            return c, g[active]
+
+        ref = minimize(
+            fun, pr["stiffness0"][active], jac=True, method="L-BFGS-B",
+            bounds=[(0.0, pr["stiffness_max"])] * len(active),
+        )  # fmt: skip
+        gaps.append(cost / ref.fun - 1.0)
+        on_bound += int(np.any((optimum[active] <= 0.0) | (optimum[active] >= 150.0)))
+        assert np.all((optimum >= 0.0) & (optimum <= 150.0))
+    assert max(gaps) < 1e-9, gaps
+    assert 0 < on_bound < 30  # both kinds of optimum were exercised

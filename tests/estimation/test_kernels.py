@@ -95,3 +95,36 @@ def test_kalman_kernel_keeps_the_covariance_symmetric_and_gain_as_filterpy() -> 
     np.testing.assert_allclose(p, kf.P, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(gain, kf.K, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(p, p.T, rtol=1e-12, atol=1e-15)
+
+
+def test_tracker_kernels_equal_their_numpy_forms(noisy: SimulationResult) -> None:
+    # The impedance tracker's per-tick work (regressors, the observer's response to them, the
+    # H(q)^-1 weighting) compiled, against the NumPy it replaced, along a noisy swing.
+    from controller.estimation.impedance_ls import PARAMETERS, PER_JOINT
+    from controller.estimation.kernels import fill_regressors, observer_respond, weighted_rows
+
+    model = leg_model(noisy)
+    q, qd = noisy.q_measured_rad[0], noisy.qd_measured_rad_s[0]
+    q_d = noisy.q_desired_rad[: q.shape[0]]
+    pole = np.array([0.2, 0.05, 0.6])
+    r_c, r_n = np.zeros((3, PARAMETERS)), np.zeros((3, PARAMETERS))
+    x = np.zeros((3, PARAMETERS))
+    rows, target = np.zeros((3, PARAMETERS)), np.zeros(3)
+    rng = np.random.default_rng(1)
+    for k in range(q.shape[0]):
+        sub = 1 if k < q.shape[0] // 2 else 2
+        fill_regressors(q_d[k], q[k], qd[k], sub, PER_JOINT, x)
+        want = np.zeros((3, PARAMETERS))
+        cols = np.arange(3) * PER_JOINT + 2 * (sub - 1)
+        want[np.arange(3), cols] = q_d[k] - q[k]
+        want[np.arange(3), cols + 1] = -qd[k]
+        np.testing.assert_array_equal(x, want)
+        observer_respond(r_c, x, pole)
+        r_n += pole[:, None] * (x - r_n)
+        np.testing.assert_allclose(r_c, r_n, rtol=1e-14, atol=1e-15)
+        tau = rng.normal(0.0, 5.0, 3)
+        assert weighted_rows(model.constants, q[k], r_c, tau, rows, target)
+        weight = np.linalg.inv(model.inertia(q[k]))
+        np.testing.assert_allclose(rows, weight @ r_c, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(target, weight @ tau, rtol=1e-12, atol=1e-12)
+    assert not weighted_rows(model.constants, q[0], np.zeros((3, PARAMETERS)), tau, rows, target)

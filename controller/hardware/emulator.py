@@ -212,6 +212,7 @@ class EmulatedDrive:
         command, node = data[0], data[1]
         if node not in (0, self.node_id):
             return
+        self.emulator.disarm()
         with self.emulator.lock:
             if command in (NMT_RESET_NODE, NMT_RESET_COMMUNICATION):
                 self.power_on()
@@ -250,6 +251,7 @@ class EmulatedDrive:
     # -- SDO / internal writes -----------------------------------------------------------------
 
     def _on_write(self, index: int, subindex: int, od: ODVariable, data: bytes) -> None:
+        self.emulator.disarm()  # a state, a mode or a setpoint the armed TxPDOs may not show
         if index == 0x6040:
             self._controlword(_decoded_int(od, data))
         elif index == 0x6060:
@@ -281,6 +283,8 @@ class EmulatedDrive:
         for cob_id, codec in self._rpdos:
             if cob_id == can_id:
                 values = codec.unpack(bytes(data).ljust(codec.size, b"\0"))
+                if self.emulator._ahead is not None:
+                    self.emulator.disarm()  # a second RxPDO in one period
                 with self.emulator.lock:
                     for entry, value in zip(codec.entries, values, strict=True):
                         self._pending[(entry.index, entry.subindex)] = value
@@ -434,6 +438,7 @@ class SimulatedEncoder:
 
     def inject_nan(self, on: bool = True) -> None:
         self.nan = on
+        self._emulator.disarm()
 
     def read(self, sample: JointState | None = None) -> tuple[float, float]:
         """The reading at ``sample`` (default: the emulator's latest)."""
@@ -527,6 +532,7 @@ class DriveEmulator:
         self.sample: JointState | None = None
         self.precompute = precompute
         self._ahead: _Ahead | None = None
+        self._armed = False
         self.changed_after_rpdo = 0
         """SYNCs whose torque changed after it was computed ahead (:meth:`compute_ahead`)."""
         self._tau_nm = np.zeros(3)
@@ -663,7 +669,37 @@ class DriveEmulator:
                 if drive.operational:
                     frames += drive.tpdo_frames(state, v)
             expected = self._signature(states, [d.operational for d in self.drives])
-        self._ahead = _Ahead(command, sample, delivered, encoder_frames, values, frames, expected)
+            self._ahead = _Ahead(
+                command, sample, delivered, encoder_frames, values, frames, expected
+            )
+            if self._drop_tpdos == 0 and self._delay_s <= 0.0:
+                self._arm(encoder_frames + frames)
+
+    def _arm(self, frames: list[tuple[int, bytes]]) -> None:
+        """Have the bus send ``frames`` the moment the SYNC comes (where it can: ``exotutor-unix``;
+        elsewhere :meth:`_on_sync` sends them)."""
+        arm = getattr(self.net.bus, "arm_reply", None)
+        if arm is None or not frames:
+            return
+        arm(0x080, [can.Message(arbitration_id=c, data=d, is_extended_id=False) for c, d in frames])
+        self._armed = True
+
+    def disarm(self) -> None:
+        """Something the armed TxPDOs depend on changed (a 402 state, an SDO write, NMT, an
+        injection, a second RxPDO): :meth:`_on_sync` packs them again. Any thread."""
+        if self._armed:
+            self._armed = False
+            self.net.bus.arm_reply(0x080, None)
+
+    def _take_reply(self) -> bool:
+        """Whether the armed TxPDOs went out for this SYNC (asked of the bus, whatever
+        disarmed them since: they must not go out twice)."""
+        take = getattr(self.net.bus, "take_replied", None)
+        taken = bool(take()) if take is not None else False
+        if self._armed and not taken:
+            self.net.bus.arm_reply(0x080, None)
+        self._armed = False
+        return taken
 
     @staticmethod
     def _joint_sample(
@@ -687,6 +723,7 @@ class DriveEmulator:
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         # The physics runs outside the lock, so the heartbeat service is never held up by it
         # (only this thread touches the world).
+        replied = self._take_reply()  # first: the commit's writes disarm
         with self.lock:
             if self._bus_off:
                 return
@@ -713,8 +750,9 @@ class DriveEmulator:
             delivered = truth.tau_robot_nm
         self.sample = sample
         with self.lock:
-            if ahead is not None and ahead.signature == signature:
-                self.transmit(ahead.frames, ahead.encoder_frames)  # first: the host waits
+            if ahead is not None and (replied or ahead.signature == signature):
+                if not replied:  # (a change after the reply went out came after the SYNC)
+                    self.transmit(ahead.frames, ahead.encoder_frames)  # first: the host waits
                 for drive, values in zip(self.drives, ahead.values, strict=True):
                     drive.store_process_values(values)
                 return
@@ -759,11 +797,13 @@ class DriveEmulator:
 
     def drop_tpdos(self, count: int | None = None) -> None:
         """Drop the TxPDOs of the next ``count`` SYNCs (``None``: all, until cleared)."""
+        self.disarm()
         with self.lock:
             self._drop_tpdos = count
 
     def delay_tpdos(self, delay_s: float) -> None:
         """Send the TxPDOs ``delay_s`` late (a loaded drive or a busy bus)."""
+        self.disarm()
         with self.lock:
             self._delay_s = delay_s
 
@@ -793,6 +833,7 @@ class DriveEmulator:
         The emulator's bus is shut down (outside the lock: its receive thread may be waiting
         for it); :meth:`close` still cleans up.
         """
+        self.disarm()
         with self.lock:
             self._bus_off = True
         self.net.close()

@@ -23,6 +23,7 @@ import fcntl
 import os
 import select
 import socket
+import struct
 import subprocess
 import sys
 import tempfile
@@ -132,6 +133,16 @@ def encode(msg: Message) -> bytes:
     return FRAME.pack(
         msg.timestamp or time.time(), msg.arbitration_id, flags, msg.dlc, bytes(msg.data)
     )
+
+
+_ID_FLAGS = struct.Struct("<IB")
+"""Arbitration id and flags, at offset 8 of a :data:`FRAME`."""
+_STAMP = struct.Struct("<d")
+
+
+def _check_classic(msg: Message) -> None:
+    if msg.is_fd or msg.dlc > 8:
+        raise CanOperationError(f"{INTERFACE}: classic CAN frames only (DLC <= 8)")
 
 
 def decode(packet: bytes, channel: str) -> list[Message]:
@@ -246,7 +257,45 @@ class UnixCanBus(BusABC):
         self.receive_own_messages = receive_own_messages
         self.channel_info = f"{INTERFACE} channel {channel} ({self._path})"
         self._channel_name = channel
+        self._reply: tuple[int, bytes] | None = None
+        self._replied = 0
         super().__init__(channel=channel, receive_own_messages=receive_own_messages, **kwargs)
+
+    def arm_reply(self, trigger_id: int, msgs: list[Message] | None) -> None:
+        """Send ``msgs`` the moment the next frame with ``trigger_id`` arrives, from the
+        receive path itself, before that frame is decoded and handed to the listeners
+        (``None``: disarm). A drive answers a SYNC within microseconds; the drive emulator
+        arms its TxPDOs, computed ahead, so its answer does not wait for Python's dispatch.
+        Whether it went out: :meth:`take_replied`."""
+        if msgs is None:
+            self._reply = None
+            return
+        for msg in msgs:
+            _check_classic(msg)
+        self._reply = (trigger_id, b"".join(encode(msg) for msg in msgs))
+
+    def take_replied(self) -> bool:
+        """True once for each armed reply that went out (see :meth:`arm_reply`)."""
+        replied, self._replied = self._replied > 0, 0
+        return replied
+
+    def _answer(self, packet: bytes) -> None:
+        """The armed reply, if ``packet`` holds its trigger (standard data frame)."""
+        reply = self._reply
+        if reply is None:
+            return
+        trigger, out = reply
+        for offset in range(0, len(packet) - FRAME.size + 1, FRAME.size):
+            arbitration_id, flags = _ID_FLAGS.unpack_from(packet, offset + 8)
+            if arbitration_id == trigger and not flags:
+                self._reply = None
+                now = time.time()
+                stamped = bytearray(out)
+                for at in range(0, len(stamped), FRAME.size):
+                    _STAMP.pack_into(stamped, at, now)
+                self._send_raw(bytes(stamped))
+                self._replied += 1
+                return
 
     def fileno(self) -> int:
         if self._sock is None:
@@ -272,8 +321,11 @@ class UnixCanBus(BusABC):
             while True:
                 left = None if deadline is None else max(0.0, deadline - time.monotonic())
                 packet = self._hub.poll(left)
-                if packet is not None or (left is not None and left <= 0.0):
+                if packet is not None:
+                    self._answer(packet)
                     return packet
+                if left is not None and left <= 0.0:
+                    return None
         assert self._sock is not None
         ready, _, _ = select.select([self._sock], [], [], timeout)
         if not ready:
@@ -281,6 +333,7 @@ class UnixCanBus(BusABC):
         packet = self._sock.recv(FRAME.size * MAX_BATCH)
         if not packet:
             raise CanOperationError(f"{INTERFACE}: the hub of {self._path} has gone")
+        self._answer(packet)
         return packet
 
     def send(self, msg: Message, timeout: float | None = None) -> None:
@@ -294,9 +347,10 @@ class UnixCanBus(BusABC):
 
     def _send_packet(self, msgs: list[Message]) -> None:
         for msg in msgs:
-            if msg.is_fd or msg.dlc > 8:
-                raise CanOperationError(f"{INTERFACE}: classic CAN frames only (DLC <= 8)")
-        packet = b"".join(encode(msg) for msg in msgs)
+            _check_classic(msg)
+        self._send_raw(b"".join(encode(msg) for msg in msgs))
+
+    def _send_raw(self, packet: bytes) -> None:
         if self._hub is not None:
             self._hub.broadcast(packet)
         else:

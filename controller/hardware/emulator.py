@@ -58,6 +58,7 @@ from controller.hardware.pdo import (
 )
 from controller.hardware.profiles import EPOS4, DriveProfile, drive_profile
 from controller.hardware.settings import CanSettings, Transmission
+from controller.hardware.unixcan import UnixCanBus
 from controller.model.conventions import JOINTS
 from controller.runtime.plant import PlantConnectionError
 from controller.runtime.sim_plant import WorldLog, WorldStepper
@@ -73,6 +74,7 @@ ABORT_VALUE_RANGE = 0x06090030
 DEFAULT_RATED_TORQUE_UNM = 512_871
 """0x6076 of our emulated EPOS4, µN m: 4760 mA x 107746 µN m/A (a maxon EC motor's rating)."""
 APPLIED_HISTORY = 200_000
+SYNC_COB_ID = 0x080
 NMT_RESET_NODE = 0x81
 NMT_RESET_COMMUNICATION = 0x82
 NMT_STOP = 0x02
@@ -533,6 +535,7 @@ class DriveEmulator:
         self.precompute = precompute
         self._ahead: _Ahead | None = None
         self._armed = False
+        self._reply_bus: UnixCanBus | None = None
         self.changed_after_rpdo = 0
         """SYNCs whose torque changed after it was computed ahead (:meth:`compute_ahead`)."""
         self._tau_nm = np.zeros(3)
@@ -562,11 +565,12 @@ class DriveEmulator:
     def start(self) -> DriveEmulator:
         """Open the bus, power the drives on (boot-up), start the heartbeat service thread."""
         self.net = CanNetwork.from_settings(self.settings, self._bus).connect()
+        self._reply_bus = self.net.bus if isinstance(self.net.bus, UnixCanBus) else None
         network = self.net.network
         for drive in self.drives:
             network.add_node(drive.node)
             network.subscribe(0x000, drive._on_nmt)
-        network.subscribe(0x080, self._on_sync)
+        network.subscribe(SYNC_COB_ID, self._on_sync)
         network.subscribe(0x700 + self.settings.host_node_id, self._on_host_heartbeat)
         with self.lock:
             for drive in self.drives:
@@ -676,28 +680,33 @@ class DriveEmulator:
                 self._arm(encoder_frames + frames)
 
     def _arm(self, frames: list[tuple[int, bytes]]) -> None:
-        """Have the bus send ``frames`` the moment the SYNC comes (where it can: ``exotutor-unix``;
-        elsewhere :meth:`_on_sync` sends them)."""
-        arm = getattr(self.net.bus, "arm_reply", None)
-        if arm is None or not frames:
+        """Have the bus send ``frames`` the moment the SYNC comes (where it can:
+        ``exotutor-unix``; elsewhere :meth:`_on_sync` sends them)."""
+        bus = self._reply_bus
+        if bus is None or not frames:
             return
-        arm(0x080, [can.Message(arbitration_id=c, data=d, is_extended_id=False) for c, d in frames])
+        bus.arm_reply(
+            SYNC_COB_ID,
+            [can.Message(arbitration_id=c, data=d, is_extended_id=False) for c, d in frames],
+        )
         self._armed = True
 
     def disarm(self) -> None:
         """Something the armed TxPDOs depend on changed (a 402 state, an SDO write, NMT, an
         injection, a second RxPDO): :meth:`_on_sync` packs them again. Any thread."""
-        if self._armed:
+        if self._armed and self._reply_bus is not None:
             self._armed = False
-            self.net.bus.arm_reply(0x080, None)
+            self._reply_bus.arm_reply(SYNC_COB_ID, None)
 
     def _take_reply(self) -> bool:
         """Whether the armed TxPDOs went out for this SYNC (asked of the bus, whatever
         disarmed them since: they must not go out twice)."""
-        take = getattr(self.net.bus, "take_replied", None)
-        taken = bool(take()) if take is not None else False
+        bus = self._reply_bus
+        if bus is None:
+            return False
+        taken = bus.take_replied()
         if self._armed and not taken:
-            self.net.bus.arm_reply(0x080, None)
+            bus.arm_reply(SYNC_COB_ID, None)
         self._armed = False
         return taken
 

@@ -70,6 +70,15 @@ def _estimate_here(
         return None
 
 
+def _drop(pool: ProcessPoolExecutor) -> None:
+    """Forget a broken pool (the next estimate starts a fresh worker), unless replaced."""
+    global _pool
+    with _guard:
+        if _pool is pool:
+            _pool = None
+    pool.shutdown(wait=False, cancel_futures=True)
+
+
 def estimate_step(
     record: StepRecord, model: LegModel, exoskeleton: Exoskeleton, done: Done
 ) -> Future[StepImpedanceEstimate | None] | None:
@@ -79,13 +88,14 @@ def estimate_step(
         The worker's future (``done`` runs from the pool's thread when it completes), or None
         where the estimate was made here, ``done`` called already.
     """
+    pool = _workers()
     try:
-        future = _workers().submit(_estimate_here, record, model, exoskeleton)
+        future = pool.submit(_estimate_here, record, model, exoskeleton)
     except (BrokenProcessPool, RuntimeError, OSError) as err:
         LOG.warning(
             "step %s: the estimate worker is unavailable (%s): estimating here", record.index, err
         )
-        shutdown_estimators()
+        _drop(pool)
         done(_estimate_here(record, model, exoskeleton))
         return None
 
@@ -98,6 +108,7 @@ def estimate_step(
             LOG.warning(
                 "step %s: the estimate worker died (%s): estimating here", record.index, err
             )
+            _drop(pool)
             result = _estimate_here(record, model, exoskeleton)
         done(result)
 

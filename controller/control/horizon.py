@@ -48,17 +48,40 @@ def horizon_reference(
     q_ref: NDArray[np.float64],
 ) -> None:
     """The reference angles at ``phase0 + j step_phase`` (held at :data:`LAST_PHASE`), for
-    ``j = 0..N``: ``phases`` (N + 1,) and ``q_ref`` (N + 1, 3) are written."""
+    ``j = 0..N``: ``phases`` (N + 1,) and ``q_ref`` (N + 1, 3) are written.
+
+    The phases are evenly spaced until the hold, so each harmonic's cosine is carried from
+    tick to tick by the addition theorem (one rotation by ``omega step_phase``) instead of
+    calling libm ``2H (N + 1)`` times: the same angles to about 1e-15 rad over the horizon.
+    """
+    n_harm = omega.shape[0]
+    c = np.empty(n_harm)
+    s = np.empty(n_harm)
+    rc = np.empty(n_harm)
+    rs = np.empty(n_harm)
+    start = phase0 % 1.0  # the gait's cycle; evenly spaced from here while nothing wraps
+    for m in range(n_harm):
+        angle = start * omega[m] - shift[m]
+        c[m] = math.cos(angle)
+        s[m] = math.sin(angle)
+        rc[m] = math.cos(omega[m] * step_phase)
+        rs[m] = math.sin(omega[m] * step_phase)
+    carried = True
     for j in range(q_ref.shape[0]):
         phase = min(phase0 + float(j) * step_phase, LAST_PHASE)
         phases[j] = phase
-        wrapped = phase % 1.0
+        if j > 0:
+            carried = carried and phase == phase0 + float(j) * step_phase and phase < 1.0
         q0, q1, q2 = constant[0], constant[1], constant[2]
-        for m in range(omega.shape[0]):
-            c = math.cos(wrapped * omega[m] - shift[m])
-            q0 += c * coef[m, 0]
-            q1 += c * coef[m, 1]
-            q2 += c * coef[m, 2]
+        for m in range(n_harm):
+            if j > 0 and carried:  # rotate by one tick: cos(a + d), sin(a + d)
+                cm = c[m] * rc[m] - s[m] * rs[m]
+                s[m] = s[m] * rc[m] + c[m] * rs[m]
+                c[m] = cm
+            cm = c[m] if carried else math.cos((phase % 1.0) * omega[m] - shift[m])
+            q0 += cm * coef[m, 0]
+            q1 += cm * coef[m, 1]
+            q2 += cm * coef[m, 2]
         q_ref[j, 0] = q0
         q_ref[j, 1] = q1
         q_ref[j, 2] = q2

@@ -5,8 +5,9 @@ In NumPy these were a dozen array operations and temporaries per tick (the gait'
 series for all nine columns of every horizon tick, fancy indexing for the patient's
 sub-phases, the passive springs' mask), about 80 us of interpreter on the 2-core machine; here
 each is one call that writes preallocated arrays. The formulas are those of
-:meth:`controller.model.gait.GaitReference.sample_many` and
-:meth:`controller.control.mpc.StiffnessMPC._patient_model` (the tests compare them).
+:meth:`controller.model.gait.GaitReference.sample_many`, of the NumPy patient model the MPC
+used before and of :meth:`controller.model.exoskeleton.Exoskeleton.passive_torque` (the tests
+compare them).
 """
 
 from __future__ import annotations

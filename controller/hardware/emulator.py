@@ -439,8 +439,9 @@ class SimulatedEncoder:
         self.nan = False
 
     def inject_nan(self, on: bool = True) -> None:
-        self.nan = on
-        self._emulator.disarm()
+        with self._emulator.lock:  # not between the frames packed ahead and their arming
+            self.nan = on
+            self._emulator.disarm()
 
     def read(self, sample: JointState | None = None) -> tuple[float, float]:
         """The reading at ``sample`` (default: the emulator's latest)."""
@@ -535,6 +536,7 @@ class DriveEmulator:
         self.precompute = precompute
         self._ahead: _Ahead | None = None
         self._armed = False
+        self._changes = 0  # disarm() calls, so a period packed across a change is not armed
         self._reply_bus: UnixCanBus | None = None
         self.changed_after_rpdo = 0
         """SYNCs whose torque changed after it was computed ahead (:meth:`compute_ahead`)."""
@@ -652,6 +654,7 @@ class DriveEmulator:
                 return
             command = np.zeros(3)
             states: list[State402] = []
+            changes = self._changes
             for drive in self.drives:
                 state = drive.state
                 if drive.operational and drive._rpdos:
@@ -662,8 +665,8 @@ class DriveEmulator:
                 states.append(state)
         sample, truth = self.world.advance(command)
         delivered = truth.tau_robot_nm
-        encoder_frames = self._encoder_frames(sample)
         with self.lock:
+            encoder_frames = self._encoder_frames(sample)
             values = [
                 drive.process_values(*self._joint_sample(drive, sample, delivered))
                 for drive in self.drives
@@ -676,8 +679,8 @@ class DriveEmulator:
             self._ahead = _Ahead(
                 command, sample, delivered, encoder_frames, values, frames, expected
             )
-            if self._drop_tpdos == 0 and self._delay_s <= 0.0:
-                self._arm(encoder_frames + frames)
+            if self._drop_tpdos == 0 and self._delay_s <= 0.0 and self._changes == changes:
+                self._arm(encoder_frames + frames)  # nothing changed while the world advanced
 
     def _arm(self, frames: list[tuple[int, bytes]]) -> None:
         """Have the bus send ``frames`` the moment the SYNC comes (where it can:
@@ -694,6 +697,7 @@ class DriveEmulator:
     def disarm(self) -> None:
         """Something the armed TxPDOs depend on changed (a 402 state, an SDO write, NMT, an
         injection, a second RxPDO): :meth:`_on_sync` packs them again. Any thread."""
+        self._changes += 1
         if self._armed and self._reply_bus is not None:
             self._armed = False
             self._reply_bus.arm_reply(SYNC_COB_ID, None)
@@ -806,14 +810,14 @@ class DriveEmulator:
 
     def drop_tpdos(self, count: int | None = None) -> None:
         """Drop the TxPDOs of the next ``count`` SYNCs (``None``: all, until cleared)."""
-        self.disarm()
-        with self.lock:
+        with self.lock:  # after a compute_ahead that armed, before one that would
+            self.disarm()
             self._drop_tpdos = count
 
     def delay_tpdos(self, delay_s: float) -> None:
         """Send the TxPDOs ``delay_s`` late (a loaded drive or a busy bus)."""
-        self.disarm()
         with self.lock:
+            self.disarm()
             self._delay_s = delay_s
 
     def stop_heartbeat(self, joint: str | None = None) -> None:
@@ -842,8 +846,8 @@ class DriveEmulator:
         The emulator's bus is shut down (outside the lock: its receive thread may be waiting
         for it); :meth:`close` still cleans up.
         """
-        self.disarm()
         with self.lock:
+            self.disarm()
             self._bus_off = True
         self.net.close()
 

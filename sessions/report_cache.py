@@ -18,7 +18,6 @@ import contextlib
 import hashlib
 import io
 import json
-import multiprocessing as mp
 import os
 import threading
 import time
@@ -31,6 +30,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from controller.errors import ExotutorError
+from controller.runtime.orphan import SPAWN
 from sessions.db import Database
 from sessions.models import SafetyEvent, SessionReport, StepMetric, TherapySession
 from sessions.outcomes import earlier_sessions
@@ -98,7 +98,7 @@ def _workers() -> ProcessPoolExecutor:
         if _pool is None:
             _pool = ProcessPoolExecutor(
                 MAX_PARALLEL_BUILDS,
-                mp_context=mp.get_context("spawn"),
+                mp_context=SPAWN,  # gone with the server even while starting (orphan.py)
                 initializer=_worker_start,
                 initargs=(os.getpid(),),
             )

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import multiprocessing as mp
 import os
 import queue
 import sys
@@ -47,6 +46,7 @@ from controller.runtime.commands import (
     Stop,
 )
 from controller.runtime.loop import RealTimeLoop, make_estimator_stage
+from controller.runtime.orphan import SPAWN
 from controller.runtime.plant import make_plant
 from controller.runtime.safety import SafetyLimits
 from controller.runtime.safety_block import SafetyBlock
@@ -234,7 +234,7 @@ def warm_up_in_background(kinds: tuple[str, ...] = WARM_KINDS, estimator: str = 
     """Fill numba's on-disk cache for the loop's kernels in a process of its own, so the
     first session after an install or an upgrade does not compile at its start (the server
     calls this when it starts; it does not wait). Returns the process."""
-    ctx = mp.get_context("spawn")
+    ctx = SPAWN  # gone with the server, even mid-start (orphan.py)
     process = ctx.Process(
         target=_warm_kinds, args=(kinds, estimator), name="exotutor-warm-up", daemon=True
     )
@@ -301,7 +301,7 @@ class StandbyLoop:
         step_records: bool = True,
         estimator: str | None = "augmented",
     ) -> None:
-        self._ctx = mp.get_context("spawn")
+        self._ctx = SPAWN
         self.frame_capacity, self.event_capacity = frame_capacity, event_capacity
         self.step_records = step_records
         self.safety_block = SafetyBlock(self._ctx)
@@ -446,7 +446,7 @@ class LoopProcess:
     ) -> None:
         self.config = config
         self.start_timeout_s = start_timeout_s
-        self._ctx = mp.get_context("spawn")
+        self._ctx = SPAWN
         self._standby = standby
         if standby is not None:
             if safety_block is not None or not standby.fits(config, step_records):

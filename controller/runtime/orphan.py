@@ -85,15 +85,16 @@ class _Guarded:
 class GuardedProcess(SpawnProcess):
     """A ``spawn`` process whose start-up ends when its parent does (see the module)."""
 
-    def __init__(self, *args: Any, target: Callable[..., Any] | None = None, **kwargs: Any):
-        super().__init__(*args, target=_Guarded(target) if target else None, **kwargs)
+    def __init__(self, *, target: Callable[..., Any] | None = None, **kwargs: Any) -> None:
+        """As ``multiprocessing.Process``, with keyword arguments only."""
+        super().__init__(target=_Guarded(target) if target else None, **kwargs)
 
 
 class GuardedSpawnContext(SpawnContext):
     """``multiprocessing.get_context("spawn")`` with :class:`GuardedProcess` (also for a
     ``ProcessPoolExecutor``'s ``mp_context``)."""
 
-    Process = GuardedProcess  # type: ignore[assignment]
+    Process = GuardedProcess
 
 
 SPAWN = GuardedSpawnContext()

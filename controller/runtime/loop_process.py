@@ -313,6 +313,7 @@ class StandbyLoop:
             args=(child, self.channel, self.steps, self.safety_block, estimator),
             name="exotutor-loop-standby",
             daemon=True,
+            watch_until_started=True,  # then its pipe's end says the server is gone
         )
         self.process.start()
         if self.process.pid is not None:
@@ -484,6 +485,7 @@ class LoopProcess:
                 args=(self.config, child, self.channel, self._steps, self.safety_block),
                 name="exotutor-loop",
                 daemon=True,
+                watch_until_started=True,  # then its pipe's end stops the plant (_Server.poll)
             )
             self._process.start()
             child.close()

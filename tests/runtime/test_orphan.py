@@ -35,6 +35,15 @@ process.start()
 pids = [process.pid]
 """
 
+POOL_WORKER = """
+import time
+from concurrent.futures import ProcessPoolExecutor
+from controller.runtime.orphan import SPAWN
+pool = ProcessPoolExecutor(1, mp_context=SPAWN)
+pool.submit(time.sleep, 0.0).result()  # started, and now waiting on its call queue
+pids = list(pool._processes)
+"""
+
 STANDBY = """
 from controller.runtime.loop_process import StandbyLoop
 standby = StandbyLoop()
@@ -87,6 +96,13 @@ def _children_after_parent_sigkill(setup: str, tmp: Path) -> list[int]:
 def test_a_child_killed_mid_import_goes_with_its_parent(tmp_path: Path) -> None:
     # the child is importing its target's module (a minute long) when its parent dies
     assert _children_after_parent_sigkill(SLOW_START, tmp_path) == []
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="reads /proc")
+def test_an_idle_pool_worker_goes_with_its_parent(tmp_path: Path) -> None:
+    # a ProcessPoolExecutor worker holds its call queue's write end itself: without the watch
+    # it waits on that queue forever once its parent is gone
+    assert _children_after_parent_sigkill(POOL_WORKER, tmp_path) == []
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="reads /proc")

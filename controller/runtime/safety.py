@@ -259,6 +259,26 @@ class SafetyOutput:
     events: tuple[SafetyEvent, ...]
 
 
+_SIGN: list[float] = SIGN.tolist()
+
+
+def _sign(x: float) -> float:
+    """``np.sign`` of one float (0 at zero)."""
+    return 1.0 if x > 0.0 else -1.0 if x < 0.0 else 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class _BandLists:
+    """:class:`RomBands` as lists of floats, for the per-tick checks."""
+
+    warn_low: list[float]
+    warn_high: list[float]
+    fade_low: list[float]
+    fade_high: list[float]
+    stop_low: list[float]
+    stop_high: list[float]
+
+
 class SafetySupervisor:
     """Limits, trips and the e-stop latch of one session, one tick at a time.
 
@@ -297,15 +317,29 @@ class SafetySupervisor:
             explicit=tuple(dict(limits.rom_deg or {})),
         )
         self._warnings = WarningLatch(limits.rom_clear_deg, limits.rom_clear_s, dt_s)
-        self._previous = np.zeros(3)
+        self._previous = [0.0, 0.0, 0.0]
         self._missing = 0
         self._stopped: set[str] = set()
         self._estop = False
         self._episodes: set[tuple[str, int]] = set()
         self._state = "ok"
         self._events: list[SafetyEvent] = []
-        self._outward = np.ones(3)
+        self._outward = [1.0, 1.0, 1.0]
         self._tick, self._t_s = 0, 0.0
+        # The tick runs on Python floats, not NumPy: on 3 joints each array operation costs
+        # more than its arithmetic (the check took 160 µs a tick at 1 kHz, now a fraction).
+        self._active_idx: list[int] = np.flatnonzero(self._active).tolist()
+        self._present_idx: list[int] = np.flatnonzero(self._present).tolist()
+        self._torque_max: list[float] = self._torque_limit.tolist()
+        b = self.bands
+        self._edges = _BandLists(
+            b.warn_low.tolist(),
+            b.warn_high.tolist(),
+            b.fade_low.tolist(),
+            b.fade_high.tolist(),
+            b.stop_low.tolist(),
+            b.stop_high.tolist(),
+        )
 
     @classmethod
     def for_gait(
@@ -354,7 +388,7 @@ class SafetySupervisor:
         """Latch the e-stop: zero torque from this tick until :meth:`reset`."""
         self._estop = True
         self._state = "estop"
-        self._previous = np.zeros(3)
+        self._previous = [0.0, 0.0, 0.0]
         return SafetyEvent(
             t_s, tick, "estop", "", math.nan, math.nan, "e-stop: zero torque, latched"
         )
@@ -363,7 +397,7 @@ class SafetySupervisor:
         """Release the e-stop only: the session's own trips stay latched (a per-session
         :meth:`reset` clears those, after someone has looked at that patient)."""
         self._estop = False
-        self._previous = np.zeros(3)
+        self._previous = [0.0, 0.0, 0.0]
         self._state = "stopped" if self._stopped else "ok"
         still = f"; still stopped by {', '.join(sorted(self._stopped))}" if self._stopped else ""
         return SafetyEvent(
@@ -379,7 +413,7 @@ class SafetySupervisor:
         self._episodes.clear()
         self._warnings.reset()
         self._missing = 0
-        self._previous = np.zeros(3)
+        self._previous = [0.0, 0.0, 0.0]
         self._state = "estop" if self._estop else "ok"
         kept = "; the e-stop stays latched" if self._estop else ""
         return SafetyEvent(
@@ -418,6 +452,7 @@ class SafetySupervisor:
         warning = False
         if fault is not None:
             self._trip(fault[0], -1, math.nan, math.nan, fault[1])
+        fade: list[float] | None = None
         if state is None:
             self._missing += 1
             if self._missing > self.limits.stale_ticks:
@@ -428,69 +463,70 @@ class SafetySupervisor:
                     float(self.limits.stale_ticks),
                     f"no measurement for {self._missing} ticks (limit {self.limits.stale_ticks})",
                 )
-            fade = np.ones(3)
         else:
             self._missing = 0
             fade, warning = self._check_state(state)
-        command = np.where(self._active, np.asarray(command_nm, dtype=float), 0.0)
-        bad = ~np.isfinite(command)
-        if np.any(bad):
-            j = int(np.argmax(bad))
-            self._trip(
-                "non_finite",
-                j,
-                float(command[j]),
-                math.nan,
-                f"controller torque at the {JOINTS[j]} is {command[j]}",
-            )
+        given = np.asarray(command_nm, dtype=float).tolist()
+        command = [0.0, 0.0, 0.0]
+        for j in self._active_idx:
+            command[j] = given[j]
+        for j in range(3):
+            if not math.isfinite(command[j]):
+                self._trip(
+                    "non_finite",
+                    j,
+                    command[j],
+                    math.nan,
+                    f"controller torque at the {JOINTS[j]} is {command[j]}",
+                )
+                break
         if self.stopped:
-            self._previous = np.zeros(3)
+            self._previous = [0.0, 0.0, 0.0]
             self._state = "estop" if self._estop else "stopped"
             return SafetyOutput(np.zeros(3), self._state, tuple(self._events))
         warning |= self._limit(command, fade, stiffness_nm_per_rad)
         self._state = "warning" if warning else "ok"
-        return SafetyOutput(command, self._state, tuple(self._events))
+        return SafetyOutput(np.array(command), self._state, tuple(self._events))
 
-    def _check_state(self, state: JointState) -> tuple[NDArray[np.float64], bool]:
-        """Trips and ROM on the measurement; the fade factor of outward torque per joint."""
+    def _check_state(self, state: JointState) -> tuple[list[float] | None, bool]:
+        """Trips and ROM on the measurement; the fade factor of outward torque per joint
+        (None: no joint fading)."""
         lim = self.limits
-        q, qd = state.q_rad, state.qd_rad_s
-        present = self._present
-        bad = present & ~(np.isfinite(q) & np.isfinite(qd))
-        fade = np.ones(3)
-        if np.any(bad):
-            j = int(np.argmax(bad))
-            self._trip(
-                "non_finite",
-                j,
-                float(q[j]),
-                math.nan,
-                f"measured angle/velocity at the {JOINTS[j]} is {q[j]}/{qd[j]}",
-            )
-            return fade, False
+        q: list[float] = np.asarray(state.q_rad, dtype=float).tolist()
+        qd: list[float] = np.asarray(state.qd_rad_s, dtype=float).tolist()
+        for j in self._present_idx:
+            if not (math.isfinite(q[j]) and math.isfinite(qd[j])):
+                self._trip(
+                    "non_finite",
+                    j,
+                    q[j],
+                    math.nan,
+                    f"measured angle/velocity at the {JOINTS[j]} is {q[j]}/{qd[j]}",
+                )
+                return None, False
         # A passive joint moves as the patient moves it: only an actuated one trips on speed.
-        fast = self._active & (np.abs(qd) > lim.velocity_limit_rad_s)
-        if np.any(fast):
-            j = int(np.argmax(fast))
-            self._trip(
-                "velocity_limit",
-                j,
-                float(qd[j]),
-                lim.velocity_limit_rad_s,
-                f"{JOINTS[j]} at {qd[j]:.2f} rad/s (limit {lim.velocity_limit_rad_s})",
-            )
-        clinical = model_rad_to_clinical_deg(q)
-        b = self.bands
+        for j in self._active_idx:
+            if abs(qd[j]) > lim.velocity_limit_rad_s:
+                self._trip(
+                    "velocity_limit",
+                    j,
+                    qd[j],
+                    lim.velocity_limit_rad_s,
+                    f"{JOINTS[j]} at {qd[j]:.2f} rad/s (limit {lim.velocity_limit_rad_s})",
+                )
+                break
+        clinical: list[float] = model_rad_to_clinical_deg(q).tolist()
+        b = self._edges
         self._warn_rom(clinical)
-        above = clinical - b.fade_high
-        below = b.fade_low - clinical
-        fading_any = False
-        for j in np.flatnonzero(self._active).tolist():
-            value = float(clinical[j])
-            out_high = bool(above[j] > below[j])
+        above = [clinical[j] - b.fade_high[j] for j in range(3)]
+        below = [b.fade_low[j] - clinical[j] for j in range(3)]
+        fade: list[float] | None = None
+        for j in self._active_idx:
+            value = clinical[j]
+            out_high = above[j] > below[j]
             if value >= b.stop_high[j] or value <= b.stop_low[j]:
                 edge = float(self.limits.rom[JOINTS[j]][1 if out_high else 0])
-                mechanical = float(b.stop_high[j] if out_high else b.stop_low[j])
+                mechanical = b.stop_high[j] if out_high else b.stop_low[j]
                 self._trip(
                     "rom_stop",
                     j,
@@ -499,8 +535,8 @@ class SafetySupervisor:
                     f"{JOINTS[j]} at {value:.1f} deg, at its mechanical limit {mechanical:g} deg "
                     f"({lim.rom_stop_margin_deg:g} deg past the {lim.task} range edge {edge:g})",
                 )
-            e = float(max(above[j], below[j]))
-            start = float(b.fade_high[j] if out_high else b.fade_low[j])
+            e = max(above[j], below[j])
+            start = b.fade_high[j] if out_high else b.fade_low[j]
             fading = e > 0.0
             self._episode(
                 "rom_fade",
@@ -511,26 +547,26 @@ class SafetySupervisor:
                 "{joint} assistance fading out at {value:.1f} deg (fade from {limit:g} deg)",
             )
             if fading:
-                span = float(b.stop_high[j] - start if out_high else start - b.stop_low[j])
+                span = b.stop_high[j] - start if out_high else start - b.stop_low[j]
+                fade = fade or [1.0, 1.0, 1.0]
                 fade[j] = max(0.0, 1.0 - e / span) if span > 0.0 else 0.0
-                fading_any = True
         # Torque pushes outward when its clinical sign points away from the range.
-        self._outward = np.where(above > below, 1.0, -1.0)
-        return fade, fading_any
+        self._outward = [1.0 if above[j] > below[j] else -1.0 for j in range(3)]
+        return fade, fade is not None
 
-    def _warn_rom(self, clinical: NDArray[np.float64]) -> None:
+    def _warn_rom(self, clinical: list[float]) -> None:
         """Low-priority ROM warnings with hysteresis (:class:`WarningLatch`), every present
         joint against its warn band."""
-        b = self.bands
-        above = clinical - b.warn_high
-        below = b.warn_low - clinical
-        for j in np.flatnonzero(self._present).tolist():
-            out_high = bool(above[j] > below[j])
-            change = self._warnings.update(j, float(max(above[j], below[j])))
+        b = self._edges
+        for j in self._present_idx:
+            above = clinical[j] - b.warn_high[j]
+            below = b.warn_low[j] - clinical[j]
+            out_high = above > below
+            change = self._warnings.update(j, max(above, below))
             if change is None:
                 continue
-            value = float(clinical[j])
-            low, high = float(b.warn_low[j]), float(b.warn_high[j])
+            value = clinical[j]
+            low, high = b.warn_low[j], b.warn_high[j]
             edge = high if out_high else low
             if change == "set":
                 text = self._warning_text(j, value, edge, out_high)
@@ -545,66 +581,68 @@ class SafetySupervisor:
                 )
 
     def _warning_text(self, j: int, value: float, edge: float, out_high: bool) -> str:
-        mechanical = float(self.bands.stop_high[j] if out_high else self.bands.stop_low[j])
+        mechanical = self._edges.stop_high[j] if out_high else self._edges.stop_low[j]
         return rom_warning_text(JOINTS[j], value, edge, bool(self._active[j]), mechanical)
 
     def _limit(
         self,
-        command: NDArray[np.float64],
-        fade: NDArray[np.float64],
+        command: list[float],
+        fade: list[float] | None,
         stiffness: ArrayLike | None,
     ) -> bool:
         """Stiffness, ROM fade, torque and rate limits, in place; True if a medium-priority
         one (stiffness, fade, torque) acted."""
         lim = self.limits
         acted = False
-        active: list[int] = np.flatnonzero(self._active).tolist()
+        active = self._active_idx
         if stiffness is not None:
-            k = np.asarray(stiffness, dtype=float)
+            k: list[float] = np.asarray(stiffness, dtype=float).tolist()
+            k_max = lim.stiffness_limit_nm_per_rad
             for j in active:
-                over = bool(k[j] > lim.stiffness_limit_nm_per_rad)
+                over = k[j] > k_max
                 acted |= self._episode(
                     "stiffness_limit",
                     j,
                     over,
-                    float(k[j]),
-                    lim.stiffness_limit_nm_per_rad,
+                    k[j],
+                    k_max,
                     "{joint} stiffness {value:.1f} N m/rad over the limit {limit:g}",
                 )
                 if over:
-                    command[j] *= lim.stiffness_limit_nm_per_rad / k[j]
-        if np.any(fade < 1.0):
-            outward = SIGN * command * self._outward > 0.0
-            command[:] = np.where(outward, command * fade, command)
+                    command[j] *= k_max / k[j]
+        if fade is not None:
+            for j in range(3):
+                if _SIGN[j] * command[j] * self._outward[j] > 0.0:
+                    command[j] = command[j] * fade[j]
             acted = True
+        torque_max = self._torque_max
         for j in active:
-            over = bool(abs(command[j]) > self._torque_limit[j])
+            over = abs(command[j]) > torque_max[j]
             acted |= self._episode(
                 "torque_limit",
                 j,
                 over,
-                float(command[j]),
-                float(self._torque_limit[j]),
+                command[j],
+                torque_max[j],
                 "{joint} torque {value:.1f} N m clipped to {limit:g}",
             )
-        np.clip(command, -self._torque_limit, self._torque_limit, out=command)
         step = self._rate_step_nm
         prev = self._previous
-        same_sign = np.sign(command) == np.sign(prev)
-        room = np.where(same_sign, np.abs(prev) + step, step)
-        limited = np.minimum(np.abs(command), room)
-        for j in active:  # low priority: it smooths, it does not withhold help
-            fast = bool(limited[j] < abs(command[j]) - 1e-12)
-            self._episode(
-                "torque_rate_limit",
-                j,
-                fast,
-                float(abs(command[j] - prev[j]) / self._dt_s),
-                lim.torque_rate_limit_nm_per_s,
-                "{joint} torque rising at {value:.0f} N m/s, limit {limit:g}",
-            )
-        command[:] = np.sign(command) * limited
-        self._previous = command.copy()
+        for j in range(3):
+            c = min(max(command[j], -torque_max[j]), torque_max[j])
+            room = abs(prev[j]) + step if _sign(c) == _sign(prev[j]) else step
+            limited = min(abs(c), room)
+            if j in active:  # low priority: it smooths, it does not withhold help
+                self._episode(
+                    "torque_rate_limit",
+                    j,
+                    limited < abs(c) - 1e-12,
+                    abs(c - prev[j]) / self._dt_s,
+                    lim.torque_rate_limit_nm_per_s,
+                    "{joint} torque rising at {value:.0f} N m/s, limit {limit:g}",
+                )
+            command[j] = _sign(c) * limited
+        self._previous = list(command)
         return acted
 
     # -- events ----------------------------------------------------------------------------------

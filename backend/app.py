@@ -167,10 +167,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             app.state.manager.close()
             app.state.accounts.close()
             from backend.estimates import shutdown_estimators
+            from backend.jobs import JOBS
             from sessions.report_cache import shutdown_workers
 
             shutdown_workers()
             shutdown_estimators()
+            JOBS.close()
             if view is not None:
                 view[1].stop()
                 view[0].close()

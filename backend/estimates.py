@@ -15,7 +15,6 @@ calling thread, as before: a late estimate is better than none.
 from __future__ import annotations
 
 import logging
-import multiprocessing as mp
 import os
 import threading
 from collections.abc import Callable
@@ -26,10 +25,12 @@ from controller.errors import ExotutorError
 from controller.estimation.impedance_ls import StepImpedanceEstimate, estimate_step_impedance
 from controller.model.dynamics import LegModel
 from controller.model.exoskeleton import Exoskeleton
+from controller.runtime.orphan import SPAWN
 from controller.types import StepRecord
-from sessions.report_cache import _worker_start as worker_start
 
 LOG = logging.getLogger(__name__)
+WORKER_NICE = 10
+"""The worker's CPU priority below the server's (an estimate can wait; a reply cannot)."""
 
 Done = Callable[[StepImpedanceEstimate | None], None]
 """Called once with the estimate, or None where the step gave none (the reason is logged)."""
@@ -44,9 +45,9 @@ def _workers() -> ProcessPoolExecutor:
         if _pool is None:
             _pool = ProcessPoolExecutor(
                 1,
-                mp_context=mp.get_context("spawn"),
-                initializer=worker_start,
-                initargs=(os.getpid(),),
+                mp_context=SPAWN,  # gone with the server, even while it starts (orphan.py)
+                initializer=os.nice,
+                initargs=(WORKER_NICE,),
             )
         return _pool
 

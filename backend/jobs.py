@@ -10,7 +10,6 @@ request (:func:`sessions.replay.plan_replay`) and only plain data crosses to the
 from __future__ import annotations
 
 import atexit
-import multiprocessing
 import threading
 import uuid
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -24,6 +23,7 @@ from pydantic import BaseModel, ConfigDict
 from backend.manager import ConflictError
 from backend.schemas import ALPHA_RANGE, BETA_RANGE, OneOf, Range
 from controller.control.base import CONTROLLER_KINDS
+from controller.runtime.orphan import SPAWN
 
 MAX_JOBS = 64
 """Finished jobs beyond this many are forgotten, oldest first."""
@@ -96,9 +96,8 @@ class JobTable:
 
     def _executor(self) -> ProcessPoolExecutor:
         if self._pool is None:
-            self._pool = ProcessPoolExecutor(
-                max_workers=1, mp_context=multiprocessing.get_context("spawn")
-            )
+            # gone with the server, even while it starts (controller/runtime/orphan.py)
+            self._pool = ProcessPoolExecutor(max_workers=1, mp_context=SPAWN)
         return self._pool
 
     def submit(self, kind: str, session_id: int, fn: Any, *args: Any) -> Job:

@@ -96,6 +96,16 @@ class OptimalParameters:
 _DEFAULTS = OptimalParameters()
 
 
+@dataclass(frozen=True, slots=True)
+class StepPlan:
+    """What :meth:`PerStepOptimal.plan_step` found after one step."""
+
+    patient: tuple[Vector, Vector]
+    """The patient's (stiffness, damping), each (3, 2), fitted to that step."""
+    stiffness_nm_per_rad: Vector
+    damping_nms_per_rad: Vector
+
+
 class PerStepOptimal(BaseController):
     """Robot impedance per sub-phase, re-optimised after every step (``kind = "optimal"``).
 
@@ -206,11 +216,25 @@ class PerStepOptimal(BaseController):
 
     def end_step(self, record: StepRecord) -> None:
         """Estimate the patient from this step, then optimise the next step's impedance."""
+        self.apply_step_plan(self.plan_step(record))
+
+    def plan_step(self, record: StepRecord) -> StepPlan:
+        """The heavy half of :meth:`end_step` (11-16 ms): the fit and the optimum. It reads,
+        never changes, what :meth:`step` uses, so a real-time loop runs it off the tick
+        (:mod:`controller.runtime.step_planner`)."""
         if self.context is None:
             raise RuntimeError("PerStepOptimal.end_step: attach() the controller first")
-        self._estimates.append(self._estimate_patient(record))
-        k_user, b_user = self.patient_estimate  # type: ignore[misc]
-        self._stiffness, self._damping = self.optimise(record, k_user, b_user)
+        estimate = self._estimate_patient(record)
+        estimates = [*self._estimates, estimate]
+        k_user = np.mean([k for k, _ in estimates], axis=0)
+        b_user = np.mean([b for _, b in estimates], axis=0)
+        stiffness, damping = self.optimise(record, k_user, b_user)
+        return StepPlan(estimate, stiffness, damping)
+
+    def apply_step_plan(self, plan: StepPlan) -> None:
+        """The light half of :meth:`end_step`: the plan in force from now."""
+        self._estimates.append(plan.patient)
+        self._stiffness, self._damping = plan.stiffness_nm_per_rad, plan.damping_nms_per_rad
 
     def _estimate_patient(self, record: StepRecord) -> tuple[Vector, Vector]:
         """Patient (stiffness, damping), each (3, 2), from one step's measured signals."""

@@ -72,6 +72,7 @@ from controller.runtime.plant import (
 from controller.runtime.safety import SafetyEvent, SafetyLimits, SafetySupervisor
 from controller.runtime.safety_block import SafetyBlock
 from controller.runtime.schedule import PhaseSample, PhaseStage, SwingSchedule
+from controller.runtime.step_planner import StepPlanner, plans_steps
 from controller.runtime.telemetry import TelemetryFrame
 from controller.runtime.timing import Clock, ManualClock, MonotonicClock, Pacer, TimingSummary
 from controller.sim.simulator import SimulatedLeg, SimulationResult, SimulationSetup
@@ -128,6 +129,10 @@ class RealTimeLoop:
             controller runs; None: e-stops come as :class:`EStop` commands only).
         rearm_ramp_s: at every Resume (after a pause, an e-stop or a safety stop) assistance
             ramps in from zero over this long, s (never a torque step).
+        plan_steps_off_tick: a controller's heavy between-steps work (the per-step
+            optimum's fit and SLSQP) runs on a thread, put in force at the first tick boundary
+            after it is done (:mod:`controller.runtime.step_planner`); False: in the tick that
+            ends the step (offline runs, whose results must not depend on the machine).
     """
 
     def __init__(
@@ -146,8 +151,10 @@ class RealTimeLoop:
         controller_params: Mapping[str, Any] | None = None,
         safety_block: SafetyBlock | None = None,
         rearm_ramp_s: float = 2.0,
+        plan_steps_off_tick: bool = False,
     ) -> None:
         self.plant = plant
+        self._planner = StepPlanner() if plan_steps_off_tick else None
         self.safety_block = safety_block
         self.rearm_ramp_s = rearm_ramp_s
         self.setup = setup
@@ -263,6 +270,9 @@ class RealTimeLoop:
     def stop(self, finished: bool = False) -> None:
         """Zero torque and stop the plant (idempotent)."""
         self.plant.stop()
+        if self._planner is not None:
+            self._planner.close()
+            self._planner = None
         if self.run_state is not RunState.STOPPED:
             self.run_state = RunState.FINISHED if finished else RunState.STOPPED
 
@@ -322,6 +332,8 @@ class RealTimeLoop:
         t_s = k * self.dt_s
         if self.safety_block is not None and self.safety_block.pending:
             self._follow_safety_block(k, t_s)
+        if self._planner is not None:
+            self._planner.apply_ready(self.controller)
         measurement, fault = self._read()
         if fault is None and self._write_error is not None:
             fault, self._write_error = self._write_error, None
@@ -476,10 +488,13 @@ class RealTimeLoop:
                 q_desired_rad=rec["q_d"].copy(),
                 tau_robot_nm=rec["tau"].copy(),
             )
-            try:
-                self.controller.end_step(record)
-            except Exception:
-                LOG.exception("controller %s failed at the end of a step", self.controller.kind)
+            if self._planner is not None and plans_steps(self.controller):
+                self._planner.submit(self.controller, record)
+            else:
+                try:
+                    self.controller.end_step(record)
+                except Exception:
+                    LOG.exception("controller %s failed at the end of a step", self.controller.kind)
             if self._on_step is not None:
                 self._on_step(record)
 

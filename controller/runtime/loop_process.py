@@ -137,6 +137,7 @@ class LoopConfig:
             on_step=on_step,
             controller_params=self.controller_params,
             safety_block=safety_block,
+            plan_steps_off_tick=True,
         )
         if self.estimator is not None:
             loop.estimator = make_estimator_stage(self.estimator, loop.context.model)

@@ -1,7 +1,5 @@
 """``exotutor serve``: the server (REST, WebSocket, dashboard, 3D view) under uvicorn."""
 
-from __future__ import annotations
-
 from typing import Annotated
 
 import typer

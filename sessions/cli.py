@@ -12,8 +12,6 @@
 * ``exotutor users add NAME --role therapist|researcher|admin [--password-stdin]``, ``users list``
 """
 
-from __future__ import annotations
-
 import getpass
 import json
 import sys
@@ -33,7 +31,7 @@ if TYPE_CHECKING:
 
 
 @contextmanager
-def _store() -> Iterator[Database]:
+def _store() -> Iterator["Database"]:
     """The store as the application opens it (migrated, dead sessions marked); errors exit 2."""
     from sqlalchemy.exc import SQLAlchemyError
 
@@ -54,7 +52,7 @@ def _store() -> Iterator[Database]:
         database.close()
 
 
-def _safe_url(database: Database | None) -> str:
+def _safe_url(database: "Database | None") -> str:
     from sessions.db import database_url
 
     url = database.url if database is not None else database_url()

@@ -86,14 +86,14 @@ def _callbacks(app: typer.Typer) -> Iterator[Callable[..., Any]]:
             yield from _callbacks(group.typer_instance)
 
 
-def test_core_commands_have_no_string_annotations() -> None:
+def test_commands_have_no_string_annotations() -> None:
     # Typer evaluates a string annotation (``from __future__ import annotations``) twice per
     # parameter on every start, compiling it each time: about a third of a --help's time
     # before the core's command modules dropped the future import.
     strings = [
         f"{func.__module__}.{func.__name__}"
         for func in _callbacks(APP)
-        if func.__module__.startswith("controller.")
+        if func.__module__.startswith(("controller.", "sessions.", "backend."))
         and any(isinstance(a, str) for a in func.__annotations__.values())
     ]
     assert not strings, strings

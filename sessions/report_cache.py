@@ -14,7 +14,6 @@ SQLite store, which another process cannot open, is drawn in-process.)
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import io
 import json
@@ -56,19 +55,6 @@ _pool_guard = threading.Lock()
 WORKER_NICE = 10
 
 
-def _worker_start(parent_pid: int) -> None:
-    """A report worker: a lower CPU priority, and gone within a second of its server."""
-    with contextlib.suppress(OSError):
-        os.nice(WORKER_NICE)
-
-    def watch() -> None:
-        while os.getppid() == parent_pid:
-            time.sleep(1.0)
-        os._exit(0)
-
-    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
-
-
 def shutdown_workers() -> None:
     """End the report workers (the server calls this when it stops)."""
     global _pool
@@ -99,8 +85,8 @@ def _workers() -> ProcessPoolExecutor:
             _pool = ProcessPoolExecutor(
                 MAX_PARALLEL_BUILDS,
                 mp_context=SPAWN,  # gone with the server even while starting (orphan.py)
-                initializer=_worker_start,
-                initargs=(os.getpid(),),
+                initializer=os.nice,  # a lower CPU priority than the server's
+                initargs=(WORKER_NICE,),
             )
         return _pool
 

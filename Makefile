@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench lint typecheck clean study-check faults grid bedside
+.PHONY: run test bench lint typecheck clean study-check faults grid bedside docs-tables crash-soak loop-check estop-soak
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,12 +26,20 @@ $(CHROMIUM):
 	  echo "chromium could not be installed: the browser tests will be skipped"; \
 	else echo "no $(CHROMIUM) (installing it needs root and apt): the browser tests will be skipped"; fi
 
+# The suite: lint, format, types, then the tests (CI runs exactly this).
 test: $(STAMP) $(CHROMIUM)
 	$(BIN)/ruff check controller backend sessions tests benchmarks
+	$(BIN)/ruff format --check controller backend sessions tests benchmarks
+	$(BIN)/mypy controller sessions backend
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks
+
+# The loop's acceptance runs against the machine's floor (10 x 200 Hz and 5 x 1 kHz of 20 s,
+# one 200 Hz run with 20 live changes of each kind; about 16 min): one table, exit 1 on a fail.
+loop-check: $(STAMP)
+	$(BIN)/python -m benchmarks.loop_check
 
 # The 200-run sampled cohort study, locally and on a Dask LocalCluster: identical rows.
 study-check: $(STAMP)
@@ -46,9 +54,24 @@ grid: $(STAMP)
 faults: $(STAMP)
 	EXOTUTOR_FAULT_RACES=50 $(BIN)/python -m pytest tests/faults -q
 
+# The server SIGKILLed at random moments of 20 sessions: stored frames = ticks run, each session
+# (the suite kills it in 3).
+crash-soak: $(STAMP)
+	EXOTUTOR_CRASH_SOAK=20 $(BIN)/python -m pytest tests/backend/test_server_crash.py -q -s
+
+# The e-stop soak: 1000 presses at random moments of a session's life, from REST, the socket
+# and the button's datagram, each checked at the loop's torque (the suite runs 30).
+estop-soak: $(STAMP)
+	EXOTUTOR_ESTOP_PRESSES=1000 $(BIN)/python -m pytest tests/faults/test_estop_soak.py -q
+
 # The bedside browser tests with the issue's 60 s of healthy walking (the suite walks 30 s).
 bedside: $(STAMP) $(CHROMIUM)
 	EXOTUTOR_BROWSER_WALK_S=60 $(BIN)/python -m pytest tests/frontend/test_bedside_browser.py -q -s
+
+# Every table of numbers in docs/ that comes from running the code, regenerated from a fresh run
+# (tests/test_doc_tables.py checks them; the grid's table alone takes about 35 min on 2 cores).
+docs-tables: $(STAMP)
+	$(BIN)/python -m tests.doctables --write
 
 lint: $(STAMP)
 	$(BIN)/ruff check controller backend sessions tests benchmarks

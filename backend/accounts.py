@@ -4,7 +4,7 @@ every request or on the e-stop.
 Every token carries its user's ``token_version``. A logout, a password change or a disable
 raises the version, so every token issued before stops working at once. The server keeps
 each user's ``(token_version, disabled)`` in :class:`AccountCache`: a change made through
-this server is in force immediately; one made by ``exotutor users …`` in another process
+this server (:func:`revoke`) is in force immediately; one made by ``exotutor users …`` in another process
 within :data:`REFRESH_S` (a background thread re-reads the users it has seen). Open
 sockets check the cache about once a second and close with 4401 when their token is revoked.
 
@@ -12,25 +12,35 @@ The e-stop accepts any correctly signed token, revoked or not: stopping is alway
 must not wait on the database.
 
 :class:`StreamTickets` hands out short-lived single-use tickets for the telemetry socket, so
-a bearer token never appears in a URL.
+a bearer token never appears in a URL; each user holds at most a few unused ones at once, so
+one account taking tickets in a loop is refused (429) and nobody else is.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import secrets
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 
 from sqlalchemy import select
 
 from sessions.db import Database
+from sessions.errors import NotFoundError
 from sessions.models import User
+from sessions.repository import update_account
 
 LOG = logging.getLogger(__name__)
 REFRESH_S = 1.0
 TICKET_TTL_S = 30.0
+TICKETS_PER_USER = 64
+"""Unused tickets one user may hold at once (a dashboard takes one per socket it opens, and
+a user may hold 16 sockets): beyond, that user's requests answer 429 until some expire."""
+TICKETS_IN_ALL = 200_000
+"""Unused tickets of everyone together: a bound on memory only (each user's is far lower)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -109,35 +119,124 @@ class AccountCache:
                 LOG.warning("account cache refresh failed: %s", err)
 
 
+def revoke(
+    database: Database,
+    accounts: AccountCache,
+    user_id: int,
+    *,
+    disabled: bool | None = None,
+    password: str | None = None,
+    role: str | None = None,
+    actor: str | None = None,
+    action: str | None = None,
+) -> User:
+    """Change a user (or nothing) and revoke all their tokens, in force here at once; with
+    ``actor`` and ``action``, an audit row of the change in the same transaction.
+
+    Raises:
+        NotFoundError: no user ``user_id``.
+    """
+    with database.transaction() as db:
+        user = db.get(User, user_id)
+        if user is None:
+            raise NotFoundError(f"user {user_id} does not exist")
+        before = (user.role, bool(user.disabled))
+        update_account(db, user, disabled=disabled, password=password, role=role)
+        if actor is not None and action is not None:
+            from backend.audit import record
+
+            details: dict[str, object] = {"user_id": user.id}
+            if role is not None:
+                details |= {"from": before[0], "to": user.role}
+            if disabled is not None:
+                details |= {"was_disabled": before[1], "disabled": bool(user.disabled)}
+            record(db, actor, action, f"user {user.username}", details)
+        accounts.put(user.id, AccountState(user.token_version, bool(user.disabled)))
+        db.expunge(user)
+        return user
+
+
 @dataclass(frozen=True, slots=True)
 class _Ticket:
     token: str
     expires: float
+    owner: str
 
 
 class StreamTickets:
-    """Single-use tickets for the telemetry socket, each standing for one bearer token."""
+    """Single-use tickets for the telemetry socket, each standing for one bearer token;
+    at most ``per_user`` unused ones per user at once."""
 
-    def __init__(self, ttl_s: float = TICKET_TTL_S) -> None:
+    def __init__(
+        self,
+        ttl_s: float = TICKET_TTL_S,
+        per_user: int = TICKETS_PER_USER,
+        in_all: int = TICKETS_IN_ALL,
+    ) -> None:
         self.ttl_s = ttl_s
-        self._tickets: dict[str, _Ticket] = {}
+        self.per_user = per_user
+        self.in_all = in_all
+        self._tickets: dict[str, _Ticket] = {}  # insertion order is expiry order
+        self._per_owner: dict[str, deque[float]] = {}  # expiry times of unused tickets
         self._lock = threading.Lock()
 
-    def issue(self, token: str) -> str:
+    def _expire(self, now: float) -> None:
+        while self._tickets:
+            key, oldest = next(iter(self._tickets.items()))
+            if oldest.expires >= now:
+                break
+            del self._tickets[key]
+            self._forget(oldest)
+
+    def _forget(self, ticket: _Ticket) -> None:
+        held = self._per_owner.get(ticket.owner)
+        if held is None:
+            return
+        with contextlib.suppress(ValueError):
+            held.remove(ticket.expires)
+        if not held:
+            del self._per_owner[ticket.owner]
+
+    def issue(self, token: str, owner: str = "") -> str:
+        """A new ticket for ``token``, held by ``owner`` (the user).
+
+        Raises:
+            RateLimitError: ``owner`` holds ``per_user`` unused tickets already (429, with
+                the seconds until the oldest expires).
+            OverflowError: everyone's together reach ``in_all`` (memory's bound).
+        """
+        from backend.throttle import RateLimitError
+
         now = time.monotonic()
         ticket = secrets.token_urlsafe(24)
         with self._lock:
-            for key in [k for k, t in self._tickets.items() if t.expires < now]:
-                del self._tickets[key]
-            if len(self._tickets) > 10_000:
+            self._expire(now)
+            held = self._per_owner.setdefault(owner, deque())
+            if len(held) >= self.per_user:
+                raise RateLimitError(
+                    f"stream tickets: at most {self.per_user} unused at once per user (each "
+                    f"is good for {self.ttl_s:g} s); use or let some expire first",
+                    held[0] - now,
+                )
+            if len(self._tickets) >= self.in_all:
                 raise OverflowError("too many open stream tickets")
-            self._tickets[ticket] = _Ticket(token, now + self.ttl_s)
+            expires = now + self.ttl_s
+            self._tickets[ticket] = _Ticket(token, expires, owner)
+            held.append(expires)
         return ticket
+
+    def held(self, owner: str) -> int:
+        """Unused, unexpired tickets ``owner`` holds now."""
+        with self._lock:
+            self._expire(time.monotonic())
+            return len(self._per_owner.get(owner, ()))
 
     def redeem(self, ticket: str) -> str | None:
         """The token a ticket stands for, once (None: unknown, used or expired)."""
         with self._lock:
             entry = self._tickets.pop(ticket, None)
+            if entry is not None:
+                self._forget(entry)
         if entry is None or entry.expires < time.monotonic():
             return None
         return entry.token

@@ -9,12 +9,14 @@ before anything else closes.
 from __future__ import annotations
 
 import logging
+import sqlite3
 import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
 
+import sqlalchemy.exc
 from fastapi import FastAPI, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
@@ -23,12 +25,16 @@ from fastapi.middleware.trustedhost import TrustedHostMiddleware
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from backend import admin, api, auth, clinic, viewer_proxy, ws
+from backend import viewer_proxy, ws
 from backend.accounts import AccountCache, StreamTickets
-from backend.manager import ConflictError, SessionManager
+from backend.audit import ReadLog
+from backend.errors import ConflictError
+from backend.estop import EStopFirst
+from backend.manager import SessionManager
 from backend.middleware import BodyLimit, SecurityHeaders
 from backend.plans import ForbiddenError
-from backend.settings import Settings
+from backend.routes import ROUTERS
+from backend.settings import Settings, is_loopback
 from backend.throttle import LoginGuard, RateLimitError
 from controller.errors import ConfigError, ExotutorError
 from sessions.db import open_database
@@ -39,6 +45,7 @@ from sessions.errors import (
     SessionClosedError,
 )
 from sessions.report_cache import ReportsBusyError
+from sessions.store_health import StoreWatch, fault_reason, is_store_fault
 
 LOG = logging.getLogger(__name__)
 FRONTEND_DIR = Path(__file__).resolve().parent.parent / "frontend"
@@ -71,6 +78,38 @@ def _domain_error(_request: Request, exc: Exception) -> JSONResponse:
     return JSONResponse({"detail": str(exc)}, status_code=409)
 
 
+STORE_FAULTS: tuple[type[Exception], ...] = (
+    sqlalchemy.exc.OperationalError,
+    sqlalchemy.exc.InterfaceError,
+    sqlalchemy.exc.DatabaseError,
+    sqlalchemy.exc.TimeoutError,
+    sqlite3.Error,
+)
+"""What the store raises when it cannot be used (see :func:`_store_fault`)."""
+STORE_RETRY_AFTER_S = 5
+
+
+def _store_fault(request: Request, exc: Exception) -> JSONResponse:
+    """503 for a store that cannot be used now (locked, disk full or read-only, server down),
+    reported to the store's health (the banner, ``GET /api/health``); the server stays up.
+
+    The request's transaction was rolled back: nothing was changed. Anything else raised by
+    the database (an integrity error: a bug) stays a 500, logged."""
+    if not is_store_fault(exc):
+        LOG.error("%s %s failed", request.method, request.url.path, exc_info=exc)
+        return JSONResponse({"detail": "internal server error"}, status_code=500)
+    reason = fault_reason(exc)
+    database = getattr(request.app.state, "database", None)
+    if database is not None:
+        database.health.report_failure(reason)
+    LOG.warning("%s %s: the database is unavailable: %s", request.method, request.url.path, reason)
+    return JSONResponse(
+        {"detail": f"the database is unavailable: {reason}; nothing was changed"},
+        status_code=503,
+        headers={"Retry-After": str(STORE_RETRY_AFTER_S)},
+    )
+
+
 def _validation_error(_request: Request, exc: Exception) -> JSONResponse:
     """422 with, per error, the field's path, the value sent and what is allowed."""
     assert isinstance(exc, RequestValidationError)
@@ -84,6 +123,15 @@ def _validation_error(_request: Request, exc: Exception) -> JSONResponse:
             msg = f"{shown[:60]}: {msg}" if len(shown) <= 60 else msg
         detail.append({"loc": loc, "msg": f"{field} = {msg}", "type": err.get("type")})
     return JSONResponse(jsonable_encoder({"detail": detail}), status_code=422)
+
+
+def _driver_errors() -> tuple[type[Exception], ...]:
+    """PostgreSQL's driver's own errors, where it is installed (raised outside SQLAlchemy)."""
+    try:
+        import psycopg
+    except ImportError:  # pragma: no cover - psycopg is a dependency
+        return ()
+    return (psycopg.OperationalError, psycopg.InterfaceError)
 
 
 def _view_source(app: FastAPI) -> Any:
@@ -130,13 +178,24 @@ default: 5 ms). The event loop (the e-stop's reply, the sockets) wakes dozens of
 request; behind a busy pump or recorder thread each wake-up waited up to 5 ms."""
 
 
+def _start_estop_listener(manager: SessionManager, settings: Settings) -> None:
+    """The e-stop listener process owns the words, one real-time priority above the loops,
+    its button socket in the data directory (:mod:`backend.estop_listener`)."""
+    from sessions.db import data_dir
+
+    directory = Path(settings.data_dir) if settings.data_dir else data_dir()
+    priority = settings.loop_realtime_priority
+    manager.estop.start_listener(directory, min(99, priority + 1) if priority else 0)
+
+
 def trusted_hosts(settings: Settings) -> list[str]:
-    """Host names the server answers to (a guard against DNS rebinding)."""
-    if settings.allowed_hosts:
-        return list(settings.allowed_hosts)
-    if settings.host in ("0.0.0.0", "::"):
-        return ["*"]
-    return sorted({"127.0.0.1", "localhost", "::1", "[::1]", settings.host})
+    """Host names the server answers to (a guard against DNS rebinding and forged links):
+    the loopback names (the machine itself: a healthcheck), ``host``, and the names given,
+    which off loopback must be (:meth:`Settings.check_deployable`); never ``*`` by default."""
+    names = {"127.0.0.1", "localhost", "::1", "[::1]", *settings.host_names()}
+    if is_loopback(settings.host):
+        names.add(settings.host)
+    return sorted(names)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -151,10 +210,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
-        database = open_database(settings.database_url)
+        database = open_database(settings.database_url, spool_dir=settings.spool_dir())
         app.state.database = database
         app.state.accounts = AccountCache(database)
-        app.state.manager = SessionManager(settings, database)
+        app.state.manager = SessionManager(settings, database).open()
+        app.state.read_log = ReadLog(app.state.manager.audit)
+        store_watch = StoreWatch(database.probe, database.health).start()
+        _start_estop_listener(app.state.manager, settings)
         if settings.warm_up_at_start and not settings.standby_loop:
             from controller.runtime.loop_process import warm_up_in_background
 
@@ -165,6 +227,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             yield
         finally:
             app.state.manager.close()
+            store_watch.close()
             app.state.accounts.close()
             from backend.estimates import shutdown_estimators
             from backend.jobs import JOBS
@@ -195,7 +258,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for cls, _code in STATUS_OF:
         app.add_exception_handler(cls, _domain_error)
     app.add_exception_handler(RequestValidationError, _validation_error)
-    app.add_middleware(SecurityHeaders, frame_src="http: https:")
+    for cls in (*STORE_FAULTS, *_driver_errors()):
+        app.add_exception_handler(cls, _store_fault)
+    app.add_middleware(SecurityHeaders, frame_src="http: https:", hsts=True)
     app.add_middleware(TrustedHostMiddleware, allowed_hosts=trusted_hosts(settings))
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)  # outermost: first
     if settings.allowed_origins:
@@ -205,10 +270,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             allow_methods=["*"],
             allow_headers=["Authorization", "Content-Type"],
         )
-    app.include_router(auth.router)  # before api: its login is the hardened one
-    app.include_router(api.router)
-    app.include_router(clinic.router)
-    app.include_router(admin.router)
+    app.add_middleware(EStopFirst)  # outermost of ours: a press is sent before anything else
+    for router in ROUTERS:
+        app.include_router(router)
     app.include_router(ws.router)
     app.include_router(viewer_proxy.router)
     if FRONTEND_DIR.is_dir():

@@ -1,5 +1,7 @@
-"""``exotutor serve``: the server (REST, WebSocket, dashboard, 3D view) under uvicorn."""
+"""``exotutor serve``: the server (REST, WebSocket, dashboard, 3D view) under uvicorn;
+``exotutor doctor``: what is wrong with an installation (:mod:`backend.doctor`)."""
 
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -23,8 +25,27 @@ def serve(
             "therapist, researcher and admin with the password 'exotutor-demo'."
         ),
     ] = False,
+    tls_cert: Annotated[
+        Path | None,
+        typer.Option(help="TLS certificate, PEM with its chain (default EXOTUTOR_TLS_CERT)."),
+    ] = None,
+    tls_key: Annotated[
+        Path | None,
+        typer.Option(help="The certificate's private key, PEM (default EXOTUTOR_TLS_KEY)."),
+    ] = None,
+    behind_proxy: Annotated[
+        str | None,
+        typer.Option(
+            metavar="ADDR",
+            help="The address of the reverse proxy that terminates TLS (default "
+            "EXOTUTOR_BEHIND_PROXY); only its forwarded headers are believed.",
+        ),
+    ] = None,
 ) -> None:
-    """Serve the dashboard and the API; settings come from EXOTUTOR_* variables."""
+    """Serve the dashboard and the API; settings come from EXOTUTOR_* variables.
+
+    Off loopback it refuses to start without TLS (its own or a proxy's), trusted host
+    names and an explicit signing key (docs/server.md, "On a hospital network")."""
     import uvicorn
     from pydantic import ValidationError
 
@@ -36,13 +57,21 @@ def serve(
         overrides["host"] = host
     if port is not None:
         overrides["port"] = port
+    for name, value in (
+        ("tls_cert", tls_cert),
+        ("tls_key", tls_key),
+        ("behind_proxy", behind_proxy),
+    ):
+        if value is not None:
+            overrides[name] = value
     try:
         settings = Settings(**overrides)  # type: ignore[arg-type]
         application = create_app(settings)
     except ValidationError as err:
         first = err.errors()[0]
         field = ".".join(str(p) for p in first["loc"])
-        raise fail(ConfigError(f"EXOTUTOR_{field.upper()}: {first['msg']}")) from None
+        msg = str(first["msg"]).removeprefix("Value error, ")
+        raise fail(ConfigError(f"EXOTUTOR_{field.upper()} = {msg}")) from None
     except ConfigError as err:
         raise fail(err) from None
     if demo:
@@ -50,8 +79,9 @@ def serve(
             _add_demo_users(settings)
         except ConfigError as err:
             raise fail(err) from None
+    scheme = "https" if settings.tls_cert is not None else "http"
     ERR_CONSOLE.print(
-        f"exotutor on http://{settings.host}:{settings.port}/ (plant {settings.plant}; "
+        f"exotutor on {scheme}://{settings.host}:{settings.port}/ (plant {settings.plant}; "
         f"3D view on port {settings.viser_port if settings.viser_enabled else 'off'})",
         highlight=False,
     )
@@ -66,6 +96,12 @@ def serve(
         ws="websockets-sansio",  # sends wait while the socket is paused (backpressure)
         ws_ping_interval=5.0,
         ws_ping_timeout=10.0,
+        ssl_certfile=str(settings.tls_cert) if settings.tls_cert is not None else None,
+        ssl_keyfile=str(settings.tls_key) if settings.tls_key is not None else None,
+        # forwarded headers only from the named proxy; without one, nobody's (a local
+        # client must not pick the address its logins are throttled by)
+        proxy_headers=settings.behind_proxy is not None,
+        forwarded_allow_ips=settings.behind_proxy or "",
     )
 
 
@@ -103,6 +139,18 @@ def _add_demo_users(settings: object) -> None:
     )
 
 
+def doctor(
+    json_out: Annotated[bool, typer.Option("--json", help="One JSON object per check.")] = False,
+) -> None:
+    """Check this installation (the EXOTUTOR_* settings of the server that would start here)
+    and say what is wrong: one line per check, OK, WARN or FAIL, and what to do.
+    Exits 1 if any check fails."""
+    from backend.doctor import main
+
+    raise typer.Exit(main(json_out))
+
+
 def register(app: typer.Typer) -> None:
-    """Add `serve` (called by the composition root, never on import)."""
+    """Add `serve` and `doctor` (called by the composition root, never on import)."""
     app.command()(serve)
+    app.command()(doctor)

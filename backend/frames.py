@@ -19,7 +19,7 @@ torque, or for the default ``cost = "assist"`` β Σ K² (e² + tol²), the spri
 stiffness priced at the error tolerance (:mod:`controller.control.mpc`), over the actuated
 joints. Values that are unknown (no estimator yet, no measurement) are ``null``.
 
-Alarms by priority (IEC 60601-1-8, :data:`controller.runtime.safety.EVENT_PRIORITY`):
+Alarms by priority (IEC 60601-1-8, :data:`controller.runtime.alarms.EVENT_PRIORITY`):
 ``safety.priority`` is the most urgent condition standing (``high``: stopped or e-stop;
 ``medium``: a limit is changing the command, state ``warning``; ``low``: a notice stands);
 ``safety.notices`` are the low-priority conditions standing now (ROM warnings, which set and
@@ -37,12 +37,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.model.conventions import JOINTS, model_rad_to_clinical_deg
-from controller.runtime.safety import (
-    CLEAR_KINDS,
-    EVENT_PRIORITY,
-    SafetyEvent,
-    rom_warning_text,
-)
+from controller.runtime.alarms import CLEAR_KINDS, EVENT_PRIORITY
+from controller.runtime.safety import SafetyEvent, rom_warning_text
 from controller.runtime.telemetry import PACKED_COLUMNS
 
 _COL = {name: i for i, name in enumerate(PACKED_COLUMNS)}

@@ -20,7 +20,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict
 
-from backend.manager import ConflictError
+from backend.errors import ConflictError
 from backend.schemas import ALPHA_RANGE, BETA_RANGE, OneOf, Range
 from controller.control.base import CONTROLLER_KINDS
 from controller.runtime.orphan import SPAWN

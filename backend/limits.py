@@ -19,7 +19,7 @@ from backend.settings import Settings
 from controller.errors import ConfigError
 from controller.model.conventions import JOINTS
 from controller.model.exoskeleton import range_of_motion_deg
-from controller.runtime.safety import SafetyLimits
+from controller.runtime.safety import STALE_MS, SafetyLimits
 
 DEFAULT_TORQUE_LIMIT_NM = 60.0
 
@@ -33,6 +33,8 @@ class InstallationLimits:
     rom_stop_margin_deg: float
     torque_growth_nm_per_s: float | None = None
     stiffness_growth_nm_per_rad_s: float | None = None
+    stale_ms: float = STALE_MS
+    """The longest a session may go without a sensor reading, ms (a scenario may lower it)."""
 
     @classmethod
     def from_settings(cls, settings: Settings) -> InstallationLimits:
@@ -47,6 +49,7 @@ class InstallationLimits:
             settings.rom_stop_margin_deg,
             settings.torque_envelope_growth_nm_per_s,
             settings.stiffness_growth_nm_per_rad_s,
+            settings.stale_ms,
         )
 
     def torque_cap_nm(self, active: Mapping[str, bool] | None = None) -> float:
@@ -58,9 +61,11 @@ class InstallationLimits:
         self,
         session_torque_limit_nm: float,
         rom_deg: Mapping[str, tuple[float, float]] | None = None,
+        stale_ms: float | None = None,
     ) -> SafetyLimits:
         """The supervisor's limits of one session: the installation's, lowered by the session
-        (its torque limit, and the patient's own range of motion where one is set)."""
+        (its torque limit, the patient's own range of motion where one is set, and its
+        staleness limit ``stale_ms`` where the scenario sets one)."""
         return SafetyLimits(
             torque_limit_nm=session_torque_limit_nm,
             rom_deg=dict(rom_deg) if rom_deg else None,
@@ -71,6 +76,7 @@ class InstallationLimits:
             rom_stop_margin_deg=self.rom_stop_margin_deg,
             torque_growth_nm_per_s=self.torque_growth_nm_per_s,
             stiffness_growth_nm_per_rad_s=self.stiffness_growth_nm_per_rad_s,
+            stale_ms=min(self.stale_ms, stale_ms) if stale_ms is not None else self.stale_ms,
         )
 
     def check_scenario(self, tables: Mapping[str, Any], active: Mapping[str, bool]) -> None:
@@ -87,6 +93,8 @@ class InstallationLimits:
         if isinstance(controller, Mapping):
             self.check_controller(controller, active)
         safety = tables.get("safety")
+        if isinstance(safety, Mapping) and "stale_ms" in safety:
+            _at_most("safety.stale_ms", safety["stale_ms"], self.stale_ms, "ms")
         rom = safety.get("rom_deg") if isinstance(safety, Mapping) else None
         if isinstance(rom, Mapping):
             task = range_of_motion_deg("walking")

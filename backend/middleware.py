@@ -90,17 +90,24 @@ OWN_SCRIPT_PATHS = ("/docs", "/redoc", "/openapi.json", "/viewer/")
 """Pages that bring their own inline script (the API docs, viser's bundled client): they
 get the framing and sniffing headers, not the dashboard's CSP."""
 
+HSTS_MAX_AGE_S = 365 * 24 * 3600
+HSTS_VALUE = f"max-age={HSTS_MAX_AGE_S}".encode()
+
 
 class SecurityHeaders:
     """The dashboard's security headers: a CSP without inline script, no framing by other
-    sites, no MIME sniffing, no referrer; ``no-store`` on the API.
+    sites, no MIME sniffing, no referrer; ``no-store`` on the API; HSTS on every answer that
+    went out over TLS (the server's own, or a trusted proxy's ``X-Forwarded-Proto: https``).
 
     Args:
         frame_src: origins the dashboard may frame (the 3D view's own port).
+        hsts: send ``Strict-Transport-Security`` over TLS (browsers then never try plain
+            HTTP to this name again, for :data:`HSTS_MAX_AGE_S`).
     """
 
-    def __init__(self, app: ASGIApp, frame_src: str = "") -> None:
+    def __init__(self, app: ASGIApp, frame_src: str = "", hsts: bool = False) -> None:
         self.app = app
+        self.hsts = hsts
         csp = (
             "default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; "
             "img-src 'self' data: blob:; connect-src 'self' ws: wss:; "
@@ -126,6 +133,8 @@ class SecurityHeaders:
                 ]
                 if not path.startswith(OWN_SCRIPT_PATHS):
                     extra.append((b"content-security-policy", self.csp))
+                if self.hsts and scope.get("scheme") == "https":
+                    extra.append((b"strict-transport-security", HSTS_VALUE))
                 if path.startswith(NO_STORE_PREFIXES):
                     extra.append((b"cache-control", b"no-store"))
                 headers += [(k, v) for k, v in extra if k not in names]

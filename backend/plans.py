@@ -120,7 +120,9 @@ def plan_for(session: TherapySession, settings: Settings) -> SessionPlan:
     scenario = build_scenario(raw)
     make_controller(scenario.controller_kind, scenario.controller_params)
     return SessionPlan(
-        safety=limits.safety_limits(scenario.setup.torque_limit_nm, scenario.rom_deg),
+        safety=limits.safety_limits(
+            scenario.setup.torque_limit_nm, scenario.rom_deg, stale_ms=scenario.stale_ms
+        ),
         scenario=scenario,
         duration_s=float(stored.get("duration_s", 300.0)),
         plant=settings.plant,

@@ -5,7 +5,8 @@ web side does can delay a tick. The server's side of a session is one *pump* thr
 every 20 ms, moves the new telemetry rows and safety events from the loop's shared memory
 into the recorder, hands each finished step to a worker process that estimates the
 patient's impedance (:mod:`backend.estimates`), and notices when the loop has ended by
-itself (planned duration reached, or the process died). Dashboard clients do not go through the pump: each reads the
+itself (planned duration reached, or the process died: :class:`LoopDeath`, a ``loop_died``
+safety event and an error in the log). Dashboard clients do not go through the pump: each reads the
 shared memory with its own cursor (:meth:`SessionRuntime.reader`), so a slow client only
 ever delays itself.
 """
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import signal
 import threading
 import time
 from collections import deque
@@ -21,6 +23,8 @@ from collections.abc import Callable, Mapping
 from concurrent import futures
 from concurrent.futures import Future
 from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -30,6 +34,7 @@ from backend.estimates import estimate_step
 from backend.frames import NoticeBoard
 from controller.errors import ExotutorError
 from controller.estimation.impedance_ls import StepImpedanceEstimate
+from controller.runtime.alarms import STOP_KINDS, event_sentence
 from controller.runtime.channel import TelemetryReader
 from controller.runtime.commands import Command, CommandReply, LoopStatus, Start, Stop
 from controller.runtime.loop_process import (
@@ -38,14 +43,16 @@ from controller.runtime.loop_process import (
     LoopProcessError,
     StandbyLoop,
 )
-from controller.runtime.safety import STOP_KINDS, SafetyLimits
+from controller.runtime.safety import SafetyLimits
 from controller.runtime.safety_block import SafetyBlock
+from controller.runtime.spool import spool_path
 from controller.runtime.telemetry import TelemetryFrame
 from controller.sim.scenario import Scenario
-from controller.sim.simulator import SimulatedLeg
 from controller.types import StepRecord
 from sessions.db import Database
+from sessions.formatting import format_number
 from sessions.recorder import Recorder
+from sessions.spool_import import store_key
 
 LOG = logging.getLogger(__name__)
 
@@ -78,6 +85,63 @@ class SessionPlan:
         return max(1, round(self.duration_s * self.scenario.setup.control_rate_hz))
 
 
+@dataclass(frozen=True, slots=True)
+class LoopDeath:
+    """How a session's loop process ended when nobody asked it to (a signal, an exception, the
+    kernel's out-of-memory killer, any exit before the planned end).
+
+    Attributes:
+        pid: the process's id.
+        exit_code: its exit status for a plain exit (1: an uncaught exception), else None.
+        signal: the signal's name (``SIGKILL``; the out-of-memory killer sends it too) for a
+            process killed by one, else None.
+        at: when the server noticed (UTC; the pump looks every 20 ms).
+        t_s: the session's time at the loop's last tick, s.
+    """
+
+    pid: int | None
+    exit_code: int | None
+    signal: str | None
+    at: datetime
+    t_s: float
+
+    @classmethod
+    def of(cls, pid: int | None, status: int | None, t_s: float) -> LoopDeath:
+        """From ``multiprocessing``'s exit status (``-N``: killed by signal N)."""
+        if status is not None and status < 0:
+            try:
+                name = signal.Signals(-status).name
+            except ValueError:
+                name = str(-status)  # no name: its number
+            return cls(pid, None, name, datetime.now(UTC), t_s)
+        return cls(pid, status, None, datetime.now(UTC), t_s)
+
+    @property
+    def cause(self) -> str:
+        """``signal SIGKILL``, ``exit code 1`` (the event's message)."""
+        if self.signal is not None:
+            return f"signal {self.signal}"
+        return "exit code unknown" if self.exit_code is None else f"exit code {self.exit_code}"
+
+    @property
+    def sentence(self) -> str:
+        """The vocabulary's line for it (the session's end reason)."""
+        return event_sentence("loop_died", None, None, None, self.cause, format_number)
+
+    def as_dict(self) -> dict[str, Any]:
+        """As JSON: the socket's end message, the audit record."""
+        return {
+            "kind": "loop_died",
+            "pid": self.pid,
+            "exit_code": self.exit_code,
+            "signal": self.signal,
+            "cause": self.cause,
+            "sentence": self.sentence,
+            "at": self.at.isoformat(),
+            "t_s": self.t_s,
+        }
+
+
 class SessionRuntimeError(ExotutorError):
     """A session's loop could not be started or refused a command."""
 
@@ -91,12 +155,16 @@ class SessionRuntime:
         database: where the recorder writes.
         on_end: called once, from any thread, with ``(session_id, run_state, reason)``
             when the loop has ended by itself (``finished``: the planned duration is done;
-            ``died``: the loop process is gone).
+            ``died``: the loop process is gone, ``reason`` is then :attr:`LoopDeath.sentence`
+            and :attr:`death` says how).
         on_run_state: called from the pump with ``(session_id, run_state)`` whenever the
             loop's run state changes by itself (a stop or the e-stop pauses it), so the stored
             state follows what the robot does.
         standby: a warmed-up loop process to take up (a start then costs well under a
             second); None, or one that does not fit: a process is spawned.
+        spool_dir: where the loop process writes its spool of every frame and the recorder
+            reads the store's rows from (:mod:`controller.runtime.spool`); None: no spool (the
+            pump feeds the recorder from the shared memory).
     """
 
     def __init__(
@@ -107,6 +175,7 @@ class SessionRuntime:
         on_end: Callable[[int, str, str], None] | None = None,
         on_run_state: Callable[[int, str], None] | None = None,
         standby: StandbyLoop | None = None,
+        spool_dir: Path | None = None,
     ) -> None:
         self.session_id = session_id
         self.plan = plan
@@ -116,7 +185,7 @@ class SessionRuntime:
         self._run_state_seen = ""
         setup = plan.scenario.setup
         self.setup = setup
-        self._model = SimulatedLeg(setup).model
+        self._model = setup.leg_model()
         config = LoopConfig(
             setup=setup,
             plant=plan.plant,
@@ -127,6 +196,10 @@ class SessionRuntime:
             safety=plan.safety,
             max_ticks=plan.max_ticks,
             realtime_priority=plan.realtime_priority,
+            **_spool_options(spool_dir, session_id, database, setup.dt_s),
+        )
+        self.spool_path: Path | None = (
+            None if config.spool_path is None else Path(config.spool_path)
         )
         if standby is not None and standby.usable and standby.fits(config, True):
             self.process = LoopProcess(
@@ -150,6 +223,8 @@ class SessionRuntime:
         self._stop_pump = threading.Event()
         self._end_lock = threading.Lock()
         self.ended = False
+        self.death: LoopDeath | None = None
+        """How the loop process died, if it did (set before :attr:`ended`)."""
         self.k_user_est_nm_per_rad: NDArray[np.float64] | None = None
         self._estimates: list[Future[StepImpedanceEstimate | None]] = []
         self._estimates_lock = threading.Lock()
@@ -184,6 +259,7 @@ class SessionRuntime:
             self.database,
             self.session_id,
             capacity_frames=min(100_000, round(RECORDER_QUEUE_S * rate_hz)),
+            spool=self.spool_path,
         ).start()
         self._reader_lost = 0
         self._pump = threading.Thread(
@@ -257,29 +333,76 @@ class SessionRuntime:
                 if self._on_run_state is not None and state in ("running", "paused"):
                     self._on_run_state(self.session_id, state)
             if state == "finished" or not self.process.alive:
-                reason = "finished" if state == "finished" else "died"
-                threading.Thread(target=self._ended_by_itself, args=(reason,), daemon=True).start()
+                death = None
+                if state != "finished":
+                    tick = self.process.channel.status().tick
+                    death = LoopDeath.of(
+                        self.process.pid, self.process.exitcode, tick * self.setup.dt_s
+                    )
+                threading.Thread(target=self._ended_by_itself, args=(death,), daemon=True).start()
                 return
 
-    def _ended_by_itself(self, reason: str) -> None:
+    def _ended_by_itself(self, death: LoopDeath | None) -> None:
         if self.ended:
             return
+        if death is not None:
+            with self._end_lock:  # not beside a stop's end(): one drain at a time
+                if self.ended:
+                    return
+                self._record_death(death)
         self.end()
         if self._on_end is not None:
-            self._on_end(self.session_id, reason, "")
+            if death is None:
+                self._on_end(self.session_id, "finished", "")
+            else:
+                self._on_end(self.session_id, "died", death.sentence)
+
+    def _record_death(self, death: LoopDeath) -> None:
+        """The loop's last rows and events, then its death: a ``loop_died`` safety event
+        (message: the cause) and an error in the server's log."""
+        self.death = death
+        try:
+            self._drain()
+        except Exception:  # the death must be recorded even if its last batch is not
+            LOG.exception("session %s: pump failed", self.session_id)
+        self._event_number += 1
+        self.recent_events.append((self._event_number, death.sentence))
+        if self.recorder is not None:
+            with contextlib.suppress(ExotutorError):
+                self.recorder.submit_safety_event("loop_died", death.t_s, message=death.cause)
+        LOG.error(
+            "session %s: the loop process (pid %s) died (%s) at t = %.3f s: its session is "
+            "interrupted, no control program commands its joints",
+            self.session_id,
+            death.pid,
+            death.cause,
+            death.t_s,
+        )
+
+    def end_notice(self) -> dict[str, Any]:
+        """The telemetry socket's last message: ``{"type": "end", "detail", "cause"}`` (cause:
+        :meth:`LoopDeath.as_dict` after a death, else None)."""
+        if self.death is None:
+            return {"type": "end", "detail": "the session's loop has ended", "cause": None}
+        return {
+            "type": "end",
+            "detail": f"the session's loop has ended: {self.death.sentence}",
+            "cause": self.death.as_dict(),
+        }
 
     def _drain(self) -> None:
         if self._reader is None or self.recorder is None:
             return
-        rows = self._reader.read()
-        lost = self._reader.dropped - self._reader_lost
-        if lost > 0 and len(rows):  # the pump fell a whole ring behind: say where
-            self._reader_lost += lost
-            dt = self.setup.dt_s
-            first_t = float(rows[0][0])
-            self.recorder.note_lost(lost, first_t - lost * dt, first_t - dt)
-        for row in rows:
-            self.recorder.submit_packed(row)
+        if not self.recorder.spooled:  # with a spool the recorder reads the frames itself
+            rows = self._reader.read()
+            lost = self._reader.dropped - self._reader_lost
+            if lost > 0 and len(rows):  # the pump fell a whole ring behind: say where
+                self._reader_lost += lost
+                dt = self.setup.dt_s
+                first_t = float(rows[0][0])
+                self.recorder.note_lost(lost, first_t - lost * dt, first_t - dt)
+            for row in rows:
+                self.recorder.submit_packed(row)
         for event in self._reader.events():
             if event.kind in STOP_KINDS and self.active_stop is None:
                 self.active_stop = {
@@ -350,3 +473,17 @@ class SessionRuntime:
                 return True
             time.sleep(0.01)
         return False
+
+
+def _spool_options(
+    spool_dir: Path | None, session_id: int, database: Database, dt_s: float
+) -> dict[str, Any]:
+    """The loop configuration's spool fields: the file, and the header's metadata (the store
+    it belongs to, so a restart never imports it into another database)."""
+    if spool_dir is None:
+        return {}
+    return {
+        "spool_path": str(spool_path(spool_dir, session_id)),
+        "session_id": session_id,
+        "spool_meta": {"store": store_key(database), "dt_s": dt_s},
+    }

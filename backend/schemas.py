@@ -17,11 +17,13 @@ from pydantic_core import core_schema
 from controller.control.base import CONTROLLER_KINDS
 from controller.model.exoskeleton import CONFIGURATIONS
 from controller.model.gait import SPEED_RANGE_KMH
-from controller.sim.patient import PRESETS
+from controller.system.patient import PRESETS
+from sessions.passwords import MIN_PASSWORD_LENGTH
 
 SIDES = ("left", "right", "both", "none")
 THIS_YEAR = datetime.now(UTC).year
 MAX_NOTES_CHARS = 2000
+MAX_SESSION_NOTES_CHARS = 4000
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,6 +113,31 @@ class UserOut(BaseModel):
     username: str
     role: str
     created_at: datetime
+
+
+class PasswordIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    password: Annotated[str, Field(min_length=MIN_PASSWORD_LENGTH, max_length=256)]
+
+
+class PasswordChangeIn(PasswordIn):
+    current_password: Annotated[str, Field(min_length=1, max_length=256)]
+
+
+class RoleIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    role: Annotated[str, Field(pattern=r"^(therapist|researcher|admin)$")]
+
+
+class AccountOut(UserOut):
+    disabled: bool
+
+
+class TicketOut(BaseModel):
+    ticket: str
+    expires_in: int
 
 
 class PatientIn(_Body):
@@ -243,7 +270,32 @@ class EStopOut(BaseModel):
     durable: bool = Field(
         default=True,
         description="Whether the latch was on disk when the reply left (the write goes on "
-        "if not: a busy disk may take seconds to fsync; the e-stop itself acted already).",
+        "if not: a busy disk may take seconds to fsync; the e-stop itself acted already; a "
+        "latch_durable audit entry follows when it is done). GET /api/estop: whether the "
+        "latch in force is on disk now.",
+    )
+    acknowledged: dict[str, dict[str, Any]] = Field(
+        default_factory=dict,
+        description=(
+            "Per session whose loop acknowledged the press: tick, the generation and the "
+            "estop value it acted on, and at_ns (CLOCK_MONOTONIC ns of the acknowledgement)."
+        ),
+    )
+    received_ns: int | None = Field(
+        default=None,
+        description="CLOCK_MONOTONIC ns when the press reached whoever set the words.",
+    )
+    set_ns: int | None = Field(
+        default=None, description="CLOCK_MONOTONIC ns when every loop's e-stop word was set."
+    )
+    via: str | None = Field(
+        default=None,
+        description="Who set the words: 'listener' (the e-stop listener process) or 'server'.",
+    )
+    generations: dict[str, int] = Field(
+        default_factory=dict,
+        description="Per session, the generation of its e-stop word this press set (what its "
+        "loop acknowledges; GET /api/estop's acknowledged follows it).",
     )
 
 
@@ -265,3 +317,8 @@ class ViewerOut(BaseModel):
     port: int | None = None
     url: str | None = None
     session_id: int | None = None
+
+
+class NotesIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    notes: Annotated[str, Field(max_length=MAX_SESSION_NOTES_CHARS)]

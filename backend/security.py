@@ -10,6 +10,12 @@ role, the user's token version (a logout, a password change or a disable raises 
 * ``admin``: users, and everything else (a clinic's technician).
 
 Any authenticated user may press the e-stop.
+
+A login never holds the database's write lock while argon2 runs: the user is read in a read
+session, the password checked outside any transaction (at most a few at a time, see
+:class:`~backend.throttle.LoginGuard`), and only a rehash is written, in a short transaction
+of its own. An unknown user name costs one argon2 check too, against a hash of nothing, so
+response times do not tell which names exist.
 """
 
 from __future__ import annotations
@@ -22,6 +28,13 @@ from typing import Annotated
 import jwt
 from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import OAuth2PasswordBearer
+from sqlalchemy import select
+
+from backend.accounts import AccountCache, AccountState
+from backend.throttle import LoginGuard, RateLimitError
+from sessions.db import Database
+from sessions.models import User
+from sessions.passwords import hash_password, needs_rehash, verify_password
 
 ALGORITHM = "HS256"
 ROLE_RIGHTS: dict[str, frozenset[str]] = {
@@ -32,6 +45,7 @@ ROLE_RIGHTS: dict[str, frozenset[str]] = {
 """The rights each role holds (a right is named after the role that introduces it)."""
 
 oauth2_scheme = OAuth2PasswordBearer(tokenUrl="/api/auth/token", auto_error=False)
+_DUMMY_HASH = hash_password("no such user: the same work as a real check")
 
 
 @dataclass(frozen=True, slots=True)
@@ -134,9 +148,70 @@ def require(right: str) -> Callable[[Principal], Principal]:
     return dependency
 
 
-CurrentUser = Annotated[Principal, Depends(current_principal)]
-SignedUser = Annotated[Principal, Depends(signed_principal)]
-"""Any correctly signed token: pressing the e-stop is always safe, and waits on nothing."""
-Therapist = Annotated[Principal, Depends(require("therapist"))]
-Researcher = Annotated[Principal, Depends(require("researcher"))]
-Admin = Annotated[Principal, Depends(require("admin"))]
+def client_address(request: Request) -> str:
+    """Who is asking, as far as the connection tells (what a login is throttled by): the
+    peer's address, or behind ``--behind-proxy`` the address that proxy forwarded (uvicorn
+    believes forwarded headers from the named proxy only)."""
+    return request.client.host if request.client else "unknown"
+
+
+def authenticate(
+    database: Database,
+    guard: LoginGuard,
+    accounts: AccountCache,
+    username: str,
+    password: str,
+    address: str,
+) -> Principal:
+    """The user a name and password stand for, in force in ``accounts`` from now on.
+
+    Raises:
+        RateLimitError: the server is busy, or this (name, address) or this address keeps
+            failing (429); failures for a name from elsewhere never refuse it here.
+        HTTPException: 401 for a wrong name or password, or a disabled account.
+    """
+    from backend.audit import report_attack
+
+    try:
+        guard.check_allowed(username, address)  # this (name, address) or address in back-off
+    except RateLimitError:
+        attack = guard.refused(username, address)
+        if attack is not None:  # reported, never locked
+            report_attack(database, attack, address)
+        raise
+    with database.session() as db:  # a read: no write lock while argon2 runs
+        user = db.scalar(select(User).where(User.username == username))
+        found = (
+            None
+            if user is None
+            else (user.id, user.username, user.role, user.password_hash, user.disabled)
+        )
+        version = user.token_version if user is not None else 0
+    ok = guard.run(verify_password, password, found[3] if found else _DUMMY_HASH, address=address)
+    if found is None or not ok or found[4]:
+        attack = guard.failed(username, address)
+        if attack is not None:
+            report_attack(database, attack, address)
+        raise unauthorized("wrong user name or password, or the account is disabled")
+    guard.succeeded(username, address)
+    user_id, name, role, stored, _ = found
+    if needs_rehash(stored):
+        with database.transaction() as db:  # short, after the check
+            row = db.get(User, user_id)
+            if row is not None:
+                row.password_hash = hash_password(password)
+    accounts.put(user_id, AccountState(version, False))
+    return Principal(user_id, name, role, version)
+
+
+def check_own_password(database: Database, guard: LoginGuard, user_id: int, password: str) -> None:
+    """Whether ``password`` is the user's, at a login's cost whether or not the user exists.
+
+    Raises:
+        HTTPException: 401 for a wrong password.
+    """
+    with database.session() as db:
+        user = db.get(User, user_id)
+        stored = user.password_hash if user is not None else _DUMMY_HASH
+    if not guard.run(verify_password, password, stored, address=f"user {user_id}"):
+        raise unauthorized("current_password: wrong password")

@@ -5,6 +5,14 @@ SQLite in the data directory. No signing key is published anywhere: without
 ``EXOTUTOR_SECRET_KEY`` the server generates a random one, once, into its data directory
 (``secret.key``, mode 0600), and a server that moves real drives (``plant = can``) refuses to
 start without an explicit key (a key on the machine's disk is not the clinic's to rotate).
+
+Off loopback (``host = 0.0.0.0`` or a network address) the server is a clinic's, on a
+hospital network, and :meth:`Settings.check_deployable` refuses to serve it unless it is
+safe: an explicit signing key, the host names it answers to (``EXOTUTOR_TRUSTED_HOSTS``),
+and TLS, either its own (``EXOTUTOR_TLS_CERT``/``EXOTUTOR_TLS_KEY``) or a reverse proxy's
+(``EXOTUTOR_BEHIND_PROXY``: the proxy's address, the only one whose forwarded headers are
+believed). The 3D view has no login of its own: it listens on loopback only, always, and
+the dashboard relays it behind the login.
 """
 
 from __future__ import annotations
@@ -21,6 +29,8 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 from controller.errors import ConfigError
 
 SECRET_FILE = "secret.key"
+SPOOL_DIR = "spool"
+"""The loops' spools of every frame, in the data directory (:mod:`controller.runtime.spool`)."""
 
 PLANT_KINDS = ("sim", "can", "can-emulator")
 
@@ -62,6 +72,8 @@ class Settings(BaseSettings):
     """Browser origins allowed by CORS besides the server's own (the dashboard is same-origin)."""
     viser_enabled: bool = True
     viser_host: str = "127.0.0.1"
+    """Address of the 3D view's own port: loopback only (the dashboard relays it at
+    ``/viewer/`` behind the login)."""
     viser_port: int = Field(default=8080, ge=0, le=65535)
     """Port of the 3D leg view (0: any free port); viser steps to the next port if busy."""
     viewer_rate_hz: float = Field(default=20.0, ge=10.0, le=60.0)
@@ -87,6 +99,10 @@ class Settings(BaseSettings):
     """Installation limit of joint speed (a faster joint stops the session), rad/s."""
     stiffness_max_nm_per_rad: float = Field(default=300.0, ge=1.0, le=2000.0)
     """Installation limit of any controller's robot stiffness, N m/rad."""
+    stale_ms: float = Field(default=50.0, ge=1.0, le=1000.0)
+    """Installation limit of how long a session may go without a sensor reading before it
+    stops, ms (a duration, the same at every loop rate; a scenario's ``safety.stale_ms`` may
+    only lower it). docs/safety-and-intended-use.md says how the default was chosen."""
     rom_warn_margin_deg: float = Field(default=10.0, ge=0.0, le=90.0)
     rom_stop_margin_deg: float = Field(default=20.0, ge=0.1, le=90.0)
     """Range-of-motion margins past the task's range: assistance fades, then stops, deg."""
@@ -102,8 +118,18 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(default=1_048_576, ge=1024, le=64 * 1_048_576)
     """Largest request body, checked before it is read (413 beyond)."""
     allowed_hosts: list[str] = Field(default_factory=list)
-    """Host names the server answers to (an empty list: loopback names and ``host``; with
-    ``host = 0.0.0.0`` any name)."""
+    """Host names the server answers to (an empty list: loopback names and ``host``); the
+    older name of ``trusted_hosts`` (both are read)."""
+    trusted_hosts: list[str] = Field(default_factory=list)
+    """Host names the server answers to, besides ``allowed_hosts`` (JSON list, e.g.
+    ``["exotutor.hospital.example"]``); required off loopback (400 for any other name)."""
+    tls_cert: Path | None = None
+    tls_key: Path | None = None
+    """The server's TLS certificate (PEM, with its chain) and private key: HTTPS and WSS
+    from the server itself. Off loopback either these or ``behind_proxy``."""
+    behind_proxy: str | None = None
+    """Address of the reverse proxy that terminates TLS in front of the server (an IP, or
+    several separated by commas); only its ``X-Forwarded-For``/``-Proto`` are believed."""
     warm_up_at_start: bool = True
     """Compile the loop's kernels (numba's cache) in the background when the server starts
     (where no standby loop does it)."""
@@ -112,6 +138,12 @@ class Settings(BaseSettings):
     then reaches its first tick in well under a second instead of seconds."""
     max_running_sessions: int = Field(default=4, ge=1, le=32)
     """Sessions whose loops may run at once (each is a process on its own core, ideally)."""
+    store_fault: Literal["continue", "pause"] = "continue"
+    """What running sessions do while the store takes no writes (a full disk, a file made
+    read-only, PostgreSQL stopped): ``continue`` (the default) walks on with assistance
+    unchanged while recording is suspended (every frame waits in the loop's spool and is
+    committed when the store is back; the loop's safety never depended on the store);
+    ``pause`` pauses each running session at zero torque until someone resumes it."""
 
     @field_validator("torque_limit_nm")
     @classmethod
@@ -125,6 +157,32 @@ class Settings(BaseSettings):
                 raise ValueError(f"torque_limit_nm.{joint} = {limit}: allowed range is 1-500 N m")
         return {j: float(v) for j, v in value.items()}
 
+    @field_validator("viser_host")
+    @classmethod
+    def _viser_on_loopback(cls, value: str) -> str:
+        if not is_loopback(value):
+            raise ValueError(
+                f"{value}: the 3D view has no login of its own, so it listens on this machine "
+                "only; the dashboard shows it at /viewer/ behind the login. Remove the "
+                "setting or set 127.0.0.1, and publish only the server's port"
+            )
+        return value
+
+    @field_validator("behind_proxy")
+    @classmethod
+    def _proxy_addresses(cls, value: str | None) -> str | None:
+        if value is None or not value.strip():
+            return None
+        for part in value.split(","):
+            try:
+                ipaddress.ip_network(part.strip(), strict=False)
+            except ValueError:
+                raise ValueError(
+                    f"{part.strip()!r}: the proxy's IP address (or several, comma-separated), "
+                    "e.g. 10.0.0.5"
+                ) from None
+        return ",".join(p.strip() for p in value.split(","))
+
     @field_validator("secret_key")
     @classmethod
     def _secret_long_enough(cls, value: str | None) -> str | None:
@@ -132,17 +190,68 @@ class Settings(BaseSettings):
             raise ValueError("secret_key: at least 16 characters")
         return value
 
+    def host_names(self) -> list[str]:
+        """The names given in ``trusted_hosts`` and ``allowed_hosts`` (empty: none given)."""
+        return list(dict.fromkeys([*self.allowed_hosts, *self.trusted_hosts]))
+
+    def deployment_problems(self) -> list[str]:
+        """What makes this configuration unsafe to serve, one sentence each (empty: none).
+
+        Each names the setting and what to do, for the IT department that installs it.
+        """
+        problems = []
+        exposed = not is_loopback(self.host)
+        if self.secret_key is None and (self.plant == "can" or exposed):
+            why = (
+                "moves real drives (plant = can)"
+                if self.plant == "can"
+                else (f"listens on the network (host = {self.host})")
+            )
+            problems.append(
+                f"EXOTUTOR_SECRET_KEY: a server that {why} needs an explicit random key of "
+                "at least 16 characters (e.g. `openssl rand -hex 32`), kept by the clinic; "
+                "it is never generated silently"
+            )
+        if (self.tls_cert is None) != (self.tls_key is None):
+            problems.append(
+                "EXOTUTOR_TLS_CERT and EXOTUTOR_TLS_KEY (--tls-cert, --tls-key): give both, "
+                "the certificate file (PEM, with its chain) and its private key"
+            )
+        for name, path in (
+            ("EXOTUTOR_TLS_CERT", self.tls_cert),
+            ("EXOTUTOR_TLS_KEY", self.tls_key),
+        ):
+            if path is not None and not os.access(path, os.R_OK):
+                problems.append(f"{name} = {path}: no such readable file")
+        if exposed:
+            if self.tls_cert is None and self.behind_proxy is None:
+                problems.append(
+                    f"TLS: host = {self.host} listens on the network without encryption; give "
+                    "the server's certificate and key (EXOTUTOR_TLS_CERT and EXOTUTOR_TLS_KEY, "
+                    "or --tls-cert/--tls-key), or put it behind a reverse proxy that "
+                    "terminates TLS and name the proxy's address (EXOTUTOR_BEHIND_PROXY or "
+                    "--behind-proxy)"
+                )
+            names = self.host_names()
+            if not names or "*" in names:
+                problems.append(
+                    "EXOTUTOR_TRUSTED_HOSTS: a server on the network answers only to the host "
+                    "names it is reached by; list them as JSON, e.g. "
+                    "'[\"exotutor.hospital.example\"]' (the name in the certificate)"
+                )
+        return problems
+
     def check_deployable(self) -> None:
         """Refuse a configuration that would be unsafe to serve.
 
         Raises:
-            ConfigError: a CAN plant (real drives) without an explicit signing key.
+            ConfigError: every problem of :meth:`deployment_problems`, one per line (a CAN
+                plant or a network address without an explicit signing key; on the network,
+                no TLS and no proxy, or no trusted host names).
         """
-        if self.plant == "can" and self.secret_key is None:
-            raise ConfigError(
-                "EXOTUTOR_SECRET_KEY: a server that moves real drives (plant = can) needs an "
-                "explicit random key of at least 16 characters"
-            )
+        problems = self.deployment_problems()
+        if problems:
+            raise ConfigError("refusing to serve:\n  " + "\n  ".join(problems))
 
     def signing_key(self) -> str:
         """The key that signs login tokens: the configured one, or the data directory's
@@ -174,6 +283,12 @@ class Settings(BaseSettings):
             fh.flush()
             os.fsync(fh.fileno())
         return key
+
+    def spool_dir(self) -> Path:
+        """Where the loop processes write their spools (the data directory's ``spool``)."""
+        from sessions.db import data_dir
+
+        return (Path(self.data_dir) if self.data_dir else data_dir()) / SPOOL_DIR
 
     def can_plant_options(self) -> dict[str, object]:
         """The CAN plant's options from these settings (``sim``: none)."""

@@ -44,14 +44,12 @@ from controller.errors import ConfigError
 from controller.model.conventions import clinical_deg_to_model_rad
 from controller.model.gait import GaitReference, wrap_phase
 from controller.model.kinematics import chain_points
+from controller.runtime.alarms import SAFETY_STATE_LABELS, SAFETY_STATES
 
 if TYPE_CHECKING:
     from controller.runtime.telemetry import TelemetryFrame
 
 logger = logging.getLogger(__name__)
-
-SAFETY_STATES: tuple[str, ...] = ("ok", "warning", "stopped", "estop")
-"""Safety states the view knows how to show."""
 
 RATE_RANGE_HZ: tuple[float, float] = (10.0, 60.0)
 """Feed rates accepted by :class:`ViewerFeed`: the browser draws at 60 Hz at most; 10-20 Hz
@@ -96,7 +94,6 @@ _SAFETY_COLOUR: dict[str, NDArray[np.int64]] = {
     "stopped": np.array([245, 120, 0]),
     "estop": np.array([220, 0, 0]),
 }
-_SAFETY_TEXT = {"ok": "OK", "warning": "WARNING", "stopped": "STOPPED", "estop": "E-STOP"}
 
 # Instance layout of the opaque batched mesh.
 _SEG = slice(0, 3)  # exoskeleton leg: thigh, shank, foot
@@ -129,7 +126,7 @@ class ViewSnapshot:
         tau_robot_nm: ``(3,)`` robot torque per joint, N·m, model signs.
         active: which joints the exoskeleton actuates (hip, knee, ankle).
         torque_limit_nm: torque drawn at full colour and full bar length, N·m, > 0.
-        safety_state: one of :data:`SAFETY_STATES`.
+        safety_state: one of :data:`~controller.runtime.alarms.SAFETY_STATES`.
 
     Raises:
         ConfigError: a vector that is not three numbers, ``active`` not three flags, a
@@ -264,7 +261,7 @@ def snapshot_from_frame(
         gait: the session's gait reference (for the other leg).
         active: which joints are actuated (hip, knee, ankle).
         torque_limit_nm: the exoskeleton's torque limit, N·m.
-        safety_state: one of :data:`SAFETY_STATES`.
+        safety_state: one of :data:`~controller.runtime.alarms.SAFETY_STATES`.
 
     Raises:
         ConfigError: as :class:`ViewSnapshot`.
@@ -543,9 +540,7 @@ class LegViewer:
                 snapshot.tau_robot_nm, snapshot.torque_limit_nm, snapshot.safety_state
             )
             phase = f"{100.0 * snapshot.phase:.0f} %" if math.isfinite(snapshot.phase) else "–"
-            label = (
-                f"{_SAFETY_TEXT[snapshot.safety_state]}   t {snapshot.t_s:.1f} s   phase {phase}"
-            )
+            label = f"{SAFETY_STATE_LABELS[snapshot.safety_state]}   t {snapshot.t_s:.1f} s   phase {phase}"
             self._send(label, ghost_visible=True)
 
     def show_idle(self, message: str = DEFAULT_IDLE_MESSAGE) -> None:

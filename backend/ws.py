@@ -13,10 +13,12 @@ Client messages (JSON): ``{"type": "heartbeat"}``, ``{"type": "set_weights", "al
 "beta"}``, ``{"type": "estop"}``, ``{"type": "take_control"}``; answered ``{"type": "ack",
 ...}`` or ``{"type": "error", "detail"}``. Any message counts as a heartbeat for the
 link-loss policy, and is counted the moment it arrives: a command that waits on the loop
-(weights) is answered from a task of its own, in order, while heartbeats keep being read.
+(weights) is answered from a task of its own, in order, while heartbeats keep being read;
+the e-stop is pressed the moment it is read, on a task of its own, never behind a live change
+(the listener process sets the words, :mod:`backend.estop_listener`).
 
 Control (``?control=true``, the default, with ``?device=…`` naming the screen): see
-:mod:`backend.manager`. An observer (``control=false``, or a screen whose control another
+:mod:`backend.presence`. An observer (``control=false``, or a screen whose control another
 took) gets ``{"type": "error"}`` for ``set_weights``; the e-stop works from every socket.
 A screen that loses control is told ``{"type": "control", "controlling": false, "by": user}``.
 
@@ -41,8 +43,10 @@ from typing import Any
 import msgpack
 from fastapi import APIRouter, HTTPException, WebSocket, WebSocketDisconnect
 
+from backend.errors import ConflictError
+from backend.estop import EStopPress, SentPress
 from backend.frames import FrameContext, decimate, frame_json
-from backend.manager import LATCH_REPLY_WAIT_S, ConflictError, SessionManager
+from backend.manager import SessionManager
 from backend.runtime import SessionRuntime
 from backend.security import Principal, read_token
 from controller.errors import ExotutorError
@@ -95,6 +99,7 @@ class _Connection:
         self.event_seen = runtime.recent_events[-1][0] if runtime.recent_events else 0
         self.client_id: int | None = None
         self.told_demoted = False
+        self._presses: set[asyncio.Task[None]] = set()
 
     async def send(self, message: dict[str, Any]) -> None:
         async with self.send_lock:
@@ -139,7 +144,7 @@ class _Connection:
                 if self.revoked():
                     raise _RevokedError()
             if not self.told_demoted and self.client_id is not None:
-                by = self.manager.demoted_by(self.client_id)
+                by = self.manager.presence.demoted_by(self.client_id)
                 if by:
                     self.told_demoted = True
                     await self.send({"type": "control", "controlling": False, "by": by})
@@ -151,7 +156,7 @@ class _Connection:
             await asyncio.sleep(delay)
             rows = self.reader.read()
             if self.runtime.ended and len(rows) == 0:
-                await self.send({"type": "end", "detail": "the session's loop has ended"})
+                await self.send(self.runtime.end_notice())
                 return
             if len(rows) == 0:
                 continue
@@ -173,18 +178,28 @@ class _Connection:
             while True:
                 text = await self.ws.receive_text()
                 if client_id is not None:
-                    self.manager.seen(client_id)
+                    self.manager.presence.seen(client_id)
                 if '"heartbeat"' in text and text.replace(" ", "") == '{"type":"heartbeat"}':
                     await self.send({"type": "ack", "of": "heartbeat"})
                     continue
                 if worker.done():
                     worker.result()  # the socket's send failed: end the connection
+                if _is_estop(text):  # sent now, never behind a live change in this queue
+                    sent = self.manager.estop.send_press(self.principal.username)
+                    press = asyncio.create_task(self._press(sent))
+                    self._presses.add(press)
+                    press.add_done_callback(self._presses.discard)
+                    continue
                 if work.full():
                     await self.send({"type": "error", "detail": "too many requests in flight"})
                     continue
                 work.put_nowait(text)
         finally:
             worker.cancel()
+
+    async def _press(self, sent: SentPress) -> None:
+        """The rest of an e-stop sent the moment it was read, answered on a task of its own."""
+        await self.send(_estop_ack(await self.manager.estop.press(self.principal, sent)))
 
     async def _work(self, work: asyncio.Queue[str]) -> None:
         """Answer the non-heartbeat messages one at a time, in the order they came."""
@@ -193,7 +208,7 @@ class _Connection:
             await self.send(await self._answer(text))
 
     def controls(self) -> bool:
-        return self.client_id is not None and self.manager.controlling(self.client_id)
+        return self.client_id is not None and self.manager.presence.controlling(self.client_id)
 
     async def _answer(self, text: str) -> dict[str, Any]:
         try:
@@ -215,21 +230,10 @@ class _Connection:
                         "type": "error",
                         "detail": f"role {self.principal.role!r} may not control",
                     }
-                others = self.manager.take_control(self.client_id, self.principal)
+                others = self.manager.presence.take_control(self.client_id, self.principal)
                 return {"type": "ack", "of": "take_control", "controlling": True, "from": others}
             if kind == "estop":  # on the event loop: no thread pool, no database
-                generations = self.manager.estop(self.principal)
-                ticks, durable = await asyncio.gather(
-                    self.manager.estop_ticks(generations),
-                    self.manager.persist_latch(LATCH_REPLY_WAIT_S),
-                )
-                return {
-                    "type": "ack",
-                    "of": "estop",
-                    "latched": True,
-                    "ticks": ticks,
-                    "durable": durable,
-                }
+                return _estop_ack(await self.manager.estop.press(self.principal))
             if kind == "set_weights":
                 alpha, beta = message.get("alpha"), message.get("beta")
                 for name, value in (("alpha", alpha), ("beta", beta)):
@@ -246,7 +250,7 @@ class _Connection:
                         "detail": "this screen observes the session: take control first",
                     }
                 values = await asyncio.to_thread(
-                    self.manager.set_weights,
+                    self.manager.changes.set_weights,
                     self.runtime.session_id,
                     float(alpha),
                     float(beta),
@@ -260,6 +264,32 @@ class _Connection:
             "detail": f"type = {kind!r}: allowed values are heartbeat, set_weights, estop, "
             "take_control",
         }
+
+
+def _estop_ack(pressed: EStopPress) -> dict[str, Any]:
+    return {
+        "type": "ack",
+        "of": "estop",
+        "latched": True,
+        "ticks": pressed.ticks,
+        "durable": pressed.durable,
+        "acknowledged": pressed.acknowledged,
+        "received_ns": pressed.received_ns,
+        "set_ns": pressed.set_ns,
+        "via": pressed.via,
+        "generations": pressed.generations,
+    }
+
+
+def _is_estop(text: str) -> bool:
+    """Whether a client's message is the e-stop (cheap test first: most are heartbeats)."""
+    if '"estop"' not in text:
+        return False
+    try:
+        message = json.loads(text)
+    except ValueError:
+        return False
+    return isinstance(message, dict) and message.get("type") == "estop"
 
 
 class _RevokedError(Exception):
@@ -334,10 +364,10 @@ async def telemetry(ws: WebSocket, session_id: int) -> None:
         await ws.close(code=4409, reason=f"session {session_id} is not running")
         return
     conn = _Connection(ws, manager, runtime, principal, rate_hz, batch, fmt == "msgpack")
-    client_id = manager.connect(session_id, principal, device) if control else None
+    client_id = manager.presence.connect(session_id, principal, device) if control else None
     conn.client_id = client_id
     if client_id is not None and take and principal.may("therapist"):
-        manager.take_control(client_id, principal)
+        manager.presence.take_control(client_id, principal)
     sockets[principal.user_id] = sockets.get(principal.user_id, 0) + 1
     sender = asyncio.create_task(conn.run_sender())
     receiver = asyncio.create_task(conn.run_receiver(client_id))
@@ -355,7 +385,7 @@ async def telemetry(ws: WebSocket, session_id: int) -> None:
         receiver.cancel()
         sockets[principal.user_id] -= 1
         if client_id is not None:
-            manager.disconnect(client_id)
+            manager.presence.disconnect(client_id)
     if revoked:
         await ws.close(code=4401, reason="the token was revoked")
         return

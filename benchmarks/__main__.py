@@ -46,9 +46,7 @@ def main() -> None:
         "--ws-duration", type=float, default=5.0, help="seconds per WebSocket fan-out window"
     )
     parser.add_argument("--ws-clients", type=int, default=10, help="WebSocket clients at 50 Hz")
-    parser.add_argument(
-        "--estop-presses", type=int, default=40, help="e-stop presses per condition"
-    )
+    parser.add_argument("--estop-presses", type=int, default=200, help="e-stop presses per load")
     parser.add_argument(
         "--load-duration",
         type=float,

@@ -16,7 +16,8 @@ from controller.estimation.impedance_ls import estimate_impedance, leg_model, to
 from controller.estimation.registry import ESTIMATORS, make_estimator
 from controller.model.conventions import JOINTS
 from controller.sim.scenario import load_scenario
-from controller.sim.simulator import SimulationResult, Simulator
+from controller.sim.simulator import Simulator
+from controller.system.result import SimulationResult
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "seed-table-3.toml"
 NOISE_LEVELS_DEG = (0.005, 0.02, 0.08)

@@ -1,122 +1,307 @@
-"""E-stop latency against a real server, idle, under a login flood, and with the database
-locked by another process.
+"""E-stop latency against a real server, per kind of load: from the press's arrival to the
+loops' e-stop word, and to the loop's acknowledgement.
 
-For each condition, with one session running: the e-stop is pressed ``presses`` times
-(``POST /api/estop``, then a reset) and two figures are kept:
+One real server (``exotutor serve``, SQLite, the simulated leg at 200 Hz) runs one MPC
+session. For each load, ``presses`` e-stops (``POST /api/estop``, then a reset, at random
+moments of the loop's tick) are made from a process of their own, and three times kept per
+press, all on ``CLOCK_MONOTONIC`` (one clock for every process of the machine):
 
-* **reply**: the HTTP round trip (the latch is fsynced before the reply leaves);
-* **acknowledged**: the share of presses whose reply names the loop's tick of zero torque
-  (the loop acted on its shared-memory word within the reply's 50 ms wait; the torque
-  itself is zero from the loop's next tick whatever the reply does).
+* **word**: from the moment the client sends the request (the upper bound of its arrival at
+  the server: loopback delivers in microseconds) to the moment the e-stop listener had set
+  every loop's word (the reply's ``set_ns``);
+* **ack**: from the same moment to the loop's acknowledgement of that word (the reply's
+  ``acknowledged[session].at_ns``): zero torque from that tick. A press whose loop did not
+  acknowledge within the reply's wait (50 ms) counts as *late* and its ack time as missing;
+* **reply**: the HTTP round trip.
 
-The flood is 300 wrong-password logins from 40 clients in another process (as an attacker's
-machine); the lock is ``BEGIN IMMEDIATE`` on the SQLite file held by another thread's
-connection. Ratios are against the idle figures measured in the same run.
+Loads (each in processes of their own, so the figures are the server's, not this
+benchmark's GIL): ``idle``; ``weights`` (10 ``PATCH …/weights`` a second, as a slider
+dragged, plus a second screen's socket); ``logins`` (300-login floods of wrong passwords
+from 40 clients, back to back); ``weights+logins`` (both: the issue's target, p99 ≤ 20 ms and
+max ≤ 50 ms to the acknowledgement); ``pdfs`` (four clients downloading the clinical and
+technical PDFs of finished sessions without pause); ``sockets`` (100 telemetry sockets at
+50 Hz). The button row presses through the listener's datagram socket instead (word only:
+the button's answer carries no acknowledgement). The 1-minute load average is kept per row.
+
+Run: ``python -m benchmarks --only estop`` (``--estop-presses 200``, the default).
 """
 
 from __future__ import annotations
 
+import asyncio
+import math
 import multiprocessing
-import sqlite3
+import os
+import queue
+import random
 import statistics
 import tempfile
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import httpx
+
 from backend.devserver import LiveServer, start_server, stop_server
-from sessions.db import SQLITE_FILENAME
+from backend.estop_listener import SOCKET_NAME, press_button
 from tests.backend.conftest import new_patient, new_session, start_running
-from tests.faults.test_attacks import _flood_into
+from tests.faults.test_attacks import login_flood
+
+LOADS = ("idle", "weights", "logins", "weights+logins", "pdfs", "sockets")
+WEIGHTS_HZ = 10.0
+SOCKETS = 100
+PDF_CLIENTS = 4
+TARGET_P99_MS = 20.0
+TARGET_MAX_MS = 50.0
 
 
-def _press(server: LiveServer, presses: int, keep_going: Callable[[], bool]) -> dict[str, float]:
-    api = server.client("thera")
-    sid = int(new_session(api, new_patient(api), duration_s=600.0)["id"])
-    start_running(api, sid)
-    replies: list[float] = []
-    acknowledged = 0
-    try:
+def _quantiles(values: list[float]) -> dict[str, float]:
+    if not values:
+        return {"p50": math.nan, "p99": math.nan, "max": math.nan}
+    p99 = (
+        statistics.quantiles(values, n=100, method="inclusive")[98]
+        if len(values) > 1
+        else values[0]
+    )
+    return {"p50": statistics.median(values), "p99": p99, "max": max(values)}
+
+
+def _presses(base_url: str, token: str, sid: int, presses: int, out: Any) -> None:
+    """The presses, in a process of their own; their times (ms) into ``out``."""
+    rng = random.Random(sid)
+    word: list[float] = []
+    ack: list[float] = []
+    reply: list[float] = []
+    late = wrong = 0
+    headers = {"Authorization": f"Bearer {token}"}
+    with httpx.Client(base_url=base_url, headers=headers, timeout=60) as api:
+        api.get("/api/estop")  # the connection is open before the first press
         for _ in range(presses):
-            if not keep_going():
-                break
-            t0 = time.perf_counter()
+            sent = time.monotonic_ns()
             r = api.post("/api/estop")
-            replies.append(time.perf_counter() - t0)
-            acknowledged += isinstance(r.json()["ticks"].get(str(sid)), int)
+            reply.append((time.monotonic_ns() - sent) / 1e6)
+            body = r.json()
+            if body.get("set_ns"):
+                word.append((int(body["set_ns"]) - sent) / 1e6)
+            acked = body.get("acknowledged", {}).get(str(sid))
+            if acked is None:
+                late += 1
+            else:
+                ack.append((int(acked["at_ns"]) - sent) / 1e6)
+                wrong += acked["estop"] is not True
             api.post("/api/estop/reset")
-            time.sleep(0.05)
+            time.sleep(rng.uniform(0.03, 0.09))  # a random moment of the next tick
+    out.put({"word": word, "ack": ack, "reply": reply, "late": late, "wrong": wrong})
+
+
+def _button(path: Path, presses: int, base_url: str, token: str, out: Any) -> None:
+    """Presses through the datagram socket (a hardware button's driver), reset by REST."""
+    word: list[float] = []
+    headers = {"Authorization": f"Bearer {token}"}
+    with httpx.Client(base_url=base_url, headers=headers, timeout=60) as api:
+        for _ in range(presses):
+            sent = time.monotonic_ns()
+            answer = press_button(path, "bench")
+            word.append((int(answer["set_ns"]) - sent) / 1e6)
+            time.sleep(0.02)
+            api.post("/api/estop/reset")
+            time.sleep(0.03)
+    out.put({"word": word, "ack": [], "reply": [], "late": 0, "wrong": 0})
+
+
+def _weights(base_url: str, token: str, sid: int, stop: Any) -> None:
+    headers = {"Authorization": f"Bearer {token}"}
+    with httpx.Client(base_url=base_url, headers=headers, timeout=60) as api:
+        base = api.get(f"/api/sessions/{sid}").json()
+        alpha, beta = float(base["alpha"]), float(base["beta"])
+        i = 0
+        next_at = time.monotonic()
+        while not stop.is_set():
+            scale = 1.0 + 0.05 * (i % 5)
+            api.patch(f"/api/sessions/{sid}/weights", json={"alpha": alpha * scale, "beta": beta})
+            i += 1
+            next_at += 1.0 / WEIGHTS_HZ
+            stop.wait(max(0.0, next_at - time.monotonic()))
+
+
+def _floods(base_url: str, stop: Any) -> None:
+    while not stop.is_set():
+        login_flood(base_url)
+
+
+def _pdfs(base_url: str, token: str, sids: list[int], stop: Any) -> None:
+    headers = {"Authorization": f"Bearer {token}"}
+
+    def client(k: int) -> None:
+        with httpx.Client(base_url=base_url, headers=headers, timeout=120) as api:
+            i = k
+            while not stop.is_set():
+                kind = ("report.pdf", "report-technical.pdf")[i % 2]
+                api.get(f"/api/sessions/{sids[i % len(sids)]}/{kind}")
+                i += 1
+
+    threads = [threading.Thread(target=client, args=(k,)) for k in range(PDF_CLIENTS)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+
+
+async def _socket(url: str, stop: Any) -> None:
+    from websockets.asyncio.client import connect
+
+    async with connect(url, max_size=2**24) as ws:
+        next_beat = 0.0
+        while not stop.is_set():
+            if time.monotonic() >= next_beat:
+                await ws.send('{"type": "heartbeat"}')
+                next_beat = time.monotonic() + 1.0
+            try:
+                await asyncio.wait_for(ws.recv(), timeout=0.5)
+            except TimeoutError:
+                continue
+
+
+def _sockets(url: str, clients: int, stop: Any) -> None:
+    async def run() -> None:
+        await asyncio.gather(*(_socket(url, stop) for _ in range(clients)))
+
+    asyncio.run(run())
+
+
+@contextmanager
+def _load(kind: str, server: LiveServer, sid: int, finished: list[int]) -> Iterator[None]:
+    ctx = multiprocessing.get_context("spawn")
+    stop = ctx.Event()
+    token = server.token("bench")
+    url = f"{server.ws_url}/ws/sessions/{sid}/telemetry?token={token}&rate_hz=50"
+    targets: list[tuple[Callable[..., None], tuple[Any, ...]]] = []
+    if "weights" in kind:
+        targets.append((_weights, (server.base_url, server.token("thera"), sid, stop)))
+        targets.append((_sockets, (url + "&control=false", 1, stop)))  # the second screen
+    if "logins" in kind:
+        targets.append((_floods, (server.base_url, stop)))
+    if kind == "pdfs":
+        targets.append((_pdfs, (server.base_url, token, finished, stop)))
+    if kind == "sockets":
+        targets.append((_sockets, (url + "&control=false", SOCKETS, stop)))
+    children = [ctx.Process(target=f, args=a, daemon=True) for f, a in targets]
+    for child in children:
+        child.start()
+    if children:
+        time.sleep(3.0)  # under way: the children import, connect, then load
+    try:
+        yield
     finally:
-        api.post(f"/api/sessions/{sid}/stop")
-    return {
-        "presses": float(len(replies)),
-        "reply_p50_ms": 1e3 * statistics.median(replies),
-        "reply_p99_ms": 1e3 * statistics.quantiles(replies, n=100)[98]
-        if len(replies) > 1
-        else 1e3 * replies[0],
-        "acknowledged_share": acknowledged / max(1, len(replies)),
-    }
+        stop.set()
+        for child in children:
+            child.join(30)
+            if child.is_alive():
+                child.terminate()
+                child.join(5)
 
 
-def bench_estop(presses: int = 40) -> dict[str, Any]:
-    with tempfile.TemporaryDirectory() as tmp:
-        server = start_server(Path(tmp))
-        for name, role in (("thera", "therapist"),):
-            server.add_user(name, role)
+def _row(times: dict[str, Any], load_before: float) -> dict[str, float]:
+    row: dict[str, float] = {"presses": float(len(times["word"]))}
+    for name in ("word", "ack", "reply"):
+        for q, v in _quantiles(times[name]).items():
+            row[f"{name}_{q}_ms"] = v
+    row["late_acks"] = float(times["late"])
+    row["wrong_value_acks"] = float(times["wrong"])
+    row["loadavg_1min"] = max(load_before, os.getloadavg()[0])
+    return row
+
+
+def _measure(target: Callable[..., None], args: tuple[Any, ...]) -> dict[str, Any]:
+    ctx = multiprocessing.get_context("spawn")
+    out: Any = ctx.Queue()
+    presser = ctx.Process(target=target, args=(*args, out), daemon=True)
+    presser.start()
+    deadline = time.monotonic() + 1800.0
+    while True:
         try:
-            out: dict[str, Any] = {}
-            idle = _press(server, presses, lambda: True)
-            out.update({f"idle_{k}": v for k, v in idle.items()})
+            times: dict[str, Any] = out.get(timeout=1.0)
+            break
+        except queue.Empty as err:
+            if not presser.is_alive() or time.monotonic() > deadline:
+                raise RuntimeError(f"no figures from the presser ({presser.exitcode})") from err
+    presser.join(30)
+    return times
 
-            ctx = multiprocessing.get_context("spawn")
-            codes: Any = ctx.Queue()
-            flood = ctx.Process(target=_flood_into, args=(server.base_url, codes))
-            flood.start()
-            time.sleep(1.0)
-            flooded = _press(server, presses, flood.is_alive)
-            statuses = codes.get(timeout=180)
-            flood.join(30)
-            out.update({f"flood_{k}": v for k, v in flooded.items()})
-            out["flood_logins_5xx"] = float(sum(1 for c in statuses if c >= 500))
-            out["flood_logins_429"] = float(sum(1 for c in statuses if c == 429))
 
-            db_file = Path(tmp) / "data" / SQLITE_FILENAME
-            release = threading.Event()
-
-            def hold() -> None:
-                conn = sqlite3.connect(db_file, timeout=30, isolation_level=None)
-                conn.execute("BEGIN IMMEDIATE")
-                release.wait(30.0)
-                conn.execute("ROLLBACK")
-                conn.close()
-
+def bench_estop(presses: int = 200, loads: tuple[str, ...] = LOADS) -> dict[str, Any]:
+    """``{"<load>.<figure>": value}`` for every load of :data:`LOADS`, and ``button.*``."""
+    with tempfile.TemporaryDirectory() as tmp:
+        server = start_server(
+            Path(tmp),
+            {"EXOTUTOR_VISER_ENABLED": "false", "EXOTUTOR_MAX_SOCKETS_PER_USER": "200"},
+        )
+        try:
+            for name, role in (("thera", "therapist"), ("bench", "therapist")):
+                server.add_user(name, role)
             api = server.client("thera")
-            sid = int(new_session(api, new_patient(api), duration_s=600.0)["id"])
-            start_running(api, sid)  # before the lock: starting writes to the store
-            holder = threading.Thread(target=hold)
-            holder.start()
-            time.sleep(0.2)
-            locked: list[float] = []
-            for _ in range(min(presses, 10)):
-                t0 = time.perf_counter()
-                api.post("/api/estop")
-                locked.append(time.perf_counter() - t0)
-            release.set()
-            holder.join()
-            api.post("/api/estop/reset")
+            patient = new_patient(api)
+            finished = []
+            for _ in range(2):  # finished sessions for the PDF load
+                done = int(new_session(api, patient, duration_s=5.0)["id"])
+                start_running(api, done)
+                finished.append(done)
+            time.sleep(6.0)
+            sid = int(new_session(api, patient, duration_s=3600.0)["id"])
+            start_running(api, sid)
+            out: dict[str, Any] = {}
+            token = server.token("bench")
+            for kind in loads:
+                with _load(kind, server, sid, finished):
+                    before = os.getloadavg()[0]
+                    times = _measure(_presses, (server.base_url, token, sid, presses))
+                out.update({f"{kind}.{k}": v for k, v in _row(times, before).items()})
+            path = Path(server.env["EXOTUTOR_DATA_DIR"]) / SOCKET_NAME
+            before = os.getloadavg()[0]
+            times = _measure(_button, (path, min(presses, 100), server.base_url, token))
+            out.update({f"button.{k}": v for k, v in _row(times, before).items()})
+            target = "weights+logins"
+            if f"{target}.ack_p99_ms" in out:
+                out["target_met"] = (
+                    "yes"
+                    if out[f"{target}.ack_p99_ms"] <= TARGET_P99_MS
+                    and out[f"{target}.ack_max_ms"] <= TARGET_MAX_MS
+                    and out[f"{target}.late_acks"] == 0
+                    else "no"
+                )
             api.post(f"/api/sessions/{sid}/stop")
-            out["db_locked_reply_p50_ms"] = 1e3 * statistics.median(locked)
-            out["db_locked_reply_max_ms"] = 1e3 * max(locked)
-            base = max(out["idle_reply_p99_ms"], 1e-3)
-            out["flood_reply_p99_vs_idle"] = out["flood_reply_p99_ms"] / base
-            out["db_locked_reply_max_vs_idle_p99"] = out["db_locked_reply_max_ms"] / base
             return out
         finally:
             stop_server(server)
 
 
+def print_table(result: dict[str, Any]) -> None:
+    """One line per load: word / ack p50, p99, max (ms), late acks, load average."""
+    rows = sorted({key.split(".")[0] for key in result if "." in key}, key=_order)
+    print(
+        f"  {'load':<16}{'presses':>8}{'word p50':>10}{'p99':>7}{'max':>7}"
+        f"{'ack p50':>9}{'p99':>7}{'max':>7}{'late':>6}{'load avg':>10}"
+    )
+    for name in rows:
+        r = {k.split(".", 1)[1]: v for k, v in result.items() if k.startswith(f"{name}.")}
+        print(
+            f"  {name:<16}{r['presses']:>8.0f}{r['word_p50_ms']:>10.2f}{r['word_p99_ms']:>7.2f}"
+            f"{r['word_max_ms']:>7.2f}{r['ack_p50_ms']:>9.2f}{r['ack_p99_ms']:>7.2f}"
+            f"{r['ack_max_ms']:>7.2f}{r['late_acks']:>6.0f}{r['loadavg_1min']:>10.2f}"
+        )
+    if "target_met" in result:
+        print(
+            f"  target (weights+logins: ack p99 ≤ {TARGET_P99_MS:g} ms, max ≤ "
+            f"{TARGET_MAX_MS:g} ms, none late): {result['target_met']}"
+        )
+
+
+def _order(name: str) -> int:
+    return LOADS.index(name) if name in LOADS else len(LOADS)
+
+
 if __name__ == "__main__":
-    for key, value in bench_estop().items():
-        print(f"  {key:<40} {value:>12.4g}")
+    print_table(bench_estop())

@@ -23,7 +23,7 @@ from controller.hardware.busload import frame_bits, heartbeat_load, load_table, 
 from controller.hardware.emulator import DriveEmulator
 from controller.hardware.settings import CanSettings
 from controller.runtime.plant import make_plant
-from controller.sim.simulator import SimulationSetup
+from controller.system.setup import SimulationSetup
 
 
 def measured_bits_per_tick(ticks: int = 200) -> tuple[float, float]:

@@ -5,7 +5,8 @@ from __future__ import annotations
 import time
 
 from controller.control.base import FixedImpedance
-from controller.sim.simulator import SimulationSetup, Simulator
+from controller.sim.simulator import Simulator
+from controller.system.setup import SimulationSetup
 
 
 def _timed_run(steps: int, **setup: object) -> tuple[float, float, int]:

@@ -3,7 +3,7 @@
 #
 #   docker build -f docker/Dockerfile -t exotutor .
 #
-# and run it with PostgreSQL through docker/compose.yaml (README, "Docker"). The command is
+# and run it with PostgreSQL behind a TLS proxy through docker/compose.yaml (README, "Docker"). The command is
 # the same `exotutor serve` the README starts by hand; its settings are EXOTUTOR_* variables
 # (docs/server.md), the secrets arrive as files (docker/entrypoint.sh).
 FROM python:3.11-slim
@@ -16,8 +16,6 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     EXOTUTOR_MODE=production \
     EXOTUTOR_HOST=0.0.0.0 \
     EXOTUTOR_PORT=8000 \
-    EXOTUTOR_VISER_HOST=0.0.0.0 \
-    EXOTUTOR_VISER_PORT=8080 \
     EXOTUTOR_DATA_DIR=/var/lib/exotutor
 
 # A user of its own: the server never runs as root.
@@ -47,7 +45,11 @@ RUN exotutor simulate --controller mpc --steps 2 --json > /dev/null \
 
 USER exotutor
 WORKDIR /var/lib/exotutor
-EXPOSE 8000 8080
+# The 3D view listens on the container's loopback only (the server relays it at /viewer/
+# behind the login): 8000 is the one port. Listening on 0.0.0.0, the server refuses to start
+# without TLS or a proxy (EXOTUTOR_TLS_CERT/KEY or EXOTUTOR_BEHIND_PROXY), EXOTUTOR_TRUSTED_HOSTS
+# and EXOTUTOR_SECRET_KEY: docker/compose.yaml sets them.
+EXPOSE 8000
 VOLUME ["/var/lib/exotutor"]
 
 HEALTHCHECK --interval=30s --timeout=5s --start-period=60s --retries=3 \

@@ -12,7 +12,7 @@
 
 import { Api, ApiError } from "./js/api.js";
 import { byTestId, fillSelect, showError } from "./js/dom.js";
-import { formatNumber } from "./js/chart.js";
+import { MISSING, formatNumber } from "./js/format.js";
 import { KeyValueEditor } from "./js/kveditor.js";
 import { LivePanel } from "./js/live.js";
 import { renderProgress } from "./js/progress.js";
@@ -21,8 +21,11 @@ import { AdminView } from "./js/admin.js";
 import { STEPS, sliderScale } from "./js/scale.js";
 import { SuggestionPanel } from "./js/suggestion.js";
 import { TelemetryClient, telemetryUrl } from "./js/telemetry.js";
-import { robotState, stopAdvice, stopCause } from "./js/safety.js";
+import { robotState, stopAdvice } from "./js/safety.js";
+import { eventSentence, rampWords, setVocabulary, vocabulary } from "./js/vocabulary.js";
 import { LegView } from "./js/legview.js";
+import { showLoopNotice } from "./js/loopnotice.js";
+import { watchStore } from "./js/storenotice.js";
 
 const TOKEN_KEY = "exotutor.token";
 /** The session this screen controls (kept across a reload: the screen takes it up again). */
@@ -40,9 +43,9 @@ function deviceId() {
   return id;
 }
 const DEVICE = deviceId();
-const TERMINAL = new Set(["completed", "aborted", "interrupted"]);
-/** States with a loop: the telemetry socket opens and Stop works ("starting": warming up). */
-const LIVE = new Set(["starting", "running", "paused"]);
+/** Ended states, and states with a loop (the telemetry socket opens and Stop works). */
+const TERMINAL = vocabulary.terminal;
+const LIVE = vocabulary.live;
 const POLL_MS = 1000;
 /** Controllers with the α/β cost weights, where /api/presets has no controller_defaults. */
 const WEIGHTED_CONTROLLERS = ["mpc", "optimal"];
@@ -243,6 +246,7 @@ function applyBounds(input, hint, name) {
 async function loadPresets() {
   const presets = await api.get("/presets");
   state.presets = presets;
+  setVocabulary(presets.vocabulary, presets.limits);
   const defaults = presets.defaults ?? {};
   fillSelect($("session-preset"), Object.keys(presets.presets ?? {}).map((k) => [k, k]), defaults.preset);
   fillSelect($("session-exoskeleton"), Object.keys(presets.exoskeletons ?? {}).map((k) => [k, k]), defaults.exoskeleton);
@@ -381,7 +385,7 @@ let normalReference = null;
 
 async function loadProgress() {
   const patient = state.patients.find((p) => p.id === state.patientId);
-  $("progress-patient").textContent = patient ? patient.code : "–";
+  $("progress-patient").textContent = patient ? patient.code : MISSING;
   if (state.patientId === null) {
     $("progress").replaceChildren();
     return;
@@ -522,7 +526,7 @@ function bedsideOf(session) {
   return {
     actuated: actuatedJoints(session.exoskeleton),
     speedKmh: typeof session.speed_kmh === "number" ? session.speed_kmh : null,
-    ceiling: typeof params.stiffness_max_nm_per_rad === "number" ? params.stiffness_max_nm_per_rad : 150,
+    ceiling: typeof params.stiffness_max_nm_per_rad === "number" ? params.stiffness_max_nm_per_rad : vocabulary.stiffnessCeiling,
   };
 }
 
@@ -538,7 +542,7 @@ function renderSession() {
   const safety = s?.live?.safety_state ?? null;
   const held = safety === "stopped" || safety === "estop";
   const watching = state.observing && LIVE.has(st);
-  $("session-id").textContent = s ? String(s.id) : "–";
+  $("session-id").textContent = s ? String(s.id) : MISSING;
   $("session-state").textContent = s ? robotState(s) : "no session selected";
   $("session-state").dataset.state = held ? safety : (st ?? "");
   renderSafetyBanner(s);
@@ -557,7 +561,7 @@ function renderSession() {
   $("session-resume").disabled = st !== "paused" || held || state.latched || watching;
   $("session-resume").title = held
     ? "A safety stop or the e-stop holds: reset it first"
-    : "Assistance ramps back in from zero over 2 s";
+    : `Assistance ramps back in from zero ${rampWords()}`;
   $("session-stop").disabled = !LIVE.has(st) || watching;
   $("session-discard").disabled = st !== "created";
   $("reports").hidden = !TERMINAL.has(st);
@@ -599,7 +603,7 @@ function renderSafetyBanner(s) {
   }
   const shown = stop ?? { kind: "unknown", message: "a safety stop" };
   const at = typeof shown.t_s === "number" ? ` at ${shown.t_s.toFixed(2)} s` : "";
-  const cause = `Stopped by safety: ${stopCause(shown)}${at}.`;
+  const cause = `Stopped by safety: ${eventSentence(shown)}${at}.`;
   if (status?.stop) liveStop(status.stop);
   if ($("safety-banner-cause").textContent !== cause) $("safety-banner-cause").textContent = cause;
   const advice = stopAdvice(shown);
@@ -611,7 +615,7 @@ function renderSafetyBanner(s) {
 /** Keep the server's stop in the event list (a stop before this page connected included). */
 function liveStop(stop) {
   const stamp = typeof stop.t_s === "number" ? `t = ${stop.t_s.toFixed(2)} s: ` : "";
-  live.noteStop(`${stop.kind}|${stop.t_s}`, `${stamp}${stop.message ?? stopCause(stop)}`);
+  live.noteStop(`${stop.kind}|${stop.t_s}`, `${stamp}${stop.message ?? eventSentence(stop)}`);
 }
 
 function renderControlBanner(s, watching) {
@@ -694,7 +698,7 @@ for (const action of ["start", "pause", "resume", "stop"]) {
           state.observing = false;
           sessionStorage.setItem(CONTROLLING_KEY, String(reply.id));
         }
-        if (action === "resume") message("Resumed: assistance ramps back in from zero over 2 s.");
+        if (action === "resume") message(`Resumed: assistance ramps back in from zero ${rampWords()}.`);
       } finally {
         button.removeAttribute("aria-busy");
         delete $("session-state").dataset.busy;
@@ -748,6 +752,7 @@ function ensureTelemetry({ takeControl = false } = {}) {
     onReply: onSocketReply,
     // the loop has ended (duration reached, a fault): the REST state says how
     onNotice: (notice) => {
+      if (notice.type === "end") showLoopNotice(notice.cause);
       if (notice.type === "end") guarded(null, () => refreshSession());
       if (notice.type === "control" && notice.controlling === false) {
         state.observing = true;
@@ -873,10 +878,12 @@ $("controller-apply").addEventListener("click", () =>
 
 // ---------------------------------------------------------------- e-stop
 
-function setLatched(latched) {
+function setLatched(latched, onDisk = true) {
   state.latched = Boolean(latched);
   $("estop-latched").hidden = !state.latched;
   $("estop-reset-panel").hidden = !state.latched;
+  // a latch the server has not fsynced yet would not survive its restart: say so
+  $("estop-not-on-disk").hidden = !(state.latched && onDisk === false);
   if (!state.latched) $("estop-reset-ask").hidden = true;
 }
 
@@ -893,7 +900,7 @@ async function estop() {
   }
   try {
     const reply = await api.post("/estop");
-    setLatched(reply.latched);
+    setLatched(reply.latched, reply.durable);
     const ids = Array.isArray(reply.sessions) && reply.sessions.length ? ` (sessions ${reply.sessions.join(", ")})` : "";
     message(`E-STOP latched${ids}. Reset it before starting again.`, { sticky: true });
   } catch (err) {
@@ -909,7 +916,7 @@ async function estop() {
 
 async function refreshEstop() {
   const reply = await api.get("/estop");
-  setLatched(reply.latched);
+  setLatched(reply.latched, reply.durable);
 }
 
 $("estop").addEventListener("click", estop);
@@ -935,7 +942,7 @@ $("estop-reset-confirm").addEventListener("click", () =>
     message(
       reply.latched
         ? "E-stop still latched."
-        : `E-stop reset. ${ids} paused at zero torque: press Resume on each to ramp assistance back in over 2 s.`,
+        : `E-stop reset. ${ids} paused at zero torque: press Resume on each to ramp assistance back in ${rampWords()}.`,
       { sticky: true },
     );
     await refreshSession(true);
@@ -995,7 +1002,7 @@ function startPolling() {
     if (!api.token) return;
     // a failed poll is retried next second; a 401 has already shown the login form
     refreshSession().catch(() => {});
-    api.get("/estop").then((r) => setLatched(r.latched), () => {});
+    api.get("/estop").then((r) => setLatched(r.latched, r.durable), () => {});
   }, POLL_MS);
 }
 
@@ -1009,7 +1016,7 @@ setInterval(() => {
   const fps = client ? client.fps : 0;
   const fpsText = String(Math.round(fps));
   if ($("fps").textContent !== fpsText) $("fps").textContent = fpsText;
-  $("latency").textContent = client?.latencyMs != null && fps > 0 ? formatNumber(client.latencyMs, 2) : "–";
+  $("latency").textContent = client?.latencyMs != null && fps > 0 ? formatNumber(client.latencyMs, 2) : MISSING;
   if (client && state.telemetryStatus === "open") setConnection(fps > 0 ? "live" : "stale");
 }, 250);
 
@@ -1019,6 +1026,7 @@ function frameLoop() {
   requestAnimationFrame(frameLoop);
 }
 requestAnimationFrame(frameLoop);
+watchStore($("store-notice"));
 
 // ---------------------------------------------------------------- start
 
@@ -1113,7 +1121,7 @@ $("session-discard").addEventListener("click", () =>
     state.session = null;
     live.reset();
     renderSession();
-    $("session-id").textContent = "–";
+    $("session-id").textContent = MISSING;
     message(`Session ${s.id} discarded: it never started.`);
     await loadSessions();
   }),

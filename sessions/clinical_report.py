@@ -31,6 +31,7 @@ from sqlalchemy.orm import Session
 
 from controller.model.conventions import JOINTS, model_rad_to_clinical_deg
 from controller.model.gait import load_normative_cycle
+from sessions.formatting import MISSING, format_number
 from sessions.models import TherapySession
 from sessions.outcomes import (
     EventGroup,
@@ -67,14 +68,7 @@ JOINT_WORDS = {"hip": "hip flexion", "knee": "knee flexion", "ankle": "ankle dor
 
 def when_words(value: datetime | None) -> str:
     """``17 Dec 2026, 10:32 UTC``."""
-    return "–" if value is None else value.strftime("%d %b %Y, %H:%M UTC")
-
-
-def _fmt(value: float | None, digits: int = 3, unit: str = "") -> str:
-    if value is None or not np.isfinite(value):
-        return "–"
-    text = f"{value:.{digits}g}" if abs(value) < 1e4 else f"{value:.0f}"
-    return f"{text} {unit}".strip()
+    return MISSING if value is None else value.strftime("%d %b %Y, %H:%M UTC")
 
 
 def _arrow(change: float | None, better_when_lower: bool) -> str:
@@ -264,13 +258,15 @@ def _page_one(
         "Gait training — session report",
         f"Patient {session.patient.code} · session {session.id} · {when_words(session.started_at)}",
     )
-    therapist = session.therapist.username if session.therapist else "–"
+    therapist = session.therapist.username if session.therapist else MISSING
     state = session.state + (f" ({session.end_reason})" if session.end_reason else "")
+    died = next((e for e in session.safety_events if e.kind == "loop_died"), None)
+    if died is not None:  # its sentence (the end reason) is too long for the header: the
+        state = f"{session.state} ({died.message})"  # cause here, the words in the event table
     unassisted = without_assistance(session, outcome.duration_s)
     if unassisted["ended_stopped"]:
         last = unassisted["spans"][-1]
-        where = f" at the {last['joint']}" if last["joint"] else ""
-        state = f"{session.state}, but ended stopped by safety: {last['words']}{where}"
+        state = f"{session.state}, but ended stopped by safety: {last['sentence']}"
     header = [
         ("Patient", session.patient.code),
         ("Therapist", therapist),
@@ -301,20 +297,20 @@ def _page_one(
 
     def before(name: str, unit: str) -> str:
         value = previous.get(name)
-        return "first session" if value is None else f"earlier mean {_fmt(value, 3, unit)}"
+        return "first session" if value is None else f"earlier mean {format_number(value, 3, unit)}"
 
     boxes = [
         ("Steps (both legs)", str(outcome.steps), "", before("steps", "")),
         (
             "Cadence",
-            _fmt(outcome.cadence_steps_per_min, 3),
+            format_number(outcome.cadence_steps_per_min, 3),
             "steps/min",
             before("cadence_steps_per_min", "/min"),
         ),
-        ("Distance", _fmt(outcome.distance_m, 3), "m", before("distance_m", "m")),
+        ("Distance", format_number(outcome.distance_m, 3), "m", before("distance_m", "m")),
         ("Walking time", duration_words(outcome.walking_time_s), "", "loop time walked"),
-        ("Assistance", _fmt(outcome.assistance_pct, 2), "%", "robot stiffness / maximum"),
-        ("Patient effort", _fmt(outcome.effort_pct, 2), "%", before("effort_pct", "%")),
+        ("Assistance", format_number(outcome.assistance_pct, 2), "%", "robot stiffness / maximum"),
+        ("Patient effort", format_number(outcome.effort_pct, 2), "%", before("effort_pct", "%")),
     ]
     for n, (label, value, unit, note) in enumerate(boxes):
         _box(fig, 0.06 + n * 0.148, 0.6, 0.138, label, value, note, unit)
@@ -330,12 +326,12 @@ def _page_one(
         rows.append(
             [
                 joint + ("" if j.actuated else " (free)"),
-                _fmt(j.e_rms_deg, 3, "°"),
-                _fmt(mean_before, 3, "°"),
-                "–" if change is None else f"{_arrow(change, True)} ({change:+.2g}°)",
-                _fmt(j.effort_pct, 2, "%"),
-                _fmt(j.robot_share_pct, 2, "%"),
-                _fmt(j.assistance_pct, 2, "%"),
+                format_number(j.e_rms_deg, 3, "°"),
+                format_number(mean_before, 3, "°"),
+                MISSING if change is None else f"{_arrow(change, True)} ({change:+.2g}°)",
+                format_number(j.effort_pct, 2, "%"),
+                format_number(j.robot_share_pct, 2, "%"),
+                format_number(j.assistance_pct, 2, "%"),
             ]
         )
     _table(
@@ -397,7 +393,7 @@ def _events_rows(groups: Sequence[EventGroup]) -> list[list[str]]:
     rows = [
         [
             g.words,
-            g.joint or "–",
+            g.joint or MISSING,
             str(g.count),
             f"{g.first_t_s:.0f}–{g.last_t_s:.0f} s" if g.count > 1 else f"{g.first_t_s:.0f} s",
             "yes" if g.stops else "no",
@@ -407,7 +403,13 @@ def _events_rows(groups: Sequence[EventGroup]) -> list[list[str]]:
     rest = ordered[MAX_EVENT_ROWS:]
     if rest:
         rows.append(
-            [f"{len(rest)} other kinds", "–", str(sum(g.count for g in rest)), "–", "see appendix"]
+            [
+                f"{len(rest)} other kinds",
+                MISSING,
+                str(sum(g.count for g in rest)),
+                MISSING,
+                "see appendix",
+            ]
         )
     return rows
 

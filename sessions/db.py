@@ -2,9 +2,14 @@
 
 * **Default**: an SQLite file, ``exotutor.sqlite3`` in the data directory
   (``$EXOTUTOR_DATA_DIR``, else ``$XDG_DATA_HOME/exotutor``, else
-  ``~/.local/share/exotutor``). Every connection runs in WAL mode (readers never block the
-  recorder), with foreign keys on (SQLite's default is off) and a busy timeout, with
-  ``synchronous = NORMAL``: a committed transaction survives the process being killed.
+  ``~/.local/share/exotutor``). Every connection uses SQLite's rollback journal
+  (``persist``) with ``synchronous = FULL`` (a committed transaction survives the process
+  being killed and a power cut), no memory-mapped I/O, foreign keys on (SQLite's default is off) and a busy
+  timeout. Not WAL: a WAL database's index is the memory-mapped ``-shm`` file, and a write
+  through that mapping to a file the disk will not take (made read-only or immutable, a
+  failing disk) is a SIGBUS that kills the whole server, e-stop included; with the rollback
+  journal every read and write is a system call, whose failure is an exception
+  (:data:`SQLITE_PRAGMAS`; docs/server.md, "When the store fails").
 * **Any SQLAlchemy URL** from ``$EXOTUTOR_DATABASE_URL`` (a clinic's PostgreSQL server:
   ``postgresql://user:password@host/exotutor``; the ``psycopg`` driver is chosen for you).
 
@@ -16,9 +21,10 @@ the current schema (Alembic) and marks the sessions that a dead process left run
 from __future__ import annotations
 
 import os
+import sqlite3
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -28,6 +34,7 @@ from sqlalchemy.exc import ArgumentError
 from sqlalchemy.orm import Session, sessionmaker
 
 from sessions.errors import StoreConfigError
+from sessions.store_health import StoreHealth, StoreStatus
 
 if TYPE_CHECKING:
     from alembic.config import Config
@@ -37,6 +44,24 @@ DATA_DIR_ENV = "EXOTUTOR_DATA_DIR"
 SQLITE_FILENAME = "exotutor.sqlite3"
 SQLITE_BUSY_TIMEOUT_MS = 5000
 """How long an SQLite connection waits for another writer's lock before failing."""
+SQLITE_JOURNAL_MODE = "persist"
+"""The rollback journal: no file of the store is memory-mapped, so a disk that refuses a write
+gives an error, never a SIGBUS (WAL maps its ``-shm`` index into every process). ``persist``
+keeps the ``-journal`` file between transactions (its header zeroed): a commit neither creates
+nor deletes a file, which halves its cost against ``delete``."""
+SQLITE_JOURNAL_LIMIT_BYTES = 16 * 1024 * 1024
+"""The kept journal is cut back to this after a large transaction (a migration, say)."""
+SQLITE_MIN_FREE_BYTES = 1024 * 1024
+"""Below this much free space on its disk the store counts as full (:meth:`Database.probe`)."""
+SQLITE_PRAGMAS = (
+    f"PRAGMA journal_mode={SQLITE_JOURNAL_MODE}",
+    f"PRAGMA journal_size_limit={SQLITE_JOURNAL_LIMIT_BYTES}",
+    "PRAGMA mmap_size=0",  # reads by read(2): a truncated or vanished file cannot fault
+    "PRAGMA synchronous=FULL",  # with the rollback journal, NORMAL may corrupt on power loss
+    "PRAGMA foreign_keys=ON",
+    f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}",
+)
+"""What every SQLite connection runs first (the server's, the command line's, the workers')."""
 
 ALEMBIC_INI = Path(__file__).with_name("alembic.ini")
 
@@ -80,7 +105,12 @@ IMMEDIATE_OPTION = "exotutor_begin_immediate"
 
 
 def _configure_sqlite(engine: Engine) -> None:
-    """WAL, foreign keys, busy timeout; and transactions SQLAlchemy controls (BEGIN itself).
+    """The rollback journal, no mmap, foreign keys, busy timeout (:data:`SQLITE_PRAGMAS`); and
+    transactions SQLAlchemy controls (BEGIN itself).
+
+    A database an older version left in WAL mode is turned back to the rollback journal by
+    the first connection that has it alone; a connection that finds it still in WAL (another
+    process holds it open) refuses to be used: it would map the ``-shm`` file.
 
     pysqlite's own transaction handling starts transactions late and commits before DDL;
     with it disabled (``isolation_level = None``) and ``BEGIN`` emitted on SQLAlchemy's begin,
@@ -91,11 +121,20 @@ def _configure_sqlite(engine: Engine) -> None:
     def _on_connect(dbapi_connection: Any, _record: Any) -> None:
         dbapi_connection.isolation_level = None
         cursor = dbapi_connection.cursor()
-        cursor.execute("PRAGMA journal_mode=WAL")
-        cursor.execute("PRAGMA foreign_keys=ON")
-        cursor.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
-        cursor.execute("PRAGMA synchronous=NORMAL")
-        cursor.close()
+        try:
+            cursor.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
+            for pragma in SQLITE_PRAGMAS:
+                row = cursor.execute(pragma).fetchone()
+                if pragma.startswith("PRAGMA journal_mode") and row is not None:
+                    mode = str(row[0]).lower()
+                    if mode not in (SQLITE_JOURNAL_MODE, "memory"):  # memory: :memory: DBs
+                        raise sqlite3.OperationalError(
+                            f"the database is in {mode} journal mode and another process "
+                            "holds it open (an older exotutor?): it cannot be used safely "
+                            "until that process ends"
+                        )
+        finally:
+            cursor.close()
 
     @event.listens_for(engine, "begin")
     def _on_begin(conn: Connection) -> None:
@@ -163,6 +202,18 @@ class Database:
 
     engine: Engine
     sessionmaker: sessionmaker[Session]
+    health: StoreHealth = field(default_factory=StoreHealth)
+    """Whether the store takes writes now, as its writers last found it."""
+
+    def __post_init__(self) -> None:
+        self.health.add_listener(self._on_store_change)
+
+    def _on_store_change(self, status: StoreStatus) -> None:
+        """When the store is back, drop every pooled connection: one opened during the fault
+        may never write again (SQLite opens a file it cannot write read-only, and such a
+        connection stays so; a PostgreSQL connection from before a restart is dead)."""
+        if status.available:
+            self.engine.dispose()
 
     @classmethod
     def from_engine(cls, engine: Engine) -> Database:
@@ -190,6 +241,39 @@ class Database:
                 db.connection(execution_options={IMMEDIATE_OPTION: True})
             yield db
 
+    def probe(self) -> None:
+        """One small write, committed: raises when the store does not take writes now.
+
+        It rewrites the schema's revision with its own value (one row, nothing changes):
+        enough to meet a file the disk will not write, a writer holding the lock past the
+        busy timeout, or a database server that is down; an SQLite file's disk is checked
+        for free space first (a full disk still takes a write that fits in pages the file
+        holds). The server's
+        :class:`~sessions.store_health.StoreWatch` calls it between writes.
+        """
+        self._check_free_space()
+        with self.engine.begin() as conn:
+            conn.exec_driver_sql("UPDATE alembic_version SET version_num = version_num")
+
+    def _check_free_space(self) -> None:
+        """An SQLite file's disk with less than :data:`SQLITE_MIN_FREE_BYTES` free is full:
+        a one-row rewrite fits in pages the file and its kept journal already hold, the
+        recorder's next batch does not."""
+        url = self.engine.url
+        if url.get_backend_name() != "sqlite" or not url.database or url.database == ":memory:":
+            return
+        directory = Path(url.database).expanduser().parent
+        try:
+            fs = os.statvfs(directory)
+        except OSError:
+            return  # the write below says what is wrong
+        blocks = fs.f_bfree if os.geteuid() == 0 else fs.f_bavail  # root may use the reserve
+        free = blocks * fs.f_frsize
+        if free < SQLITE_MIN_FREE_BYTES:
+            raise sqlite3.OperationalError(
+                f"database or disk is full ({free // 1024} KiB free in {directory})"
+            )
+
     def close(self) -> None:
         """Close every pooled connection (idempotent)."""
         self.engine.dispose()
@@ -202,7 +286,11 @@ class Database:
 
 
 def open_database(
-    url: str | URL | None = None, *, migrate: bool = True, recover: bool = True
+    url: str | URL | None = None,
+    *,
+    migrate: bool = True,
+    recover: bool = True,
+    spool_dir: str | Path | None = None,
 ) -> Database:
     """Open the store as an application does at start.
 
@@ -211,6 +299,9 @@ def open_database(
         migrate: upgrade the schema to the newest revision first.
         recover: mark sessions left ``running``/``paused`` by a dead process ``interrupted``
             (:func:`sessions.repository.mark_interrupted`); their data is kept.
+        spool_dir: with ``recover``, first import the uncommitted tail of every loop spool in
+            this directory (:func:`sessions.spool_import.import_spools`): such a session is
+            marked ``interrupted`` with the exact span its spool held.
 
     Raises:
         StoreConfigError: a URL that cannot be parsed.
@@ -222,6 +313,10 @@ def open_database(
     if migrate:
         upgrade(database.engine)
     if recover:
+        if spool_dir is not None:
+            from sessions.spool_import import import_spools
+
+            import_spools(database, spool_dir)
         with database.transaction() as db:
             mark_interrupted(db)
     return database

@@ -16,7 +16,7 @@ session of the patient is a few queries.
   5.2–5.3; the patient's torque is the estimator's in a live session, the simulator's in a
   simulated one), and the **robot's share** the rest;
 * **assistance level**: the robot's mean stiffness as a share of the controller's ceiling
-  (``stiffness_max_nm_per_rad``; :data:`STIFFNESS_CEILING_NM_PER_RAD` where the controller has
+  (``stiffness_max_nm_per_rad``; :func:`default_stiffness_ceiling` where the controller has
   none), what a Lokomat calls its guidance force;
 * **E_RMS**: the tracking error of seed 002 eq. 5.1 per joint, over the whole swing phase.
 """
@@ -33,13 +33,18 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from controller.control.base import STIFFNESS_CEILING_NM_PER_RAD
+from controller.runtime.alarms import (
+    CLEAR_KINDS,
+    EVENT_WORDS,
+    ROBOT_STOP_KINDS,
+    STOP_KINDS,
+    event_sentence,
+)
+from sessions.formatting import MISSING, format_number
 from sessions.models import ParameterChange, SafetyEvent, TherapySession
 from sessions.progress import JointSeries, active_joints, present_joints, step_series
 from sessions.repository import get_session
-
-STIFFNESS_CEILING_NM_PER_RAD = 150.0
-"""The assistance level's 100 % for controllers without a stiffness ceiling of their own (the
-optimising controllers' default ``stiffness_max_nm_per_rad``)."""
 
 CONTROLLER_WORDS = {
     "transparent": "transparent: the robot follows the leg and gives no help",
@@ -50,47 +55,7 @@ CONTROLLER_WORDS = {
 }
 """A controller kind as a therapist would say it."""
 
-EVENT_WORDS = {
-    "rom_warning": "joint near the end of its allowed range",
-    "rom_fade": "help faded near the end of the allowed range",
-    "rom_stop": "stopped: joint beyond its allowed range",
-    "stiffness_limit": "robot stiffness capped",
-    "torque_limit": "robot torque capped",
-    "torque_rate_limit": "robot torque change slowed",
-    "velocity_limit": "stopped: joint moving too fast",
-    "drive_fault": "stopped: drive fault",
-    "connection_lost": "stopped: drive connection lost",
-    "stale_measurement": "stopped: sensor reading late",
-    "non_finite": "stopped: invalid sensor reading",
-    "controller_error": "stopped: controller error",
-    "estop": "emergency stop",
-    "reset": "safety stop reset",
-    "link_loss": "dashboard link lost",
-    "link_restored": "dashboard link restored",
-    "paused": "paused by the therapist",
-    "resumed": "resumed: help ramped back in",
-    "telemetry_dropped": "recording gap: frames not stored",
-    "rom_warning_cleared": "joint back inside its range",
-}
-"""A safety event kind (controller/runtime/safety.py, backend/manager.py) in plain words."""
-
-STOPPING_EVENTS = frozenset(
-    {
-        "rom_stop",
-        "velocity_limit",
-        "drive_fault",
-        "connection_lost",
-        "stale_measurement",
-        "non_finite",
-        "controller_error",
-        "estop",
-    }
-)
-
-QUIET_EVENTS = frozenset({"rom_warning_cleared"})
-"""Events that only close another (a notice's hysteresis): kept in the record, not counted."""
-
-UNASSISTED_FROM = STOPPING_EVENTS | {"paused", "link_loss"}
+UNASSISTED_FROM = frozenset(ROBOT_STOP_KINDS) | {"paused", "link_loss"}
 """Events after which the robot gives no help until a Resume (or the link's return)."""
 
 GROUP_GAP_S = 5.0
@@ -107,14 +72,22 @@ def _rms_mean(values: np.ndarray) -> float | None:
     return float(np.sqrt(np.mean(finite * finite))) if finite.size else None
 
 
+def default_stiffness_ceiling() -> float:
+    """The assistance level's 100 % for controllers without a stiffness ceiling of their own:
+    the optimising controllers' default ``stiffness_max_nm_per_rad``, N m/rad (the
+    controllers' own constant, so the report, the API and the dashboard follow it)."""
+    return STIFFNESS_CEILING_NM_PER_RAD
+
+
 def stiffness_ceiling(session: TherapySession) -> float:
     """The stiffness that counts as 100 % assistance for this session's controller."""
+    fallback = default_stiffness_ceiling()
     k_max = dict(session.controller_params or {}).get("stiffness_max_nm_per_rad")
     try:
-        value = float(k_max) if k_max is not None else STIFFNESS_CEILING_NM_PER_RAD
+        value = float(k_max) if k_max is not None else fallback
     except (TypeError, ValueError):
-        value = STIFFNESS_CEILING_NM_PER_RAD
-    return value if value > 0 else STIFFNESS_CEILING_NM_PER_RAD
+        value = fallback
+    return value if value > 0 else fallback
 
 
 def effort_share_pct(tau_user_rms: float | None, tau_robot_rms: float | None) -> float | None:
@@ -336,16 +309,24 @@ class EventGroup:
 
     @property
     def words(self) -> str:
-        return EVENT_WORDS.get(self.kind, self.kind.replace("_", " "))
+        return _words(self.kind)
+
+    @property
+    def sentence(self) -> str:
+        """The kind's sentence at the worst value (:mod:`controller.runtime.alarms`)."""
+        return event_sentence(
+            self.kind, self.joint, self.worst_value, self.limit, self.message, format_number
+        )
 
     @property
     def stops(self) -> bool:
-        return self.kind in STOPPING_EVENTS
+        return self.kind in ROBOT_STOP_KINDS
 
     def as_dict(self) -> dict[str, Any]:
         return {
             "kind": self.kind,
             "words": self.words,
+            "sentence": self.sentence,
             "joint": self.joint,
             "count": self.count,
             "first_t_s": self.first_t_s,
@@ -367,6 +348,9 @@ class UnassistedSpan:
     """The event kind that began it (a stop, ``estop``, ``paused``, ``link_loss``)."""
     joint: str | None = None
     message: str = ""
+    value: float | None = None
+    """The value and the limit of the event that began it (None: none)."""
+    limit: float | None = None
 
     @property
     def seconds(self) -> float:
@@ -378,10 +362,30 @@ class UnassistedSpan:
             "to_t_s": self.to_t_s,
             "seconds": self.seconds,
             "cause": self.cause,
-            "words": EVENT_WORDS.get(self.cause, self.cause.replace("_", " ")),
+            "words": _words(self.cause),
+            "sentence": event_sentence(
+                self.cause, self.joint, self.value, self.limit, self.message, format_number
+            ),
             "joint": self.joint,
             "message": self.message,
         }
+
+
+def _words(kind: str) -> str:
+    return EVENT_WORDS.get(kind, kind.replace("_", " "))
+
+
+def _span(start: SafetyEvent, to_t_s: float) -> UnassistedSpan:
+    """The stretch that ``start`` began, up to ``to_t_s``."""
+    return UnassistedSpan(
+        float(start.t_s),
+        to_t_s,
+        start.kind,
+        start.joint,
+        start.message,
+        _finite(start.value),
+        _finite(start.limit),
+    )
 
 
 def unassisted_spans(events: Sequence[SafetyEvent], end_t_s: float) -> list[UnassistedSpan]:
@@ -396,23 +400,11 @@ def unassisted_spans(events: Sequence[SafetyEvent], end_t_s: float) -> list[Unas
         elif open_from is not None and (
             e.kind == "resumed" or (open_from.kind == "link_loss" and e.kind == "link_restored")
         ):
-            spans.append(
-                UnassistedSpan(
-                    float(open_from.t_s),
-                    float(e.t_s),
-                    open_from.kind,
-                    open_from.joint,
-                    open_from.message,
-                )
-            )
+            spans.append(_span(open_from, float(e.t_s)))
             open_from = None
     if open_from is not None:
         end = max(float(end_t_s), float(open_from.t_s))
-        spans.append(
-            UnassistedSpan(
-                float(open_from.t_s), end, open_from.kind, open_from.joint, open_from.message
-            )
-        )
+        spans.append(_span(open_from, end))
     return spans
 
 
@@ -421,7 +413,7 @@ def group_events(events: Sequence[SafetyEvent]) -> list[EventGroup]:
     out). The worst value is the one farthest beyond (or nearest to) the limit."""
     groups: dict[tuple[str, str | None], list[SafetyEvent]] = {}
     for e in sorted(events, key=lambda e: (e.t_s, e.id or 0)):
-        if e.kind in QUIET_EVENTS:
+        if e.kind in CLEAR_KINDS:
             continue
         groups.setdefault((e.kind, e.joint), []).append(e)
     out = []
@@ -577,7 +569,7 @@ def settings_in_words(session: TherapySession) -> list[str]:
 def _duration(seconds: float | None) -> str:
     """``1 h 02 min``, ``4 min 05 s``, ``12 s``: how long, as a person says it."""
     if seconds is None or not math.isfinite(seconds):
-        return "–"
+        return MISSING
     s = round(seconds)
     if s >= 3600:
         return f"{s // 3600} h {s % 3600 // 60:02d} min"
@@ -597,9 +589,7 @@ def without_assistance(session: TherapySession, duration_s: float | None) -> dic
         "seconds": sum(s.seconds for s in spans),
         "of_seconds": end,
         "spans": [s.as_dict() for s in spans],
-        "ended_stopped": bool(spans)
-        and spans[-1].cause in STOPPING_EVENTS
-        and spans[-1].to_t_s >= end,
+        "ended_stopped": bool(spans) and spans[-1].cause in STOP_KINDS and spans[-1].to_t_s >= end,
     }
 
 

@@ -6,19 +6,32 @@ writer thread drains the queue, packs the frames into float32 chunks and commits
 batches, together with the per-step metrics it computes as each step ends
 (:mod:`sessions.stepmetrics`), safety events, and the session's counters and heartbeat.
 
+With a **spool** (``spool=``: the loop process's own file of every frame,
+:mod:`controller.runtime.spool`), the writer reads the frames from the spool instead of the queue:
+the store's rows are the spool's rows, in order, so what the server's own queue or the pump could
+drop, the spool still has.
+
 Guarantees:
 
-* **never blocks**: if the writer falls behind (a slow disk, a locked database, a server far
-  away) and ``capacity_frames`` frames are waiting, new frames are dropped and counted; the
-  count is stored in the session (``dropped_frames``) with the next commit, and each run of
-  dropped frames becomes a ``telemetry_dropped`` event with its time span (the session view
-  and the report show it: nothing is lost silently). The server sizes the queue in time
-  (12 s of frames): a writer held up for seconds catches up and loses nothing. Events
-  (safety, patient estimates) are never dropped: they are rare;
-* **at most about a second lost on a crash**: the writer commits at least every
-  ``flush_interval_s`` (0.5 s), so a process killed with SIGKILL while the writer keeps up
-  loses at most ~1 s of telemetry (what waits in the queue beyond that); SQLite's WAL
-  and PostgreSQL keep every committed transaction;
+* **never blocks**: the loop never waits for the recorder (the spool is written by the loop
+  process, the store by this thread). Without a spool, if the writer falls behind and
+  ``capacity_frames`` frames are waiting, new frames are dropped and counted; the count is
+  stored in the session (``dropped_frames``) with the next commit, and each run of dropped
+  frames becomes a ``telemetry_dropped`` event with its time span (the session view and the
+  report show it: nothing is lost silently). With a spool, frames are dropped only where the
+  spool itself could not be written (a full disk): counted the same way, logged at error level,
+  and the event says so. Events (safety, patient estimates) are never dropped: they are rare;
+* **a store fault loses nothing** (with a spool): a commit that fails is reported to
+  ``database.health`` (each success reports the store back) and retried with back-off up to
+  ``max_backoff_s``; meanwhile the writer holds at most ``backlog_chunks`` chunks of frames in
+  memory and leaves the rest in the spool, and once the store takes writes again it commits the
+  backlog chunk by chunk. The spool is deleted only after its every row is committed and the
+  session has ended (:meth:`close`); one the store could not take by then stays on disk for
+  the next start (:func:`sessions.spool_import.import_spools`);
+* **at most about a second lost on a crash** (without a spool): the writer commits at least
+  every ``flush_interval_s`` (0.5 s), so a process killed with SIGKILL while the writer keeps up
+  loses at most ~1 s of telemetry; SQLite's WAL and PostgreSQL keep every committed
+  transaction. With a spool, a crash loses nothing: the restarted server imports the tail;
 * **a dead owner is found**: each commit refreshes the session's heartbeat; the next start
   marks a session whose process died ``interrupted`` (:func:`sessions.repository.mark_interrupted`).
 
@@ -29,13 +42,16 @@ immutable by contract).
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
 import queue
 import threading
 import time
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -44,6 +60,7 @@ from sqlalchemy import insert, update
 from sqlalchemy.exc import DataError, IntegrityError
 
 from controller.model.conventions import JOINTS
+from controller.runtime.spool import SpoolError, SpoolReader
 from controller.runtime.telemetry import PACKED_COLUMNS, TelemetryFrame
 from sessions.db import Database
 from sessions.errors import RecorderError, SessionClosedError, StoreConfigError
@@ -70,6 +87,10 @@ class RecorderStats:
     recorded: int
     chunks: int
     failed_commits: int
+    backlog: int = 0
+    """Frames in the spool (or read from it) not committed yet: what a store fault holds back."""
+    in_memory: int = 0
+    """Of those, the frames read into memory (at most ``backlog_chunks`` chunks)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -123,6 +144,12 @@ class Recorder:
         flush_interval_s: longest time between commits, s (bounds what a crash loses).
         max_chunk_frames: most frames in one stored chunk (200 = 1 s at 200 Hz).
         clock: monotonic time source, s, for the flush schedule (tests inject a fast one).
+        spool: the session's spool file (written by its loop process): the frames are read
+            from there, and :meth:`submit`/:meth:`submit_packed` are ignored; None: frames come
+            through :meth:`submit`.
+        backlog_chunks: with a spool, the most chunks of frames held in memory while the store
+            fails (the rest waits in the spool).
+        max_backoff_s: longest wait between two tries of a failing commit, s.
 
     Raises:
         StoreConfigError: a capacity, interval or chunk size out of range.
@@ -137,7 +164,18 @@ class Recorder:
         flush_interval_s: float = 0.5,
         max_chunk_frames: int = 200,
         clock: Callable[[], float] = time.monotonic,
+        spool: str | Path | None = None,
+        backlog_chunks: int = 10,
+        max_backoff_s: float = 2.0,
     ) -> None:
+        if not (1 <= backlog_chunks <= 1000):
+            raise StoreConfigError(
+                f"recorder.backlog_chunks = {backlog_chunks}: allowed range is 1-1000"
+            )
+        if not (0.1 <= max_backoff_s <= 60.0):
+            raise StoreConfigError(
+                f"recorder.max_backoff_s = {max_backoff_s}: allowed range is 0.1-60 s"
+            )
         if not (1 <= capacity_frames <= 100_000):
             raise StoreConfigError(
                 f"recorder.capacity_frames = {capacity_frames}: allowed range is 1-100000"
@@ -171,6 +209,17 @@ class Recorder:
         self._accepting = False
         self._closed = False
         self._seq = 0
+        self.spool_path = None if spool is None else Path(spool)
+        self.backlog_chunks = backlog_chunks
+        self.max_backoff_s = max_backoff_s
+        self._spool: SpoolReader | None = None
+        # writer thread only:
+        self._spool_read = 0  # spool rows taken into memory
+        self._spool_committed = 0  # spool rows stored
+        self._spool_rows = 0  # spool rows the header counted at the last look
+        self._spool_lost_seen = 0
+        self._spool_behind = False
+        self.spool_deleted = False
 
     # -- the loop's side: cheap and never blocking ---------------------------------------------
 
@@ -186,8 +235,13 @@ class Recorder:
         :data:`~controller.runtime.telemetry.PACKED_COLUMNS` order): no unpacking and repacking."""
         return self._offer(np.asarray(row, dtype=np.float32))
 
+    @property
+    def spooled(self) -> bool:
+        """The frames come from the loop's spool (:meth:`submit` is ignored)."""
+        return self.spool_path is not None
+
     def _offer(self, item: TelemetryFrame | NDArray[np.float32]) -> bool:
-        if not self._accepting:
+        if not self._accepting or self.spool_path is not None:
             return False
         if self._submitted - self._dropped - self._taken >= self.capacity_frames:
             self._submitted += 1
@@ -203,7 +257,7 @@ class Recorder:
     def note_lost(self, count: int, first_t_s: float, last_t_s: float) -> None:
         """Frames lost before they reached this recorder (a reader that fell a whole ring
         behind): counted and recorded as a gap like the recorder's own drops."""
-        if count <= 0:
+        if count <= 0 or self.spool_path is not None:  # the spool has them
             return
         self._submitted += count
         self._dropped += count
@@ -276,9 +330,15 @@ class Recorder:
         Raises:
             NotFoundError: no such session.
             SessionClosedError: the session has ended.
+            RecorderError: the spool cannot be read.
         """
         if self._thread is not None:
             return self
+        if self.spool_path is not None and self._spool is None:
+            try:
+                self._spool = SpoolReader(self.spool_path)
+            except SpoolError as err:
+                raise RecorderError(f"recorder of session {self.session_id}: {err}") from err
         with self.database.transaction() as db:
             session = get_session(db, self.session_id, lock=True)
             if session.state in TERMINAL_STATES:
@@ -320,13 +380,37 @@ class Recorder:
                     f"recorder of session {self.session_id}: the writer did not finish within "
                     f"{timeout_s} s"
                 )
-        self._closed = True
+        if not self._closed:
+            self._closed = True
+            self._release_spool()
         if self._error is not None:
+            kept = (
+                f"; {self._spool_rows - self._spool_committed} frames kept in the spool "
+                f"{self.spool_path} for the next start"
+                if self.spool_path is not None and not self.spool_deleted
+                else ""
+            )
             raise RecorderError(
                 f"recorder of session {self.session_id}: {self._failed_commits} commit(s) "
-                f"failed; {self._dropped + self._lost} frames not recorded"
+                f"failed; {self._dropped + self._lost} frames not recorded{kept}"
             ) from self._error
         return self.stats
+
+    def _release_spool(self) -> None:
+        """After the writer's end: delete the spool once its every row is stored."""
+        spool, self._spool = self._spool, None
+        if spool is None:
+            return
+        try:
+            rows = spool.header().rows
+        except OSError:
+            rows = -1
+        finally:
+            spool.close()
+        if self._error is None and rows == self._spool_committed and self.spool_path is not None:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(self.spool_path)
+            self.spool_deleted = True
 
     @property
     def stats(self) -> RecorderStats:
@@ -336,6 +420,8 @@ class Recorder:
             recorded=self._recorded,
             chunks=self._chunks,
             failed_commits=self._failed_commits,
+            backlog=max(0, self._spool_rows - self._spool_committed),
+            in_memory=self._spool_read - self._spool_committed,
         )
 
     def __enter__(self) -> Recorder:
@@ -361,7 +447,10 @@ class Recorder:
         stopping = False
         while True:
             try:
-                item: Any = self._queue.get(timeout=_POLL_S)
+                if stopping or self._spool_behind:  # a backlog waits: no pause
+                    item: Any = self._queue.get_nowait()
+                else:
+                    item = self._queue.get(timeout=_POLL_S)
             except queue.Empty:
                 item = None
             while item is not None:
@@ -385,9 +474,12 @@ class Recorder:
                     item = self._queue.get_nowait()
                 except queue.Empty:
                     item = None
-            if stopping and w.step_rows:
+            caught_up = self._read_spool(w)
+            self._spool_behind = not caught_up
+            last = stopping and caught_up
+            if last and w.step_rows:
                 self._finish_step(w)
-            self._route_estimates(w, final=stopping)
+            self._route_estimates(w, final=last)
             due = self._clock() - last_commit >= self.flush_interval_s
             if not (due or stopping or w.flushes or len(w.rows) >= self.max_chunk_frames):
                 continue
@@ -395,20 +487,66 @@ class Recorder:
             for _ in range(3 if stopping and not ok else 0):
                 time.sleep(0.2)
                 ok = self._commit(w)
+            if stopping and not ok:
+                last = True  # the store is gone at the end: what is left stays in the spool
             if ok:
                 w.clear_committed()
                 backoff_s = 0.0
             else:
-                self._shed(w)
-                backoff_s = min(1.0, max(0.1, 2.0 * backoff_s))
-                if not stopping:
-                    time.sleep(backoff_s)  # the queue fills meanwhile: drops are counted
+                if self._spool is None:
+                    self._shed(w)
+                backoff_s = min(self.max_backoff_s, max(0.1, 2.0 * backoff_s))
+                if not last:
+                    # without a spool the queue fills meanwhile (drops are counted); with
+                    # one, the frames wait in the spool
+                    time.sleep(backoff_s)
             last_commit = self._clock()
-            for marker in w.flushes:
-                marker.done.set()
-            w.flushes.clear()
-            if stopping:
+            if caught_up or not ok:
+                for marker in w.flushes:
+                    marker.done.set()
+                w.flushes.clear()
+            if last:
                 return
+
+    def _read_spool(self, w: _WriterState) -> bool:
+        """Take the spool's new rows into memory, at most :attr:`backlog_chunks` chunks
+        uncommitted; record frames the spool could not write. True: nothing more waits."""
+        spool = self._spool
+        if spool is None:
+            return True
+        try:
+            header = spool.header()
+        except OSError as err:  # a spool that cannot be read stays where it is
+            log.error("recorder of session %s: spool unreadable: %s", self.session_id, err)
+            return True
+        self._spool_rows = header.rows
+        if header.lost > self._spool_lost_seen:
+            count = header.lost - self._spool_lost_seen
+            self._spool_lost_seen = header.lost
+            self._dropped += count  # the writer owns this counter when the frames are spooled
+            first, last = header.lost_first_t_s, header.lost_last_t_s
+            message = (
+                f"{count} telemetry frames not stored, {first:.3f}-{last:.3f} s: the loop "
+                "could not write its spool (disk full?)"
+            )
+            log.error("session %s: %s", self.session_id, message)
+            w.safety.append(
+                _safety_values("telemetry_dropped", first, None, float(count), None, message)
+            )
+        room = self.backlog_chunks * self.max_chunk_frames - len(w.rows)
+        n = min(header.rows - self._spool_read, max(0, room))
+        if n > 0:
+            try:
+                rows = spool.read(self._spool_read, self._spool_read + n)
+            except OSError as err:
+                log.error("recorder of session %s: spool unreadable: %s", self.session_id, err)
+                return True
+            self._spool_read += n
+            self._submitted += n
+            self._taken += n
+            for row in rows:
+                self._take_row(w, row)
+        return self._spool_read >= header.rows
 
     def _take_row(self, w: _WriterState, row: NDArray[np.float32]) -> None:
         """A new frame: into the uncommitted chunk and into its step's metrics."""
@@ -494,11 +632,16 @@ class Recorder:
         except Exception as err:  # the loop must go on: keep the data, retry, count losses
             self._failed_commits += 1
             self._error = err
-            log.warning("recorder of session %s: commit failed: %s", self.session_id, err)
+            reason = str(getattr(err, "orig", None) or err).splitlines()[0][:200]
+            self.database.health.report_failure(reason)
+            log.warning("recorder of session %s: commit failed: %s", self.session_id, reason)
             return False
+        self.database.health.report_ok()
         self._seq += len(chunks)
         self._chunks += len(chunks)
         self._recorded += frames
+        if self._spool is not None:
+            self._spool_committed += frames
         self._error = None
         return True
 

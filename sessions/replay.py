@@ -29,7 +29,7 @@ from controller.errors import ConfigError
 from controller.model.conventions import JOINTS
 from controller.model.exoskeleton import CONFIGURATIONS
 from controller.sim.metrics import LAST_STEPS
-from controller.sim.patient import PRESETS
+from controller.system.patient import PRESETS
 from sessions.errors import StoreConfigError
 from sessions.models import TherapySession
 from sessions.progress import active_joints, present_joints, step_series
@@ -246,8 +246,8 @@ def plan_replay(
 def _replay_leg_class() -> type:
     """A simulated leg whose patient uses the recorded impedance of each step (built late:
     the simulator pulls in the numerical stack)."""
-    from controller.sim.patient import StepImpedance
-    from controller.sim.simulator import SimulatedLeg
+    from controller.system.leg import SimulatedLeg
+    from controller.system.patient import StepImpedance
 
     class RecordedPatientLeg(SimulatedLeg):
         recorded: tuple[NDArray[np.float64], NDArray[np.float64]]
@@ -263,7 +263,7 @@ def _replay_leg_class() -> type:
 
 
 def simulate_plan(plan: ReplayPlan) -> Any:
-    """The replay's :class:`~controller.sim.simulator.SimulationResult`."""
+    """The replay's :class:`~controller.system.result.SimulationResult`."""
     from controller.sim.scenario import build_scenario
     from controller.sim.simulator import Simulator
 
@@ -334,18 +334,6 @@ def run_replay(plan: ReplayPlan) -> dict[str, Any]:
         },
         "wall_time_s": result.wall_time_s,
     }
-
-
-def replay_session(
-    db: Session,
-    session_id: int,
-    *,
-    alpha: float | None = None,
-    beta: float | None = None,
-    controller: str | None = None,
-) -> dict[str, Any]:
-    """:func:`plan_replay` then :func:`run_replay`, in this process."""
-    return run_replay(plan_replay(db, session_id, alpha=alpha, beta=beta, controller=controller))
 
 
 def plot_replay(replay: Mapping[str, Any], path: str) -> None:

@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 from sqlalchemy.orm import Session
 
 from controller.model.conventions import JOINTS, model_rad_to_clinical_deg, model_rate_to_clinical
+from sessions.formatting import MISSING, format_number
 from sessions.models import StepMetric, TherapySession
 from sessions.outcomes import group_changes, group_events
 from sessions.progress import (
@@ -59,7 +60,7 @@ MAX_TABLE_ROWS = 30
 def _when(iso: str | None) -> str:
     """``2026-12-17 10:32:05 UTC`` from an ISO time (no microseconds on a page)."""
     if not iso:
-        return "—"
+        return MISSING
     return datetime.fromisoformat(iso).strftime("%Y-%m-%d %H:%M:%S UTC")
 
 
@@ -82,7 +83,7 @@ def _patient(session: TherapySession, identifiable: bool) -> dict[str, Any]:
 
 
 def summary(db: Session, session_id: int, *, identifiable: bool = False) -> dict[str, Any]:
-    """The JSON summary of a session (see the README for its keys).
+    """The JSON summary of a session (its keys: docs/cli.md, "Sessions").
 
     Raises:
         NotFoundError: no such session.
@@ -248,10 +249,10 @@ def _mean_by_tick(
 
 
 def _fmt(v: Any, digits: int = 3) -> str:
-    if v is None:
-        return "—"
-    if isinstance(v, float):
-        return f"{v:.{digits}g}" if abs(v) < 1e4 else f"{v:.3e}"
+    """A table cell: a number as :func:`~sessions.formatting.format_number` writes it, a
+    parameter's list of numbers in brackets, anything else as text."""
+    if v is None or isinstance(v, float):
+        return format_number(v, digits)
     if isinstance(v, list | tuple):
         return "[" + ", ".join(_fmt(x, digits) for x in v) + "]"
     return str(v)
@@ -277,7 +278,7 @@ def _summary_page(info: dict[str, Any]) -> Figure:
             95,
             subsequent_indent="    ",
         ),
-        f"Preset: {s['preset'] or '—'}    Software: {s['software_version']}",
+        f"Preset: {s['preset'] or MISSING}    Software: {s['software_version']}",
         f"Telemetry: {s['recorded_frames']} frames in {s['telemetry_chunks']} chunks, {s['dropped_frames']} dropped",
         f"Parameter changes: {len(info['parameter_changes'])}    Safety events: {len(info['safety_events'])}",
         "Export: pseudonymous (code only)" if info["pseudonymous"] else "Export: IDENTIFIABLE",
@@ -457,7 +458,7 @@ def _table_pages(session: TherapySession, identifiable: bool) -> list[Figure]:
         [
             _span(g.first_t_s, g.last_t_s),
             g.kind,
-            g.joint or "—",
+            g.joint or MISSING,
             str(g.count),
             _fmt(g.worst_value),
             _fmt(g.limit),
@@ -504,7 +505,7 @@ def _table_pages(session: TherapySession, identifiable: bool) -> list[Figure]:
 def _span(first: float | None, last: float | None) -> str:
     """``12.3`` or ``12.3-15.0``: when one change or a run of them happened, s."""
     if first is None:
-        return "—"
+        return MISSING
     if last is None or abs(last - first) < 0.05:
         return f"{first:.1f}"
     return f"{first:.1f}-{last:.1f}"

@@ -566,6 +566,55 @@ def mark_interrupted(
     return marked
 
 
+def mark_interrupted_span(
+    db: Session,
+    session_id: int,
+    *,
+    first_tick: int,
+    last_tick: int,
+    first_t_s: float,
+    last_t_s: float,
+    frames: int,
+    imported: int,
+    now: datetime | None = None,
+) -> bool:
+    """Mark an active session whose server died ``interrupted``, with the span its loop's
+    spool held (:mod:`sessions.spool_import`). Returns False for a session that had ended.
+
+    The end time is the spool's last frame (the session's start plus its last time), else the
+    last heartbeat.
+    """
+    session = db.get(TherapySession, session_id)
+    if session is None or session.state not in {s.value for s in ACTIVE_STATES}:
+        return False
+    ended = session.heartbeat_at or now or utcnow()
+    if session.started_at is not None and frames > 0 and last_t_s == last_t_s:
+        ended = session.started_at + timedelta(seconds=max(0.0, last_t_s))
+    span = (
+        f"ticks {first_tick}-{last_tick} ({first_t_s:.3f}-{last_t_s:.3f} s, {frames} frames)"
+        if frames > 0
+        else "no frames"
+    )
+    result = cast(
+        "CursorResult[Any]",
+        db.execute(
+            update(TherapySession)
+            .where(TherapySession.id == session_id, TherapySession.state == session.state)
+            .values(
+                state=SessionState.INTERRUPTED.value,
+                ended_at=ended,
+                end_reason=(
+                    f"the process that ran it ({session.owner_host or 'unknown host'}, pid "
+                    f"{session.owner_pid}) ended without closing it; found at start-up. "
+                    f"The loop's spool held {span}; {imported} frames were imported from it"
+                ),
+            ),
+        ),
+    )
+    db.expire_all()
+    return bool(result.rowcount)
+
+
 def telemetry_chunk_count(db: Session, session_id: int) -> int:
     """How many telemetry chunks a session has."""
     return int(

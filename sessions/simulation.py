@@ -1,4 +1,4 @@
-"""Simulated sessions: a whole :class:`~controller.sim.simulator.SimulationResult` into the store.
+"""Simulated sessions: a whole :class:`~controller.system.result.SimulationResult` into the store.
 
 Tests, benchmarks and the API's "simulate" button build realistic sessions this way: the
 telemetry frames the loop would have streamed (:func:`controller.runtime.telemetry.frames_from_result`)
@@ -18,8 +18,8 @@ from sqlalchemy.orm import Session
 
 from controller.runtime.telemetry import PACKED_COLUMNS, frames_from_result
 from controller.sim.scenario import Scenario
-from controller.sim.simulator import SimulationResult
 from controller.sim.summary import summarize
+from controller.system.result import SimulationResult
 from sessions.models import Patient, TherapySession, User
 from sessions.repository import (
     CUSTOM_CONFIGURATION,

@@ -19,7 +19,7 @@ import pytest
 from can.interfaces import virtual
 
 from controller.hardware.settings import CanSettings
-from controller.sim.simulator import SimulationSetup
+from controller.system.setup import SimulationSetup
 
 
 class ExpectedThreadErrors:

@@ -66,6 +66,10 @@ class PostgresServer:
         )  # fmt: skip
         if init.returncode != 0:
             raise RuntimeError(f"initdb failed: {init.stderr.strip() or init.stdout.strip()}")
+        self._pg_start()
+
+    def _pg_start(self) -> None:
+        data = self.root / "data"
         options = (
             f"-h 127.0.0.1 -p {self.port} -k {self.root} "
             "-c fsync=off -c synchronous_commit=off -c full_page_writes=off"
@@ -81,6 +85,18 @@ class PostgresServer:
                 else ""
             )
             raise RuntimeError(f"pg_ctl start failed: {started.stderr.strip()} {log[-2000:]}")
+
+    def halt(self) -> None:
+        """Stop the server, keeping its data (a fast shutdown: every connection is cut), as
+        a clinic's database server that goes away mid-session."""
+        self._run(str(self.bindir / "pg_ctl"), "-D", str(self.root / "data"), "-m", "fast",
+                  "-w", "stop")  # fmt: skip
+
+    def resume(self) -> None:
+        """Start it again after :meth:`halt` (nothing to do while it runs)."""
+        running = self._run(str(self.bindir / "pg_ctl"), "-D", str(self.root / "data"), "status")
+        if running.returncode != 0:
+            self._pg_start()
 
     def stop(self) -> None:
         self._run(

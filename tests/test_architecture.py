@@ -1,5 +1,7 @@
-"""The layout holds: no import cycles, the core stands alone, the docs' package table matches
-the tree, no module re-exports through ``__getattr__``, and ``--help`` stays light."""
+"""The layout holds: the packages stand in one order of layers (an import, at any depth of a
+module, goes only down), no import cycles, the core stands alone, the docs' package table
+matches the tree and names every module, no module re-exports through ``__getattr__``, and
+``--help`` stays light."""
 
 from __future__ import annotations
 
@@ -130,18 +132,119 @@ def test_no_module_getattr() -> None:
         ), f"{name} defines a module __getattr__"
 
 
-def test_architecture_table_matches_the_tree() -> None:
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("controller.errors",),
+    ("controller.types", "controller.validation", "controller.registry"),
+    ("controller.model",),
+    ("controller.system",),
+    ("controller.phase", "controller.estimation"),
+    ("controller.control",),
+    ("controller.runtime",),
+    ("controller.hardware",),
+    ("controller.sim", "controller.analysis"),
+    ("controller.bench",),
+    ("controller.cli",),
+    ("controller.__main__",),
+    ("sessions",),
+    ("backend",),
+)
+"""The order of the packages, lowest first: a module imports only from its own package, from
+lower layers, or from the package root ``controller`` (its version). The names of one layer
+are independent of each other. docs/architecture.md lists the same order."""
+
+
+def _layer_of(name: str) -> tuple[int, str] | None:
+    """(layer index, layer entry) of module ``name``; None outside the table."""
+    for index, layer in enumerate(LAYERS):
+        for entry in layer:
+            if name == entry or name.startswith(entry + "."):
+                return index, entry
+    return None
+
+
+def _all_imports(tree: ast.Module, name: str, is_package: bool) -> list[tuple[int, str]]:
+    """(line, module) of every import in the module, at any depth: in functions, in
+    ``TYPE_CHECKING`` blocks, relative ones resolved."""
+    package = name if is_package else name.rpartition(".")[0]
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found += [(node.lineno, a.name) for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = package.split(".")
+                parts = parts[: len(parts) - node.level + 1]
+                base = ".".join([*parts, *([base] if base else [])])
+            found.append((node.lineno, base))
+            found += [(node.lineno, f"{base}.{a.name}") for a in node.names]
+    return found
+
+
+def _layer_violations(modules: dict[str, Path]) -> list[str]:
+    bad = []
+    for name, path in sorted(modules.items()):
+        if name == "controller":
+            continue  # the root package: its version, no imports
+        own = _layer_of(name)
+        assert own is not None, f"{name}: in no layer of LAYERS"
+        tree = ast.parse(path.read_text("utf-8"))
+        for line, target in _all_imports(tree, name, path.name == "__init__.py"):
+            there = _layer_of(target)
+            if there is None or there[1] == own[1]:
+                continue  # a third-party module, the root package, or its own package
+            if there[0] >= own[0]:  # up, or sideways within a layer
+                bad.append(f"{name}:{line}: {own[1]} imports {there[1]}")
+    return sorted(set(bad))
+
+
+def test_packages_import_only_lower_layers() -> None:
+    assert _layer_violations(_modules()) == []
+
+
+def test_layer_check_sees_an_import_inside_a_function(tmp_path: Path) -> None:
+    # the check itself can fail: the model reaching up into the simulator, in a function
+    module = tmp_path / "up.py"
+    module.write_text("def f():\n    from controller.sim.simulator import Simulator\n")
+    assert _layer_violations({"controller.model.up": module}) != []
+
+
+def test_the_docs_list_the_layers_in_order() -> None:
     text = (REPO / "docs" / "architecture.md").read_text("utf-8")
-    listed = set(
-        re.findall(r"^\| `((?:controller|backend|sessions)(?:/[a-z_]+)*)/` \|", text, re.M)
+    section = text.split("\n## Layers\n", 1)[1].split("\n## ", 1)[0]
+    rows = re.findall(r"^\d+\. (.*)$", section, re.M)
+    listed = [
+        tuple(p.replace("/", ".") for p in re.findall(r"`([a-z_/]+)`", row.partition(":")[0]))
+        for row in rows
+    ]
+    assert listed == list(LAYERS)
+
+
+def _package_rows() -> dict[str, str]:
+    """The package table of docs/architecture.md: package folder → its modules cell."""
+    text = (REPO / "docs" / "architecture.md").read_text("utf-8")
+    return dict(
+        re.findall(
+            r"^\| `((?:controller|backend|sessions)(?:/[a-z_]+)*)/` \|.*\|([^|\n]*)\|$", text, re.M
+        )
     )
+
+
+def test_architecture_table_matches_the_tree() -> None:
     packages = {
         str(p.parent.relative_to(REPO))
         for top in PACKAGES
         for p in (REPO / top).rglob("__init__.py")
         if "migrations" not in p.parts
     }
-    assert listed == packages
+    assert set(_package_rows()) == packages
+
+
+def test_architecture_table_names_every_module() -> None:
+    for package, cell in _package_rows().items():
+        named = set(re.findall(r"`([a-z_0-9]+)`", cell))
+        modules = {p.stem for p in (REPO / package).glob("*.py") if p.name != "__init__.py"}
+        assert named == modules, f"{package}/: docs/architecture.md names {sorted(named)}"
 
 
 HELP_PROBE = """

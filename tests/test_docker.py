@@ -1,9 +1,11 @@
 """The container files (docker/): what can be checked without Docker, which does not run here.
 
 The image's command is the README's ``exotutor serve``; every EXOTUTOR_* variable the
-Dockerfile and the compose file set is a setting the server reads; the compose file parses
-and wires PostgreSQL, its volume and the secrets; the entrypoint turns secret files into
-the variables; the build step that compiles the numba kernels really fills the cache dir.
+Dockerfile and the compose file set is a setting the server reads, and together they make a
+server that starts (TLS at the proxy, trusted hosts, a key); the compose file parses and
+wires PostgreSQL, its volume and the secrets, and a TLS proxy that is the only service with
+published ports (no 3D view port); the entrypoint turns secret files into the variables; the
+build step that compiles the numba kernels really fills the cache dir.
 """
 
 from __future__ import annotations
@@ -68,6 +70,11 @@ def compose() -> dict:
     return yaml.safe_load(COMPOSE.read_text())
 
 
+def substitute(value: str) -> str:
+    """Compose's ``${NAME:-default}`` with nothing set: the default."""
+    return re.sub(r"\$\{[A-Z_]+:-([^}]*)\}", r"\1", value)
+
+
 def test_the_image_runs_the_readmes_serve_as_a_user_with_a_healthcheck() -> None:
     steps = instructions()
     words = [w for w, _ in steps]
@@ -105,7 +112,7 @@ def test_every_variable_the_files_set_is_a_setting_the_server_reads() -> None:
             if name.startswith("EXOTUTOR_"):
                 assert name in known, f"{where} sets {name}, which nothing reads"
     # and the values parse as the server parses them (production, no default key allowed)
-    values = {k: str(v) for k, v in {**env, **app}.items() if k.startswith("EXOTUTOR_")}
+    values = {k: substitute(str(v)) for k, v in {**env, **app}.items() if k.startswith("EXOTUTOR_")}
     for file_var, target in SECRET_FILES.items():
         values.pop(file_var, None)
         if target.startswith("EXOTUTOR_"):
@@ -118,9 +125,45 @@ def test_every_variable_the_files_set_is_a_setting_the_server_reads() -> None:
     finally:
         os.environ.clear()
         os.environ.update(old)
-    settings.check_deployable()
+    settings.check_deployable()  # off loopback: TLS at the proxy, trusted hosts, the key
     assert settings.mode == "production" and settings.host == "0.0.0.0"
     assert settings.database_url == "postgresql+psycopg://exotutor@db:5432/exotutor"
+    assert settings.viser_host == "127.0.0.1"  # the 3D view's own port is never published
+    assert settings.behind_proxy and settings.host_names() == ["exotutor.hospital.example"]
+    # the image alone, without compose's proxy and names, refuses to serve on the network
+    image_only = {k: v for k, v in env.items() if k.startswith("EXOTUTOR_")}
+    image_only.pop(DATA_DIR_ENV, None)
+    bare = Settings(**{k.removeprefix("EXOTUTOR_").lower(): v for k, v in image_only.items()})
+    problems = " ".join(bare.deployment_problems())
+    for needed in ("EXOTUTOR_SECRET_KEY", "EXOTUTOR_TRUSTED_HOSTS", "EXOTUTOR_BEHIND_PROXY"):
+        assert needed in problems, problems
+
+
+def test_only_the_tls_proxy_publishes_ports_and_no_viser_port_anywhere() -> None:
+    doc = compose()
+    services = doc["services"]
+    published = {name: s.get("ports", []) for name, s in services.items()}
+    assert [n for n, p in published.items() if p] == ["proxy"], published
+    assert sorted(str(p).split(":")[-1] for p in published["proxy"]) == ["443", "80"]
+    text = COMPOSE.read_text() + DOCKERFILE.read_text()
+    assert "8080" not in text and "VISER_HOST" not in text
+    proxy, app = services["proxy"], services["app"]
+    # the proxy's fixed address is the one the app believes forwarded headers from
+    address = proxy["networks"]["front"]["ipv4_address"]
+    assert app["environment"]["EXOTUTOR_BEHIND_PROXY"] == address
+    subnet = doc["networks"]["front"]["ipam"]["config"][0]["subnet"]
+    import ipaddress
+
+    assert ipaddress.ip_address(address) in ipaddress.ip_network(subnet)
+    assert doc["networks"]["back"]["internal"] is True  # the database is not on the front
+    assert "back" in services["db"]["networks"] and "front" not in services["db"]["networks"]
+    # the proxy mounts the hospital's certificate and a Caddyfile that uses it
+    mounts = {v.split(":")[1]: v.split(":")[0] for v in proxy["volumes"]}
+    assert mounts["/certs"] == "./certs" and (DOCKER / "certs").is_dir()
+    caddyfile = (DOCKER / mounts["/etc/caddy/Caddyfile"]).read_text()
+    assert "tls /certs/server.crt /certs/server.key" in caddyfile
+    assert re.search(r"reverse_proxy app:8000\b", caddyfile)
+    assert "8000" in [str(p) for p in app["expose"]]
 
 
 def test_the_compose_file_wires_postgres_its_volume_and_the_secrets() -> None:
@@ -146,7 +189,7 @@ def test_the_compose_file_wires_postgres_its_volume_and_the_secrets() -> None:
     assert db["environment"]["POSTGRES_USER"] in url and db["environment"]["POSTGRES_DB"] in url
     for secret in secrets.values():
         assert (DOCKER / secret["file"]).parent.is_dir()
-    assert "EXPOSE 8000" in DOCKERFILE.read_text() and "8000:8000" in app["ports"]
+    assert "EXPOSE 8000" in DOCKERFILE.read_text() and "ports" not in app
 
 
 def test_the_entrypoint_turns_secret_files_into_variables(tmp_path: Path) -> None:

@@ -9,29 +9,42 @@ import re
 import pytest
 
 from controller.control.base import CONTROLLER_KINDS
+from controller.runtime.alarms import EVENT_WORDS, SAFETY_STATES
 from controller.sim.cohort import AXES
 from controller.sim.studies import SEED_TABLE_9, SEED_TABLE_10
-from sessions.outcomes import EVENT_WORDS
 from tests.paths import REPO
 
 DOCS = REPO / "docs"
-GUIDES = (
-    "therapist-guide.md",
-    "researcher-guide.md",
-    "api.md",
-    "safety-and-intended-use.md",
-    "reproducing-the-seed.md",
-)
+PAGES = sorted(p.name for p in DOCS.glob("*.md"))
+README_MAX_LINES = 200
+"""The README is read in five minutes; the reference lives in docs/."""
+ISSUE_NUMBER = re.compile(r"\bissues? \d+", re.IGNORECASE)
 
 
 def read(name: str) -> str:
     return (DOCS / name).read_text(encoding="utf-8")
 
 
-@pytest.mark.parametrize("name", GUIDES)
-def test_each_guide_exists_and_the_readme_links_it(name: str) -> None:
+def readme() -> str:
+    return (REPO / "README.md").read_text(encoding="utf-8")
+
+
+@pytest.mark.parametrize("name", PAGES)
+def test_each_page_has_content_and_the_readme_links_it(name: str) -> None:
     assert len(read(name)) > 500
-    assert f"docs/{name}" in (REPO / "README.md").read_text(encoding="utf-8")
+    assert f"(docs/{name})" in readme()
+
+
+def test_the_readme_is_short_and_links_the_reference() -> None:
+    assert len(readme().splitlines()) <= README_MAX_LINES
+    for page in ("cli.md", "performance.md", "reproducing-the-seed.md", "architecture.md"):
+        assert f"(docs/{page})" in readme()
+
+
+@pytest.mark.parametrize("name", ["README.md", *(f"docs/{p}" for p in PAGES)])
+def test_the_docs_describe_the_code_not_its_history(name: str) -> None:
+    text = (REPO / name).read_text(encoding="utf-8")
+    assert not ISSUE_NUMBER.findall(text), f"{name} names an issue: {ISSUE_NUMBER.findall(text)}"
 
 
 @pytest.mark.parametrize("kind", list(CONTROLLER_KINDS))
@@ -53,10 +66,7 @@ def test_the_therapist_guide_names_every_safety_event_and_badge_as_the_screen_sh
     text = read("therapist-guide.md")
     for kind, words in EVENT_WORDS.items():
         assert words in text, f"{kind}: {words!r}"
-    live = (REPO / "frontend" / "js" / "live.js").read_text()
-    states = re.search(r"SAFETY_STATES = \[([^\]]*)\]", live)
-    assert states is not None
-    for state in re.findall(r'"([a-z]+)"', states.group(1)):
+    for state in SAFETY_STATES:
         assert f"`{state}`" in text, state
 
 

@@ -21,7 +21,26 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.control.rollout import EFFORT_TOTAL
+from controller.control.rollout import (
+    EFFORT_TOTAL,
+    H_USER_B,
+    H_USER_K,
+    J_ACTIVE,
+    J_ALPHA,
+    J_BETA,
+    J_DAMPING,
+    J_PASSIVE_B,
+    J_PASSIVE_K,
+    J_PASSIVE_REST,
+    J_STIFFNESS0,
+    J_USER_TAU,
+    S_DT,
+    S_EFFORT_MODE,
+    S_STIFFNESS_MAX,
+    S_SUBSTEPS,
+    S_TOLERANCE_RAD,
+    RolloutProblem,
+)
 from controller.model import dynamics as dyn
 
 Vector = NDArray[np.float64]
@@ -79,25 +98,12 @@ def _forward_dynamics(ca: Any, k: Vector, q: list[Any], w: list[Any], t: list[An
 class CasadiStiffnessProblem:
     """One CasADi solver for a fixed configuration; :meth:`solve` takes a tick's data.
 
-    Args mirror :func:`~controller.control.rollout.mpc_solve`'s constant part: leg constants,
-    horizon (ticks), tick and sub-steps, actuated joints, robot damping, passive springs,
-    weights, effort mode and tolerance, the stiffness bound.
+    ``template``: a problem of :func:`~controller.control.rollout.mpc_solve`'s, whose constant
+    part the solver is built for: leg constants, horizon, tick and sub-steps, actuated joints,
+    robot damping, passive springs, weights, effort mode and tolerance, the stiffness bound.
     """
 
-    k: Vector
-    horizon: int
-    dt: float
-    substeps: int
-    active: NDArray[np.bool_]
-    robot_b: Vector
-    passive_k: Vector
-    passive_b: Vector
-    passive_rest: Vector
-    alpha: Vector
-    beta: Vector
-    effort_mode: int
-    tolerance_rad: float
-    stiffness_max: float
+    template: RolloutProblem
     solver: str = "sqp"
     """``sqp`` (SQP, CasADi's own QP solver qrqp), ``sqp-qpoases`` or ``ipopt``."""
     hessian: str = "limited-memory"
@@ -106,7 +112,21 @@ class CasadiStiffnessProblem:
     def __post_init__(self) -> None:
         import casadi as ca
 
-        n, idx = self.horizon, np.flatnonzero(self.active)
+        joint, scalar = self.template.joint, self.template.scalar
+        self.k = self.template.leg.copy()
+        self.horizon = self.template.horizon.shape[1]
+        self.dt = float(scalar[S_DT])
+        self.substeps = int(scalar[S_SUBSTEPS])
+        self.robot_b = joint[J_DAMPING].copy()
+        self.passive_k = joint[J_PASSIVE_K].copy()
+        self.passive_b = joint[J_PASSIVE_B].copy()
+        self.passive_rest = joint[J_PASSIVE_REST].copy()
+        self.alpha = joint[J_ALPHA].copy()
+        self.beta = joint[J_BETA].copy()
+        self.effort_mode = int(scalar[S_EFFORT_MODE])
+        self.tolerance_rad = float(scalar[S_TOLERANCE_RAD])
+        self.stiffness_max = float(scalar[S_STIFFNESS_MAX])
+        n, idx = self.horizon, np.flatnonzero(joint[J_ACTIVE])
         self._idx = idx
         x = ca.SX.sym("K", len(idx))
         x0 = ca.SX.sym("x0", 6)
@@ -123,7 +143,7 @@ class CasadiStiffnessProblem:
         nlp = {"x": x, "p": params, "f": cost}
         quiet: dict[str, Any] = {"print_time": False, "error_on_fail": False}
         if self.solver == "ipopt":
-            options = quiet | {"ipopt.print_level": 0, "ipopt.sb": "yes"}
+            options: dict[str, Any] = quiet | {"ipopt.print_level": 0, "ipopt.sb": "yes"}
             options["ipopt.hessian_approximation"] = self.hessian
             self._solver = ca.nlpsol("stiffness", "ipopt", nlp, options)
         else:
@@ -180,44 +200,30 @@ class CasadiStiffnessProblem:
                     cost += self.beta[i] * (spring * spring + tol2 * gains[i] ** 2)
         return cost
 
-    def _params(
-        self, x0: Vector, q_ref: NDArray[np.float64], user_tau: Vector, user_k: Any, user_b: Any
-    ) -> Vector:
+    def _params(self, problem: RolloutProblem) -> Vector:
+        """A tick's data (start, reference, held torque, patient impedance) as the solver's
+        parameter vector."""
         return np.concatenate(
             [
-                x0,
-                np.asarray(q_ref).ravel(order="F"),
-                user_tau,
-                np.asarray(user_k).ravel(order="F"),
-                np.asarray(user_b).ravel(order="F"),
+                problem.x0,
+                problem.q_ref.ravel(order="F"),
+                problem.joint[J_USER_TAU],
+                problem.horizon[H_USER_K].ravel(order="F"),
+                problem.horizon[H_USER_B].ravel(order="F"),
             ]
         )
 
-    def cost(
-        self,
-        stiffness: Vector,
-        x0: Vector,
-        q_ref: NDArray[np.float64],
-        user_tau: Vector,
-        user_k: NDArray[np.float64],
-        user_b: NDArray[np.float64],
-    ) -> float:
-        """J at a held stiffness (3,), for the check that both formulations agree."""
-        p = self._params(x0, q_ref, user_tau, user_k, user_b)
-        return float(self._cost(np.asarray(stiffness)[self._idx], p))
+    def cost(self, stiffness: Vector, problem: RolloutProblem) -> float:
+        """J at a held stiffness (3,) on ``problem``'s tick, for the check that both
+        formulations agree."""
+        return float(self._cost(np.asarray(stiffness)[self._idx], self._params(problem)))
 
-    def solve(
-        self,
-        warm: Vector,
-        x0: Vector,
-        q_ref: NDArray[np.float64],
-        user_tau: Vector,
-        user_k: NDArray[np.float64],
-        user_b: NDArray[np.float64],
-    ) -> tuple[Vector, float]:
-        """The optimal stiffness (3,) from the warm start ``warm`` (3,), and its cost."""
-        p = self._params(x0, q_ref, user_tau, user_k, user_b)
-        sol = self._solver(x0=np.asarray(warm)[self._idx], p=p, lbx=0.0, ubx=self.stiffness_max)
+    def solve(self, problem: RolloutProblem) -> tuple[Vector, float]:
+        """The optimal stiffness (3,) of ``problem``'s tick from its warm start
+        (``J_STIFFNESS0``), and its cost."""
+        warm = problem.joint[J_STIFFNESS0]
+        p = self._params(problem)
+        sol = self._solver(x0=warm[self._idx], p=p, lbx=0.0, ubx=self.stiffness_max)
         out = np.zeros(3)
         out[self._idx] = np.asarray(sol["x"]).ravel()
         return out, float(sol["f"])

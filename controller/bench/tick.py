@@ -24,18 +24,24 @@ import numpy as np
 from scipy.optimize import minimize
 
 from controller.control.mpc import StiffnessMPC, Vector
-from controller.control.rollout import constant_stiffness_cost_and_gradient, mpc_solve
-from controller.model.conventions import OFFSET_RAD
+from controller.control.rollout import (
+    J_ACTIVE,
+    J_STIFFNESS0,
+    N_OUT,
+    S_STIFFNESS_MAX,
+    RolloutProblem,
+    constant_stiffness_cost_and_gradient,
+    mpc_solve,
+)
 from controller.model.exoskeleton import Exoskeleton
 from controller.model.gait import ReferenceSample
-from controller.sim.patient import Patient
-from controller.sim.simulator import SimulationSetup, Simulator
+from controller.sim.simulator import Simulator
+from controller.system.patient import Patient
+from controller.system.setup import SimulationSetup
 from controller.types import JointState
 
 _PROBLEMS = 400
 """Ticks whose problems are solved again by the baselines."""
-_DELTA = 0.01
-"""The MPC's finite-difference step (N m/rad), as in :meth:`StiffnessMPC.step`."""
 
 
 class _TimedMPC(StiffnessMPC):
@@ -44,20 +50,14 @@ class _TimedMPC(StiffnessMPC):
     def __init__(self, **kw: Any) -> None:
         super().__init__(**kw)
         self.tick_s: list[float] = []
-        self.problems: list[tuple[Vector, ...]] = []
+        self.problems: list[RolloutProblem] = []
 
     def step(self, state: JointState, reference: ReferenceSample, dt_s: float) -> Vector:
-        before = self._stiffness.copy()
         started = time.perf_counter()
         tau = super().step(state, reference, dt_s)
         self.tick_s.append(time.perf_counter() - started)
         if len(self.problems) < _PROBLEMS:  # the inputs the tick's solve was given
-            self.problems.append(
-                (
-                    self._x0.copy(), self._q_ref.copy(), before, self._held.copy(),
-                    self._user_k.copy(), self._user_b.copy(), self._q_desired.copy(),
-                )
-            )  # fmt: skip
+            self.problems.append(RolloutProblem(*(a.copy() for a in self.problem)))
         return tau
 
 
@@ -72,53 +72,36 @@ def bench_tick(steps: int = 20, joints: str = "knee") -> dict[str, float]:
     )
     mpc = _TimedMPC()
     Simulator(setup, mpc).run(steps)
-    p = mpc.params
-    if mpc.context is None:
-        raise RuntimeError("bench_tick: the simulator did not attach the MPC to the system")
-    k = np.ascontiguousarray(mpc.context.model.constants)
-    mode, tol = mpc._effort_mode, mpc._tolerance_rad
-    common = (exo.active_mask, mpc._damping, mpc._passive_k, mpc._passive_b, OFFSET_RAD)
-    weights = (mpc._alpha, mpc._beta, setup.dt_s, p.substeps)
-    max_change = p.stiffness_rate_limit_nm_per_rad_s * setup.dt_s  # as the tick: J is the optimum's
-    active = np.flatnonzero(exo.active_mask)
+    if not mpc.problems:
+        raise RuntimeError("bench_tick: the simulator did not run the MPC")
+    active = np.flatnonzero(mpc.problems[0].joint[J_ACTIVE])
+    k_max = float(mpc.problems[0].scalar[S_STIFFNESS_MAX])
     casadi = None
     if casadi_mpc.available():
-        casadi = casadi_mpc.CasadiStiffnessProblem(
-            k, p.horizon, setup.dt_s, p.substeps, exo.active_mask, *common[1:], *weights[:2],
-            mode, tol, p.stiffness_max_nm_per_rad,
-        )  # fmt: skip
-    out = np.zeros((6, 3))
+        casadi = casadi_mpc.CasadiStiffnessProblem(mpc.problems[0])
+    out = np.zeros((N_OUT, 3))
     ours_s, base_s, cas_s, ratios, cas_ratios = [], [], [], [], []
-    for x0, q_ref, warm, held, user_k, user_b, q_des in mpc.problems:
+    for problem in mpc.problems:  # the tick's rate limit in force: J is the optimum's anyway
         started = time.perf_counter()
-        cost, _, _ = mpc_solve(
-            k, x0, q_ref, warm, p.stiffness_max_nm_per_rad, *common, held, *weights,
-            p.learning_rate, p.iterations, _DELTA, mode, tol, user_k, user_b, max_change,
-            q_des, out,
-        )  # fmt: skip
+        cost, _, _ = mpc_solve(problem, out)
         ours_s.append(time.perf_counter() - started)
 
-        def fun(
-            x: Vector, x0: Vector = x0, q_ref: Vector = q_ref, held: Vector = held,
-            user_k: Vector = user_k, user_b: Vector = user_b,
-        ) -> tuple[float, Vector]:  # fmt: skip
+        def fun(x: Vector, problem: RolloutProblem = problem) -> tuple[float, Vector]:
             full = np.zeros(3)
             full[active] = x
-            c, _, _, g = constant_stiffness_cost_and_gradient(
-                k, x0, q_ref, full, *common, held, *weights, _DELTA, mode, tol, user_k, user_b
-            )
+            c, _, _, g = constant_stiffness_cost_and_gradient(problem, full)
             return c, g[active]
 
         started = time.perf_counter()
         ref = minimize(
-            fun, warm[active], jac=True, method="L-BFGS-B",
-            bounds=[(0.0, p.stiffness_max_nm_per_rad)] * len(active),
+            fun, problem.joint[J_STIFFNESS0][active], jac=True, method="L-BFGS-B",
+            bounds=[(0.0, k_max)] * len(active),
         )  # fmt: skip
         base_s.append(time.perf_counter() - started)
         ratios.append(cost / max(ref.fun, 1e-12))
         if casadi is not None:
             started = time.perf_counter()
-            _, cas_cost = casadi.solve(warm, x0, q_ref, held, user_k, user_b)
+            _, cas_cost = casadi.solve(problem)
             cas_s.append(time.perf_counter() - started)
             cas_ratios.append(cost / max(cas_cost, 1e-12))
     tick = np.array(mpc.tick_s[50:]) * 1e6  # skip the first ticks (compilation, warm-up)

@@ -13,7 +13,8 @@ from controller.estimation.registry import DEFAULT_ESTIMATOR
 
 if TYPE_CHECKING:
     from controller.estimation.impedance_ls import ImpedanceEstimate
-    from controller.sim.simulator import SimulationResult, Simulator
+    from controller.sim.simulator import Simulator
+    from controller.system.result import SimulationResult
 
 PLOT_SUFFIXES = (".png", ".svg", ".pdf")
 
@@ -33,7 +34,7 @@ def estimate(
     """Estimate the patient's torque, stiffness and damping (seed 002 §4.1-4.2) and compare
     them with what the simulator drew."""
     from controller.estimation.registry import ESTIMATORS
-    from controller.estimation.report import estimation_report
+    from controller.sim.evaluation import estimation_report
     from controller.sim.scenario import load_scenario
     from controller.sim.simulator import Simulator
 

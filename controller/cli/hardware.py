@@ -48,7 +48,7 @@ def simulate_on_plant(plant: str, setup: Any, controller: Any, steps: int) -> An
         ConfigError: an unknown plant name.
         PlantError: the plant did not come up.
     """
-    from controller.runtime.loop import simulate_through_loop
+    from controller.sim.through_loop import simulate_through_loop
 
     if plant not in SIMULATE_PLANTS:
         raise ConfigError(f"--plant {plant!r}: allowed values are {', '.join(SIMULATE_PLANTS)}")
@@ -167,7 +167,7 @@ class _ChildEmulator:
 
 def _knee_setup() -> Any:
     from controller.model.exoskeleton import Exoskeleton
-    from controller.sim.simulator import SimulationSetup
+    from controller.system.setup import SimulationSetup
 
     return SimulationSetup(exoskeleton=Exoskeleton.named("knee"))
 
@@ -335,9 +335,42 @@ def bench_loop_command(
             "server's loop_realtime_priority, so the figure is the loop as a session runs it."
         ),
     ] = 50,
+    floor: Annotated[
+        bool,
+        typer.Option(
+            "--floor/--no-floor",
+            help="Also run a do-nothing loop with the same pacer, priority and CPU (half the "
+            "ticks before the session, half after): the machine's floor.",
+        ),
+    ] = True,
+    changes: Annotated[
+        int,
+        typer.Option(
+            help="Make this many live changes of each kind (weights, a controller parameter, "
+            "an estimator change, a controller replacement there and back) and count the "
+            "misses near them (from sending to 100 ms after taking effect)."
+        ),
+    ] = 0,
+    controller: Annotated[
+        str | None,
+        typer.Option(help="Controller kind (default fixed; mpc with --changes)."),
+    ] = None,
+    pin: Annotated[
+        bool,
+        typer.Option(
+            "--pin/--no-pin",
+            help="Pin the loop and the floor to the last CPU and the emulator to the others "
+            "(where there are several). Default: not pinned, as a session runs.",
+        ),
+    ] = False,
+    lock: Annotated[
+        bool,
+        typer.Option("--lock/--no-lock", help="Lock the loop process's memory (mlockall)."),
+    ] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
-    """Time the real-time loop in its own process: lateness p50/p99 and deadline misses."""
+    """Time the real-time loop in its own process: lateness p50/p99 and deadline misses,
+    beside the machine's floor."""
     from rich.table import Table
 
     from controller.bench.loop import benchmark_loop
@@ -352,6 +385,11 @@ def bench_loop_command(
                 spin_s=spin_us * 1e-6,
                 realtime_priority=realtime_priority or None,
                 progress=update,
+                floor=floor,
+                changes=changes,
+                controller=controller,
+                pin=pin,
+                lock=lock,
             )
     except ExotutorError as err:
         raise fail(err) from None
@@ -361,9 +399,10 @@ def bench_loop_command(
     table = Table(
         title=f"real-time loop, {plant}, {duration:g} s" + (", streaming" if stream else "")
     )
-    for col in ("rate (Hz)", "ticks", "lateness p50 (µs)", "p99 (µs)", "max (µs)", "misses"):
+    for col in ("", "rate (Hz)", "ticks", "lateness p50 (µs)", "p99 (µs)", "max (µs)", "misses"):
         table.add_column(col, justify="right")
     table.add_row(
+        "loop",
         f"{result['rate_hz']:g}",
         str(result["ticks"]),
         f"{result['lateness_p50_us']:.0f}",
@@ -371,7 +410,23 @@ def bench_loop_command(
         f"{result['lateness_max_us']:.0f}",
         str(result["misses"]),
     )
+    if "floor_misses" in result:
+        table.add_row(
+            "floor",
+            f"{result['rate_hz']:g}",
+            str(result["floor_ticks"]),
+            f"{result['floor_p50_us']:.0f}",
+            f"{result['floor_p99_us']:.0f}",
+            f"{result['floor_max_us']:.0f}",
+            str(result["floor_misses"]),
+        )
     Console().print(table)
+    if "misses_near_changes" in result:
+        typer.echo(
+            f"live changes {result['changes']}: {result['misses_near_changes']} misses near "
+            f"them (the floor predicts {result['floor_expected_near_changes']:.2f})"
+        )
+    typer.echo(f"safety state at the end: {result['safety_state']}")
 
 
 def register(app: typer.Typer, bench_app: typer.Typer) -> None:

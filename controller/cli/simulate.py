@@ -11,7 +11,8 @@ from controller.cli._app import ERR_CONSOLE, JsonOption, PresetOption, ScenarioA
 from controller.errors import ExotutorError
 
 if TYPE_CHECKING:
-    from controller.sim.simulator import SimulationResult, Simulator
+    from controller.sim.simulator import Simulator
+    from controller.system.result import SimulationResult
 
 
 def _overrides(**flags: Any) -> dict[str, Any]:
@@ -55,10 +56,11 @@ def simulate(
         typer.Option(help="Controller kind: transparent, fixed, optimal, mpc, oscillator."),
     ] = None,
     stiffness: Annotated[
-        float | None, typer.Option(help="Robot stiffness K_r, N m/rad (fixed controller).")
+        float | None,
+        typer.Option(help="Robot stiffness K_r, N m/rad (fixed; initial for optimal, mpc)."),
     ] = None,
     damping: Annotated[
-        float | None, typer.Option(help="Robot damping B_r, N m s/rad (fixed controller).")
+        float | None, typer.Option(help="Robot damping B_r, N m s/rad (fixed, optimal, mpc).")
     ] = None,
     alpha: Annotated[
         float | None, typer.Option(help="Weight of squared tracking error, 1/rad^2 (optimal, mpc).")

@@ -21,7 +21,8 @@ def suggest(
     """Walk a few steps at low assistance, estimate the patient's impedance per joint and
     sub-phase (augmented estimator), and suggest each actuated joint's stiffness and damping
     by the per-step optimum (seed 002 §4.3)."""
-    from controller.control.suggest import assess, suggest_from_estimates
+    from controller.control.suggest import suggest_from_estimates
+    from controller.sim.assessment import assess
     from controller.sim.scenario import load_scenario
 
     overrides: dict[str, object] = {}

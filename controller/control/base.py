@@ -7,7 +7,9 @@ One step method, so the closed loop reads like the block diagram::
 Controllers compute a torque for each of the three joints; the exoskeleton applies it only
 at *active* joints (the simulator and the hardware path mask it, never the controller).
 Strategies are chosen by name through :func:`make_controller`, which imports lazily so the
-heavy ones (SQP, MPC) cost nothing until used.
+heavy ones (SQP, MPC) cost nothing until used; :func:`check_controller_acts` refuses one that
+could not act on the chosen exoskeleton at all (scenario files, the simulate CLI, the session
+API).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from controller.errors import ConfigError
+from controller.model.conventions import JOINTS
 from controller.model.dynamics import LegModel
 from controller.model.exoskeleton import Exoskeleton
 from controller.model.gait import GaitReference, ReferenceSample
@@ -28,6 +31,9 @@ from controller.registry import Registry
 from controller.types import JointState, StepRecord
 
 STIFFNESS_LIMIT_NM_PER_RAD = 500.0
+STIFFNESS_CEILING_NM_PER_RAD = 150.0
+"""The optimising controllers' default support ceiling: the stiffness counted as 100 %
+assistance on the screen and in the report, N·m/rad."""
 DAMPING_LIMIT_NMS_PER_RAD = 50.0
 
 
@@ -201,3 +207,33 @@ def make_controller(kind: str, params: Mapping[str, Any] | None = None) -> Contr
     """
     controller: Controller = CONTROLLER_KINDS.build(kind, **dict(params or {}))
     return controller
+
+
+def controller_joints(kind: str) -> tuple[str, ...]:
+    """The joints controller ``kind`` can drive (its class's ``acts_on``; every joint when it
+    names none).
+
+    Raises:
+        ConfigError: an unknown kind.
+    """
+    return tuple(getattr(controller_class(kind), "acts_on", JOINTS))
+
+
+def check_controller_acts(kind: str, exoskeleton: Exoskeleton) -> None:
+    """Refuse a controller that could not act on ``exoskeleton``: none of the joints it
+    drives is active there (the ``oscillator`` on a knee-only exoskeleton would apply no
+    torque at all, with nothing to say so).
+
+    Raises:
+        ConfigError: naming the controller, the joints it needs and those the exoskeleton drives.
+    """
+    needs = controller_joints(kind)
+    active = exoskeleton.active_joints
+    if any(joint in active for joint in needs):
+        return
+    name = exoskeleton.name or "custom"
+    raise ConfigError(
+        f"controller.kind = {kind!r}: it drives only the {' or '.join(needs)} joint, which the "
+        f"{name!r} exoskeleton does not actuate (it actuates: {', '.join(active)}); choose an "
+        f"exoskeleton with an active {' or '.join(needs)} joint, or another controller"
+    )

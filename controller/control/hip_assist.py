@@ -178,7 +178,7 @@ class OscillatorController(BaseController):
     kind = "oscillator"
     acts_on: tuple[str, ...] = ("hip",)
     """The joints it can drive: an exoskeleton without an active hip is refused
-    (:func:`controller.validation.check_controller_acts`)."""
+    (:func:`controller.control.base.check_controller_acts`)."""
 
     def __init__(
         self,

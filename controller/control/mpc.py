@@ -46,14 +46,40 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from controller.control.base import BaseController, ControlContext, passive_impedance, per_joint
+from controller.control.base import (
+    STIFFNESS_CEILING_NM_PER_RAD,
+    BaseController,
+    ControlContext,
+    passive_impedance,
+    per_joint,
+)
 from controller.control.horizon import (
     applied_torque,
     gait_series,
     horizon_reference,
     patient_model,
 )
-from controller.control.rollout import EFFORT_ASSIST, EFFORT_TOTAL, mpc_solve
+from controller.control.rollout import (
+    EFFORT_ASSIST,
+    EFFORT_TOTAL,
+    H_USER_B,
+    H_USER_K,
+    J_Q_DESIRED,
+    J_STIFFNESS0,
+    J_USER_TAU,
+    N_OUT,
+    OUT_CHANGE,
+    OUT_EFFORT_GRADIENT,
+    OUT_RATE_LIMITED,
+    OUT_STIFFNESS,
+    OUT_TORQUE,
+    OUT_TRACKING_GRADIENT,
+    S_DT,
+    S_MAX_CHANGE,
+    RolloutProblem,
+    mpc_solve,
+    rollout_problem,
+)
 from controller.errors import ConfigError
 from controller.model.conventions import OFFSET_RAD
 from controller.model.gait import ReferenceSample
@@ -64,6 +90,8 @@ Vector = NDArray[np.float64]
 
 COSTS = ("assist", "seed")
 """``assist``: the product's assist-as-needed cost (default); ``seed``: eq. 6.3 literally."""
+FINITE_DIFFERENCE_NM_PER_RAD = 0.01
+"""The step of the solve's finite differences (gradient and curvature of J in the stiffness)."""
 DEFAULT_HORIZON = {"assist": 20, "seed": 10}
 """Prediction ticks :class:`StiffnessMPC` uses when none is given. The seed's N = 10 (50 ms, seed 002 §6.1); the
 ``assist`` cost looks 100 ms ahead, long enough for the patient's own stiffness (about
@@ -87,7 +115,7 @@ class MpcParameters:
 
     alpha: float = 1.5e4
     beta: float = 1.0
-    stiffness_max_nm_per_rad: float = 150.0
+    stiffness_max_nm_per_rad: float = STIFFNESS_CEILING_NM_PER_RAD
     damping_nms_per_rad: float = 2.0
     horizon: int = 20
     learning_rate: float = 2.0
@@ -239,9 +267,7 @@ class StiffnessMPC(BaseController):
         self._patient_b: Vector | None = None
         self._tracker: Any = None
         self._tracking_step = False
-        self._solution = np.zeros((6, 3))  # mpc_solve's output, reused every tick
-        self._q_desired = np.zeros(3)  # a writable copy: one compiled signature, warm-up's
-        self._x0 = np.zeros(6)  # [q, q'] of the tick, C-contiguous whatever the plant sends
+        self._solution = np.zeros((N_OUT, 3))  # mpc_solve's output, reused every tick
         self._applied = np.zeros(3)
 
     # -- set-up ------------------------------------------------------------------------------
@@ -250,9 +276,7 @@ class StiffnessMPC(BaseController):
         super().attach(context)
         exo = context.exoskeleton
         self._active = exo.active_mask
-        self._k = np.ascontiguousarray(context.model.constants)
         self._passive_k, self._passive_b = passive_impedance(exo)
-        self._rest = OFFSET_RAD.copy()
         self._series = gait_series(context.gait)
         from controller.estimation.impedance_ls import ImpedanceTracker
         from controller.estimation.registry import make_estimator
@@ -263,20 +287,45 @@ class StiffnessMPC(BaseController):
         self._apply_parameters()
 
     def _apply_parameters(self) -> None:
+        """The solve's problem for the parameters in force; the tick writes its inputs into it
+        in place, through the views kept here (nothing is allocated per tick)."""
+        assert self.context is not None
         p = self.params
-        self._alpha = np.where(self._active, p.alpha, 0.0)
-        self._beta = np.where(self._active, p.beta, 0.0)
-        self._damping = np.where(self._active, p.damping_nms_per_rad, 0.0)
-        self._effort_mode = EFFORT_ASSIST if p.cost == "assist" else EFFORT_TOTAL
-        self._tolerance_rad = (
-            float(np.deg2rad(p.error_tolerance_deg)) if p.cost == "assist" else 0.0
+        assist = p.cost == "assist"
+        self._problem = rollout_problem(
+            self.context.model.constants,
+            p.horizon,
+            dt_s=self.context.dt_s,
+            substeps=p.substeps,
+            effort_mode=EFFORT_ASSIST if assist else EFFORT_TOTAL,
+            tolerance_rad=float(np.deg2rad(p.error_tolerance_deg)) if assist else 0.0,
+            stiffness_max=p.stiffness_max_nm_per_rad,
+            learning_rate=p.learning_rate,
+            iterations=p.iterations,
+            delta=FINITE_DIFFERENCE_NM_PER_RAD,
+            alpha=np.where(self._active, p.alpha, 0.0),
+            beta=np.where(self._active, p.beta, 0.0),
+            passive_k=self._passive_k,
+            passive_b=self._passive_b,
+            passive_rest=OFFSET_RAD,
+            active=self._active,
+            damping=np.where(self._active, p.damping_nms_per_rad, 0.0),
         )
-        n = p.horizon  # the tick's inputs to the solve, written in place every tick
-        self._phases = np.zeros(n + 1)
-        self._q_ref = np.zeros((n + 1, 3))
-        self._held = np.zeros(3)
-        self._user_k = np.zeros((n, 3))
-        self._user_b = np.zeros((n, 3))
+        pr = self._problem
+        self._phases = np.zeros(p.horizon + 1)
+        self._x0 = pr.x0  # [q, q'] of the tick, C-contiguous whatever the plant sends
+        self._q_ref = pr.q_ref
+        self._warm = pr.joint[J_STIFFNESS0]
+        self._q_desired = pr.joint[J_Q_DESIRED]
+        self._held = pr.joint[J_USER_TAU]
+        self._user_k = pr.horizon[H_USER_K]
+        self._user_b = pr.horizon[H_USER_B]
+
+    @property
+    def problem(self) -> RolloutProblem:
+        """The problem the last tick solved (its inputs as the tick wrote them; the robot's
+        planes as the solve left them): what the tick benchmark solves again."""
+        return self._problem
 
     live_parameters: frozenset[str] = frozenset(MpcParameters.__dataclass_fields__)
     """What :meth:`set_parameters` changes between ticks (the loop rebuilds for the rest)."""
@@ -296,7 +345,8 @@ class StiffnessMPC(BaseController):
         new = replace(self.params, **changes)  # validates everything before anything changes
         self.params = new
         self._stiffness = np.minimum(self._stiffness, new.stiffness_max_nm_per_rad)
-        self._apply_parameters()
+        if self.context is not None:
+            self._apply_parameters()
         return new
 
     def reset(self) -> None:
@@ -390,7 +440,7 @@ class StiffnessMPC(BaseController):
         x0[:3] = q
         x0[3:] = qd
         applied = self._applied
-        applied_torque(self._last_tau, self._passive_k, self._passive_b, self._rest, x0, applied)
+        applied_torque(self._last_tau, self._passive_k, self._passive_b, OFFSET_RAD, x0, applied)
         if self._tracking_step:
             estimate = self._tracker.update(
                 q, qd, applied, reference.q_rad, reference.subphase, dt_s
@@ -403,28 +453,26 @@ class StiffnessMPC(BaseController):
             self._q_ref,
         )  # fmt: skip
         self._patient_model(x0, tau_user_hat)
-        out, q_desired = self._solution, self._q_desired
-        q_desired[:] = reference.q_rad
-        _cost, track, effort = mpc_solve(
-            self._k, x0, self._q_ref, self._stiffness, p.stiffness_max_nm_per_rad, self._active,
-            self._damping, self._passive_k, self._passive_b, self._rest, self._held,
-            self._alpha, self._beta, dt_s, p.substeps, p.learning_rate, p.iterations, 0.01,
-            self._effort_mode, self._tolerance_rad, self._user_k, self._user_b,
-            p.stiffness_rate_limit_nm_per_rad_s * dt_s, q_desired, out,
-        )  # fmt: skip
-        self._stiffness = out[0].copy()
-        tau = out[1].copy()
-        change = out[2]
+        self._q_desired[:] = reference.q_rad
+        self._warm[:] = self._stiffness
+        scalar = self._problem.scalar
+        scalar[S_DT] = dt_s
+        scalar[S_MAX_CHANGE] = p.stiffness_rate_limit_nm_per_rad_s * dt_s
+        out = self._solution
+        _cost, track, effort = mpc_solve(self._problem, out)
+        self._stiffness = out[OUT_STIFFNESS].copy()
+        tau = out[OUT_TORQUE].copy()
+        change = out[OUT_CHANGE]
         self._last_tau = tau
         self.explanation = MpcExplanation(
             tracking_cost=float(track),
             effort_cost=float(effort),
             stiffness_nm_per_rad=self._stiffness.copy(),
             stiffness_change_sign=np.sign(np.round(change, 9)).astype(np.int8),
-            rate_limited=out[3] > 0.0,
+            rate_limited=out[OUT_RATE_LIMITED] > 0.0,
             patient_torque_estimate_nm=tau_user_hat,
-            tracking_gradient=out[4].copy(),
-            effort_gradient=out[5].copy(),
+            tracking_gradient=out[OUT_TRACKING_GRADIENT].copy(),
+            effort_gradient=out[OUT_EFFORT_GRADIENT].copy(),
             cost=p.cost,
         )
         return tau

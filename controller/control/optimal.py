@@ -34,12 +34,19 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize
 
-from controller.control.base import BaseController, ControlContext, passive_impedance, per_joint
+from controller.control.base import (
+    STIFFNESS_CEILING_NM_PER_RAD,
+    BaseController,
+    ControlContext,
+    passive_impedance,
+    per_joint,
+)
 from controller.control.rollout import (
     EFFORT_ASSIST,
     EFFORT_ASSIST_AND_DAMPER,
     EFFORT_TOTAL,
     rollout_cost,
+    rollout_problem,
 )
 from controller.errors import ConfigError
 from controller.model.conventions import OFFSET_RAD
@@ -65,7 +72,7 @@ class OptimalParameters:
 
     alpha: float = 1.0e3
     beta: float = 1.0
-    stiffness_max_nm_per_rad: float = 150.0
+    stiffness_max_nm_per_rad: float = STIFFNESS_CEILING_NM_PER_RAD
     damping_nms_per_rad: float = 2.0
     damping_max_nms_per_rad: float = 10.0
     optimise_damping: bool = False
@@ -158,7 +165,6 @@ class PerStepOptimal(BaseController):
         super().attach(context)
         exo = context.exoskeleton
         self._active = exo.active_mask
-        self._k = np.ascontiguousarray(context.model.constants)
         self._passive_k, self._passive_b = passive_impedance(exo)
         self.reset()
 
@@ -265,23 +271,30 @@ class PerStepOptimal(BaseController):
         assert ctx is not None
         sub = np.clip(record.subphase.astype(int), 1, 2) - 1
         n = len(sub)
-        q_ref = np.vstack([record.q_desired_rad, record.q_desired_rad[-1:]])
-        x0 = np.concatenate([record.q_desired_rad[0], self._initial_velocity(record)])
-        rk = robot_k[:, sub].T.copy()
-        uk = user_k[:, sub].T.copy()
-        ub = user_b[:, sub].T.copy()
-        rb = robot_b[:, sub].T.copy()
         p = self.params
-        alpha = np.where(self._active, p.alpha, 0.0)
-        beta = np.where(self._active, p.beta, 0.0)
         if p.cost == "seed":
             mode = EFFORT_TOTAL
         else:
             mode = EFFORT_ASSIST_AND_DAMPER if p.optimise_damping else EFFORT_ASSIST
-        cost, track, effort = rollout_cost(
-            self._k, x0, q_ref, rk, rb, self._passive_k, self._passive_b, OFFSET_RAD,
-            uk, ub, np.zeros(3), alpha, beta, ctx.dt_s, p.substeps, mode,
-        )  # fmt: skip
+        problem = rollout_problem(
+            ctx.model.constants,
+            n,
+            dt_s=ctx.dt_s,
+            substeps=p.substeps,
+            effort_mode=mode,
+            alpha=np.where(self._active, p.alpha, 0.0),
+            beta=np.where(self._active, p.beta, 0.0),
+            passive_k=self._passive_k,
+            passive_b=self._passive_b,
+            passive_rest=OFFSET_RAD,
+            robot_k=robot_k[:, sub].T,
+            robot_b=robot_b[:, sub].T,
+            user_k=user_k[:, sub].T,
+            user_b=user_b[:, sub].T,
+            x0=np.concatenate([record.q_desired_rad[0], self._initial_velocity(record)]),
+            q_ref=np.vstack([record.q_desired_rad, record.q_desired_rad[-1:]]),
+        )
+        cost, track, effort = rollout_cost(problem)
         return cost / n, track / n, effort / n
 
     def _initial_velocity(self, record: StepRecord) -> Vector:

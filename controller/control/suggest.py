@@ -10,8 +10,8 @@ value per joint (weighted by how long each lasts), the form a session's settings
 
 Where the estimates come from:
 
-* :func:`assess`: a short assessment walk in simulation at low assistance (``exotutor
-  suggest``);
+* :func:`controller.sim.assessment.assess`: a short assessment walk in simulation at low
+  assistance (``exotutor suggest``);
 * a session's stored per-step estimates (the server's ``GET /api/sessions/{id}/suggestion``),
   through :func:`suggest_from_estimates`.
 
@@ -27,10 +27,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.control.base import ControlContext, FixedImpedance
+from controller.control.base import STIFFNESS_CEILING_NM_PER_RAD, ControlContext
 from controller.control.optimal import PerStepOptimal
 from controller.errors import ConfigError
 from controller.model.conventions import JOINTS
+from controller.system.setup import SimulationSetup
 from controller.types import StepRecord
 
 Vector = NDArray[np.float64]
@@ -50,10 +51,6 @@ BETA = 1.0
 5-7 N m/rad of any knee under the assist cost, too little to set a session by; 3 10^3 lands
 near the MPC's stiffness for the same patients (knee 17-20, hip 18-27 N m/rad from healthy to
 severe) and keeps the ordering at every joint; at 10^4 the ankle saturates at K_max."""
-ASSESSMENT_STEPS = 8
-ASSESSMENT_STIFFNESS_NM_PER_RAD = 10.0
-ASSESSMENT_DAMPING_NMS_PER_RAD = 1.0
-"""The assessment walk: low assistance, so the patient's own impedance carries the leg."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -108,21 +105,18 @@ def _pair(x: Vector) -> list[float]:
     return [float(x[0]), float(x[1])]
 
 
-def reference_record(setup: Any) -> StepRecord:
-    """A swing on the reference, for the prediction's timing and sub-phases (``setup`` a
-    :class:`~controller.sim.simulator.SimulationSetup`)."""
-    from controller.sim.simulator import SimulatedLeg
-
-    leg = SimulatedLeg(setup)
-    q_d = np.array([r.q_rad for r in leg.references])
-    n = len(leg.references)
+def reference_record(setup: SimulationSetup) -> StepRecord:
+    """A swing on the reference, for the prediction's timing and sub-phases."""
+    grid = setup.reference_grid()
+    q_d = np.array([r.q_rad for r in grid.references])
+    n = len(grid.references)
     return StepRecord(
         index=0,
-        t_s=np.arange(n) * setup.dt_s,
-        phase=leg.tick_phase.copy(),
-        subphase=leg.tick_subphase.copy(),
+        t_s=np.arange(n, dtype=np.float64) * setup.dt_s,
+        phase=grid.tick_phase.copy(),
+        subphase=grid.tick_subphase.copy(),
         q_rad=q_d.copy(),
-        qd_rad_s=np.array([r.qd_rad_s for r in leg.references]),
+        qd_rad_s=np.array([r.qd_rad_s for r in grid.references]),
         q_desired_rad=q_d,
         tau_robot_nm=np.zeros((n, 3)),
     )
@@ -146,11 +140,11 @@ def _reason(joint: str, k_user: Vector, k_robot: float) -> str:
 
 
 def suggest_from_estimates(
-    setup: Any,
+    setup: SimulationSetup,
     stiffness_nm_per_rad: Vector,
     damping_nms_per_rad: Vector,
     steps_used: int,
-    stiffness_max_nm_per_rad: float = 150.0,
+    stiffness_max_nm_per_rad: float = STIFFNESS_CEILING_NM_PER_RAD,
     damping_nms_per_rad_setting: float = 2.0,
     alpha: float = ALPHA,
     beta: float = BETA,
@@ -161,8 +155,6 @@ def suggest_from_estimates(
     Raises:
         ConfigError: no finite estimate at an actuated joint.
     """
-    from controller.sim.simulator import SimulatedLeg
-
     k_user = np.asarray(stiffness_nm_per_rad, dtype=float).reshape(3, 2)
     b_user = np.asarray(damping_nms_per_rad, dtype=float).reshape(3, 2)
     exo = setup.exoskeleton
@@ -179,8 +171,7 @@ def suggest_from_estimates(
         stiffness_max_nm_per_rad=stiffness_max_nm_per_rad,
         damping_nms_per_rad=damping_nms_per_rad_setting,
     )
-    leg = SimulatedLeg(setup)
-    optimum.attach(ControlContext(leg.model, setup.gait, exo, setup.dt_s))
+    optimum.attach(ControlContext(setup.leg_model(), setup.gait, exo, setup.dt_s))
     record = reference_record(setup)
     k_robot, b_robot = optimum.optimise(
         record, np.nan_to_num(np.clip(k_user, 0.0, None)), np.nan_to_num(np.clip(b_user, 0.0, None))
@@ -197,42 +188,3 @@ def suggest_from_estimates(
             reason=_reason(joint, k_user[i], k),
         )
     return Suggestion(joints, alpha, beta, k_user, b_user, steps_used)
-
-
-class _Recorder(FixedImpedance):
-    """Fixed low impedance that keeps every finished step (the assessment walk)."""
-
-    def __init__(self, stiffness: float, damping: float) -> None:
-        super().__init__(stiffness, damping)
-        self.records: list[StepRecord] = []
-
-    def end_step(self, record: StepRecord) -> None:
-        self.records.append(record)
-
-
-def assess(
-    setup: Any,
-    steps: int = ASSESSMENT_STEPS,
-    estimator: str = "augmented",
-) -> tuple[Vector, Vector, int]:
-    """Walk ``steps`` steps at low assistance and estimate the patient's impedance per joint
-    and sub-phase (mean over the steps after the first); returns (K, B, steps used).
-
-    Raises:
-        ConfigError: ``steps`` outside 2-200.
-    """
-    from controller.estimation.impedance_ls import estimate_step_impedance
-    from controller.sim.simulator import Simulator
-
-    if not (2 <= steps <= 200):
-        raise ConfigError(f"suggest.steps = {steps}: allowed range is 2-200")
-    walker = _Recorder(ASSESSMENT_STIFFNESS_NM_PER_RAD, ASSESSMENT_DAMPING_NMS_PER_RAD)
-    sim = Simulator(setup, walker)
-    sim.run(steps)
-    fits = [
-        estimate_step_impedance(r, sim.leg.model, setup.exoskeleton, estimator=estimator)
-        for r in walker.records[1:]
-    ]
-    k = np.nanmean([f.stiffness_nm_per_rad for f in fits], axis=0)
-    b = np.nanmean([f.damping_nms_per_rad for f in fits], axis=0)
-    return k, b, len(fits)

@@ -47,7 +47,7 @@ from controller.estimation.registry import DEFAULT_ESTIMATOR, make_estimator
 from controller.model.anthropometry import leg_parameters
 from controller.model.dynamics import LegModel
 from controller.model.exoskeleton import Exoskeleton
-from controller.sim.simulator import SimulationResult
+from controller.system.result import SimulationResult
 from controller.types import StepRecord
 
 SUBPHASES = 2

@@ -3,6 +3,8 @@
 Modules, one job each:
 
 * :mod:`~controller.hardware.settings` — bus, node ids, liveness, transmissions;
+* :mod:`~controller.hardware.cia301` — CiA 301 NMT commands and states, COB-IDs, codes
+  (both ends);
 * :mod:`~controller.hardware.cia402` — the CiA 402 power state machine (both ends);
 * :mod:`~controller.hardware.profiles` — EPOS4 (cyclic synchronous torque) and EPOS2
   (current mode) objects and units; ``eds/`` holds our minimal EDS of each;

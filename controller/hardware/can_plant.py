@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.errors import ConfigError
+from controller.hardware.cia301 import NMT_STATE_OPERATIONAL, SYNC_COB_ID
 from controller.hardware.drive import CanDrive, DriveInfo
 from controller.hardware.encoders import JointEncoder
 from controller.hardware.network import CanNetwork
@@ -28,13 +29,11 @@ from controller.hardware.profiles import drive_profile
 from controller.hardware.settings import CanSettings
 from controller.model.conventions import JOINTS
 from controller.runtime.plant import Plant, PlantError, PlantMeasurement, PlantTimeoutError
-from controller.sim.simulator import SimulationSetup
+from controller.system.setup import SimulationSetup
 from controller.types import JointState
 
 LOG = logging.getLogger(__name__)
 
-NMT_STATE_OPERATIONAL = 5
-SYNC_COB_ID = 0x080
 FIRST_SAMPLE_TIMEOUT_S = 0.1
 """The first SYNC after bring-up is not on the clock yet: it may take this long."""
 

@@ -37,6 +37,9 @@ class State402(StrEnum):
     FAULT = "FAULT"
 
 
+CIA402_DEVICE_PROFILE = 402
+"""The low word of a CiA 402 drive's device type (0x1000)."""
+
 CW_DISABLE_VOLTAGE = 0x0000
 CW_QUICK_STOP = 0x0002
 CW_SHUTDOWN = 0x0006

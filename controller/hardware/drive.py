@@ -42,7 +42,15 @@ from canopen.objectdictionary import ObjectDictionary
 from canopen.sdo import SdoAbortedError, SdoArray, SdoCommunicationError, SdoRecord
 
 from controller.errors import ConfigError
+from controller.hardware.cia301 import (
+    NMT_PRE_OPERATIONAL,
+    NMT_RESET_NODE,
+    NMT_START,
+    NMT_STATE_NAMES,
+    NMT_STATE_OPERATIONAL,
+)
 from controller.hardware.cia402 import (
+    CIA402_DEVICE_PROFILE,
     CW_DISABLE_VOLTAGE,
     CW_ENABLE_OPERATION,
     CW_FAULT_RESET,
@@ -66,13 +74,6 @@ from controller.runtime.plant import PlantConnectionError, PlantFaultError, Plan
 
 LOG = logging.getLogger(__name__)
 
-NMT_RESET_NODE = 0x81
-NMT_START = 0x01
-NMT_PRE_OPERATIONAL = 0x80
-NMT_OPERATIONAL_STATE = 5
-NMT_STATE_NAMES = {0: "BOOT-UP", 4: "STOPPED", 5: "OPERATIONAL", 127: "PRE-OPERATIONAL"}
-
-CIA402_DEVICE_PROFILE = 402
 _EMCY = struct.Struct("<HB5s")
 _STATE_STEP_TIMEOUT_S = 0.5
 
@@ -363,7 +364,7 @@ class CanDrive:
         deadline = time.monotonic() + timeout
         self._state_seen.clear()
         self.nmt(NMT_START)
-        while self._nmt_state != NMT_OPERATIONAL_STATE:
+        while self._nmt_state != NMT_STATE_OPERATIONAL:
             left = deadline - time.monotonic()
             if left <= 0.0:
                 state = self._nmt_state_name()
@@ -467,7 +468,7 @@ class CanDrive:
                 f"drive {self.joint} (node {self.node_id}): heartbeat lost (last {age}, "
                 f"limit {self.settings.drive_heartbeat_timeout_ms} ms)"
             )
-        if self._nmt_state != NMT_OPERATIONAL_STATE:
+        if self._nmt_state != NMT_STATE_OPERATIONAL:
             state = self._nmt_state_name()
             raise PlantConnectionError(
                 f"drive {self.joint} (node {self.node_id}) left OPERATIONAL: heartbeat says {state}"

@@ -13,7 +13,9 @@ EDS, NMT state, heartbeat producer, EMCY producer) is completed with the wiring 
 * a SYNC consumer: at each SYNC (only in OPERATIONAL) the world advances one period under
   the torque every enabled drive holds, then every drive sends its TxPDOs;
 * heartbeat consumer (0x1016) with the abort-connection option (0x6007): if the host's
-  heartbeat stops, the drive sends EMCY 0x8130 and disables (or faults, or quick-stops);
+  heartbeat stops, the drive sends EMCY 0x8130 and disables (or faults, or quick-stops),
+  and drops the lost host's RxPDO data still waiting for a SYNC (the check runs every quarter
+  of the consumer time: it acts 1-1.25 consumer times after the last heartbeat);
 * fault injection: drop or delay TxPDOs, stop the heartbeat, raise a fault (with EMCY),
   send an EMCY alone, go bus-off.
 
@@ -42,8 +44,17 @@ from canopen.objectdictionary import ODVariable
 from canopen.sdo import SdoAbortedError
 from numpy.typing import NDArray
 
+from controller.hardware.cia301 import (
+    ABORT_VALUE_RANGE,
+    EMCY_HEARTBEAT,
+    NMT_PRE_OPERATIONAL,
+    NMT_RESET_COMMUNICATION,
+    NMT_RESET_NODE,
+    NMT_START,
+    NMT_STOP,
+    SYNC_COB_ID,
+)
 from controller.hardware.cia402 import STATUSWORD, State402, apply_controlword
-from controller.hardware.drive import NMT_PRE_OPERATIONAL, NMT_START
 from controller.hardware.encoders import BusEncoder
 from controller.hardware.network import CanNetwork
 from controller.hardware.pdo import (
@@ -62,22 +73,14 @@ from controller.hardware.unixcan import UnixCanBus
 from controller.model.conventions import JOINTS
 from controller.runtime.plant import PlantConnectionError
 from controller.runtime.sim_plant import WorldLog, WorldStepper
-from controller.sim.simulator import SimulationSetup
+from controller.system.setup import SimulationSetup
 from controller.types import JointState
 
 LOG = logging.getLogger(__name__)
 
-EMCY_HEARTBEAT = 0x8130
-"""CiA 301: life guard / heartbeat error."""
-EMCY_GENERIC = 0x1000
-ABORT_VALUE_RANGE = 0x06090030
 DEFAULT_RATED_TORQUE_UNM = 512_871
 """0x6076 of our emulated EPOS4, µN m: 4760 mA x 107746 µN m/A (a maxon EC motor's rating)."""
 APPLIED_HISTORY = 200_000
-SYNC_COB_ID = 0x080
-NMT_RESET_NODE = 0x81
-NMT_RESET_COMMUNICATION = 0x82
-NMT_STOP = 0x02
 
 _SUPPORTED_MODES: dict[str, frozenset[int]] = {
     "epos4": frozenset({1, 3, 6, 8, 9, 10}),  # 0x6502 = 0x3A5
@@ -409,6 +412,10 @@ class EmulatedDrive:
             return
         self._host_seen = None  # act once per loss
         self.abort_events += 1
+        # The lost host's synchronous RxPDO data, buffered for a SYNC that it will never send,
+        # must not take effect at a later one: its controlword "enable operation" would lead
+        # a quick-stopped drive straight back to OPERATION ENABLED (CiA 402 transition 16).
+        self._pending = {}
         option = int(self.get(0x6007))
         LOG.warning("emulated drive %d: host heartbeat lost, abort option %d", self.node_id, option)
         if option == 1:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import gc
 import logging
 import multiprocessing as mp
 import os
@@ -46,8 +47,9 @@ from controller.hardware.unixcan import UnixCanBus
 from controller.hardware.unixcan_broker import raise_priority
 from controller.model.conventions import JOINTS
 from controller.runtime.plant import PlantConnectionError, PlantMeasurement
+from controller.runtime.realtime import leave_loop_cpu
 from controller.runtime.sim_plant import WorldLog
-from controller.sim.simulator import SimulationSetup
+from controller.system.setup import SimulationSetup
 
 LOG = logging.getLogger(__name__)
 
@@ -184,6 +186,11 @@ def serve(
         if bus is not None:
             stack.callback(bus.shutdown)
         stack.enter_context(emulator)
+        # A drive answers within its cycle: a full collection of this process's start-up
+        # heap (canopen, numpy, the physics) took about 100 ms, long enough for the loop's
+        # SYNCs to fill the socket; frozen, the collector only looks at what came after.
+        gc.collect()
+        gc.freeze()
         for kind, value, delay in faults:
             if delay <= 0.0:
                 _inject(emulator, kind, value)
@@ -243,6 +250,7 @@ def child_main(argv: Sequence[str]) -> None:
     fd, parent_pid = int(argv[0]), int(argv[1])
     _die_with_parent(parent_pid)
     schedule_like_a_drive()
+    leave_loop_cpu()  # a drive is another computer: never on the loop's CPU
     logging.basicConfig(level=logging.WARNING, format="emulator: %(levelname)s %(message)s")
     conn = Connection(fd)
     spec: EmulatorSpec = conn.recv()

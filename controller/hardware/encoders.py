@@ -18,7 +18,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from controller.errors import ConfigError
-from controller.sim.filters import VelocityFilter
+from controller.system.filters import VelocityFilter
 
 
 @runtime_checkable

@@ -42,6 +42,9 @@ from controller.hardware.unixcan_broker import FRAME, MAX_BATCH
 INTERFACE = "exotutor-unix"
 FLAG_EXTENDED, FLAG_REMOTE, FLAG_ERROR = 1, 2, 4
 HUB_START_TIMEOUT_S = 5.0
+SEND_TIMEOUT_S = 0.02
+"""How long a send waits for room in a full queue before it fails, s (as a CAN controller's
+transmit queue that stays full: ``ENOBUFS``)."""
 
 
 def bus_dir() -> Path:
@@ -356,7 +359,7 @@ class UnixCanBus(BusABC):
         else:
             assert self._sock is not None
             try:
-                self._sock.send(packet)
+                self._send_bounded(packet)
             except OSError as err:
                 if err.errno in (errno.EPIPE, errno.ECONNRESET, errno.EBADF):
                     raise CanOperationError(
@@ -367,6 +370,35 @@ class UnixCanBus(BusABC):
             for own in decode(packet, self._channel_name):
                 own.is_rx = False
                 self._queued.append(own)
+
+    def _send_bounded(self, packet: bytes) -> None:
+        """Send without ever blocking longer than :data:`SEND_TIMEOUT_S`: a reader that has
+        stopped reading (its queue full) must not stall the loop that sends, which has
+        deadlines to keep and a stop to send (a blocking send held a 1 kHz loop for 100 ms
+        while the drive emulator was descheduled).
+
+        Raises:
+            CanOperationError: the queue stayed full (the frame is not sent).
+        """
+        assert self._sock is not None
+        try:
+            self._sock.send(packet, socket.MSG_DONTWAIT)
+            return
+        except BlockingIOError:
+            pass
+        deadline = time.monotonic() + SEND_TIMEOUT_S
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0.0 or not select.select([], [self._sock], [], left)[1]:
+                raise CanOperationError(
+                    f"{INTERFACE}: transmit queue full for {SEND_TIMEOUT_S * 1e3:g} ms "
+                    f"(nobody reads {self._path})"
+                )
+            try:
+                self._sock.send(packet, socket.MSG_DONTWAIT)
+                return
+            except BlockingIOError:
+                continue
 
     def shutdown(self) -> None:
         super().shutdown()

@@ -38,18 +38,6 @@ HANGING_MODEL_RAD = np.array([-np.pi / 2.0, 0.0, 0.0])
 """The hanging equilibrium of the chain (all links pointing down), in model coordinates."""
 
 
-def joint_index(name: str) -> int:
-    """Index of a joint in the coordinate vector.
-
-    Raises:
-        KeyError: for a name other than hip, knee or ankle.
-    """
-    try:
-        return JOINTS.index(name)
-    except ValueError as err:
-        raise KeyError(f"unknown joint {name!r}; allowed: {', '.join(JOINTS)}") from err
-
-
 def clinical_deg_to_model_rad(angles_deg: ArrayLike) -> NDArray[np.float64]:
     """Clinical angles (deg, ``[..., 3]``) to model angles (rad)."""
     return SIGN * np.deg2rad(np.asarray(angles_deg, dtype=float)) + OFFSET_RAD

@@ -20,12 +20,13 @@ from numpy.typing import NDArray
 
 from controller.errors import ConfigError
 from controller.model.conventions import JOINTS
+from controller.runtime.alarms import EVENT_KINDS, SAFETY_STATES
 from controller.runtime.commands import (
     RUN_STATES,
     LoopStatus,
     RunState,
 )
-from controller.runtime.safety import EVENT_KINDS, SAFETY_STATES, SafetyEvent
+from controller.runtime.safety import SafetyEvent
 from controller.runtime.telemetry import PACKED_COLUMNS, TelemetryFrame
 
 N_COLUMNS = len(PACKED_COLUMNS)

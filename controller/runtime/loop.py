@@ -5,12 +5,13 @@ Each tick, in the order of the block diagram::
     read plant -> estimate -> phase -> controller -> safety -> write plant -> publish
 
 * **Timing.** Deadlines are absolute (``t0 + k T``), never "sleep one period", so jitter does
-  not accumulate. The clock is injected (:class:`Clock`): :class:`MonotonicClock` sleeps
-  until ``spin_s`` before the deadline and then spins (plain sleeping overshoots by
-  tens of microseconds), :class:`ManualClock` makes tests instant. :class:`Pacer` counts a
-  *miss* when a tick's work ends after the next deadline and *skips* deadlines that have
-  already passed (it runs the newest one instead of bursting to catch up); lateness (wake-up
-  minus deadline) goes into a 1 µs histogram, so p50/p99 cost nothing per tick.
+  not accumulate. The clock is injected (:mod:`controller.runtime.timing`: a ``Clock``):
+  ``MonotonicClock`` sleeps until ``spin_s`` before the deadline and then spins (plain
+  sleeping overshoots by tens of microseconds), ``ManualClock`` makes tests instant.
+  ``Pacer`` counts a *miss* when a tick's work ends after the next deadline and *skips*
+  deadlines that have already passed (it runs the newest one instead of bursting to catch
+  up); lateness (wake-up minus deadline) goes into a 1 µs histogram, so p50/p99 cost nothing
+  per tick.
 * **GC.** :meth:`RealTimeLoop.start` collects and freezes the heap before the plant comes
   up, and :meth:`RealTimeLoop.run` disables the cyclic collector while ticking; reference
   counting still frees the tick's arrays (the tick creates no cycles). It collects again
@@ -21,20 +22,21 @@ Each tick, in the order of the block diagram::
   stage any :class:`PhaseStage`, by default :class:`SwingSchedule`, the simulator's own
   timing; the controller any :class:`~controller.control.base.Controller`; the safety
   supervisor :class:`~controller.runtime.safety.SafetySupervisor`.
-* **Process.** :class:`controller.runtime.loop_process.LoopProcess` (re-exported here) runs a loop in
-  its own process, with a command channel and a shared-memory state channel.
+* **Process.** :class:`controller.runtime.loop_process.LoopProcess` runs a loop in its own
+  process, with a command channel and a shared-memory state channel.
 
-:func:`simulate_through_loop` runs a whole simulated session through this loop (any plant,
-no pacing) and returns the simulator's :class:`~controller.sim.simulator.SimulationResult`.
+:func:`controller.sim.through_loop.simulate_through_loop` runs a whole simulated session
+through this loop (any plant, no pacing).
 """
 
 from __future__ import annotations
 
+import faulthandler
 import gc
 import inspect
 import logging
 import math
-import time
+import os
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -67,33 +69,21 @@ from controller.runtime.plant import (
     PlantFaultError,
     PlantMeasurement,
     PlantTimeoutError,
-    make_plant,
 )
 from controller.runtime.safety import SafetyEvent, SafetyLimits, SafetySupervisor
 from controller.runtime.safety_block import SafetyBlock
 from controller.runtime.schedule import PhaseSample, PhaseStage, SwingSchedule
 from controller.runtime.step_planner import StepPlanner, plans_steps
 from controller.runtime.telemetry import TelemetryFrame
-from controller.runtime.timing import Clock, ManualClock, MonotonicClock, Pacer, TimingSummary
-from controller.sim.simulator import SimulatedLeg, SimulationResult, SimulationSetup
+from controller.runtime.timing import Clock, MonotonicClock, Pacer, TimingSummary
+from controller.system.setup import SimulationSetup
 from controller.types import JointState, StepRecord
 
 LOG = logging.getLogger(__name__)
 
-
-# -- clocks ------------------------------------------------------------------------------------
-
-
-# -- pacing and its statistics --------------------------------------------------------------
-
-
-# -- the phase stage ------------------------------------------------------------------------
-
-
-# -- commands ------------------------------------------------------------------------------------
-
-
-# -- the loop ----------------------------------------------------------------------------------
+REARM_RAMP_S = 2.0
+"""How long assistance takes to ramp back in from zero at a Resume, s (the loop's default; the
+dashboard's messages say it)."""
 
 
 def make_estimator_stage(kind: str, model: Any) -> Any:
@@ -105,6 +95,19 @@ def make_estimator_stage(kind: str, model: Any) -> Any:
     from controller.estimation.registry import make_estimator
 
     return make_estimator(kind, model)
+
+
+STALL_DUMP_ENV = "EXOTUTOR_LOOP_STALL_DUMP_MS"
+"""Diagnosis: where a tick and its command poll take longer than this many ms, every thread's
+stack goes to stderr (``faulthandler``, which needs no GIL): what the loop was waiting for."""
+
+
+def stall_dump_s() -> float:
+    """:data:`STALL_DUMP_ENV` in seconds (0: off)."""
+    try:
+        return max(0.0, float(os.environ.get(STALL_DUMP_ENV, "0")) / 1000.0)
+    except ValueError:
+        return 0.0
 
 
 class RealTimeLoop:
@@ -150,7 +153,7 @@ class RealTimeLoop:
         on_step: Callable[[StepRecord], None] | None = None,
         controller_params: Mapping[str, Any] | None = None,
         safety_block: SafetyBlock | None = None,
-        rearm_ramp_s: float = 2.0,
+        rearm_ramp_s: float = REARM_RAMP_S,
         plan_steps_off_tick: bool = False,
     ) -> None:
         self.plant = plant
@@ -160,9 +163,8 @@ class RealTimeLoop:
         self.setup = setup
         self.dt_s = setup.dt_s
         self.clock: Clock = clock if clock is not None else MonotonicClock()
-        leg = SimulatedLeg(setup)  # the reference grid and leg model, not its world
-        self.context = ControlContext(leg.model, setup.gait, setup.exoskeleton, setup.dt_s)
-        self.phase: PhaseStage = phase if phase is not None else SwingSchedule.from_leg(leg)
+        self.context = ControlContext(setup.leg_model(), setup.gait, setup.exoskeleton, setup.dt_s)
+        self.phase: PhaseStage = phase if phase is not None else SwingSchedule.from_setup(setup)
         if isinstance(safety, SafetySupervisor):
             self.safety = safety
         else:
@@ -290,6 +292,7 @@ class RealTimeLoop:
             self.start()
         was_enabled = gc.isenabled()
         gc.disable()
+        stall_s = stall_dump_s() if isinstance(self.clock, MonotonicClock) else 0.0
         self.pacer.start()  # deadlines count from here, after the collection
         done = 0
         try:
@@ -297,11 +300,15 @@ class RealTimeLoop:
                 if self.run_state not in (RunState.RUNNING, RunState.PAUSED):
                     break
                 self.pacer.wait()
+                if stall_s:  # the profile of a stall: every thread's stack, from C
+                    faulthandler.dump_traceback_later(stall_s, exit=False)
                 self.tick()
                 done += 1
                 self.pacer.end_tick()
                 if poll is not None:
                     poll()
+                if stall_s:
+                    faulthandler.cancel_dump_traceback_later()
         finally:
             if was_enabled:
                 gc.enable()
@@ -330,7 +337,8 @@ class RealTimeLoop:
         """One tick, now: read, estimate, phase, control, supervise, write, publish."""
         k = self.tick_index
         t_s = k * self.dt_s
-        if self.safety_block is not None and self.safety_block.pending:
+        block = self.safety_block
+        if block is not None and (block.pending or (block.estop and not self.safety.estop_latched)):
             self._follow_safety_block(k, t_s)
         if self._planner is not None:
             self._planner.apply_ready(self.controller)
@@ -365,7 +373,11 @@ class RealTimeLoop:
         if self.growth is not None:
             command, stiffness = self.growth.limit(t_s, command, stiffness)
         self._last_stiffness = stiffness
-        out = self.safety.check(k, t_s, state, command, stiffness, fault)
+        # Staleness is a duration: the deadline this tick belongs to, skipped ones included
+        # (a tick late by less than a period changes nothing; a stall counts only if the
+        # measurement after it is missing too).
+        now = t_s + self.pacer.skipped * self.dt_s
+        out = self.safety.check(k, t_s, state, command, stiffness, fault, now)
         if self.growth is not None:
             self.growth.observe(out.command_nm)
         for event in out.events:
@@ -407,17 +419,25 @@ class RealTimeLoop:
         return frame
 
     def _follow_safety_block(self, tick: int, t_s: float) -> None:
-        """Act on the parent's e-stop word: latch from this tick, or release into a ramp."""
+        """Act on the parent's e-stop word: latch from this tick, or release into a ramp.
+
+        The word is a level (latched whenever it reads 1) and its release an edge (a new
+        generation reading 0); the generation is read before the word, the order the parent
+        writes them in reverse (:mod:`controller.runtime.safety_block`).
+        """
         block = self.safety_block
         assert block is not None
+        pending = block.pending
         generation = block.generation
-        if block.estop:
+        latched = block.estop
+        if latched:
             if not self.safety.estop_latched:
                 self._event(self.safety.estop(tick, t_s))
-        elif self.safety.estop_latched:
+        elif pending and self.safety.estop_latched:
             # The session stays paused (it paused at the e-stop): Resume brings assistance in.
             self._event(self.safety.clear_estop(tick, t_s))
-        block.acknowledge(generation, tick)
+        if pending:
+            block.acknowledge(generation, tick, latched)
 
     @property
     def assisting(self) -> bool:
@@ -602,83 +622,3 @@ class RealTimeLoop:
         ticks = ramp_s / self.dt_s
         self._assistance_per_tick = gap / ticks if ticks >= 1.0 and gap > 0.0 else math.inf
         return f"assistance ramping to {scale:g} over {ramp_s:g} s"
-
-
-# -- a simulated session through the loop ------------------------------------------------------
-
-
-def simulate_through_loop(
-    setup: SimulationSetup,
-    controller: Controller,
-    steps: int,
-    plant: str = "sim",
-    *,
-    safety: SafetyLimits | None = None,
-    progress: Callable[[int, int], None] | None = None,
-    plant_options: Mapping[str, Any] | None = None,
-) -> SimulationResult:
-    """Run ``steps`` swing phases through the real-time loop (no pacing) on a named plant.
-
-    The result is the simulator's, so ``summarize`` gives the same JSON as
-    ``exotutor simulate``: true signals from the plant's world log, measured ones and the
-    robot stiffness from the loop's telemetry.
-
-    Raises:
-        ConfigError: ``steps`` outside 1-100000, or a plant without a simulated world.
-        PlantError: the plant failed to come up.
-    """
-    if not (1 <= steps <= 100_000):
-        raise ConfigError(f"steps = {steps}: allowed range is 1-100000")
-    options = {"record": True, **dict(plant_options or {})}
-    if plant == "can-emulator":
-        options.setdefault("tpdo_timeout_s", 0.5)  # no pacing: allow for a loaded machine
-    the_plant = make_plant(plant, setup, **options)
-    log = getattr(the_plant, "log", None)
-    if log is None:
-        raise ConfigError(f"plant = {plant!r}: has no simulated world to report on")
-    frames: list[TelemetryFrame] = []
-    loop = RealTimeLoop(
-        the_plant, controller, setup, safety=safety, clock=ManualClock(), publish=frames.append
-    )
-    n = loop.phase.ticks_per_step
-    started = time.perf_counter()
-    try:
-        loop.start()
-
-        def report() -> None:
-            if progress is not None and loop.tick_index % n == 0:
-                progress(loop.tick_index // n, steps)
-
-        loop.run(steps * n, poll=report)
-        the_plant.read()  # the world applies the last tick's torque (it logs it now)
-    finally:
-        loop.stop(finished=True)
-    wall = time.perf_counter() - started
-    shape = (steps, n, 3)
-
-    def measured(name: str) -> NDArray[np.float64]:
-        return np.array([getattr(f, name) for f in frames]).reshape(shape)
-
-    refs = SwingSchedule.from_leg(SimulatedLeg(setup)).references
-    return SimulationResult(
-        setup=setup,
-        controller_kind=controller.kind,
-        t_s=np.array([f.t_s for f in frames]).reshape(steps, n),
-        phase=np.array([r.phase for r in refs]),
-        subphase=np.array([r.subphase for r in refs], dtype=np.int8),
-        q_rad=log.array("q", steps),
-        qd_rad_s=log.array("qd", steps),
-        q_measured_rad=measured("q_rad"),
-        qd_measured_rad_s=measured("qd_rad_s"),
-        q_desired_rad=np.array([r.q_rad for r in refs]),
-        qd_desired_rad_s=np.array([r.qd_rad_s for r in refs]),
-        tau_user_nm=log.array("tau_user", steps),
-        tau_robot_nm=log.array("tau_robot", steps),
-        tau_command_nm=log.array("tau_cmd", steps),
-        tau_actuator_nm=log.array("tau_act", steps),
-        robot_stiffness_nm_per_rad=measured("robot_stiffness_nm_per_rad"),
-        patient_stiffness_nm_per_rad=np.stack(log.stiffness_nm_per_rad[:steps]),
-        patient_damping_nms_per_rad=np.stack(log.damping_nms_per_rad[:steps]),
-        saturated_ticks=log.saturated_ticks,
-        wall_time_s=wall,
-    )

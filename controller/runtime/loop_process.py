@@ -21,6 +21,7 @@ A web server's Python work must not share the loop's GIL (docs/architecture.md: 
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import os
 import queue
@@ -48,10 +49,13 @@ from controller.runtime.commands import (
 from controller.runtime.loop import RealTimeLoop, make_estimator_stage
 from controller.runtime.orphan import SPAWN
 from controller.runtime.plant import make_plant
+from controller.runtime.realtime import lock_memory, pin_to_cpu
 from controller.runtime.safety import SafetyLimits
 from controller.runtime.safety_block import SafetyBlock
-from controller.runtime.timing import MonotonicClock
-from controller.sim.simulator import SimulatedLeg, SimulationSetup, Simulator
+from controller.runtime.spool import SpoolWriter
+from controller.runtime.telemetry import TelemetryFrame
+from controller.runtime.timing import ManualClock, MonotonicClock
+from controller.system.setup import SimulationSetup
 from controller.types import StepRecord
 
 LOG = logging.getLogger(__name__)
@@ -84,6 +88,21 @@ class LoopConfig:
             (1-99; Linux, needs CAP_SYS_NICE); None: the normal scheduler. On a loaded
             machine it keeps other processes from delaying a tick's wake-up.
         frame_capacity, event_capacity: ring sizes of the state channel.
+        spool_path: the session's spool file (:mod:`controller.runtime.spool`): every frame
+            is also appended there, by this process; None: no spool.
+        session_id: the session the spool records (its header says so).
+        spool_meta: more metadata for the spool's header (the store it belongs to ...).
+        loop_cpu: pin the loop process to this CPU (and a drive emulator it spawns to the
+            others; :mod:`controller.runtime.realtime`); None: wherever the kernel puts it
+            (several sessions at once must not share one CPU).
+        lock_memory: lock the loop process's memory (``mlockall(MCL_CURRENT)``) once it is
+            built, where the system allows it, so no tick waits for a page fault of the
+            start-up heap. Off by default: on the 2-core test machine it did not lower the
+            misses, and ``MCL_FUTURE`` (locking every later allocation, thread stacks
+            included) stalled the loop for seconds once.
+        warm_live_changes: at warm-up also load every estimator and every controller kind a
+            live change may ask for (the first estimator change otherwise loaded its
+            compiled kernels inside the loop: 0.35 s, seventy missed deadlines at 200 Hz).
     """
 
     setup: SimulationSetup = field(default_factory=SimulationSetup)
@@ -100,6 +119,12 @@ class LoopConfig:
     realtime_priority: int | None = None
     frame_capacity: int = 4096
     event_capacity: int = 1024
+    spool_path: str | None = None
+    session_id: int = 0
+    spool_meta: Mapping[str, Any] = field(default_factory=dict)
+    loop_cpu: int | None = None
+    lock_memory: bool = False
+    warm_live_changes: bool = True
 
     def __post_init__(self) -> None:
         if self.max_ticks is not None and not (1 <= self.max_ticks <= 10**9):
@@ -118,8 +143,10 @@ class LoopConfig:
         channel: StateChannel | None = None,
         on_step: Callable[[StepRecord], None] | None = None,
         safety_block: SafetyBlock | None = None,
+        spool: SpoolWriter | None = None,
     ) -> RealTimeLoop:
-        """The loop this configuration describes (in the calling process).
+        """The loop this configuration describes (in the calling process); ``spool``, if
+        given, gets every published frame after the state channel.
 
         Raises:
             ConfigError: a bad plant, controller or estimator name or parameter.
@@ -132,7 +159,7 @@ class LoopConfig:
             self.setup,
             safety=self.safety,
             clock=MonotonicClock(self.spin_s),
-            publish=channel.write_frame if channel is not None else None,
+            publish=_publisher(channel, spool),
             on_event=channel.write_event if channel is not None else None,
             on_step=on_step,
             controller_params=self.controller_params,
@@ -142,6 +169,40 @@ class LoopConfig:
         if self.estimator is not None:
             loop.estimator = make_estimator_stage(self.estimator, loop.context.model)
         return loop
+
+
+def _publisher(
+    channel: StateChannel | None, spool: SpoolWriter | None
+) -> Callable[[TelemetryFrame], None] | None:
+    """What the loop calls with each tick's frame: the state channel, then the spool (the row
+    the channel just packed: a frame is packed once a tick)."""
+    if spool is None:
+        return channel.write_frame if channel is not None else None
+    if channel is None:
+
+        def spool_only(frame: TelemetryFrame) -> None:
+            spool.append(frame)
+
+        return spool_only
+    ring = channel
+
+    def publish(frame: TelemetryFrame) -> None:
+        ring.write_frame(frame)
+        spool.append_row(ring.frames[(int(ring.frame_count[0]) - 1) % ring.frame_capacity])
+
+    return publish
+
+
+def _open_spool(config: LoopConfig) -> SpoolWriter | None:
+    """The session's spool, created before the plant is up (``SpoolError`` if it cannot be)."""
+    if config.spool_path is None:
+        return None
+    return SpoolWriter(
+        config.spool_path,
+        config.session_id,
+        meta=config.spool_meta,
+        ahead_rows=round(120.0 / config.setup.dt_s),  # two minutes of rows
+    )
 
 
 def set_realtime_priority(priority: int) -> bool:
@@ -192,23 +253,60 @@ class _Server:
         self.channel.write_status(loop.status(percentiles=fresh), keep_percentiles=not fresh)
 
 
+def warm_estimators(config: LoopConfig) -> None:
+    """Build every estimator kind and run its compiled step (a live change to another
+    estimator then costs a constructor, not a kernel load)."""
+    from controller.estimation.registry import ESTIMATORS
+
+    model = config.setup.leg_model()
+    q = np.asarray(config.setup.gait.sample(config.setup.gait.toe_off_phase).q_rad)
+    for kind in ESTIMATORS:
+        estimator = make_estimator_stage(kind, model)
+        estimator.reset(q, np.zeros(3))
+        for i in range(1, 4):
+            estimator.update(q + 1e-3 * i, np.zeros(3), np.zeros(3), config.setup.dt_s)
+
+
+def warm_up_live_changes(config: LoopConfig) -> float:
+    """:func:`warm_up` for every kind in :data:`WARM_KINDS` and every estimator, so that no
+    live change loads code inside the session (:attr:`LoopConfig.warm_live_changes`).
+    Returns the time it took, s."""
+    started = time.perf_counter()
+    for kind in WARM_KINDS:
+        if kind != config.controller:
+            try:
+                warm_up(LoopConfig(setup=config.setup, controller=kind))
+            except Exception as err:  # only slower at that change
+                LOG.warning("warm-up of %s for live changes failed: %s", kind, err)
+    warm_estimators(config)
+    return time.perf_counter() - started
+
+
 def warm_up(config: LoopConfig) -> float:
     """Compile (numba) and touch everything the loop will run, before the plant is up.
 
     A fresh install has no compiled kernels yet: the first call of the leg's dynamics, the
     MPC's rollout or an estimator compiles for seconds, which inside a tick would miss
     hundreds of deadlines and, on a CAN plant, starve the heartbeat threads until the drive
-    trips. One simulated step of a throw-away controller of the same kind (and one estimator
-    update) takes that cost here; with numba's cache warm it is tens of milliseconds.
+    trips. One step of a throw-away controller of the same kind through an unpaced loop on the
+    simulated plant (and one estimator update) takes that cost here; with numba's cache warm it
+    is tens of milliseconds.
 
     Returns:
         The time it took, s.
     """
     started = time.perf_counter()
     twin = make_controller(config.controller, dict(config.controller_params))
-    Simulator(config.setup, twin).run(1)
+    rehearsal = RealTimeLoop(
+        make_plant("sim", config.setup), twin, config.setup, clock=ManualClock()
+    )
+    try:
+        rehearsal.run(config.setup.ticks_per_step)
+    finally:
+        rehearsal.stop(finished=True)
+        gc.unfreeze()  # the rehearsal froze the heap at its start; the session's loop will again
     if config.estimator is not None:
-        model = SimulatedLeg(config.setup).model
+        model = config.setup.leg_model()
         estimator = make_estimator_stage(config.estimator, model)
         q = np.asarray(config.setup.gait.sample(config.setup.gait.toe_off_phase).q_rad)
         estimator.reset(q, np.zeros(3))
@@ -386,14 +484,28 @@ def _serve(
     sys.setswitchinterval(config.switch_interval_s)
     if config.realtime_priority is not None:
         set_realtime_priority(config.realtime_priority)
+    if config.loop_cpu is not None:
+        pin_to_cpu(config.loop_cpu)
+    spool: SpoolWriter | None = None
     try:
         LOG.info("loop warm-up took %.2f s", warm_up(config))
+        if config.warm_live_changes:
+            LOG.info("live-change warm-up took %.2f s", warm_up_live_changes(config))
+        spool = _open_spool(config)
         loop = config.build(
-            channel, _offer(steps) if steps is not None else None, safety_block=safety_block
+            channel,
+            _offer(steps) if steps is not None else None,
+            safety_block=safety_block,
+            spool=spool,
         )
     except Exception as err:  # report any set-up failure to the parent, then exit
+        if spool is not None:
+            spool.close()
         conn.send(CommandReply(False, f"loop set-up failed: {err}"))
         return
+    if config.lock_memory:
+        lock_memory()
+    gc.collect()  # the warm-up's garbage, before the session's heap is frozen
     server = _Server(loop, conn, channel, config.max_ticks)
     channel.write_status(loop.status())
     conn.send(CommandReply(True, "ready", loop.status()))
@@ -408,6 +520,8 @@ def _serve(
                 server.poll()
     finally:
         loop.stop(finished=loop.run_state is RunState.FINISHED)
+        if spool is not None:  # after the plant is stopped: every row synced, marked closed
+            spool.close()
         channel.write_status(loop.status())
         if steps is not None:  # exit even if the parent stopped reading step records
             steps.cancel_join_thread()
@@ -522,6 +636,12 @@ class LoopProcess:
     @property
     def pid(self) -> int | None:
         return None if self._process is None else self._process.pid
+
+    @property
+    def exitcode(self) -> int | None:
+        """The process's exit status once it has ended (``-N``: killed by signal N); None
+        while it runs or after :meth:`close`."""
+        return None if self._process is None else self._process.exitcode
 
     def command(self, command: Command, timeout_s: float = 10.0) -> CommandReply:
         """Send one command and wait for the loop's reply.

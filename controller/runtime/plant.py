@@ -44,7 +44,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from controller.errors import ExotutorError
 from controller.registry import Registry
-from controller.sim.simulator import SimulationSetup
+from controller.system.setup import SimulationSetup
 from controller.types import JointState
 
 LOG = logging.getLogger(__name__)

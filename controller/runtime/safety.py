@@ -5,7 +5,9 @@ controller's torque and stiffness, and any plant error, and returns the torque t
 sent. In order:
 
 1. **stops** (latched until :meth:`SafetySupervisor.reset`): a drive fault or lost
-   connection/heartbeat; more than ``stale_ticks`` ticks in a row without a measurement;
+   connection/heartbeat; no measurement for longer than ``stale_ms`` (a duration on the
+   loop's clock, the same at 200 Hz and 1 kHz: a late tick is not a stale measurement, a
+   measurement that did not come within ``stale_ms`` of the last one is);
    a non-finite angle or velocity at a present joint, or a non-finite command; a velocity
    above ``velocity_limit_rad_s``; a joint at its mechanical limit (range of motion plus
    ``rom_stop_margin_deg``); an e-stop (its own latched state, ``estop``). A stop gives zero
@@ -37,11 +39,12 @@ sent. In order:
    never slowed, so a fade or a stop acts at once).
 
 Every trip and every limit that becomes active is a :class:`SafetyEvent` (timestamped, with
-the joint, the value and the limit), emitted once per episode, with a priority
-(:data:`EVENT_PRIORITY`: stops ``high``; limits that change the command ``medium``; ROM
-warnings and the rate limit ``low``; resets and clearings ``info``). The state is ``ok``,
-``warning`` (a medium-priority limit acted this tick), ``stopped`` or ``estop``
-(:data:`SAFETY_STATES`, unchanged); low-priority conditions are :attr:`SafetySupervisor.notices`.
+the joint, the value and the limit), emitted once per episode, with a priority (stops
+``high``; limits that change the command ``medium``; ROM warnings and the rate limit ``low``;
+resets and clearings ``info``). The state is ``ok``, ``warning`` (a medium-priority limit
+acted this tick), ``stopped`` or ``estop``; low-priority conditions are
+:attr:`SafetySupervisor.notices`. The kinds, states and priorities, and their words, are
+:mod:`controller.runtime.alarms`.
 """
 
 from __future__ import annotations
@@ -57,48 +60,9 @@ from controller.errors import ConfigError
 from controller.model.conventions import JOINTS, SIGN, model_rad_to_clinical_deg
 from controller.model.exoskeleton import Exoskeleton, range_of_motion_deg
 from controller.model.gait import GaitReference
+from controller.runtime.alarms import EVENT_PRIORITY, STOP_KINDS
 from controller.runtime.rom import Band, RomBands, WarningLatch, reference_range_deg
 from controller.types import JointState
-
-SAFETY_STATES: tuple[str, ...] = ("ok", "warning", "stopped", "estop")
-
-STOP_KINDS: tuple[str, ...] = (
-    "drive_fault",
-    "connection_lost",
-    "stale_measurement",
-    "non_finite",
-    "velocity_limit",
-    "rom_stop",
-    "controller_error",
-    "estop",
-)
-LIMIT_KINDS: tuple[str, ...] = (
-    "rom_warning",
-    "rom_fade",
-    "stiffness_limit",
-    "torque_limit",
-    "torque_rate_limit",
-)
-CLEAR_KINDS: tuple[str, ...] = ("rom_warning_cleared",)
-"""The end of a condition that has hysteresis (so a display can take its notice down)."""
-EVENT_KINDS: tuple[str, ...] = (*STOP_KINDS, *LIMIT_KINDS, "reset", *CLEAR_KINDS)
-"""Every event kind, in a fixed order (the loop's state channel stores the index; new kinds
-go at the end)."""
-
-ALARM_PRIORITIES: tuple[str, ...] = ("high", "medium", "low", "info")
-"""IEC 60601-1-8's alarm priorities, most urgent first, and information signals."""
-EVENT_PRIORITY: dict[str, str] = {
-    **dict.fromkeys(STOP_KINDS, "high"),  # zero torque: someone must act now
-    "rom_fade": "medium",  # the robot is withdrawing help: look soon
-    "stiffness_limit": "medium",
-    "torque_limit": "medium",
-    "rom_warning": "low",  # be aware: nothing the robot does has changed
-    "torque_rate_limit": "low",
-    "reset": "info",
-    **dict.fromkeys(CLEAR_KINDS, "info"),
-}
-"""The priority of each event kind (a function of the kind alone, so every reader of the
-state channel derives the same one)."""
 
 
 def rom_warning_text(
@@ -125,13 +89,14 @@ class SafetyEvent:
     Attributes:
         t_s: loop time of the tick, s.
         tick: loop tick index.
-        kind: one of :data:`EVENT_KINDS`.
+        kind: one of :data:`~controller.runtime.alarms.EVENT_KINDS`.
         joint: ``hip``, ``knee``, ``ankle`` or ``""`` when not joint-specific.
         value: the offending value (unit of the limit; EMCY code or tick count where noted).
         limit: the limit it was checked against (NaN where there is none).
         message: a sentence for a person.
 
-    Its :attr:`priority` follows from the kind (:data:`EVENT_PRIORITY`).
+    Its :attr:`priority` follows from the kind
+    (:data:`~controller.runtime.alarms.EVENT_PRIORITY`).
     """
 
     t_s: float
@@ -149,8 +114,22 @@ class SafetyEvent:
 
     @property
     def priority(self) -> str:
-        """``high``, ``medium``, ``low`` or ``info`` (:data:`EVENT_PRIORITY`)."""
+        """``high``, ``medium``, ``low`` or ``info`` (the kind's, in the vocabulary)."""
         return EVENT_PRIORITY.get(self.kind, "info")
+
+
+STALE_MS = 50.0
+"""The default of :attr:`SafetyLimits.stale_ms`: one drive heartbeat period (50 ms), a third of
+the drive's own watchdog on the host (0x1016, 150 ms) and well above the host's worst
+scheduling stalls measured on a 2-core PC (about 18 ms); docs/safety-and-intended-use.md."""
+
+
+def stale_limit_s(limits: SafetyLimits, dt_s: float) -> float:
+    """The staleness limit in force, s: ``stale_ms``, or the older ``stale_ticks`` converted
+    with the control period ``dt_s``."""
+    if limits.stale_ticks is not None:
+        return (limits.stale_ticks + 0.5) * dt_s
+    return limits.stale_ms / 1000.0
 
 
 def _positive(name: str, value: float, low: float, high: float) -> None:
@@ -183,8 +162,14 @@ class SafetyLimits:
         torque_growth_nm_per_s, stiffness_growth_nm_per_rad_s: after a live change, how
             fast the torque envelope and the stiffness may grow (None: not limited; see
             :mod:`controller.runtime.growth`).
-        stale_ticks: ticks in a row without a measurement that are tolerated (the command
-            is held meanwhile); one more stops.
+        stale_ms: how long the loop may go without a measurement, ms (the command is held
+            meanwhile); a reading that does not come within it stops. A duration, not a
+            count of ticks, so a session is equally safe and equally tolerant at any rate
+            (docs/safety-and-intended-use.md says how the default was chosen).
+        stale_ticks: the older form of the same limit, in ticks tolerated (one more
+            stops); None: ``stale_ms`` is the limit. Where it is given the supervisor
+            converts it with its period (``(stale_ticks + 0.5) * dt``), so at the rate it
+            was written for it stops at the same tick as before.
     """
 
     torque_limit_nm: float = 60.0
@@ -196,13 +181,14 @@ class SafetyLimits:
     rom_deg: Mapping[str, tuple[float, float]] | None = None
     rom_warn_margin_deg: float = 10.0
     rom_stop_margin_deg: float = 20.0
-    stale_ticks: int = 3
+    stale_ticks: int | None = None
     torque_growth_nm_per_s: float | None = None
     stiffness_growth_nm_per_rad_s: float | None = None
     rom_reference_margin_deg: float = 5.0
     rom_clear_deg: float = 2.0
     rom_clear_s: float = 0.5
     passive_notice_deg: float = 5.0
+    stale_ms: float = STALE_MS
     _rom: dict[str, tuple[float, float]] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -227,8 +213,9 @@ class SafetyLimits:
         _positive("rom_clear_deg", self.rom_clear_deg, 0.0, 90.0)
         _positive("rom_clear_s", self.rom_clear_s, 0.0, 60.0)
         _positive("passive_notice_deg", self.passive_notice_deg, 0.0, 90.0)
-        if not (0 <= self.stale_ticks <= 1000):
+        if self.stale_ticks is not None and not (0 <= self.stale_ticks <= 1000):
             raise ConfigError(f"safety.stale_ticks = {self.stale_ticks}: allowed range is 0-1000")
+        _positive("stale_ms", self.stale_ms, 1.0, 1000.0)
         rom = dict(range_of_motion_deg(self.task))
         for joint, bounds in dict(self.rom_deg or {}).items():
             if joint not in JOINTS:
@@ -318,7 +305,8 @@ class SafetySupervisor:
         )
         self._warnings = WarningLatch(limits.rom_clear_deg, limits.rom_clear_s, dt_s)
         self._previous = [0.0, 0.0, 0.0]
-        self._missing = 0
+        self._stale_s = stale_limit_s(limits, dt_s)
+        self._seen_s: float | None = None  # loop clock of the last measurement
         self._stopped: set[str] = set()
         self._estop = False
         self._episodes: set[tuple[str, int]] = set()
@@ -412,7 +400,7 @@ class SafetySupervisor:
         self._stopped.clear()
         self._episodes.clear()
         self._warnings.reset()
-        self._missing = 0
+        self._seen_s = None
         self._previous = [0.0, 0.0, 0.0]
         self._state = "estop" if self._estop else "ok"
         kept = "; the e-stop stays latched" if self._estop else ""
@@ -436,6 +424,7 @@ class SafetySupervisor:
         command_nm: ArrayLike,
         stiffness_nm_per_rad: ArrayLike | None = None,
         fault: tuple[str, str] | None = None,
+        now_s: float | None = None,
     ) -> SafetyOutput:
         """The torque that may be sent this tick.
 
@@ -446,6 +435,7 @@ class SafetySupervisor:
             stiffness_nm_per_rad: the controller's stiffness in force (3,), or None.
             fault: ``(kind, message)`` of a stop found outside the supervisor this tick
                 (``drive_fault``, ``connection_lost`` from the plant, ``controller_error``).
+            now_s: the loop's clock now, s (staleness is measured on it; None: ``t_s``).
         """
         self._events = []
         self._tick, self._t_s = tick, t_s
@@ -453,18 +443,22 @@ class SafetySupervisor:
         if fault is not None:
             self._trip(fault[0], -1, math.nan, math.nan, fault[1])
         fade: list[float] | None = None
+        now = t_s if now_s is None else now_s
         if state is None:
-            self._missing += 1
-            if self._missing > self.limits.stale_ticks:
+            if self._seen_s is None:  # none yet: the session's first period counts
+                self._seen_s = now - self._dt_s
+            gap_s = now - self._seen_s
+            if gap_s > self._stale_s + 1e-6:  # 1 µs: a gap of exactly the limit is allowed
                 self._trip(
                     "stale_measurement",
                     -1,
-                    float(self._missing),
-                    float(self.limits.stale_ticks),
-                    f"no measurement for {self._missing} ticks (limit {self.limits.stale_ticks})",
+                    gap_s * 1e3,
+                    self._stale_s * 1e3,
+                    f"no sensor reading for {gap_s * 1e3:.0f} ms "
+                    f"(limit {self._stale_s * 1e3:.0f} ms)",
                 )
         else:
-            self._missing = 0
+            self._seen_s = now
             fade, warning = self._check_state(state)
         given = np.asarray(command_nm, dtype=float).tolist()
         command = [0.0, 0.0, 0.0]

@@ -7,7 +7,7 @@ from typing import Protocol
 
 from controller.errors import ConfigError
 from controller.model.gait import ReferenceSample
-from controller.sim.simulator import SimulatedLeg
+from controller.system.setup import SimulationSetup
 from controller.types import JointState
 
 
@@ -47,8 +47,9 @@ class SwingSchedule:
         self.ticks_per_step = len(references)
 
     @classmethod
-    def from_leg(cls, leg: SimulatedLeg) -> SwingSchedule:
-        return cls(list(leg.references))
+    def from_setup(cls, setup: SimulationSetup) -> SwingSchedule:
+        """The swing phase of ``setup``'s gait at its control rate, as the simulated leg runs it."""
+        return cls(setup.reference_grid().references)
 
     def reset(self) -> None:
         """Nothing to forget: the schedule is a function of the tick index."""

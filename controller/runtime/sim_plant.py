@@ -7,8 +7,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.runtime.plant import Plant, PlantMeasurement
-from controller.sim.patient import StepImpedance
-from controller.sim.simulator import SimulatedLeg, SimulationSetup, TickTruth
+from controller.system.leg import SimulatedLeg, TickTruth
+from controller.system.patient import StepImpedance
+from controller.system.setup import SimulationSetup
 from controller.types import JointState
 
 
@@ -56,7 +57,7 @@ class WorldLog:
 def warm_up(setup: SimulationSetup) -> None:
     """Run one tick of a throw-away leg, so the compiled period is loaded now.
 
-    The first call of the numba kernels (:func:`controller.sim.kernels.advance_period` and
+    The first call of the numba kernels (:func:`controller.system.kernels.advance_period` and
     the dynamics it calls) loads them from the cache, or compiles them, 0.2 s to a few
     seconds: done inside a control tick it would overrun the tick and stop the host's
     heartbeat.

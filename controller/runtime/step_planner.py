@@ -8,7 +8,8 @@ session's first 2000 ticks). A controller that offers the two halves of ``end_st
 * ``plan_step(record) -> plan``: the heavy half; reads, never changes, what ``step`` uses,
 * ``apply_step_plan(plan)``: the light half, which puts the plan in force,
 
-has the first run here, on a thread of the loop process under the normal scheduler, and the
+has the first run here, on a thread of the loop process below the loop's priority
+(:func:`~controller.runtime.realtime.lower_this_thread`), and the
 second at the first tick boundary after it is ready (a few ticks into the next swing phase,
 instead of at its first tick). Offline runs (the simulator, a loop on a simulated clock) keep
 calling ``end_step`` at the step's end, so their results do not depend on the machine.
@@ -16,13 +17,12 @@ calling ``end_step`` at the step's end, so their results do not depend on the ma
 
 from __future__ import annotations
 
-import contextlib
 import logging
-import os
 import queue
 import threading
 from typing import Any
 
+from controller.runtime.realtime import lower_this_thread
 from controller.types import StepRecord
 
 LOG = logging.getLogger(__name__)
@@ -77,9 +77,8 @@ class StepPlanner:
         self._thread.join(5.0)
 
     def _run(self) -> None:
-        # Threads inherit the loop's SCHED_FIFO: this one must never compete with the tick.
-        with contextlib.suppress(AttributeError, OSError):
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        # Below the tick, above the machine: never descheduled while it holds the GIL.
+        lower_this_thread()
         while True:
             item = self._records.get()
             if item is None:

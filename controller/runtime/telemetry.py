@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.sim.simulator import SimulationResult
+from controller.system.result import SimulationResult
 
 JOINT_FIELDS: tuple[str, ...] = (
     "q_rad",

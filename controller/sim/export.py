@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from controller.errors import ConfigError
 from controller.model.conventions import JOINTS, model_rad_to_clinical_deg, model_rate_to_clinical
-from controller.sim.simulator import SimulationResult
+from controller.system.result import SimulationResult
 
 EXPORT_FORMATS = (".npz", ".csv")
 

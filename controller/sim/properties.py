@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -143,8 +143,9 @@ def run_trial(job: tuple[GridPoint, str, int]) -> TrialMetrics:
     from controller.model.exoskeleton import Exoskeleton
     from controller.model.gait import GaitReference
     from controller.sim.metrics import assistive_torque_rms_nm, average, joint_metrics
-    from controller.sim.patient import Patient
-    from controller.sim.simulator import SimulationSetup, Simulator
+    from controller.sim.simulator import Simulator
+    from controller.system.patient import Patient
+    from controller.system.setup import SimulationSetup
 
     point, trial, steps = job
     exo = Exoskeleton.named(point.exoskeleton)
@@ -237,7 +238,7 @@ def check_properties(results: Results) -> PropertyReport:
     for p in points:
         mpc = m(p)
         if p.participation == "active":
-            passive = GridPoint(**(asdict(p) | {"participation": "passive"}))
+            passive = replace(p, participation="passive")
             if passive in have:
                 report.checked["P1"] += 1
                 k_a, k_p = mpc.stiffness_mean_nm_per_rad, m(passive).stiffness_mean_nm_per_rad
@@ -251,9 +252,7 @@ def check_properties(results: Results) -> PropertyReport:
         if not (e80 - tol <= mpc.e_rms_deg <= e20 + tol):
             report.failures.append(Violation("P2", _where(p), (e80, mpc.e_rms_deg, e20)))
         if p.participation == "active" and p.preset in IMPAIRMENT[:-1]:
-            worse = GridPoint(
-                **(asdict(p) | {"preset": IMPAIRMENT[IMPAIRMENT.index(p.preset) + 1]})
-            )
+            worse = replace(p, preset=IMPAIRMENT[IMPAIRMENT.index(p.preset) + 1])
             if worse in have:
                 report.checked["P3"] += 1
                 for name in ("stiffness_mean_nm_per_rad", "assistive_torque_rms_nm"):
@@ -275,7 +274,7 @@ def check_properties(results: Results) -> PropertyReport:
 
 def summary_table(results: Results) -> dict[str, dict[str, float]]:
     """Mean over seeds and speeds of each trial's stiffness and E_RMS, per (exoskeleton,
-    damping, participation): the README's table of the grid."""
+    damping, participation): the grid's table in docs/reproducing-the-seed.md."""
     groups: dict[str, list[TrialMetrics]] = {}
     for (p, trial), metrics in results.items():
         key = f"{p.exoskeleton}|{p.damping_nms_per_rad:g}|{p.participation}|{trial}"
@@ -292,7 +291,7 @@ def summary_table(results: Results) -> dict[str, dict[str, float]]:
 
 
 def markdown_report(results: Results, report: PropertyReport) -> str:
-    """The properties' counts and the grid's means as Markdown (README, ``make grid``)."""
+    """The properties' counts and the grid's means as Markdown (docs/reproducing-the-seed.md, ``make grid``)."""
     names = {
         "P1": "passive > active, mean K",
         "P2": "K = 80 ≤ E_RMS ≤ K = 20",

@@ -43,7 +43,12 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from controller.control.base import CONTROLLER_KINDS, Controller, make_controller
+from controller.control.base import (
+    CONTROLLER_KINDS,
+    Controller,
+    check_controller_acts,
+    make_controller,
+)
 from controller.errors import ConfigError
 from controller.model.anthropometry import ExoskeletonLinks, Subject
 from controller.model.conventions import JOINTS
@@ -55,8 +60,8 @@ from controller.model.exoskeleton import (
     PassiveJoint,
 )
 from controller.model.gait import DEFAULT_DATASET, GaitReference
-from controller.sim.actuator import SeaParameters
-from controller.sim.patient import (
+from controller.system.actuator import SeaParameters
+from controller.system.patient import (
     DEFAULT_PRESET,
     JointImpedance,
     Participation,
@@ -64,8 +69,7 @@ from controller.sim.patient import (
     Range,
     ScheduledChange,
 )
-from controller.sim.simulator import Sensors, SimulationSetup
-from controller.validation import check_controller_acts
+from controller.system.setup import Sensors, SimulationSetup
 
 DEFAULT_STEPS = 40
 
@@ -150,9 +154,16 @@ class SimulationSection(_Section):
 class SafetySection(_Section):
     """A patient's own range of motion (clinical degrees per joint, ``[low, high]``): a
     therapist narrows the task's range after surgery or for a fragile joint; the supervisor
-    warns past it and stops at it plus the mechanical margin. Never wider than the task's."""
+    warns past it and stops at it plus the mechanical margin. Never wider than the task's.
+
+    ``stale_ms``: how long the session may go without a sensor reading before it stops, ms
+    (a duration, the same at every loop rate; None: the installation's, which it may only
+    lower). ``stale_ticks``, the older count of tolerated ticks, is converted with the
+    scenario's loop rate: ``(stale_ticks + 0.5) / rate`` (the same stop at that rate)."""
 
     rom_deg: dict[str, tuple[float, float]] | None = None
+    stale_ms: float | None = None
+    stale_ticks: int | None = None
 
 
 class ScenarioFile(_Section):
@@ -180,6 +191,9 @@ class Scenario:
     controller_params: Mapping[str, Any] = field(default_factory=dict)
     rom_deg: Mapping[str, tuple[float, float]] | None = None
     """The patient's own range of motion (``[safety] rom_deg``), None: the task's."""
+    stale_ms: float | None = None
+    """The staleness limit (``[safety] stale_ms``, or ``stale_ticks`` converted), ms; None:
+    the installation's."""
 
     def make_controller(self) -> Controller:
         return make_controller(self.controller_kind, self.controller_params)
@@ -411,7 +425,8 @@ def build_scenario(raw: Mapping[str, Any]) -> Scenario:
                     f"safety.rom_deg.{joint} = [{low:g}, {high:g}]: give [low, high] degrees, "
                     "-180 <= low < high <= 180"
                 )
-        scenario = Scenario(setup, doc.steps, doc.preset, kind, params, rom)
+        stale_ms = _stale_ms(doc.safety, setup.control_rate_hz)
+        scenario = Scenario(setup, doc.steps, doc.preset, kind, params, rom, stale_ms)
         scenario.make_controller()  # refuse bad controller parameters now, not mid-run
         check_controller_acts(kind, exoskeleton)  # nor a controller that would give nothing
     except ScenarioError:
@@ -419,6 +434,28 @@ def build_scenario(raw: Mapping[str, Any]) -> Scenario:
     except (ConfigError, ValueError) as err:
         raise ScenarioError(str(err)) from None
     return scenario
+
+
+def _stale_ms(safety: SafetySection, rate_hz: float) -> float | None:
+    """``safety.stale_ms``, or the older ``safety.stale_ticks`` converted at ``rate_hz``.
+
+    Raises:
+        ScenarioError: both given, or a value out of range.
+    """
+    if safety.stale_ms is not None and safety.stale_ticks is not None:
+        raise ScenarioError(
+            "safety.stale_ticks: give safety.stale_ms (a duration, ms) or the older "
+            "stale_ticks, not both"
+        )
+    if safety.stale_ticks is not None:
+        if not (0 <= safety.stale_ticks <= 1000):
+            raise ScenarioError(
+                f"safety.stale_ticks = {safety.stale_ticks}: allowed range is 0-1000"
+            )
+        return (safety.stale_ticks + 0.5) * 1000.0 / rate_hz
+    if safety.stale_ms is not None and not (1.0 <= safety.stale_ms <= 1000.0):
+        raise ScenarioError(f"safety.stale_ms = {safety.stale_ms:g}: allowed range is 1-1000 ms")
+    return safety.stale_ms
 
 
 def load_scenario(

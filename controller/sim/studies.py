@@ -22,8 +22,10 @@ from controller.control.base import Controller, FixedImpedance
 from controller.model.conventions import JOINTS
 from controller.model.exoskeleton import Exoskeleton
 from controller.sim.metrics import average, joint_metrics
-from controller.sim.patient import Patient
-from controller.sim.simulator import SimulationResult, SimulationSetup, Simulator
+from controller.sim.simulator import Simulator
+from controller.system.patient import Patient
+from controller.system.result import SimulationResult
+from controller.system.setup import SimulationSetup
 
 ProgressCallback = Callable[[str], None]
 

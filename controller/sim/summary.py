@@ -6,10 +6,10 @@ from typing import Any
 
 import numpy as np
 
-from controller.estimation.report import estimates_summary
 from controller.model.conventions import JOINTS
+from controller.sim.evaluation import estimates_summary
 from controller.sim.metrics import LAST_STEPS, average, joint_metrics
-from controller.sim.simulator import SimulationResult
+from controller.system.result import SimulationResult
 
 
 def summarize(result: SimulationResult, preset: str, last: int = LAST_STEPS) -> dict[str, Any]:

@@ -1,10 +1,17 @@
-// The admin's screens: user accounts (add, disable, enable, reset password, role), the audit
-// log (filter by user, session, action) and the sessions running now. The account endpoints
-// are backend/auth.py's and POST /api/users; the log and the running sessions backend/admin.py's.
+// The admin's screens: user accounts (add, disable, enable, reset password, role), the user
+// names under login attack (reported, never locked), the audit log (filter by user, session,
+// action, what, since; account changes and reads of patient data are on it) and the sessions
+// running now. The account endpoints are backend/routes/users.py's; the attacks, the log and
+// the running sessions backend/routes/admin.py's.
 
 import { el, showError } from "./dom.js";
+import { MISSING } from "./format.js";
 
 const ROLES = ["therapist", "researcher", "admin"];
+const AUDIT_ACTIONS = [
+  "read", "user_add", "user_role", "user_disable", "user_enable", "user_password",
+  "password_change", "login_attack", "estop", "sign_off", "discard_session",
+];
 
 export class AdminView {
   /** @param {HTMLElement} root @param {import("./api.js").Api} api */
@@ -39,7 +46,10 @@ export class AdminView {
     this.filters = el("form", { class: "row", "data-testid": "audit-filters" }, [
       el("label", {}, ["User", el("input", { name: "user", "data-testid": "audit-user" })]),
       el("label", {}, ["Session", el("input", { name: "session", type: "number", min: "1", "data-testid": "audit-session" })]),
-      el("label", {}, ["Action", el("input", { name: "action", "data-testid": "audit-action", placeholder: "estop, start, sign_off…" })]),
+      el("label", {}, ["Action", el("input", { name: "action", list: "audit-actions", "data-testid": "audit-action", placeholder: "estop, read, user_role…" })]),
+      el("datalist", { id: "audit-actions" }, AUDIT_ACTIONS.map((a) => el("option", { value: a }))),
+      el("label", {}, ["What", el("input", { name: "subject", "data-testid": "audit-subject", placeholder: "user anna, session 3" })]),
+      el("label", {}, ["Since", el("input", { name: "since", type: "datetime-local", "data-testid": "audit-since" })]),
       el("button", { type: "submit", "data-testid": "audit-apply" }, "Filter"),
     ]);
     this.filters.addEventListener("submit", (event) => {
@@ -48,9 +58,12 @@ export class AdminView {
     });
     this.audit = el("tbody", { "data-testid": "audit-rows" });
     this.running = el("tbody", { "data-testid": "running-sessions" });
+    this.attacks = el("ul", { class: "detail", "data-testid": "admin-login-attacks" });
     this.root.replaceChildren(
       this.error,
       this.status,
+      el("h3", {}, "Logins under attack"),
+      this.attacks,
       el("h3", {}, "Users"),
       form,
       el("div", { class: "scroll-x" }, el("table", { class: "table" }, [
@@ -92,7 +105,9 @@ export class AdminView {
 
   async load() {
     this.build();
-    await this.guard(() => Promise.all([this.loadUsers(), this.loadAudit(), this.loadRunning()]));
+    await this.guard(() =>
+      Promise.all([this.loadUsers(), this.loadAttacks(), this.loadAudit(), this.loadRunning()]),
+    );
   }
 
   async loadUsers() {
@@ -140,12 +155,27 @@ export class AdminView {
     ]);
   }
 
+  async loadAttacks() {
+    const { under_attack: names } = await this.api.get("/admin/logins");
+    this.attacks.replaceChildren(
+      ...names.map((a) =>
+        el("li", { "data-testid": `admin-attack-${a.username}` },
+          `${a.username}: ${a.failures} failed logins in the last ${Math.max(1, Math.round(a.first_s_ago / 60))} min ` +
+          `from ${a.addresses.length} address${a.addresses.length === 1 ? "" : "es"} (${a.addresses.slice(0, 3).join(", ")}` +
+          `${a.addresses.length > 3 ? ", …" : ""}). Not locked: each failing address is held back on its own.`),
+      ),
+    );
+    if (!names.length) this.attacks.append(el("li", {}, "No user name is under attack."));
+  }
+
   async loadAudit() {
     const query = new URLSearchParams();
-    for (const name of ["user", "session", "action"]) {
+    for (const name of ["user", "session", "action", "subject"]) {
       const value = this.filters[name].value.trim();
       if (value) query.set(name, value);
     }
+    const since = this.filters.since.value;
+    if (since) query.set("since", new Date(since).toISOString());
     const rows = await this.api.get(`/admin/audit?${query}`);
     this.audit.replaceChildren(
       ...rows.map((r) =>
@@ -169,8 +199,8 @@ export class AdminView {
           el("td", {}, `#${s.id}`),
           el("td", {}, s.patient_code),
           el("td", {}, s.state),
-          el("td", {}, s.live?.safety_state ?? "–"),
-          el("td", {}, s.therapist ?? "–"),
+          el("td", {}, s.live?.safety_state ?? MISSING),
+          el("td", {}, s.therapist ?? MISSING),
         ]),
       ),
     );

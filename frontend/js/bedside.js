@@ -10,17 +10,17 @@
 //   cycles); cadence: steps per minute of walking time (the loop's time); distance: the
 //   treadmill's, speed × walking time;
 // * assistance: the robot's stiffness as a share of the controller's ceiling
-//   (stiffness_max_nm_per_rad; 150 N·m/rad where it has none).
+//   (stiffness_max_nm_per_rad; where it has none, the server's default ceiling, vocabulary.js).
 
 import { byTestId, el } from "./dom.js";
-import { formatNumber } from "./chart.js";
+import { MISSING, formatNumber } from "./format.js";
+import { vocabulary } from "./vocabulary.js";
 
 export const EFFORT_STEPS = 3;
-export const STIFFNESS_CEILING = 150;
 
 /** "4 min 05 s" */
 export function durationWords(seconds) {
-  if (!Number.isFinite(seconds)) return "–";
+  if (!Number.isFinite(seconds)) return MISSING;
   const s = Math.round(seconds);
   if (s >= 3600) return `${Math.floor(s / 3600)} h ${String(Math.floor((s % 3600) / 60)).padStart(2, "0")} min`;
   if (s >= 60) return `${Math.floor(s / 60)} min ${String(s % 60).padStart(2, "0")} s`;
@@ -36,10 +36,10 @@ export class Bedside {
   }
 
   /** A new session: its actuated joints, speed (km/h) and stiffness ceiling (N·m/rad). */
-  reset({ actuated = [], speedKmh = null, ceiling = STIFFNESS_CEILING } = {}) {
+  reset({ actuated = [], speedKmh = null, ceiling = vocabulary.stiffnessCeiling } = {}) {
     this.actuated = actuated;
     this.speedKmh = speedKmh;
-    this.ceiling = ceiling > 0 ? ceiling : STIFFNESS_CEILING;
+    this.ceiling = ceiling > 0 ? ceiling : vocabulary.stiffnessCeiling;
     this.step = null;
     this.firstT = null;
     this.lastFrame = null;
@@ -53,9 +53,9 @@ export class Bedside {
             el("span", { class: "gauge-joint" }, joint),
             el("span", { class: "gauge-words" }, [
               "patient ",
-              el("b", { "data-testid": `effort-value-${joint}` }, "–"),
+              el("b", { "data-testid": `effort-value-${joint}` }, MISSING),
               " % · robot ",
-              el("b", { "data-testid": `robot-share-${joint}` }, "–"),
+              el("b", { "data-testid": `robot-share-${joint}` }, MISSING),
               " %",
             ]),
           ]),
@@ -128,17 +128,17 @@ export class Bedside {
     const steps = 2 * cycles;
     this.setText("steps", String(steps));
     this.setText("walking-time", durationWords(walking));
-    this.setText("cadence", walking > 5 && cycles > 0 ? formatNumber((60 * steps) / walking, 3) : "–");
-    this.setText("distance", Number.isFinite(this.speedKmh) ? formatNumber((this.speedKmh / 3.6) * walking, 3) : "–");
+    this.setText("cadence", walking > 5 && cycles > 0 ? formatNumber((60 * steps) / walking, 3) : MISSING);
+    this.setText("distance", Number.isFinite(this.speedKmh) ? formatNumber((this.speedKmh / 3.6) * walking, 3) : MISSING);
     const ks = this.actuated
       .map((j) => frame.joints?.[j]?.k_robot_nm_per_rad)
       .filter((k) => typeof k === "number" && Number.isFinite(k));
     const level = ks.length ? (100 * ks.reduce((s, k) => s + k, 0)) / ks.length / this.ceiling : null;
-    this.setText("assistance", level === null ? "–" : formatNumber(level, 2));
+    this.setText("assistance", level === null ? MISSING : formatNumber(level, 2));
     for (const joint of this.actuated) {
       const effort = this.effort(joint);
-      this.setText(`effort-value-${joint}`, effort === null ? "–" : String(Math.round(effort)));
-      this.setText(`robot-share-${joint}`, effort === null ? "–" : String(100 - Math.round(effort)));
+      this.setText(`effort-value-${joint}`, effort === null ? MISSING : String(Math.round(effort)));
+      this.setText(`robot-share-${joint}`, effort === null ? MISSING : String(100 - Math.round(effort)));
       const gauge = byTestId(`effort-gauge-${joint}`, this.box);
       const bar = gauge.querySelector(".gauge-bar");
       bar.setAttribute("aria-valuenow", effort === null ? "" : String(Math.round(effort)));

@@ -10,13 +10,13 @@
 // unless a worse one comes, so a warning is seen instead of flickering by in 20 ms.
 
 import { byTestId, fillSelect, el } from "./dom.js";
-import { formatNumber } from "./chart.js";
+import { MISSING, formatNumber } from "./format.js";
+import { vocabulary } from "./vocabulary.js";
 import { Bedside } from "./bedside.js";
 import { ChartGroup, LiveChart, WINDOW_S } from "./livechart.js";
 
 export const STALE_MS = 1500;
 export const HOLD_MS = 1000;
-const SAFETY_STATES = ["ok", "warning", "stopped", "estop"];
 const MAX_EVENTS = 30;
 const SAFETY_MARK_S = 10;
 const ROBOT = "#0b61d8";
@@ -162,7 +162,7 @@ export class LivePanel {
     const state = frame.safety?.state ?? null;
     this.safety = state;
     const now = this.lastFrameAt;
-    const rank = (s) => SAFETY_STATES.indexOf(s);
+    const rank = (s) => vocabulary.safetyStates.indexOf(s);
     if (now >= this.held.until || rank(state) >= rank(this.held.state)) {
       this.held = { state, until: now + HOLD_MS };
     }
@@ -251,8 +251,8 @@ export class LivePanel {
   }
 
   setBadge(state, stale) {
-    const known = SAFETY_STATES.includes(state);
-    this.badge.textContent = state ?? "–";
+    const known = vocabulary.safetyStates.includes(state);
+    this.badge.textContent = state ?? MISSING;
     this.badge.className = `badge badge-${known ? state : "none"}${stale ? " badge-stale" : ""}`;
     this.badge.title = stale ? "no live frame: last known state" : "live";
   }
@@ -280,24 +280,24 @@ export class LivePanel {
   render() {
     if (this.stale && this.ended) {
       this.setText("run-state", "ended");
-      if (!this.badge.classList.contains("badge-stale")) this.setBadge(this.badge.textContent === "–" ? null : this.badge.textContent, true);
+      if (!this.badge.classList.contains("badge-stale")) this.setBadge(this.badge.textContent === MISSING ? null : this.badge.textContent, true);
     } else if (this.stale) {
       const state = this.fallback?.safety_state ?? this.safety;
       if (state !== this.badge.textContent || !this.badge.classList.contains("badge-stale")) {
         if (state !== null && state !== undefined) this.setBadge(state, true);
       }
       if (this.fallback) {
-        this.setText("run-state", String(this.fallback.run_state ?? "–"));
-        this.setText("misses", String(this.fallback.misses ?? "–"));
+        this.setText("run-state", String(this.fallback.run_state ?? MISSING));
+        this.setText("misses", String(this.fallback.misses ?? MISSING));
       }
     }
     const frame = this.lastFrame;
     if (this.changed && frame) {
       this.changed = false;
       this.setText("phase", formatNumber(frame.phase_pct, 3));
-      this.setText("time", typeof frame.t === "number" ? frame.t.toFixed(1) : "–");
+      this.setText("time", typeof frame.t === "number" ? frame.t.toFixed(1) : MISSING);
       if (frame.run_state) this.setText("run-state", String(frame.run_state));
-      if (this.fallback && !this.stale) this.setText("misses", String(this.fallback.misses ?? "–"));
+      if (this.fallback && !this.stale) this.setText("misses", String(this.fallback.misses ?? MISSING));
       this.setText("cost-tracking", formatNumber(frame.cost?.tracking));
       this.setText("cost-torque", formatNumber(frame.cost?.torque));
       const values = frame.joints?.[this.jointSelect.value] ?? {};

@@ -8,7 +8,7 @@
 // one time window (`ChartGroup`), so a zoom or a scroll moves them together.
 
 import uPlot from "../vendor/uplot/uPlot.esm.js";
-import { formatNumber } from "./chart.js";
+import { MISSING, formatNumber } from "./format.js";
 
 export const WINDOW_S = 10;
 /** Frames kept per chart: an hour at 50 Hz; older ones are dropped in blocks. */
@@ -222,7 +222,7 @@ export class LiveChart {
         },
       ],
       series: [
-        { label: "t (s)", value: (_u, v) => (v == null ? "–" : v.toFixed(2)) },
+        { label: "t (s)", value: (_u, v) => (v == null ? MISSING : v.toFixed(2)) },
         ...this.spec.map((s) => ({
           label: s.label,
           stroke: s.color,

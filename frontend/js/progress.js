@@ -5,7 +5,7 @@
 // "last against previous" as a short table with arrows and units.
 
 import uPlot from "../vendor/uplot/uPlot.esm.js";
-import { formatNumber } from "./chart.js";
+import { MISSING, formatNumber } from "./format.js";
 import { el } from "./dom.js";
 import { arrow } from "./summary.js";
 
@@ -41,7 +41,7 @@ function shortDate(iso) {
 
 function cell(value, unit = "") {
   if (typeof value === "number") return `${formatNumber(value)}${unit ? ` ${unit}` : ""}`;
-  if (value === null || value === undefined) return "–";
+  if (value === null || value === undefined) return MISSING;
   return String(value);
 }
 
@@ -186,7 +186,7 @@ export function renderProgress(container, progress, normal = null, actuated = []
   const rows = sessions.map((s, index) =>
     el("tr", { "data-testid": `progress-row-${index}` }, [
       el("td", {}, cell(s.session_id)),
-      el("td", {}, s.started_at ? shortDate(s.started_at) : "–"),
+      el("td", {}, s.started_at ? shortDate(s.started_at) : MISSING),
       el("td", {}, KIND_WORDS[s.controller_kind] ?? cell(s.controller_kind)),
       el("td", {}, cell(typeof s.steps === "number" ? 2 * s.steps : null)),
       ...joints.map((j) => el("td", {}, cell(sessionMetric(s, j, "e_rms_deg")))),

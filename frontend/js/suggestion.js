@@ -5,10 +5,10 @@
 // installation limits and stiffness-step rule still bound it (a refused change shows why).
 
 import { byTestId, el, showError } from "./dom.js";
-import { formatNumber } from "./chart.js";
+import { formatNumber } from "./format.js";
+import { vocabulary } from "./vocabulary.js";
 
 const JOINTS = ["hip", "knee", "ankle"];
-const LIVE = new Set(["running", "paused"]);
 
 function perJoint(value, i) {
   if (Array.isArray(value)) return value[i];
@@ -48,7 +48,7 @@ export class SuggestionPanel {
     this.root.hidden = !session;
     const st = session?.state;
     this.fetchButton.disabled = !session || st === "created";
-    this.applyButton.disabled = !this.suggestion || !LIVE.has(st);
+    this.applyButton.disabled = !this.suggestion || !vocabulary.live.has(st) || st === "starting";
   }
 
   async fetch() {

@@ -4,7 +4,7 @@
 // never the only cue.
 
 import { el } from "./dom.js";
-import { formatNumber } from "./chart.js";
+import { MISSING, formatNumber } from "./format.js";
 import { durationWords } from "./bedside.js";
 
 /** What each figure is, its unit and whether lower is better (null: neither). */
@@ -20,7 +20,7 @@ export const FIGURES = [
 
 /** "▲ 1.2 °, better" */
 export function arrow(change, lowerIsBetter, unit = "") {
-  if (change === null || change === undefined || !Number.isFinite(change)) return "–";
+  if (change === null || change === undefined || !Number.isFinite(change)) return MISSING;
   if (Math.abs(change) < 1e-9) return "= no change";
   const up = change > 0;
   const sign = up ? "▲" : "▼";
@@ -31,7 +31,7 @@ export function arrow(change, lowerIsBetter, unit = "") {
 }
 
 function value(v, unit, format) {
-  if (v === null || v === undefined) return "–";
+  if (v === null || v === undefined) return MISSING;
   if (format) return format(v);
   return `${formatNumber(v, 3)}${unit ? ` ${unit}` : ""}`;
 }
@@ -105,7 +105,7 @@ export function renderComparison(container, [a, b]) {
       el("th", { scope: "row" }, label),
       el("td", {}, value(va, unit, format)),
       el("td", {}, value(vb, unit, format)),
-      el("td", {}, typeof va === "number" && typeof vb === "number" ? arrow(va - vb, lowerBetter, unit) : "–"),
+      el("td", {}, typeof va === "number" && typeof vb === "number" ? arrow(va - vb, lowerBetter, unit) : MISSING),
     ]);
   const oa = a.outcome ?? {};
   const ob = b.outcome ?? {};

@@ -1,20 +1,30 @@
-"""Helpers of the backend tests; the server itself is ``live_server`` (tests/conftest.py)."""
+"""Helpers of the backend tests: the server itself is ``live_server`` (tests/conftest.py); the
+coordinator's unit tests get a real store and audit writer (``store``, ``audit``) and no server."""
 
 from __future__ import annotations
 
 import itertools
 import os
 import time
+from collections.abc import Iterator
+from pathlib import Path
 
 import httpx
+import pytest
 
 from backend.devserver import EXOTUTOR, LiveServer, start_server, stop_server
+from backend.estop import AuditWriter
+from backend.security import Principal
+from sessions.db import Database, open_database
+from sessions.repository import audit_log, create_patient, create_user, get_user
 
 __all__ = [
     "EXOTUTOR",
     "LiveServer",
+    "audit_actions",
     "new_patient",
     "new_session",
+    "principal",
     "start_running",
     "start_server",
     "stop_server",
@@ -77,3 +87,40 @@ def start_running(
             return body
         time.sleep(0.05)
     raise AssertionError(f"session {session_id} still starting after {timeout_s} s")
+
+
+# -- the coordinator's unit tests: a real store and audit writer, no server ----------------
+
+
+@pytest.fixture
+def store(tmp_path: Path) -> Iterator[Database]:
+    """A real SQLite store in ``tmp_path`` at the newest schema, with a therapist ``thera``,
+    a researcher ``res`` and a patient ``P1``."""
+    database = open_database(f"sqlite:///{tmp_path / 'exotutor.sqlite3'}")
+    with database.transaction() as db:
+        create_user(db, "thera", "therapist", "a long enough password")
+        create_user(db, "res", "researcher", "a long enough password")
+        create_patient(db, "P1", height_m=1.76, mass_kg=82.0, affected_side="left")
+    yield database
+    database.close()
+
+
+@pytest.fixture
+def audit(store: Database) -> Iterator[AuditWriter]:
+    writer = AuditWriter(store, retry_s=0.01).start()
+    yield writer
+    writer.close()
+
+
+def principal(store: Database, username: str) -> Principal:
+    """The caller ``username`` of the ``store`` fixture, as a token would name it."""
+    with store.session() as db:
+        user = get_user(db, username)
+        return Principal(user.id, user.username, user.role)
+
+
+def audit_actions(store: Database, writer: AuditWriter) -> list[tuple[str, str, str]]:
+    """(actor, action, subject) of every audit record, once the writer has written them."""
+    assert writer.flush(10.0)
+    with store.session() as db:
+        return [(r.actor, r.action, r.subject) for r in audit_log(db)]

@@ -17,7 +17,8 @@ from backend.devserver import LiveServer
 from controller.control.base import make_controller
 from controller.estimation.impedance_ls import StepImpedanceEstimate, estimate_step_impedance
 from controller.model.exoskeleton import Exoskeleton
-from controller.sim.simulator import SimulationSetup, Simulator
+from controller.sim.simulator import Simulator
+from controller.system.setup import SimulationSetup
 from controller.types import StepRecord
 
 from .conftest import new_patient, new_session, start_running

@@ -15,7 +15,6 @@ import pytest
 from controller.control.mpc import StiffnessMPC
 from controller.errors import ConfigError
 from controller.model.gait import ReferenceSample
-from controller.sim.patient import Patient, ScheduledChange
 from controller.sim.properties import (
     LAST_STEPS,
     PropertyReport,
@@ -27,8 +26,10 @@ from controller.sim.properties import (
     sample_points,
 )
 from controller.sim.scenario import ScenarioError, load_scenario
-from controller.sim.simulator import SimulationSetup, Simulator
+from controller.sim.simulator import Simulator
 from controller.sim.summary import summarize
+from controller.system.patient import Patient, ScheduledChange
+from controller.system.setup import SimulationSetup
 from controller.types import JointState
 
 

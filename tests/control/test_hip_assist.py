@@ -22,9 +22,10 @@ from controller.errors import ConfigError
 from controller.model.anthropometry import Subject
 from controller.model.exoskeleton import Exoskeleton
 from controller.model.gait import GaitReference
-from controller.sim.patient import Patient
 from controller.sim.scenario import load_scenario
-from controller.sim.simulator import SimulationSetup, Simulator
+from controller.sim.simulator import Simulator
+from controller.system.patient import Patient
+from controller.system.setup import SimulationSetup
 from controller.types import JointState
 
 

@@ -10,8 +10,9 @@ from controller.control.mpc import StiffnessMPC
 from controller.errors import ConfigError
 from controller.model.exoskeleton import Exoskeleton
 from controller.sim.metrics import joint_metrics
-from controller.sim.patient import Patient
-from controller.sim.simulator import SimulationSetup, Simulator
+from controller.sim.simulator import Simulator
+from controller.system.patient import Patient
+from controller.system.setup import SimulationSetup
 
 STEPS = 30
 
@@ -121,39 +122,30 @@ def test_casadi_baseline_solves_the_mpcs_own_problem(cost: str) -> None:
     pytest.importorskip("casadi")
     from controller.bench.casadi_mpc import CasadiStiffnessProblem
     from controller.bench.tick import _TimedMPC
-    from controller.control.rollout import mpc_solve, rollout_cost
-    from controller.model.conventions import OFFSET_RAD
+    from controller.control.rollout import (
+        H_ROBOT_B,
+        H_ROBOT_K,
+        J_DAMPING,
+        N_OUT,
+        mpc_solve,
+        rollout_cost,
+    )
 
     exo = Exoskeleton.named("hip-knee")
     setup = SimulationSetup(exoskeleton=exo, patient=Patient.from_preset("moderate"), seed=2)
     mpc = _TimedMPC(cost=cost)
     Simulator(setup, mpc).run(3)
-    p, k = mpc.params, mpc.context.model.constants
-    passive = (mpc._passive_k, mpc._passive_b, OFFSET_RAD)
-    weights = (mpc._alpha, mpc._beta)
-    mode, tol = mpc._effort_mode, mpc._tolerance_rad
-    casadi = CasadiStiffnessProblem(
-        k, p.horizon, setup.dt_s, p.substeps, exo.active_mask, mpc._damping, *passive,
-        *weights, mode, tol, p.stiffness_max_nm_per_rad,
-    )  # fmt: skip
+    casadi = CasadiStiffnessProblem(mpc.problems[0])
     rng = np.random.default_rng(0)
     gaps = []
-    for x0, q_ref, warm, held, user_k, user_b, q_des in mpc.problems[::40]:
-        n = p.horizon
+    for problem in mpc.problems[::40]:
         stiffness = np.where(exo.active_mask, rng.uniform(0.0, 150.0, 3), 0.0)
-        ours = rollout_cost(
-            k, x0, q_ref, np.tile(stiffness, (n, 1)), np.tile(mpc._damping, (n, 1)), *passive,
-            user_k, user_b, held, *weights, setup.dt_s, p.substeps, mode, tol,
-        )[0]  # fmt: skip
-        assert casadi.cost(stiffness, x0, q_ref, held, user_k, user_b) == pytest.approx(
-            ours, rel=1e-9
-        )
-        _, theirs = casadi.solve(warm, x0, q_ref, held, user_k, user_b)
-        best, _, _ = mpc_solve(
-            k, x0, q_ref, warm, p.stiffness_max_nm_per_rad, exo.active_mask, mpc._damping,
-            *passive, held, *weights, setup.dt_s, p.substeps, p.learning_rate, p.iterations,
-            0.01, mode, tol, user_k, user_b, 1e9, q_des, np.zeros((6, 3)),
-        )  # fmt: skip
+        problem.horizon[H_ROBOT_K] = stiffness
+        problem.horizon[H_ROBOT_B] = problem.joint[J_DAMPING]
+        ours = rollout_cost(problem)[0]
+        assert casadi.cost(stiffness, problem) == pytest.approx(ours, rel=1e-9)
+        _, theirs = casadi.solve(problem)
+        best, _, _ = mpc_solve(problem, np.zeros((N_OUT, 3)))  # J: the optimum's
         gaps.append(best / theirs - 1.0)
     # the descent stops after 10 iterations: within 5 % of the solver's optimum on every tick
     assert len(gaps) >= 5 and max(gaps) < 5e-2 and np.median(gaps) < 1e-3, gaps

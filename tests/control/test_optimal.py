@@ -9,8 +9,9 @@ from controller.control.optimal import PerStepOptimal
 from controller.errors import ConfigError
 from controller.model.exoskeleton import Exoskeleton
 from controller.sim.metrics import assistive_torque_rms_nm, average, joint_metrics
-from controller.sim.patient import Patient
-from controller.sim.simulator import SimulationSetup, Simulator
+from controller.sim.simulator import Simulator
+from controller.system.patient import Patient
+from controller.system.setup import SimulationSetup
 
 STEPS = 14
 

@@ -1,4 +1,4 @@
-"""The compiled prediction rollout against an independent Python rollout, and its optimiser."""
+"""The compiled prediction rollout against an independent Python rollout, and the MPC's solve."""
 
 from __future__ import annotations
 
@@ -7,12 +7,30 @@ import pytest
 from scipy.optimize import approx_fprime, minimize
 
 from controller.control.rollout import (
+    H_ROBOT_B,
+    H_ROBOT_K,
+    J_ACTIVE,
+    J_DAMPING,
+    J_Q_DESIRED,
+    J_STIFFNESS0,
+    N_OUT,
+    OUT_CHANGE,
+    OUT_EFFORT_GRADIENT,
+    OUT_RATE_LIMITED,
+    OUT_STIFFNESS,
+    OUT_TORQUE,
+    OUT_TRACKING_GRADIENT,
+    S_DELTA,
+    S_MAX_CHANGE,
+    S_STIFFNESS_MAX,
+    RolloutProblem,
     constant_stiffness_cost_and_gradient,
-    projected_gradient_descent,
+    mpc_solve,
     rollout_cost,
+    rollout_problem,
 )
 from controller.model.conventions import OFFSET_RAD
-from controller.sim.simulator import SimulatedLeg, SimulationSetup
+from controller.system.setup import SimulationSetup
 
 DT, SUB = 0.005, 2
 ACTIVE = np.array([False, True, False])
@@ -24,12 +42,21 @@ BETA = np.array([0.0, 1.0, 0.0])
 
 @pytest.fixture(scope="module")
 def problem():
-    leg = SimulatedLeg(SimulationSetup())
-    refs = leg.references[30:41]
+    setup = SimulationSetup()
+    refs = setup.reference_grid().references[30:41]
     q_ref = np.array([r.q_rad for r in refs])
     x0 = np.concatenate([refs[0].q_rad + np.array([0.02, 0.1, -0.05]), refs[0].qd_rad_s])
     user_tau = np.array([4.0, -3.0, 0.5])
-    return leg.model, q_ref, x0, user_tau
+    return setup.leg_model(), q_ref, x0, user_tau
+
+
+def _problem(model, q_ref, x0, **values) -> RolloutProblem:
+    """The fixture's problem with this module's weights and passive joints."""
+    kw = dict(
+        dt_s=DT, substeps=SUB, alpha=ALPHA, beta=BETA, passive_k=PASSIVE_K,
+        passive_b=PASSIVE_B, passive_rest=OFFSET_RAD, x0=x0, q_ref=q_ref,
+    )  # fmt: skip
+    return rollout_problem(model.constants, len(q_ref) - 1, **(kw | values))
 
 
 def python_rollout(model, q_ref, x0, stiffness, damping, user_tau):
@@ -53,14 +80,10 @@ def python_rollout(model, q_ref, x0, stiffness, damping, user_tau):
 
 def test_kernel_matches_the_python_rollout(problem) -> None:
     model, q_ref, x0, user_tau = problem
-    n = len(q_ref) - 1
     stiffness = np.array([0.0, 45.0, 0.0])
     damping = np.array([0.0, 2.0, 0.0])
-    cost, track, effort = rollout_cost(
-        model.constants, x0, q_ref, np.tile(stiffness, (n, 1)), np.tile(damping, (n, 1)),
-        PASSIVE_K, PASSIVE_B, OFFSET_RAD, np.zeros((n, 3)), np.zeros((n, 3)), user_tau,
-        ALPHA, BETA, DT, SUB,
-    )  # fmt: skip
+    pr = _problem(model, q_ref, x0, robot_k=stiffness, robot_b=damping, user_tau=user_tau)
+    cost, track, effort = rollout_cost(pr)
     assert cost == pytest.approx(
         python_rollout(model, q_ref, x0, stiffness, damping, user_tau), rel=1e-10
     )
@@ -70,12 +93,9 @@ def test_kernel_matches_the_python_rollout(problem) -> None:
 def test_compiled_gradient_matches_scipy_finite_difference_of_the_python_rollout(problem) -> None:
     model, q_ref, x0, user_tau = problem
     damping = np.array([0.0, 2.0, 0.0])
+    pr = _problem(model, q_ref, x0, active=ACTIVE, damping=damping, user_tau=user_tau)
     for k in (5.0, 40.0, 120.0):
-        stiffness = np.array([0.0, k, 0.0])
-        *_, grad = constant_stiffness_cost_and_gradient(
-            model.constants, x0, q_ref, stiffness, ACTIVE, damping, PASSIVE_K, PASSIVE_B,
-            OFFSET_RAD, user_tau, ALPHA, BETA, DT, SUB, 0.01,
-        )  # fmt: skip
+        *_, grad = constant_stiffness_cost_and_gradient(pr, np.array([0.0, k, 0.0]))
         oracle = approx_fprime(
             [k],
             lambda x: python_rollout(
@@ -90,28 +110,27 @@ def test_compiled_gradient_matches_scipy_finite_difference_of_the_python_rollout
 def test_stiffer_robot_trades_error_for_torque(problem) -> None:
     model, q_ref, x0, user_tau = problem
     parts = []
+    pr = _problem(model, q_ref, x0, active=ACTIVE, user_tau=user_tau)
     for k in (0.0, 30.0, 90.0):
-        out = constant_stiffness_cost_and_gradient(
-            model.constants, x0, q_ref, np.array([0.0, k, 0.0]), ACTIVE, np.zeros(3), PASSIVE_K,
-            PASSIVE_B, OFFSET_RAD, user_tau, ALPHA, BETA, DT, SUB, 0.01,
-        )  # fmt: skip
+        out = constant_stiffness_cost_and_gradient(pr, np.array([0.0, k, 0.0]))
         parts.append((out[1], out[2]))
     tracking, effort = zip(*parts, strict=True)
     assert tracking[0] > tracking[1] > tracking[2]
     assert effort[0] < effort[1] < effort[2]
 
 
-def test_projected_gradient_reaches_scipy_cost_within_bounds(problem) -> None:
+def test_the_solve_reaches_scipy_cost_within_bounds(problem) -> None:
     model, q_ref, x0, user_tau = problem
-    damping = np.array([0.0, 2.0, 0.0])
-    common = (ACTIVE, damping, PASSIVE_K, PASSIVE_B, OFFSET_RAD, user_tau, ALPHA, BETA, DT, SUB)
-    k_opt, cost, *_ = projected_gradient_descent(
-        model.constants, x0, q_ref, np.array([0.0, 30.0, 0.0]), 150.0, *common, 2.0, 50, 0.01
-    )
+    pr = _problem(
+        model, q_ref, x0, active=ACTIVE, damping=np.array([0.0, 2.0, 0.0]), user_tau=user_tau,
+        stiffness0=np.array([0.0, 30.0, 0.0]), stiffness_max=150.0, learning_rate=2.0,
+        iterations=50,
+    )  # fmt: skip
+    out = np.zeros((N_OUT, 3))
+    cost, *_ = mpc_solve(pr, out)
+    k_opt = out[OUT_STIFFNESS].copy()
     ref = minimize(
-        lambda x: constant_stiffness_cost_and_gradient(
-            model.constants, x0, q_ref, np.array([0.0, x[0], 0.0]), *common, 0.01
-        )[0],
+        lambda x: constant_stiffness_cost_and_gradient(pr, np.array([0.0, x[0], 0.0]))[0],
         [30.0],
         bounds=[(0.0, 150.0)],
         method="L-BFGS-B",
@@ -119,10 +138,10 @@ def test_projected_gradient_reaches_scipy_cost_within_bounds(problem) -> None:
     assert cost == pytest.approx(ref.fun, rel=0.01)
     assert 0.0 <= k_opt[1] <= 150.0 and k_opt[0] == k_opt[2] == 0.0
     # A tight bound is respected.
-    k_low, *_ = projected_gradient_descent(
-        model.constants, x0, q_ref, np.array([0.0, 1.0, 0.0]), 2.0, *common, 2.0, 50, 0.01
-    )
-    assert k_low[1] <= 2.0
+    pr.joint[J_STIFFNESS0] = [0.0, 1.0, 0.0]
+    pr.scalar[S_STIFFNESS_MAX] = 2.0
+    mpc_solve(pr, out)
+    assert out[OUT_STIFFNESS, 1] <= 2.0
 
 
 def test_carried_sines_follow_the_angles_along_a_fast_swing(problem) -> None:
@@ -151,25 +170,26 @@ def test_carried_sines_follow_the_angles_along_a_fast_swing(problem) -> None:
     np.testing.assert_allclose(sc, trig_of(*q), atol=1e-13)
 
 
-def _random_mpc_problem(model, q_ref, x0, rng):
+def _random_mpc_problem(model, q_ref, x0, rng) -> RolloutProblem:
     n = len(q_ref) - 1
     active = rng.random(3) < 0.6
     active[rng.integers(3)] = True
-    return dict(
-        k=model.constants,
+    return rollout_problem(
+        model.constants,
+        n,
         x0=x0 + np.concatenate([rng.normal(0, 0.05, 3), rng.normal(0, 0.5, 3)]),
         q_ref=q_ref,
         stiffness0=np.where(active, rng.uniform(0.0, 150.0, 3), 0.0),
         stiffness_max=150.0,
         active=active,
-        robot_b=np.where(active, rng.uniform(0.0, 4.0), 0.0),
+        damping=np.where(active, rng.uniform(0.0, 4.0), 0.0),
         passive_k=PASSIVE_K,
         passive_b=PASSIVE_B,
         passive_rest=OFFSET_RAD,
         user_tau=rng.normal(0.0, 5.0, 3),
         alpha=np.where(active, 10 ** rng.uniform(3, 5), 0.0),
         beta=np.where(active, 10 ** rng.uniform(-1, 1), 0.0),
-        dt=DT,
+        dt_s=DT,
         substeps=SUB,
         learning_rate=2.0,
         iterations=10,
@@ -181,36 +201,55 @@ def _random_mpc_problem(model, q_ref, x0, rng):
     )
 
 
-def test_the_one_call_solve_is_the_kernels_composed(problem) -> None:
-    # mpc_solve = the explanation's term gradients + the projected descent + the rate limit
-    # and the impedance law, which StiffnessMPC.step ran as separate calls before.
-    from controller.control.rollout import cost_term_gradients, mpc_solve
+def _term_gradients(pr: RolloutProblem) -> tuple[np.ndarray, np.ndarray]:
+    """d(tracking)/dK and d(effort)/dK at the warm start, from the rollout alone: a step up by
+    delta, down to max(K - delta, 0) (a stiffness the robot can have), the others held."""
+    stiffness, delta = pr.joint[J_STIFFNESS0].copy(), pr.scalar[S_DELTA]
+    active = pr.joint[J_ACTIVE] > 0.0
+    g_track, g_effort = np.zeros(3), np.zeros(3)
+    pr.horizon[H_ROBOT_B] = pr.joint[J_DAMPING]
+    for i in np.flatnonzero(active):
+        parts = []
+        for value in (stiffness[i] + delta, max(stiffness[i] - delta, 0.0)):
+            pr.horizon[H_ROBOT_K] = np.where(active, stiffness, 0.0)
+            pr.horizon[H_ROBOT_K, :, i] = value
+            parts.append(rollout_cost(pr, True)[1:])
+        step = stiffness[i] + delta - max(stiffness[i] - delta, 0.0)
+        g_track[i] = (parts[0][0] - parts[1][0]) / step
+        g_effort[i] = (parts[0][1] - parts[1][1]) / step
+    return g_track, g_effort
 
+
+def test_the_solve_rate_limits_its_optimum_and_explains_it(problem) -> None:
+    # One compiled call: the explanation's term gradients at the warm start, the descent, the
+    # rate limit towards its optimum and the impedance law at the new stiffness.
     model, q_ref, x0, _ = problem
     rng = np.random.default_rng(7)
     limited_seen = 0
     for _ in range(40):
         pr = _random_mpc_problem(model, q_ref, x0, rng)
         max_change = float(rng.choice([0.5, 1e9]))
-        q_desired = q_ref[0] + rng.normal(0.0, 0.01, 3)
-        out = np.zeros((6, 3))
-        cost, track, effort = mpc_solve(*pr.values(), max_change, q_desired, out)
-        args = list(pr.values())
-        optimum, c_ref, t_ref, e_ref = projected_gradient_descent(*args)
-        g_track, g_effort = cost_term_gradients(*args[:4], *args[5:15], *args[17:])
-        s0, act = pr["stiffness0"], pr["active"]
+        pr.joint[J_Q_DESIRED] = q_ref[0] + rng.normal(0.0, 0.01, 3)
+        free = np.zeros((N_OUT, 3))
+        c_ref, t_ref, e_ref = mpc_solve(pr, free)  # no rate limit: the optimum itself
+        optimum = free[OUT_STIFFNESS]
+        pr.scalar[S_MAX_CHANGE] = max_change
+        out = np.zeros((N_OUT, 3))
+        cost, track, effort = mpc_solve(pr, out)
+        s0, act, b = pr.joint[J_STIFFNESS0], pr.joint[J_ACTIVE] > 0.0, pr.joint[J_DAMPING]
         change = np.clip(optimum - s0, -max_change, max_change)
         new = np.where(act, s0 + change, 0.0)
-        tau = np.where(act, new * (q_desired - pr["x0"][:3]) - pr["robot_b"] * pr["x0"][3:], 0.0)
+        tau = np.where(act, new * (pr.joint[J_Q_DESIRED] - pr.x0[:3]) - b * pr.x0[3:], 0.0)
         limited = (np.abs(optimum - s0) > max_change) & act
         limited_seen += int(limited.any())
-        np.testing.assert_allclose(out[0], new, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(out[1], tau, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(out[2], change, rtol=1e-12, atol=1e-12)
-        np.testing.assert_array_equal(out[3] > 0.0, limited)
-        np.testing.assert_allclose(out[4], np.where(act, g_track, 0.0), rtol=1e-12, atol=1e-9)
-        np.testing.assert_allclose(out[5], np.where(act, g_effort, 0.0), rtol=1e-12, atol=1e-9)
-        assert (cost, track, effort) == pytest.approx((c_ref, t_ref, e_ref), rel=1e-12)
+        g_track, g_effort = _term_gradients(pr)
+        np.testing.assert_allclose(out[OUT_STIFFNESS], new, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(out[OUT_TORQUE], tau, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(out[OUT_CHANGE], change, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(out[OUT_RATE_LIMITED] > 0.0, limited)
+        np.testing.assert_allclose(out[OUT_TRACKING_GRADIENT], g_track, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(out[OUT_EFFORT_GRADIENT], g_effort, rtol=1e-12, atol=1e-9)
+        assert (cost, track, effort) == (c_ref, t_ref, e_ref)  # J is the optimum's
     assert 0 < limited_seen < 40  # both sides of the rate limit were exercised
 
 
@@ -221,26 +260,22 @@ def test_the_descent_reaches_lbfgsb_optimum_on_random_problems(problem) -> None:
     model, q_ref, x0, _ = problem
     rng = np.random.default_rng(11)
     gaps, on_bound = [], 0
+    out = np.zeros((N_OUT, 3))
     for _ in range(30):
         pr = _random_mpc_problem(model, q_ref, x0, rng)
-        args = list(pr.values())
-        optimum, cost, *_ = projected_gradient_descent(*args)
-        active = np.flatnonzero(pr["active"])
+        cost, *_ = mpc_solve(pr, out)
+        optimum = out[OUT_STIFFNESS].copy()
+        active = np.flatnonzero(pr.joint[J_ACTIVE])
 
         def fun(x, pr=pr, active=active):
             full = np.zeros(3)
             full[active] = x
-            c, *_, g = constant_stiffness_cost_and_gradient(
-                pr["k"], pr["x0"], pr["q_ref"], full, pr["active"], pr["robot_b"],
-                pr["passive_k"], pr["passive_b"], pr["passive_rest"], pr["user_tau"],
-                pr["alpha"], pr["beta"], pr["dt"], pr["substeps"], pr["delta"],
-                pr["effort_mode"], pr["tolerance_rad"], pr["user_k"], pr["user_b"],
-            )  # fmt: skip
+            c, *_, g = constant_stiffness_cost_and_gradient(pr, full)
             return c, g[active]
 
         ref = minimize(
-            fun, pr["stiffness0"][active], jac=True, method="L-BFGS-B",
-            bounds=[(0.0, pr["stiffness_max"])] * len(active),
+            fun, pr.joint[J_STIFFNESS0][active], jac=True, method="L-BFGS-B",
+            bounds=[(0.0, pr.scalar[S_STIFFNESS_MAX])] * len(active),
         )  # fmt: skip
         gaps.append(cost / ref.fun - 1.0)
         on_bound += int(np.any((optimum[active] <= 0.0) | (optimum[active] >= 150.0)))

@@ -11,8 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.control.suggest import assess, suggest_from_estimates
+from controller.control.suggest import suggest_from_estimates
 from controller.errors import ConfigError
+from controller.sim.assessment import assess
 from controller.sim.scenario import load_scenario
 
 EXE = shutil.which("exotutor") or str(Path(sys.executable).with_name("exotutor"))

@@ -17,8 +17,10 @@ from controller.estimation.observer import MomentumObserver
 from controller.estimation.registry import ESTIMATORS, make_estimator
 from controller.model.dynamics import LegModel
 from controller.model.exoskeleton import Exoskeleton
-from controller.sim.patient import JointImpedance, Patient
-from controller.sim.simulator import Sensors, SimulationResult, SimulationSetup, Simulator
+from controller.sim.simulator import Simulator
+from controller.system.patient import JointImpedance, Patient
+from controller.system.result import SimulationResult
+from controller.system.setup import Sensors, SimulationSetup
 
 DT_S = 0.005
 

@@ -21,7 +21,8 @@ from controller.estimation.impedance_ls import (
 from controller.estimation.observer import MomentumObserver
 from controller.model.exoskeleton import Exoskeleton
 from controller.sim.scenario import load_scenario
-from controller.sim.simulator import SimulationResult, Simulator
+from controller.sim.simulator import Simulator
+from controller.system.result import SimulationResult
 from controller.types import StepRecord
 from tests.paths import SCENARIOS
 
@@ -88,7 +89,7 @@ def test_seed_table_4_foot_drop_ankle_stiffness_near_zero(
 
 
 def test_the_seeds_filter_runs_the_same_cases(tables: dict[int, SimulationResult]) -> None:
-    # The seed's filter differentiates the encoder noise (README): it is far noisier than
+    # The seed's filter differentiates the encoder noise (docs/reproducing-the-seed.md): it is far noisier than
     # ours, and its fit is correspondingly looser, but it is finite and of the right size.
     seed = estimate_impedance(tables[3], "kalman")
     ours = estimate_impedance(tables[3], "augmented")

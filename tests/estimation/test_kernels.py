@@ -12,8 +12,10 @@ from controller.estimation.kalman import AugmentedKalmanEstimator
 from controller.estimation.kernels import augmented_kalman_step
 from controller.estimation.observer import MomentumObserver
 from controller.model.exoskeleton import Exoskeleton
-from controller.sim.patient import Patient
-from controller.sim.simulator import Sensors, SimulationResult, SimulationSetup, Simulator
+from controller.sim.simulator import Simulator
+from controller.system.patient import Patient
+from controller.system.result import SimulationResult
+from controller.system.setup import Sensors, SimulationSetup
 
 
 @pytest.fixture(scope="module")

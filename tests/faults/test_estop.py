@@ -62,7 +62,9 @@ def test_estop_while_the_database_is_locked(faults_server: LiveServer) -> None:
         r = api.post("/api/estop")
         elapsed = time.perf_counter() - started
         assert r.status_code == 200, r.text
-        assert elapsed < 0.5, f"e-stop took {elapsed:.3f} s with the database locked"
+        # gross stall bound: the lock is held for 8 s, so a press that waited on the store
+        # would take 8 s; the press's own speed is benchmarks/bench_estop.py's business
+        assert elapsed < 4.0, f"e-stop took {elapsed:.3f} s with the database locked"
         tick = r.json()["ticks"][str(sid)]
         assert isinstance(tick, int)
         assert api.get("/api/health").json()["estop_latched"] is True

@@ -220,10 +220,18 @@ def test_a_safety_stop_shows_a_banner_and_resets_with_a_reason(
     # the cause is still there (this knee swings past 40 deg at every step): it stops again,
     # and the banner is back; a reset never makes the robot ignore its limit
     expect(banner).to_be_visible()
+    # the second stop reaches the store within the recorder's flush (0.5 s); on a loaded
+    # machine the loop may tick late: wait for it (a gross bound) before stopping
+    deadline = time.monotonic() + 15.0
+    stops: list[float] = []
+    while time.monotonic() < deadline:
+        stops = [e["t_s"] for e in _events(live_server, session_id) if e["kind"] == "rom_stop"]
+        if len(stops) >= 2:
+            break
+        time.sleep(0.25)
     page.click(tid("session-stop"))
-    events = _events(live_server, session_id)
-    stops = [e["t_s"] for e in events if e["kind"] == "rom_stop"]
     assert len(stops) >= 2 and stops[1] > stops[0], stops
+    events = _events(live_server, session_id)
     assert any(e["kind"] == "reset" for e in events)
     audit = live_server.client("admin").get(f"/api/admin/audit?session={session_id}")
     assert audit.status_code == 200, audit.text

@@ -52,6 +52,24 @@ def test_bench_loop_prints_the_timing_keys() -> None:
     assert {"rate_hz", "lateness_p50_us", "lateness_p99_us", "misses", "ticks"} <= set(out)
     assert out["rate_hz"] == 200.0 and out["ticks"] == 100
     assert out["lateness_p50_us"] <= out["lateness_p99_us"]
+    # The machine's floor, measured in the same run with the same pacer, beside the loop.
+    assert {"floor_misses", "floor_p99_us", "floor_ticks"} <= set(out)
+    assert out["floor_ticks"] == out["ticks"] and out["floor_misses"] >= 0
+
+
+def test_bench_loop_counts_the_misses_near_each_kind_of_live_change() -> None:
+    proc = exotutor(
+        "bench", "loop", "--plant", "sim", "--duration", "3", "--changes", "1", "--json"
+    )
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["controller"] == "mpc"  # changes are made on an MPC session, as in the clinic
+    assert out["changes"] == {"weights": 1, "parameters": 1, "estimator": 1, "replacement": 2}
+    assert out["changes_refused"] == 0
+    assert set(out["misses_near_changes_by_kind"]) == set(out["changes"])
+    assert 0 <= out["misses_near_changes"] <= out["misses"]
+    assert out["ticks_near_changes"] >= 5 * 20  # 100 ms after each of the five, at 200 Hz
+    assert out["floor_expected_near_changes"] >= 0.0
 
 
 def test_simulate_on_the_can_emulator_gives_the_same_json() -> None:

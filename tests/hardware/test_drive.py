@@ -11,15 +11,16 @@ import canopen
 import pytest
 
 from controller.hardware.can_plant import load_object_dictionary
+from controller.hardware.cia301 import EMCY_HEARTBEAT
 from controller.hardware.cia402 import State402
 from controller.hardware.drive import CanDrive
-from controller.hardware.emulator import EMCY_HEARTBEAT, DriveEmulator
+from controller.hardware.emulator import DriveEmulator
 from controller.hardware.network import CanNetwork
 from controller.hardware.profiles import drive_profile
 from controller.hardware.settings import CanSettings
 from controller.model.exoskeleton import Exoskeleton
 from controller.runtime.plant import PlantFaultError, PlantTimeoutError
-from controller.sim.simulator import SimulationSetup
+from controller.system.setup import SimulationSetup
 
 
 class Bench:

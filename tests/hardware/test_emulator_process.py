@@ -28,7 +28,7 @@ from controller.hardware.emulator_process import EmulatedCanPlant, EmulatorProce
 from controller.hardware.settings import CanSettings
 from controller.hardware.unixcan import UnixCanBus, socket_path
 from controller.runtime.plant import PlantError
-from controller.sim.simulator import SimulationSetup
+from controller.system.setup import SimulationSetup
 
 EXE = shutil.which("exotutor") or str(Path(sys.executable).with_name("exotutor"))
 
@@ -173,7 +173,7 @@ PARENT = textwrap.dedent(
     import sys, time
     from controller.hardware.emulator_process import EmulatorProcess, EmulatorSpec
     from controller.hardware.settings import CanSettings
-    from controller.sim.simulator import SimulationSetup
+    from controller.system.setup import SimulationSetup
     proc = EmulatorProcess(EmulatorSpec(SimulationSetup(),
         CanSettings(interface="exotutor-unix", channel=sys.argv[1])))
     proc.wait_ready()

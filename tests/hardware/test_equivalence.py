@@ -7,14 +7,15 @@ import numpy as np
 from controller.control.base import FixedImpedance
 from controller.hardware.emulator import DriveEmulator
 from controller.hardware.settings import CanSettings
-from controller.runtime.loop import RealTimeLoop, simulate_through_loop
+from controller.runtime.loop import RealTimeLoop
 from controller.runtime.plant import Plant, make_plant
 from controller.runtime.sim_plant import SimPlant
 from controller.runtime.telemetry import TelemetryFrame
 from controller.runtime.timing import ManualClock
 from controller.sim.metrics import average, joint_metrics
-from controller.sim.patient import Patient
-from controller.sim.simulator import SimulationSetup
+from controller.sim.through_loop import simulate_through_loop
+from controller.system.patient import Patient
+from controller.system.setup import SimulationSetup
 
 STEPS = 4
 # Quantisation of the CAN path with the emulator's defaults: torque in 1 ‰ of the rated

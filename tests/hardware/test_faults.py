@@ -26,7 +26,7 @@ from controller.runtime.safety import SafetyEvent, SafetyLimits
 from controller.runtime.sim_plant import SimPlant
 from controller.runtime.telemetry import TelemetryFrame
 from controller.runtime.timing import ManualClock
-from controller.sim.simulator import SimulationSetup
+from controller.system.setup import SimulationSetup
 from tests.can_fixtures import ExpectedThreadErrors
 
 KNEE = 1

@@ -180,3 +180,34 @@ def test_bus_load_per_tick_with_worst_case_stuffing() -> None:
     assert loads[(500_000, 1000.0)] == pytest.approx(78.0)
     assert loads[(1_000_000, 1000.0)] == pytest.approx(39.0)
     assert tick_traffic(3).bits == 55 + 3 * (95 + 135 + 105)
+
+
+def test_a_send_to_a_reader_that_stopped_reading_fails_in_bounded_time() -> None:
+    # The loop's bus must never block on a full queue (it has deadlines, and a stop to send):
+    # a hub that never reads fills the client's socket, and the send then fails within
+    # SEND_TIMEOUT_S instead of waiting for the reader.
+    import time
+    import uuid
+
+    from can import CanOperationError, Message
+
+    from controller.hardware.unixcan import SEND_TIMEOUT_S, UnixCanBus
+
+    channel = f"full-{uuid.uuid4().hex[:8]}"
+    host = UnixCanBus(channel=channel, hub=True)  # hosts the channel, and never polls it
+    client = UnixCanBus(channel=channel)
+    try:
+        frame = Message(arbitration_id=0x80, data=b"", is_extended_id=False)
+        started = time.monotonic()
+        with pytest.raises(CanOperationError, match="transmit queue full"):
+            for _ in range(100_000):
+                client.send(frame)
+        slowest = time.monotonic() - started
+        assert slowest < 30.0  # a gross-stall bound: it did not wait for the reader
+        failed = time.monotonic()
+        with pytest.raises(CanOperationError):
+            client.send(frame)
+        assert time.monotonic() - failed < SEND_TIMEOUT_S + 5.0
+    finally:
+        client.shutdown()
+        host.shutdown()

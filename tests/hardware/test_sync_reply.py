@@ -17,7 +17,7 @@ from controller.hardware.emulator_process import EmulatedCanPlant
 from controller.hardware.unixcan import UnixCanBus
 from controller.runtime.plant import Plant
 from controller.runtime.sim_plant import SimPlant
-from controller.sim.simulator import SimulationSetup
+from controller.system.setup import SimulationSetup
 
 
 @pytest.fixture

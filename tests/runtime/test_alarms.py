@@ -8,6 +8,7 @@ short where the controller does not matter.
 
 from __future__ import annotations
 
+import ast
 import math
 
 import numpy as np
@@ -17,22 +18,24 @@ from controller.model.conventions import JOINTS, clinical_deg_to_model_rad
 from controller.model.conventions import model_rad_to_clinical_deg as to_deg
 from controller.model.exoskeleton import Exoskeleton
 from controller.model.gait import GaitReference
+from controller.runtime.alarms import (
+    EVENT_KINDS,
+    EVENT_PRIORITY,
+    EVENT_WORDS,
+    SESSION_EVENT_KINDS,
+    STOP_KINDS,
+)
 from controller.runtime.loop import RealTimeLoop
 from controller.runtime.plant import make_plant
 from controller.runtime.rom import reference_range_deg
-from controller.runtime.safety import (
-    EVENT_KINDS,
-    EVENT_PRIORITY,
-    STOP_KINDS,
-    SafetyEvent,
-    SafetyLimits,
-    SafetySupervisor,
-)
+from controller.runtime.safety import SafetyEvent, SafetyLimits, SafetySupervisor
 from controller.runtime.telemetry import TelemetryFrame
 from controller.runtime.timing import ManualClock
 from controller.sim.scenario import Scenario, build_scenario
-from controller.sim.simulator import SimulationResult, Simulator
+from controller.sim.simulator import Simulator
+from controller.system.result import SimulationResult
 from controller.types import JointState
+from tests.paths import REPO
 
 DT = 0.005
 WALK_S = 60.0
@@ -311,7 +314,32 @@ def test_foot_drop_on_a_knee_exoskeleton_under_mpc_keeps_assisting() -> None:
 
 
 def test_every_event_kind_has_a_priority_and_stops_are_high() -> None:
-    assert set(EVENT_PRIORITY) == set(EVENT_KINDS)
+    assert set(EVENT_KINDS) <= set(EVENT_PRIORITY) <= {*EVENT_KINDS, *SESSION_EVENT_KINDS}
+    assert EVENT_PRIORITY["loop_died"] == "high"  # the server's: no loop runs the joints
     assert {EVENT_PRIORITY[k] for k in STOP_KINDS} == {"high"}
     assert EVENT_PRIORITY["rom_warning"] == "low" and EVENT_PRIORITY["rom_fade"] == "medium"
     assert EVENT_KINDS[: len(STOP_KINDS) + 6][-1] == "reset"  # appended, indices kept
+
+
+def test_every_kind_the_supervisor_can_emit_is_in_the_vocabulary_with_words() -> None:
+    """The kinds the supervisor's source passes to its emitters (and the stops it is handed
+    from outside: a plant error, a controller error, the e-stop) all have a priority, words
+    and a sentence, so no event reaches a screen or a report as a bare identifier."""
+    source = (REPO / "controller" / "runtime" / "safety.py").read_text()
+    emitted: set[str] = set()
+    for node in ast.walk(ast.parse(source)):
+        if not isinstance(node, ast.Call):
+            continue
+        func = node.func
+        if isinstance(func, ast.Attribute) and func.attr in {"_emit", "_trip", "_episode"}:
+            arg = node.args[0] if node.args else None
+        elif isinstance(func, ast.Name) and func.id == "SafetyEvent":
+            arg = node.args[2] if len(node.args) > 2 else None
+        else:
+            continue
+        if isinstance(arg, ast.Constant) and isinstance(arg.value, str):
+            emitted.add(arg.value)
+    assert {"velocity_limit", "rom_stop", "rom_fade", "torque_limit", "estop", "reset"} <= emitted
+    for kind in emitted | set(EVENT_KINDS):
+        assert kind in EVENT_PRIORITY, kind
+        assert EVENT_WORDS[kind], kind

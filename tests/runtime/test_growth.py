@@ -13,7 +13,7 @@ from controller.runtime.safety import SafetyLimits
 from controller.runtime.sim_plant import SimPlant
 from controller.runtime.telemetry import TelemetryFrame
 from controller.runtime.timing import ManualClock
-from controller.sim.simulator import SimulationSetup
+from controller.system.setup import SimulationSetup
 
 G_TAU = 10.0  # N m/s
 G_K = 40.0  # N m/rad/s

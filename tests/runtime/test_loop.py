@@ -29,7 +29,7 @@ from controller.runtime.timing import (
     Pacer,
     TimingSummary,
 )
-from controller.sim.simulator import SimulationSetup
+from controller.system.setup import SimulationSetup
 from controller.types import StepRecord
 
 

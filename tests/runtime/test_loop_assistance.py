@@ -11,7 +11,7 @@ from controller.runtime.loop import RealTimeLoop
 from controller.runtime.sim_plant import SimPlant
 from controller.runtime.telemetry import TelemetryFrame
 from controller.runtime.timing import ManualClock
-from controller.sim.simulator import SimulationSetup
+from controller.system.setup import SimulationSetup
 from controller.types import StepRecord
 
 

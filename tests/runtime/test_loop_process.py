@@ -20,7 +20,7 @@ from controller.runtime.commands import (
 from controller.runtime.loop_process import LoopConfig, LoopProcess, LoopProcessError, StandbyLoop
 from controller.runtime.safety import SafetyEvent
 from controller.runtime.telemetry import PACKED_COLUMNS, TelemetryFrame
-from controller.sim.simulator import SimulationSetup
+from controller.system.setup import SimulationSetup
 
 
 def _frame(tick: int) -> TelemetryFrame:

@@ -8,7 +8,6 @@ import pytest
 from controller.control.base import FixedImpedance
 from controller.errors import ConfigError
 from controller.model.exoskeleton import Exoskeleton
-from controller.runtime.loop import simulate_through_loop
 from controller.runtime.plant import (
     PLANT_KINDS,
     PlantCommandError,
@@ -19,8 +18,10 @@ from controller.runtime.plant import (
 )
 from controller.runtime.safety import SafetyLimits
 from controller.runtime.sim_plant import SimPlant
-from controller.sim.patient import Patient
-from controller.sim.simulator import SimulationSetup, Simulator
+from controller.sim.simulator import Simulator
+from controller.sim.through_loop import simulate_through_loop
+from controller.system.patient import Patient
+from controller.system.setup import SimulationSetup
 
 
 def test_sim_plant_lifecycle_and_errors(setup: SimulationSetup) -> None:

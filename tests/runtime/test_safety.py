@@ -109,7 +109,32 @@ def test_velocity_non_finite_and_stale_measurements_stop() -> None:
     s = supervisor(stale_ticks=2)
     held = [s.check(k, k * DT, None, [0, 3.0, 0]) for k in range(3)]
     assert [o.state for o in held] == ["ok", "ok", "stopped"]  # two tolerated, the third stops
-    assert held[2].events[0].kind == "stale_measurement" and held[2].events[0].value == 3
+    assert held[2].events[0].kind == "stale_measurement"
+    assert held[2].events[0].value == pytest.approx(3 * DT * 1e3)  # ms without a reading
+
+
+def test_staleness_is_a_duration_the_same_at_every_rate() -> None:
+    # 50 ms without a measurement stops, whether that is 10 ticks at 200 Hz or 50 at 1 kHz.
+    for rate in (200.0, 1000.0):
+        dt = 1.0 / rate
+        s = SafetySupervisor(SafetyLimits(stale_ms=50.0), Exoskeleton.named("knee"), dt)
+        s.check(0, 0.0, state(), [0, 1.0, 0])
+        states = [s.check(k, k * dt, None, [0, 1.0, 0]).state for k in range(1, round(0.06 * rate))]
+        first = states.index("stopped") + 1  # ticks without a reading when it stopped
+        assert first * dt > 0.050 and (first - 1) * dt <= 0.050 + 1e-9, rate
+
+
+def test_a_late_tick_is_not_a_stale_measurement() -> None:
+    # The loop's clock jumps 200 ms (the host stalled), but the reading came: no stop.
+    s = SafetySupervisor(SafetyLimits(), Exoskeleton.named("knee"), DT)
+    s.check(0, 0.0, state(), [0, 1.0, 0])
+    out = s.check(1, DT, state(), [0, 1.0, 0], now_s=0.2)
+    assert out.state == "ok"
+    # A reading missing after such a stall is a real gap: it stops, and says how long.
+    out = s.check(2, 2 * DT, None, [0, 1.0, 0], now_s=0.3)
+    assert out.state == "stopped" and out.events[0].message == (
+        "no sensor reading for 100 ms (limit 50 ms)"
+    )
 
 
 def test_estop_is_immediate_and_latched() -> None:

@@ -17,7 +17,7 @@ from controller.runtime.safety_block import SafetyBlock
 from controller.runtime.sim_plant import SimPlant
 from controller.runtime.telemetry import TelemetryFrame
 from controller.runtime.timing import ManualClock
-from controller.sim.simulator import SimulationSetup
+from controller.system.setup import SimulationSetup
 
 
 def _loop(
@@ -133,3 +133,58 @@ def test_a_loop_process_created_latched_never_gives_torque() -> None:
         assert proc.command(Resume()).ok
         time.sleep(0.6)
         assert any(abs(f.tau_command_nm[1]) > 0.1 for f in reader.frames())
+
+
+class _SlowWriter(SafetyBlock):
+    """A parent paused between its two stores while the loop ticks ``between`` times."""
+
+    def __init__(self, *, between: int) -> None:
+        super().__init__()
+        self.between = between
+        self.loop: RealTimeLoop | None = None
+
+    def _raise_generation(self) -> int:
+        assert self.loop is not None
+        self.loop.run(self.between)
+        return super()._raise_generation()
+
+
+@pytest.mark.parametrize("between", [1, 3, 17])
+@pytest.mark.parametrize("at_tick", [5, 52])
+def test_a_press_latches_even_when_the_loop_reads_between_the_two_stores(
+    between: int, at_tick: int
+) -> None:
+    block = _SlowWriter(between=between)
+    loop, frames = _loop(SimulationSetup(seed=3), block)
+    block.loop = loop
+    loop.run(at_tick)
+    assert any(abs(f.tau_command_nm[1]) > 0.1 for f in frames)
+    generation = block.set_estop(True)  # the loop runs `between` ticks inside this call
+    # the word alone latched it, at the first tick after the first store
+    assert loop.safety.estop_latched
+    assert all(np.all(f.tau_command_nm == 0.0) for f in frames[at_tick:])
+    assert block.acknowledged_tick(generation) is None  # that generation is not read yet
+    loop.run(3)
+    acted = block.acknowledged_tick(generation)
+    assert acted == at_tick + between  # honest: no earlier than the loop saw the generation
+    assert block.acknowledged_estop is True
+    assert all(np.all(f.tau_command_nm == 0.0) for f in frames[acted:])
+    assert [e.kind for e in loop.events].count("estop") == 1  # one episode, not two
+    loop.stop()
+
+
+def test_a_release_read_between_the_two_stores_waits_for_its_generation() -> None:
+    block = _SlowWriter(between=4)
+    loop, frames = _loop(SimulationSetup(seed=2), block)
+    block.loop = loop
+    block.between = 0
+    block.set_estop(True)
+    loop.run(10)
+    block.between = 4
+    generation = block.set_estop(False)  # the word is 0 for 4 ticks before its generation
+    assert loop.safety.estop_latched  # a level of 0 alone never releases
+    loop.run(2)
+    assert not loop.safety.estop_latched
+    assert block.acknowledged_tick(generation) == 14 and block.acknowledged_estop is False
+    assert all(np.all(f.tau_command_nm == 0.0) for f in frames)  # released into pause
+    loop.stop()

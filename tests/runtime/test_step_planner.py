@@ -15,7 +15,7 @@ from controller.runtime.loop import RealTimeLoop
 from controller.runtime.plant import make_plant
 from controller.runtime.step_planner import StepPlanner, plans_steps
 from controller.runtime.timing import ManualClock
-from controller.sim.simulator import SimulationSetup
+from controller.system.setup import SimulationSetup
 from controller.types import StepRecord
 
 

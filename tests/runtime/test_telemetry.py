@@ -6,7 +6,8 @@ import numpy as np
 
 from controller.control.base import FixedImpedance
 from controller.runtime.telemetry import PACKED_COLUMNS, TelemetryFrame, frames_from_result
-from controller.sim.simulator import SimulationSetup, Simulator
+from controller.sim.simulator import Simulator
+from controller.system.setup import SimulationSetup
 
 
 def test_frames_round_trip_and_cover_every_tick() -> None:

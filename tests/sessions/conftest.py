@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 
 from controller.control.base import FixedImpedance
-from controller.sim.simulator import SimulationResult, SimulationSetup, Simulator
+from controller.sim.simulator import Simulator
+from controller.system.result import SimulationResult
+from controller.system.setup import SimulationSetup
 from sessions.db import Database, make_engine, open_database, upgrade
 from sessions.repository import create_patient, create_session, get_patient, transition
 from sessions.simulation import record_simulation

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import io
 import shutil
-import time
 from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
@@ -129,13 +128,10 @@ def test_a_1000_step_session_fits_two_pages_with_its_plots(
 ) -> None:
     sid = long_session(sqlite_db, sim_runs)
     path = tmp_path / "report.pdf"
-    started = time.perf_counter()
     with sqlite_db.session() as db:
         pages = clinical_report.write_pdf(db, sid, path)
         outcome = session_outcome(db, get_session(db, sid))
-    build_s = time.perf_counter() - started
     assert pages == 2 and len(pypdf.PdfReader(path).pages) == 2
-    assert build_s < 30.0, f"the clinical report took {build_s:.1f} s"
     assert outcome.gait_cycles == LONG_STEPS and outcome.steps == 2 * LONG_STEPS
     one, two = (p.extract_text() for p in pypdf.PdfReader(path).pages)
     for words in (

@@ -38,7 +38,8 @@ CHILD = textwrap.dedent(
     f"""
     import sys, time
     from controller.control.base import FixedImpedance
-    from controller.sim.simulator import SimulationSetup, Simulator
+    from controller.sim.simulator import Simulator
+    from controller.system.setup import SimulationSetup
     from controller.runtime.telemetry import frames_from_result
     from sessions.db import open_database
     from sessions.recorder import Recorder

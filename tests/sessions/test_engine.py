@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import sqlite3
 from pathlib import Path
 
 import pytest
 from sqlalchemy import text
+from sqlalchemy.exc import OperationalError
 
 from sessions.db import (
     DATA_DIR_ENV,
@@ -40,14 +42,43 @@ def test_xdg_data_home_is_the_fallback(tmp_path: Path, monkeypatch: pytest.Monke
     assert Path(database_url().database) == tmp_path / "exotutor" / SQLITE_FILENAME
 
 
-def test_sqlite_connections_use_wal_foreign_keys_and_a_busy_timeout(tmp_path: Path) -> None:
+def test_sqlite_connections_map_no_file_use_foreign_keys_and_a_busy_timeout(
+    tmp_path: Path,
+) -> None:
     engine = make_engine(f"sqlite:///{tmp_path / 'x.sqlite3'}")
     with engine.connect() as conn:
-        assert conn.execute(text("PRAGMA journal_mode")).scalar() == "wal"
+        # the rollback journal and no mmap: nothing of the store is memory-mapped, so a disk
+        # that refuses a write gives an error, not a SIGBUS (WAL maps its -shm index)
+        assert conn.execute(text("PRAGMA journal_mode")).scalar() == "persist"
+        assert conn.execute(text("PRAGMA mmap_size")).scalar() == 0
         assert conn.execute(text("PRAGMA foreign_keys")).scalar() == 1
         assert conn.execute(text("PRAGMA busy_timeout")).scalar() == SQLITE_BUSY_TIMEOUT_MS
-        assert conn.execute(text("PRAGMA synchronous")).scalar() == 1  # NORMAL
+        assert conn.execute(text("PRAGMA synchronous")).scalar() == 2  # FULL
+        conn.execute(text("CREATE TABLE t (x INTEGER)"))
+        conn.execute(text("INSERT INTO t VALUES (1)"))
     engine.dispose()
+    assert not (tmp_path / "x.sqlite3-shm").exists()
+    assert not (tmp_path / "x.sqlite3-wal").exists()
+
+
+def test_a_wal_database_of_an_older_version_is_turned_to_the_rollback_journal(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "old.sqlite3"
+    old = sqlite3.connect(path)
+    assert old.execute("PRAGMA journal_mode=WAL").fetchone()[0] == "wal"
+    old.execute("CREATE TABLE t (x INTEGER)")
+    old.commit()
+    engine = make_engine(f"sqlite:///{path}")
+    # the old process still has it open: refused, not mapped
+    with pytest.raises(OperationalError, match=r"locked|wal journal mode"), engine.connect():
+        pass
+    old.close()
+    with engine.connect() as conn:  # alone now: converted
+        assert conn.execute(text("PRAGMA journal_mode")).scalar() == "persist"
+        assert conn.execute(text("SELECT count(*) FROM t")).scalar() == 0
+    engine.dispose()
+    assert not (tmp_path / "old.sqlite3-shm").exists()
 
 
 def test_the_url_setting_is_used(db_url: str, monkeypatch: pytest.MonkeyPatch) -> None:

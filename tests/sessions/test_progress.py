@@ -9,7 +9,7 @@ import pytest
 
 from controller.model.conventions import JOINTS
 from controller.sim.metrics import joint_metrics
-from controller.sim.simulator import SimulationResult
+from controller.system.result import SimulationResult
 from sessions.db import Database
 from sessions.progress import patient_progress, session_summary, step_series
 from sessions.repository import create_patient, create_session, get_patient

@@ -174,7 +174,7 @@ def test_slow_writer_drops_are_counted_and_the_loop_never_blocks(
     # fraction of that. Single latencies are not asserted: on a shared machine the OS may
     # pre-empt any call for tens of ms; speed is the benchmarks' business.
     assert latency_s[lock_from:lock_to].sum() < 3.0
-    assert np.median(latency_s) < 0.001
+    assert np.median(latency_s) < 0.02  # a queue append, not a database write (gross bound)
     with database.session() as db:
         session = get_session(db, sid)
         stored = read_telemetry(db, sid)

@@ -10,11 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from controller.control.base import CONTROLLER_KINDS
+from controller.control.base import CONTROLLER_KINDS, check_controller_acts, controller_joints
 from controller.errors import ConfigError
 from controller.model.exoskeleton import CONFIGURATIONS, Exoskeleton
 from controller.sim.scenario import ScenarioError, build_scenario, exoskeleton_of
-from controller.validation import check_controller_acts, controller_joints
 
 EXE = shutil.which("exotutor") or str(Path(sys.executable).with_name("exotutor"))
 

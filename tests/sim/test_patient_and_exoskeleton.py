@@ -12,7 +12,7 @@ from controller.model.conventions import (
     model_rad_to_clinical_deg,
 )
 from controller.model.exoskeleton import CONFIGURATIONS, Exoskeleton, JointMode, range_of_motion_deg
-from controller.sim.patient import PRESETS, JointImpedance, Participation, Patient
+from controller.system.patient import PRESETS, JointImpedance, Participation, Patient
 
 # Seed 002 Table 6: stiffness ranges, sub-phase 1 / sub-phase 2.
 TABLE_6 = {

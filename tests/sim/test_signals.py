@@ -9,8 +9,8 @@ import pytest
 
 from controller.errors import ConfigError
 from controller.model.integrators import rk4_integrate
-from controller.sim.filters import VelocityFilter
 from controller.sim.metrics import average, joint_metrics
+from controller.system.filters import VelocityFilter
 
 
 def test_velocity_filter_follows_a_sinusoid_with_the_predicted_lag() -> None:

@@ -10,10 +10,12 @@ import pytest
 from controller.control.base import FixedImpedance, Transparent
 from controller.model.exoskeleton import Exoskeleton, PassiveJoint
 from controller.model.gait import ReferenceSample
-from controller.sim.actuator import SeaParameters, SeriesElasticActuator
 from controller.sim.metrics import joint_metrics
-from controller.sim.patient import Participation, Patient
-from controller.sim.simulator import ControllerOutputError, Sensors, SimulationSetup, Simulator
+from controller.sim.simulator import Simulator
+from controller.system.actuator import SeaParameters, SeriesElasticActuator
+from controller.system.leg import ControllerOutputError
+from controller.system.patient import Participation, Patient
+from controller.system.setup import Sensors, SimulationSetup
 from controller.types import JointState
 
 

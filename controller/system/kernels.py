@@ -3,7 +3,7 @@
 In Python a period is ``substeps`` RK4 steps of four derivative evaluations, each a dozen
 NumPy temporaries and calls (the patient's impedance, the passive springs, the actuator, the
 forward dynamics): about 660 us at four sub-steps, most of a 1 kHz period. Here the same
-arithmetic runs in one call. It is :meth:`controller.sim.simulator.SimulatedLeg._derivative`
+arithmetic runs in one call. It is :meth:`controller.system.leg.SimulatedLeg._derivative`
 and :func:`controller.model.integrators.rk4_step` written out per joint, in their order of
 operations, so a period equals the Python one to rounding (the tests compare both to 1e-12);
 the Python path stays the reference and serves the ``scipy`` integrator.

@@ -1,4 +1,4 @@
-"""The compiled control period (controller.sim.kernels) against the Python reference path."""
+"""The compiled control period (controller.system.kernels) against the Python reference path."""
 
 from __future__ import annotations
 
@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from controller.model.exoskeleton import Exoskeleton, PassiveJoint
-from controller.sim.actuator import SeaParameters
-from controller.sim.patient import Participation, Patient
-from controller.sim.simulator import SimulatedLeg, SimulationSetup
+from controller.system.actuator import SeaParameters
+from controller.system.leg import SimulatedLeg
+from controller.system.patient import Participation, Patient
+from controller.system.setup import SimulationSetup
 
 
 def _walk(setup: SimulationSetup, compiled: bool, steps: int) -> dict[str, np.ndarray]:

@@ -1,5 +1,9 @@
-"""The JSON objects of ``exotutor estimate --json`` and of the ``estimates`` key that
-``exotutor simulate --json`` gains (both per joint the exoskeleton has and per sub-phase)."""
+"""Estimators evaluated on a simulated run: the JSON objects of ``exotutor estimate --json``
+(the estimate against the impedance the simulator drew) and of the ``estimates`` key that
+``exotutor simulate --json`` gains (both per joint the exoskeleton has and per sub-phase).
+
+Only a simulation knows the patient's true impedance, so this lives with the simulator, not
+with the estimators."""
 
 from __future__ import annotations
 
@@ -16,7 +20,7 @@ from controller.estimation.impedance_ls import (
 )
 from controller.estimation.registry import DEFAULT_ESTIMATOR
 from controller.model.conventions import JOINTS
-from controller.sim.simulator import SimulationResult
+from controller.system.result import SimulationResult
 
 
 def _number(x: float) -> float | None:

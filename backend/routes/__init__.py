@@ -1,0 +1,42 @@
+"""The REST API under ``/api``, one router per resource, each module its OpenAPI tag.
+
+``auth`` logs in and out and hands out stream tickets; ``users`` is the admin's accounts;
+``patients`` the patients' records; ``sessions`` the sessions as records (create, list,
+summary, notes, sign-off) and the catalogues one is created from (presets, controllers);
+``live`` drives a running session (start … stop, weights, controller, suggestion, e-stop,
+safety reset); ``reports`` a session's files (JSON, CSV, telemetry, PDFs, FHIR) and the
+healthy reference; ``research`` the what-if replays; ``admin`` the audit log and the running
+sessions; ``health`` whether the server is up and where the 3D view is. What they share (the
+store, the manager, the caller's role) is :mod:`backend.deps`; the telemetry socket and the
+3D view's proxy, which are not in the schema, are :mod:`backend.ws` and
+:mod:`backend.viewer_proxy`.
+"""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from backend.routes import (
+    admin,
+    auth,
+    health,
+    live,
+    patients,
+    reports,
+    research,
+    sessions,
+    users,
+)
+
+ROUTERS: tuple[APIRouter, ...] = (
+    auth.router,
+    users.router,
+    patients.router,
+    sessions.router,
+    live.router,
+    reports.router,
+    research.router,
+    admin.router,
+    health.router,
+)
+"""Every router of the API, in the order :func:`backend.app.create_app` includes them."""

@@ -1,0 +1,113 @@
+"""The admin's views of the server: the audit log (filtered), the user names under login
+attack now, and the sessions running now.
+
+User accounts are :mod:`backend.routes.users`'; these are what the admin screens read besides.
+"""
+
+from __future__ import annotations
+
+import time
+from datetime import UTC, datetime
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Query, Request
+from sqlalchemy import select
+
+from backend.deps import Admin, Manager, ReadDB
+from sessions.models import AuditRecord, TherapySession
+
+router = APIRouter(prefix="/api/admin", tags=["admin"])
+
+MAX_AUDIT_ROWS = 500
+
+
+@router.get("/audit")
+def audit(
+    _: Admin,
+    db: ReadDB,
+    user: Annotated[str | None, Query(max_length=64, description="Who acted")] = None,
+    session: Annotated[int | None, Query(ge=1, le=2**31 - 1, description="A session id")] = None,
+    action: Annotated[
+        str | None,
+        Query(
+            max_length=32,
+            description="e.g. estop, start, read (a patient's data), user_add, user_role, "
+            "user_disable, user_enable, user_password, login_attack",
+        ),
+    ] = None,
+    subject: Annotated[
+        str | None,
+        Query(max_length=64, description="What was acted on, e.g. 'user anna', 'session 3'"),
+    ] = None,
+    since: Annotated[datetime | None, Query(description="Only rows at or after (ISO 8601)")] = None,
+    until: Annotated[datetime | None, Query(description="Only rows before (ISO 8601)")] = None,
+    limit: Annotated[int, Query(ge=1, le=MAX_AUDIT_ROWS)] = 200,
+) -> list[dict[str, Any]]:
+    """The audit log, newest first; filters combine (all must match)."""
+    stmt = select(AuditRecord).order_by(AuditRecord.id.desc()).limit(limit)
+    if user:
+        stmt = stmt.where(AuditRecord.actor == user)
+    if session is not None:
+        stmt = stmt.where(AuditRecord.subject == f"session {session}")
+    if action:
+        stmt = stmt.where(AuditRecord.action == action)
+    if subject:
+        stmt = stmt.where(AuditRecord.subject == subject)
+    if since is not None:
+        stmt = stmt.where(AuditRecord.at >= _utc(since))
+    if until is not None:
+        stmt = stmt.where(AuditRecord.at < _utc(until))
+    return [
+        {
+            "id": r.id,
+            "at": r.at.isoformat(),
+            "actor": r.actor,
+            "action": r.action,
+            "subject": r.subject,
+            "details": r.details,
+        }
+        for r in db.scalars(stmt)
+    ]
+
+
+def _utc(moment: datetime) -> datetime:
+    """A filter's time in UTC (one given without a zone is read as UTC)."""
+    if moment.tzinfo is None:
+        return moment.replace(tzinfo=UTC)
+    return moment.astimezone(UTC)
+
+
+@router.get("/logins")
+def logins_under_attack(_: Admin, request: Request) -> dict[str, Any]:
+    """User names that keep failing to log in (10 or more wrong passwords in the last 15
+    minutes, from any address): reported here and in the audit log, never locked (each
+    failing address is held back on its own)."""
+    now = time.monotonic()
+    return {
+        "under_attack": [
+            {
+                "username": a.username,
+                "failures": a.failures,
+                "addresses": a.addresses,
+                "first_s_ago": round(now - a.since, 1),
+                "last_s_ago": round(now - a.last, 1),
+                "locked": False,
+            }
+            for a in request.app.state.login_guard.under_attack()
+        ]
+    }
+
+
+@router.get("/sessions/running")
+def running_sessions(_: Admin, db: ReadDB, manager: Manager) -> list[dict[str, Any]]:
+    """Sessions with a loop now: patient code, state, live status, therapist."""
+    out = []
+    for session_id in manager.running_ids():
+        session = db.get(TherapySession, session_id)
+        if session is None:
+            continue
+        described = manager.describe(session).model_dump(mode="json")
+        described["patient_code"] = session.patient.code
+        described["therapist"] = session.therapist.username if session.therapist else None
+        out.append(described)
+    return out

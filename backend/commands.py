@@ -85,7 +85,10 @@ def serve(
         f"3D view on port {settings.viser_port if settings.viser_enabled else 'off'})",
         highlight=False,
     )
+    from backend.estop_parse import estop_first_protocol
     from backend.logs import log_config
+
+    protocol = estop_first_protocol(application.state) if settings.estop_at_parse else None
 
     uvicorn.run(
         application,
@@ -93,6 +96,7 @@ def serve(
         host=settings.host,
         port=settings.port,
         log_level=log_level,
+        http=protocol or "auto",
         ws="websockets-sansio",  # sends wait while the socket is paused (backpressure)
         ws_ping_interval=5.0,
         ws_ping_timeout=10.0,

@@ -261,11 +261,50 @@ SENT_KEY = "exotutor.estop_sent"
 """Where :class:`EStopFirst` leaves its :class:`SentPress` in the request's ASGI scope."""
 
 
+def is_press(scope: Any) -> bool:
+    """Whether an ASGI scope is a REST e-stop press (``POST /api/estop``)."""
+    return (
+        scope.get("type") == "http"
+        and scope.get("method") == "POST"
+        and scope.get("path") == "/api/estop"
+    )
+
+
+def send_early(state: Any, scope: Any) -> None:
+    """Send the press of a ``POST /api/estop`` whose bearer token is correctly signed to the
+    e-stop listener now, and leave it in the scope (:data:`SENT_KEY`) for the route to finish.
+    Once per request: a scope that holds a sent press is left alone. A request without a
+    valid token goes on untouched (the route answers 401).
+
+    Args:
+        state: the application's ``state`` (its ``manager`` and ``secret_key``).
+        scope: the request's ASGI scope, its headers read.
+    """
+    manager = getattr(state, "manager", None)
+    if state is None or manager is None or SENT_KEY in scope:
+        return
+    token = ""
+    for name, value in scope.get("headers", ()):
+        if name == b"authorization":
+            scheme, _, token = value.decode("latin-1").partition(" ")
+            if scheme.lower() != "bearer":
+                token = ""
+            break
+    if not token:
+        return
+    try:
+        principal = read_token(state.secret_key, token.strip())
+    except HTTPException:
+        return
+    scope[SENT_KEY] = manager.estop.send_press(principal.username)
+
+
 class EStopFirst:
     """ASGI middleware, outermost: a ``POST /api/estop`` with a correctly signed bearer token
     is sent to the e-stop listener before anything else of the server runs for it (the other
-    middleware, the routing, the dependencies); the route then finishes what was sent. A
-    request without a valid token goes on untouched (the route answers 401).
+    middleware, the routing, the dependencies); the route then finishes what was sent. Where
+    the server parses requests with :mod:`backend.estop_parse`, the press was sent earlier
+    still, as its headers were read, and this does nothing.
 
     Args:
         app: the application it wraps.
@@ -275,34 +314,9 @@ class EStopFirst:
         self.app = app
 
     async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
-        if (
-            scope["type"] == "http"
-            and scope.get("method") == "POST"
-            and scope.get("path") == "/api/estop"
-        ):
-            self._send_early(scope)
+        if is_press(scope):
+            send_early(getattr(scope.get("app"), "state", None), scope)
         await self.app(scope, receive, send)
-
-    @staticmethod
-    def _send_early(scope: Any) -> None:
-        state: Any = getattr(scope.get("app"), "state", None)
-        manager = getattr(state, "manager", None)
-        if state is None or manager is None:
-            return
-        token = ""
-        for name, value in scope.get("headers", ()):
-            if name == b"authorization":
-                scheme, _, token = value.decode("latin-1").partition(" ")
-                if scheme.lower() != "bearer":
-                    token = ""
-                break
-        if not token:
-            return
-        try:
-            principal = read_token(state.secret_key, token.strip())
-        except HTTPException:
-            return
-        scope[SENT_KEY] = manager.estop.send_press(principal.username)
 
 
 class EStopService:

@@ -136,6 +136,10 @@ class Settings(BaseSettings):
     standby_loop: bool = True
     """Keep one loop process warmed up (at idle priority) ahead of the next start: a start
     then reaches its first tick in well under a second instead of seconds."""
+    estop_at_parse: bool = True
+    """Send a REST e-stop press from the HTTP parser, as its headers are read, before the
+    event loop runs anything else for it (:mod:`backend.estop_parse`); off, it leaves from
+    the outermost middleware. Off only to measure the difference."""
     max_running_sessions: int = Field(default=4, ge=1, le=32)
     """Sessions whose loops may run at once (each is a process on its own core, ideally)."""
     store_fault: Literal["continue", "pause"] = "continue"

@@ -269,3 +269,75 @@ def test_a_signed_rest_press_is_sent_before_the_rest_of_the_server_runs(
     pressed = asyncio.run(finish())
     assert pressed.generations == {"5": word.generation}  # type: ignore[attr-defined]
     assert pressed.via == "listener"  # type: ignore[attr-defined]
+
+
+class _Transport:
+    """Where the protocol would write its reply (nothing is answered in this test)."""
+
+    def get_extra_info(self, name: str, default: object = None) -> object:
+        return {"peername": ("127.0.0.1", 5000), "sockname": ("127.0.0.1", 8000)}.get(name, default)
+
+    def is_closing(self) -> bool:
+        return False
+
+    def write(self, data: bytes) -> None:
+        pass
+
+    def pause_reading(self) -> None:
+        pass
+
+    def resume_reading(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def test_the_http_parser_sends_a_press_before_the_event_loop_runs_anything_for_it(
+    listening: EStopService,
+) -> None:
+    """:mod:`backend.estop_parse`: the press leaves from ``data_received`` itself, before the
+    request's task exists, so ready work queued on a busy event loop cannot delay it; a
+    request to another path, or with a forged token, sends nothing."""
+    import uvicorn
+    from uvicorn.server import ServerState
+
+    from backend.estop_parse import estop_first_protocol
+
+    word = SafetyBlock()
+    assert listening.attach(6, word)
+    secret = "a test signing key, long enough for HS256 (32+ bytes)"
+    state = SimpleNamespace(manager=SimpleNamespace(estop=listening), secret_key=secret)
+    protocol_class = estop_first_protocol(state)
+    assert protocol_class is not None
+
+    async def app(scope: dict, receive: object, send: object) -> None:
+        raise AssertionError("the app must not have run: the loop never turned")
+
+    def feed(path: str, token: str) -> object:
+        loop = asyncio.new_event_loop()
+        try:
+            config = uvicorn.Config(app, lifespan="off", log_level="critical")
+            protocol = protocol_class(config, ServerState(), {}, _loop=loop)
+            protocol.connection_made(_Transport())
+            protocol.data_received(
+                f"POST {path} HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {token}\r\n"
+                "Content-Length: 0\r\n\r\n".encode()
+            )
+            sent = protocol.scope.get(SENT_KEY)
+            tasks = list(protocol.tasks)
+            for task in tasks:  # cancelled before their first step: the app never runs
+                task.cancel()
+            loop.run_until_complete(asyncio.gather(*tasks, return_exceptions=True))
+            return sent
+        finally:
+            loop.close()
+
+    good = issue_token(secret, 1, "thera", "therapist", 60)
+    assert feed("/api/sessions", good) is None and not word.estop
+    forged = issue_token("another key, not the server's, also 32+ bytes long", 1, "eve", "t", 60)
+    assert feed("/api/estop", forged) is None and not word.estop
+    sent = feed("/api/estop", good)
+    assert isinstance(sent, SentPress) and sent.future is not None
+    assert sent.future.result(5.0)["generations"] == {"6": word.generation}
+    assert word.estop

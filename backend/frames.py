@@ -2,15 +2,21 @@
 
 A frame (JSON form)::
 
-    {"t": s, "sent_at": unix s, "tick": n, "step": n, "phase_pct": float, "run_state": str,
+    {"t": s, "sent_at": unix s, "tick": n, "step": n, "phase_pct": float,
+     "gait_phase": "stance"|"swing", "run_state": str,
      "safety": {"state": "ok"|"warning"|"stopped"|"estop", "events": [str, ...],
                 "priority": "high"|"medium"|"low"|null,
                 "notices": [{"kind", "priority", "joint", "value", "limit", "t_s",
                              "message"}, ...]},
      "cost": {"tracking": α Σ e², "torque": effort term},
      "assistance_scale": 0-1,
+     "figures": {"steps", "walking_time_s", "cadence_steps_per_min", "distance_m",
+                 "assistance_pct", "t_s"},
      "joints": {"knee": {"q_deg", "q_ref_deg", "tau_robot_nm", "tau_user_est_nm",
                          "k_robot_nm_per_rad", "k_user_est_nm_per_rad"}, ...}}
+
+``gait_phase`` marks the assisted leg's stance and swing (a frame's sub-phase 0 is stance).
+``figures`` are the session's counters (:mod:`sessions.live_figures`), the same on every socket.
 
 Angles are clinical degrees (:mod:`controller.model.conventions`), torques N m in the model
 convention. ``cost`` is the stage cost of the tick in the formulation the controller runs: the
@@ -78,6 +84,8 @@ class FrameContext:
     events: list[str] = field(default_factory=list)
     notices: list[dict[str, Any]] = field(default_factory=list)
     """The low-priority conditions standing (:meth:`NoticeBoard.active`)."""
+    figures: dict[str, Any] | None = None
+    """The session's counters (:meth:`sessions.live_figures.LiveFigures.snapshot`)."""
 
 
 def event_json(event: SafetyEvent) -> dict[str, Any]:
@@ -163,12 +171,13 @@ def frame_json(row: NDArray[np.floating], ctx: FrameContext, sent_at: float) -> 
     """One packed telemetry row (:data:`controller.runtime.telemetry.PACKED_COLUMNS`) as a frame."""
     q_deg = model_rad_to_clinical_deg(np.asarray(row[_Q], float))
     q_ref_deg = model_rad_to_clinical_deg(np.asarray(row[_QREF], float))
+    stance = int(row[_SUB]) == 0
     sub = min(max(int(row[_SUB]), 1), 2) - 1
     joints: dict[str, dict[str, float | None]] = {}
     for j in ctx.present:
         i = JOINTS.index(j)
         k_user = None
-        if ctx.k_user_est_nm_per_rad is not None:
+        if ctx.k_user_est_nm_per_rad is not None and not stance:
             k_user = _number(ctx.k_user_est_nm_per_rad[i, sub], 2)
         joints[j] = {
             "q_deg": _number(q_deg[i], 3),
@@ -188,6 +197,7 @@ def frame_json(row: NDArray[np.floating], ctx: FrameContext, sent_at: float) -> 
         "tick": int(row[_TICK]),
         "step": int(row[_STEP]),
         "phase_pct": _number(100.0 * row[_PHASE], 2),
+        "gait_phase": "stance" if stance else "swing",
         "run_state": ctx.run_state,
         "safety": {
             "state": ctx.safety_state,
@@ -197,6 +207,7 @@ def frame_json(row: NDArray[np.floating], ctx: FrameContext, sent_at: float) -> 
         },
         "cost": {"tracking": _number(tracking, 6), "torque": _number(torque, 6)},
         "assistance_scale": _number(ctx.assistance_scale, 3),
+        "figures": ctx.figures,
         "joints": joints,
     }
 

@@ -244,6 +244,7 @@ class SessionManager:
             stop=rt.active_stop if s.safety_state in ("stopped", "estop") else None,
             controllers=self.presence.controllers(session_id),
             dropped_frames=rt.recorder.stats.dropped if rt.recorder is not None else 0,
+            figures=rt.figures.snapshot(s.assistance_scale > 0.0),
         )
 
     def describe(self, session: TherapySession) -> SessionOut:

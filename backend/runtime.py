@@ -51,6 +51,8 @@ from controller.sim.scenario import Scenario
 from controller.types import StepRecord
 from sessions.db import Database
 from sessions.formatting import format_number
+from sessions.live_figures import LiveFigures
+from sessions.outcomes import ceiling_of_params
 from sessions.recorder import Recorder
 from sessions.spool_import import store_key
 
@@ -232,6 +234,14 @@ class SessionRuntime:
         """(event number, message) of the latest safety events, for the dashboard."""
         self._event_number = 0
         self.active_stop: dict[str, Any] | None = None
+        self.figures = LiveFigures(
+            setup.dt_s,
+            setup.gait.speed_kmh,
+            setup.exoskeleton.active_mask,
+            ceiling_of_params(plan.scenario.controller_params),
+        )
+        """The session's steps, walking time, cadence, distance and assistance, counted by its
+        recorder from every frame: what every screen shows (:mod:`sessions.live_figures`)."""
         self.notices = NoticeBoard(setup.exoskeleton.active_joints)
         """The low-priority notices standing (ROM warnings, until their hysteresis clears)."""
         """The stop that holds the session at zero torque (its first event), or None."""
@@ -260,6 +270,7 @@ class SessionRuntime:
             self.session_id,
             capacity_frames=min(100_000, round(RECORDER_QUEUE_S * rate_hz)),
             spool=self.spool_path,
+            figures=self.figures,
         ).start()
         self._reader_lost = 0
         self._pump = threading.Thread(

@@ -217,6 +217,9 @@ class LiveStatus(BaseModel):
     """The screens controlling the session (username, device); the others observe."""
     dropped_frames: int = 0
     """Telemetry frames the recorder could not store so far (shown: never lost silently)."""
+    figures: dict[str, Any] | None = None
+    """The server's counters of the session so far (:mod:`sessions.live_figures`): steps,
+    walking_time_s, cadence_steps_per_min, distance_m, assistance_pct, t_s."""
 
 
 class SessionOut(BaseModel):

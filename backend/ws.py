@@ -122,6 +122,7 @@ class _Connection:
         ctx.k_user_est_nm_per_rad = rt.k_user_est_nm_per_rad
         ctx.events = [m for n, m in list(rt.recent_events) if n > self.event_seen]
         ctx.notices = rt.notices.active()
+        ctx.figures = rt.figures.snapshot(status.assistance_scale > 0.0)
         if rt.recent_events:
             self.event_seen = rt.recent_events[-1][0]
 

@@ -24,7 +24,7 @@ session of the patient is a few queries.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any
@@ -81,8 +81,13 @@ def default_stiffness_ceiling() -> float:
 
 def stiffness_ceiling(session: TherapySession) -> float:
     """The stiffness that counts as 100 % assistance for this session's controller."""
+    return ceiling_of_params(session.controller_params)
+
+
+def ceiling_of_params(params: Mapping[str, Any] | None) -> float:
+    """:func:`stiffness_ceiling` from a controller's parameters (a running session's)."""
     fallback = default_stiffness_ceiling()
-    k_max = dict(session.controller_params or {}).get("stiffness_max_nm_per_rad")
+    k_max = dict(params or {}).get("stiffness_max_nm_per_rad")
     try:
         value = float(k_max) if k_max is not None else fallback
     except (TypeError, ValueError):

@@ -64,6 +64,7 @@ from controller.runtime.spool import SpoolError, SpoolReader
 from controller.runtime.telemetry import PACKED_COLUMNS, TelemetryFrame
 from sessions.db import Database
 from sessions.errors import RecorderError, SessionClosedError, StoreConfigError
+from sessions.live_figures import LiveFigures
 from sessions.models import SafetyEvent, StepMetric, TelemetryChunk, TherapySession, utcnow
 from sessions.repository import _claim, _safety_values, get_session
 from sessions.state import TERMINAL_STATES
@@ -150,6 +151,9 @@ class Recorder:
         backlog_chunks: with a spool, the most chunks of frames held in memory while the store
             fails (the rest waits in the spool).
         max_backoff_s: longest wait between two tries of a failing commit, s.
+        figures: the session's live counters (:class:`~sessions.live_figures.LiveFigures`),
+            fed every frame the writer takes, in order: the server's steps, walking time,
+            cadence, distance and assistance that every screen shows.
 
     Raises:
         StoreConfigError: a capacity, interval or chunk size out of range.
@@ -167,6 +171,7 @@ class Recorder:
         spool: str | Path | None = None,
         backlog_chunks: int = 10,
         max_backoff_s: float = 2.0,
+        figures: LiveFigures | None = None,
     ) -> None:
         if not (1 <= backlog_chunks <= 1000):
             raise StoreConfigError(
@@ -190,6 +195,7 @@ class Recorder:
             )
         self.database = database
         self.session_id = session_id
+        self.figures = figures
         self.capacity_frames = capacity_frames
         self.flush_interval_s = flush_interval_s
         self.max_chunk_frames = max_chunk_frames
@@ -553,6 +559,8 @@ class Recorder:
         if row.shape != (len(PACKED_COLUMNS),):
             self._lost += 1
             return
+        if self.figures is not None:
+            self.figures.take(row)
         if w.step_rows and row[_STEP] != w.step_rows[-1][_STEP]:
             self._finish_step(w)
         w.step_rows.append(row)

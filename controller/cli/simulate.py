@@ -182,7 +182,8 @@ def _print_summary(summary: dict[str, Any], out: Path | None) -> None:
     console.print(table)
     factor = summary["simulated_time_s"] / max(summary["wall_time_s"], 1e-9)
     console.print(
-        f"{summary['simulated_time_s']:.1f} s of walking simulated in "
+        f"{summary['simulated_time_s']:.1f} s simulated (the swing phases of "
+        f"{summary['walking_time_s']:.1f} s of walking) in "
         f"{summary['wall_time_s']:.2f} s ({factor:.0f}x real time)",
         highlight=False,
     )

@@ -19,8 +19,12 @@ Each tick, in the order of the block diagram::
 * **Blocks.** The plant is a :class:`~controller.runtime.plant.Plant`; the estimator (optional) any
   object with ``reset(q, qd)`` and ``update(q, qd, tau_robot, dt) -> (3,)`` (e.g.
   ``controller.estimation.registry.make_estimator``, imported by name only when asked for); the phase
-  stage any :class:`PhaseStage`, by default :class:`SwingSchedule`, the simulator's own
-  timing; the controller any :class:`~controller.control.base.Controller`; the safety
+  stage any :class:`PhaseStage`, by default the schedule of ``setup.schedule``
+  (:func:`~controller.runtime.schedule.make_schedule`: the whole gait cycle, or swing phases
+  back to back as the seed's simulator). In a stance tick the controller is not asked: the
+  loop applies its *stance policy* (a controller's ``stance_torque(state, reference, dt)``
+  where it has one; none of the seed's has: transparent, zero torque), and the tick is no
+  part of the step's record; the controller any :class:`~controller.control.base.Controller`; the safety
   supervisor :class:`~controller.runtime.safety.SafetySupervisor`.
 * **Process.** :class:`controller.runtime.loop_process.LoopProcess` runs a loop in its own
   process, with a command channel and a shared-memory state channel.
@@ -72,7 +76,7 @@ from controller.runtime.plant import (
 )
 from controller.runtime.safety import SafetyEvent, SafetyLimits, SafetySupervisor
 from controller.runtime.safety_block import SafetyBlock
-from controller.runtime.schedule import PhaseSample, PhaseStage, SwingSchedule
+from controller.runtime.schedule import PhaseSample, PhaseStage, make_schedule
 from controller.runtime.step_planner import StepPlanner, plans_steps
 from controller.runtime.telemetry import TelemetryFrame
 from controller.runtime.timing import Clock, MonotonicClock, Pacer, TimingSummary
@@ -121,7 +125,7 @@ class RealTimeLoop:
             ready supervisor.
         clock: monotonic clock with ``sleep_until`` (default :class:`MonotonicClock`).
         estimator: optional patient-torque estimator (None: NaN estimate in telemetry).
-        phase: phase stage (default :class:`SwingSchedule` of ``setup``).
+        phase: phase stage (default :func:`make_schedule` of ``setup``).
         publish: called with each tick's :class:`~controller.runtime.telemetry.TelemetryFrame`.
         on_event: called with each :class:`~controller.runtime.safety.SafetyEvent`.
         on_step: called with each finished step's :class:`~controller.types.StepRecord`
@@ -164,7 +168,7 @@ class RealTimeLoop:
         self.dt_s = setup.dt_s
         self.clock: Clock = clock if clock is not None else MonotonicClock()
         self.context = ControlContext(setup.leg_model(), setup.gait, setup.exoskeleton, setup.dt_s)
-        self.phase: PhaseStage = phase if phase is not None else SwingSchedule.from_setup(setup)
+        self.phase: PhaseStage = phase if phase is not None else make_schedule(setup)
         if isinstance(safety, SafetySupervisor):
             self.safety = safety
         else:
@@ -177,7 +181,7 @@ class RealTimeLoop:
         self.growth = (
             GrowthLimiter(
                 self.dt_s,
-                self.phase.ticks_per_step,
+                getattr(self.phase, "ticks_per_cycle", self.phase.ticks_per_step),
                 lim.torque_growth_nm_per_s,
                 lim.stiffness_growth_nm_per_rad_s or math.inf,
                 lim.torque_limit_nm,
@@ -348,14 +352,17 @@ class RealTimeLoop:
         state = measurement.state if measurement is not None else None
         phase = self.phase.update(k, state, self.dt_s)
         self.step_index = phase.step
+        stance = phase.stance
         if phase.tick == 0:
             self.controller.begin_step(phase.step)
-        estimate = self._estimate(phase, measurement)
+        estimate = self._nan3 if stance else self._estimate(phase, measurement)
         ref = phase.reference
         command = np.zeros(3)
         self._ramp_assistance()
         if state is None:
             command = self._output  # hold, as the drive does, until the supervisor stops it
+        elif stance:
+            command = self._stance_command(state, ref)
         elif self.run_state is RunState.RUNNING and not self.safety.stopped:
             try:
                 command = np.asarray(self.controller.step(state, ref, self.dt_s), dtype=float)
@@ -364,7 +371,7 @@ class RealTimeLoop:
                 LOG.exception("controller %s failed", self.controller.kind)
                 fault = fault or ("controller_error", f"controller {self.controller.kind!r}: {err}")
                 command = np.zeros(3)
-        assisting = self.assisting
+        assisting = self.assisting and not stance
         stiffness = np.where(
             self._active & assisting,
             self.controller.stiffness_nm_per_rad * self.assistance_scale,
@@ -393,7 +400,8 @@ class RealTimeLoop:
         except PlantError as err:
             self._write_error = ("connection_lost", f"torque not sent: {err}")
             self._plant_faulted = True
-        self._record(phase, t_s, state, ref, measurement)
+        if not stance:
+            self._record(phase, t_s, state, ref, measurement)
         frame = TelemetryFrame(
             t_s=t_s,
             step=phase.step,
@@ -417,6 +425,18 @@ class RealTimeLoop:
             self._publish(frame)
         self.tick_index = k + 1
         return frame
+
+    def _stance_command(self, state: JointState, ref: ReferenceSample) -> NDArray[np.float64]:
+        """The controller's stance policy: its ``stance_torque`` if it has one, else
+        transparent (zero torque). Never while paused or stopped."""
+        policy = getattr(self.controller, "stance_torque", None)
+        if policy is None or not self.assisting:
+            return np.zeros(3)
+        try:
+            return np.asarray(policy(state, ref, self.dt_s), dtype=float) * self.assistance_scale
+        except Exception:  # as a controller's step: never take the loop down
+            LOG.exception("controller %s failed in stance", self.controller.kind)
+            return np.zeros(3)
 
     def _follow_safety_block(self, tick: int, t_s: float) -> None:
         """Act on the parent's e-stop word: latch from this tick, or release into a ramp.

@@ -73,13 +73,17 @@ class WorldStepper:
 
     This is the SYNC semantics both the :class:`SimPlant` and the drive emulator share:
     ``advance`` holds the command for one period, starts the next swing phase when one
-    ends, and samples the sensors.
+    ends (with ``setup.schedule = "gait"``, first the stance that follows it:
+    :meth:`SimulatedLeg.start_stance`, as many ticks as the loop's
+    :class:`~controller.runtime.schedule.GaitSchedule` gives it), and samples the sensors.
+    The world log keeps the swing ticks only (the simulator's result).
     """
 
     def __init__(self, setup: SimulationSetup, record: bool = False) -> None:
         self.leg = SimulatedLeg(setup)
         self.log = WorldLog(self.leg.ticks_per_step) if record else None
         self._step = 0
+        self._stance = setup.schedule == "gait"
         warm_up(setup)
 
     def first(self) -> JointState:
@@ -89,12 +93,15 @@ class WorldStepper:
 
     def advance(self, command_nm: NDArray[np.float64]) -> tuple[JointState, TickTruth]:
         """Hold ``command_nm`` for one period; the next sample and what happened meanwhile."""
-        tick = self.leg.tick
+        tick, in_stance = self.leg.tick, self.leg.in_stance
         truth = self.leg.apply(command_nm)
-        if self.log is not None:
+        if self.log is not None and not in_stance:
             self.log.record(tick, truth)
         if self.leg.step_done:
-            self._begin(self._step + 1)
+            if self._stance and not in_stance:
+                self.leg.start_stance()
+            else:
+                self._begin(self._step + 1)
         return self.leg.measure(), truth
 
     def _begin(self, index: int) -> None:

@@ -4,6 +4,7 @@ Example (every key is optional; see ``controller/data/default_scenario.toml``)::
 
     seed = 7
     steps = 40
+    schedule = "gait"           # a live session's clock: stance and swing; "swing": the seed's
     preset = "moderate"          # fallback for every joint block that is missing
     [subject]
     mass_kg = 85.0
@@ -169,6 +170,9 @@ class SafetySection(_Section):
 class ScenarioFile(_Section):
     seed: int = 0
     steps: int = DEFAULT_STEPS
+    schedule: str = "gait"
+    """``gait``: a session walks stance and swing on the stride time; ``swing``: swing phases
+    back to back, the seed's simulations (:data:`controller.system.setup.SCHEDULES`)."""
     preset: str = DEFAULT_PRESET
     subject: SubjectSection = SubjectSection()
     exoskeleton: ExoskeletonSection = ExoskeletonSection()
@@ -405,6 +409,7 @@ def build_scenario(raw: Mapping[str, Any]) -> Scenario:
             substeps=doc.simulation.substeps,
             integrator=doc.simulation.integrator,
             seed=doc.seed,
+            schedule=doc.schedule,
         )
         if not (1 <= doc.steps <= 100_000):
             raise ScenarioError(f"steps = {doc.steps}: allowed range is 1-100000")

@@ -62,6 +62,7 @@ def summarize(result: SimulationResult, preset: str, last: int = LAST_STEPS) -> 
         "estimates": estimates_summary(result),
         "saturated_ticks": result.saturated_ticks,
         "simulated_time_s": result.simulated_time_s,
+        "walking_time_s": result.walking_time_s,
         "wall_time_s": result.wall_time_s,
     }
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -37,6 +38,9 @@ def simulate_through_loop(
 ) -> SimulationResult:
     """Run ``steps`` swing phases through the real-time loop (no pacing) on a named plant.
 
+    The simulator's result holds swing phases only, so the run walks ``schedule = "swing"``
+    whatever ``setup`` says.
+
     The result is the simulator's, so ``summarize`` gives the same JSON as
     ``exotutor simulate``: true signals from the plant's world log, measured ones and the
     robot stiffness from the loop's telemetry.
@@ -47,6 +51,7 @@ def simulate_through_loop(
     """
     if not (1 <= steps <= 100_000):
         raise ConfigError(f"steps = {steps}: allowed range is 1-100000")
+    setup = replace(setup, schedule="swing")
     options = {"record": True, **dict(plant_options or {})}
     if plant == "can-emulator":
         options.setdefault("tpdo_timeout_s", 0.5)  # no pacing: allow for a loaded machine

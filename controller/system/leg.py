@@ -12,6 +12,11 @@ sub-steps per tick:
   limit, delivered by an ideal torque source or by the rSEA model
   (:mod:`controller.system.actuator`).
 
+With ``schedule = "gait"`` a stance phase follows each swing (:meth:`SimulatedLeg.start_stance`):
+the leg follows the reference's stance kinematics, the deviation it had at heel strike fading
+with the patient's impedance (``docs/model.md``, *Stance*); the next swing starts from the
+reference at toe-off, as every swing of the seed's simulation does.
+
 A controller sees only measured signals: angles with seeded Gaussian encoder noise and a
 causally filtered velocity (:class:`controller.system.filters.VelocityFilter`). The reference is
 the same every step, so it is sampled once on the grid of RK4 stage times and reused.
@@ -36,6 +41,12 @@ from controller.system.kernels import N_PARAMS, advance_period
 from controller.system.patient import StepImpedance
 from controller.system.setup import SimulationSetup
 from controller.types import JointState
+
+
+STANCE_LOADING_RATE_PER_S = 10.0
+"""How fast, 1/s, weight acceptance brings the loaded leg onto the stance pattern whatever the
+patient's own impedance (time constant 0.1 s, the loading response's 10 % of a 1 s cycle):
+also a passive joint (K = 0) is on the pattern by toe-off. Our modelling choice."""
 
 
 class ControllerOutputError(ExotutorError, ArithmeticError):
@@ -88,6 +99,10 @@ class SimulatedLeg:
         self.compiled = compiled and setup.integrator == "rk4"
         self._build_reference_grid()
         self._build_kernel_parameters()
+        self.stance_references = setup.stance_references()
+        self._stance_tick: int | None = None  # None: in swing (or no step yet)
+        self._stance_e = np.zeros(3)
+        self._stance_rate = np.zeros(3)
         self.step_index = -1
         self.tick = self.ticks_per_step  # no step started yet
         self.impedance: StepImpedance | None = None
@@ -135,18 +150,30 @@ class SimulatedLeg:
         return self.setup.dt_s
 
     @property
+    def in_stance(self) -> bool:
+        """Between :meth:`start_stance` and the next :meth:`start_step`."""
+        return self._stance_tick is not None
+
+    @property
     def step_done(self) -> bool:
+        """The swing (or, in stance, the stance) has run all its ticks."""
+        if self._stance_tick is not None:
+            return self._stance_tick >= len(self.stance_references)
         return self.tick >= self.ticks_per_step
 
     @property
     def reference(self) -> ReferenceSample:
         """The desired state at the current tick."""
+        if self._stance_tick is not None:
+            return self.stance_references[self._stance_tick]
         return self.references[self.tick]
 
     @property
     def t_s(self) -> float:
         """Session time of the current tick (stance phases included)."""
         g = self.setup.gait
+        if self._stance_tick is not None:
+            return (self.step_index + 1) * g.stride_time_s + self._stance_tick * self.dt_s
         return (self.step_index + g.toe_off_phase) * g.stride_time_s + self.tick * self.dt_s
 
     # -- ticking -----------------------------------------------------------------------------
@@ -161,9 +188,54 @@ class SimulatedLeg:
         )
         self._velocity.reset(first.q_rad, first.qd_rad_s)
         self._tau_cmd = np.zeros(3)
+        self._stance_tick = None
         self.step_index = index
         self.tick = 0
         return self.impedance
+
+    def start_stance(self) -> None:
+        """Heel strike of the current step: the stance that follows its swing.
+
+        The stance is kinematic: the foot on the belt and the body's weight close the chain,
+        so the leg follows the reference's stance kinematics, and the deviation ``e0`` it
+        had at heel strike fades as ``e0 exp(-(K/B + L) t)`` per joint, ``K``, ``B`` the
+        patient's impedance of the swing's last sub-phase and ``L``
+        :data:`STANCE_LOADING_RATE_PER_S`. The robot's torque does not move a loaded leg
+        (the product's stance policy is transparent: zero torque).
+
+        Raises:
+            RuntimeError: the swing has not ended.
+        """
+        if self.impedance is None or self._stance_tick is not None or not self.step_done:
+            raise RuntimeError("SimulatedLeg.start_stance: a swing must have just ended")
+        k = np.asarray(self.impedance.stiffness_nm_per_rad, dtype=float)[:, 1]
+        b = np.asarray(self.impedance.damping_nms_per_rad, dtype=float)[:, 1]
+        own = np.divide(k, b, out=np.zeros(3), where=b > 0.0)
+        self._stance_rate = np.maximum(own, 0.0) + STANCE_LOADING_RATE_PER_S
+        self._stance_e = self._x[:3] - self.stance_references[0].q_rad
+        self._stance_tick = 0
+
+    def _apply_stance(self, clipped: NDArray[np.float64], command: NDArray[np.float64]) -> TickTruth:
+        """One stance tick of :meth:`start_stance`'s kinematics."""
+        assert self._stance_tick is not None
+        j = self._stance_tick
+        q, qd = self._x[:3].copy(), self._x[3:6].copy()
+        n = len(self.stance_references)
+        nxt = self.stance_references[j + 1] if j + 1 < n else self.references[0]
+        decay = np.exp(-self._stance_rate * (j + 1) * self.dt_s)
+        e = self._stance_e * decay
+        self._x[:3] = nxt.q_rad + e
+        self._x[3:6] = nxt.qd_rad_s - self._stance_rate * e
+        self._stance_tick = j + 1
+        return TickTruth(
+            q_rad=q,
+            qd_rad_s=qd,
+            tau_command_nm=clipped,
+            tau_robot_nm=clipped + self.setup.exoskeleton.passive_torque(q, qd),
+            tau_actuator_nm=clipped.copy(),
+            tau_user_nm=np.zeros(3),  # the stance's joint torques are not modelled
+            saturated=bool(np.any(clipped != command)),
+        )
 
     def measure(self) -> JointState:
         """Encoder angles with noise and the filtered velocity, at the current tick."""
@@ -190,6 +262,7 @@ class SimulatedLeg:
         """
         if self.step_done or self.impedance is None:
             raise RuntimeError("SimulatedLeg.apply: call start_step() first")
+        stance = self._stance_tick is not None
         command = np.asarray(command_nm, dtype=float)
         if command.shape != (3,) or not np.isfinite(command).all():
             raise ControllerOutputError(
@@ -200,6 +273,8 @@ class SimulatedLeg:
         command = np.where(self._active, command, 0.0)
         clipped = np.minimum(np.maximum(command, -limit), limit)  # np.clip, at a third the cost
         self._tau_cmd = clipped
+        if stance:
+            return self._apply_stance(clipped, command)
         if self.compiled:
             return self._apply_compiled(command, clipped)
         x = self._x

@@ -62,7 +62,12 @@ class SimulationResult:
 
     @property
     def simulated_time_s(self) -> float:
-        """Walking time the run stands for (whole strides, stance included)."""
+        """Time the run simulated: its ticks (the simulator's result holds swing phases)."""
+        return float(self.t_s.size) * self.setup.dt_s
+
+    @property
+    def walking_time_s(self) -> float:
+        """Walking time the run stands for: whole strides, stance included."""
         return self.steps * self.setup.gait.stride_time_s
 
 

@@ -22,6 +22,9 @@ from controller.system.actuator import SeaParameters
 from controller.system.patient import Patient
 
 ACTUATORS = ("ideal", "rsea")
+SCHEDULES = ("gait", "swing")
+"""``gait``: stance and swing in turn, on the stride time (a session's real clock); ``swing``:
+swing phases back to back (the seed's simulations, and every seed table)."""
 INTEGRATORS = ("rk4", "scipy")
 """``rk4``: fixed sub-steps (fast, the default); ``scipy``: ``solve_ivp`` (RK45, rtol 1e-8)
 between ticks, the accuracy reference for researchers and tests."""
@@ -74,6 +77,9 @@ class SimulationSetup:
     substeps: int = 4
     integrator: str = "rk4"
     seed: int = 0
+    schedule: str = "swing"
+    """What the loop and the simulated plant walk (:data:`SCHEDULES`). The scenario's default
+    is ``gait``; a bare set-up keeps the seed's swing-only runs."""
 
     def __post_init__(self) -> None:
         if self.actuator not in ACTUATORS:
@@ -92,6 +98,10 @@ class SimulationSetup:
             raise ConfigError(
                 f"integrator = {self.integrator!r}: allowed values are {', '.join(INTEGRATORS)}"
             )
+        if self.schedule not in SCHEDULES:
+            raise ConfigError(
+                f"schedule = {self.schedule!r}: allowed values are {', '.join(SCHEDULES)}"
+            )
         if not (1 <= self.substeps <= 100):
             raise ConfigError(f"substeps = {self.substeps}: allowed range is 1-100")
 
@@ -102,6 +112,30 @@ class SimulationSetup:
     @property
     def ticks_per_step(self) -> int:
         return max(2, round(self.gait.swing_duration_s * self.control_rate_hz))
+
+    @property
+    def stance_ticks(self) -> int:
+        """Ticks of one stance phase (heel strike to toe-off) at the reference's timing."""
+        g = self.gait
+        return max(1, round(g.toe_off_phase * g.stride_time_s * self.control_rate_hz))
+
+    @property
+    def ticks_per_cycle(self) -> int:
+        """Ticks of one gait cycle as the loop walks it: the swing, plus the stance for
+        ``schedule = "gait"``."""
+        stance = self.stance_ticks if self.schedule == "gait" else 0
+        return self.ticks_per_step + stance
+
+    def stance_references(self) -> list[ReferenceSample]:
+        """The reference at every tick of a stance phase, heel strike (phase 0) up to, not
+        including, toe-off; sub-phase 0. Spread evenly so the stance ends exactly at toe-off,
+        where the next swing's first tick starts."""
+        n = self.stance_ticks
+        phase = self.gait.toe_off_phase * np.arange(n, dtype=np.float64) / n
+        q_d, qd_d, qdd_d = self.gait.sample_many(phase)
+        return [
+            ReferenceSample(float(phase[i]), 0, q_d[i], qd_d[i], qdd_d[i]) for i in range(n)
+        ]
 
     def leg_model(self) -> LegModel:
         """The leg's dynamics for this subject with the exoskeleton worn."""

@@ -1,16 +1,16 @@
 // What the therapist reads at the bedside, from the live frames: the patient's effort at each
 // actuated joint (a gauge: the patient's share of the joint torque, the robot's the rest),
-// steps, cadence, distance, walking time and the assistance level. The same definitions as
-// the end-of-session summary (sessions/outcomes.py):
+// steps, cadence, distance, walking time and the assistance level.
 //
+// * steps, walking time, cadence, distance and assistance are the server's own counters,
+//   sent in every frame (`frame.figures`, sessions/live_figures.py) and in the live status:
+//   every screen, a late one and a reloaded one included, shows the same numbers as the
+//   end-of-session summary. Nothing here counts from the frames this screen happened to see.
+//   The assistance shown is the level the joints get now (`assistance_now_pct`: 0 while
+//   paused or stopped); the session's mean (`assistance_pct`) is the summary's;
 // * effort: RMS of the patient's estimated torque over the last finished step(s), against
 //   the RMS of the robot's: patient / (patient + robot). Averaged over EFFORT_STEPS steps so
-//   the gauge moves with the patient, not with each frame;
-// * steps: both legs, two per gait cycle of the assisted leg (the frame's `step` counts
-//   cycles); cadence: steps per minute of walking time (the loop's time); distance: the
-//   treadmill's, speed × walking time;
-// * assistance: the robot's stiffness as a share of the controller's ceiling
-//   (stiffness_max_nm_per_rad; where it has none, the server's default ceiling, vocabulary.js).
+//   the gauge moves with the patient, not with each frame.
 
 import { byTestId, el } from "./dom.js";
 import { MISSING, formatNumber } from "./format.js";
@@ -41,8 +41,8 @@ export class Bedside {
     this.speedKmh = speedKmh;
     this.ceiling = ceiling > 0 ? ceiling : vocabulary.stiffnessCeiling;
     this.step = null;
-    this.firstT = null;
     this.lastFrame = null;
+    this.figures = null;
     /** per joint: sums of squares of the step in progress, and the finished steps' shares */
     this.acc = Object.fromEntries(actuated.map((j) => [j, { u: 0, r: 0, n: 0, shares: [] }]));
     this.changed = true;
@@ -80,8 +80,8 @@ export class Bedside {
   /** @param {{t?: number, step?: number, joints?: Record<string, any>}} frame */
   onFrame(frame) {
     if (typeof frame.t !== "number") return;
-    if (this.firstT === null) this.firstT = frame.t;
     this.lastFrame = frame;
+    if (frame.figures && typeof frame.figures === "object") this.figures = frame.figures;
     this.changed = true;
     const step = typeof frame.step === "number" ? frame.step : null;
     if (step !== null && this.step !== null && step !== this.step) {
@@ -122,19 +122,13 @@ export class Bedside {
   render() {
     if (!this.changed || !this.lastFrame) return;
     this.changed = false;
-    const frame = this.lastFrame;
-    const cycles = typeof frame.step === "number" ? frame.step : 0;
-    const walking = Math.max(0, frame.t - (this.firstT ?? frame.t));
-    const steps = 2 * cycles;
-    this.setText("steps", String(steps));
-    this.setText("walking-time", durationWords(walking));
-    this.setText("cadence", walking > 5 && cycles > 0 ? formatNumber((60 * steps) / walking, 3) : MISSING);
-    this.setText("distance", Number.isFinite(this.speedKmh) ? formatNumber((this.speedKmh / 3.6) * walking, 3) : MISSING);
-    const ks = this.actuated
-      .map((j) => frame.joints?.[j]?.k_robot_nm_per_rad)
-      .filter((k) => typeof k === "number" && Number.isFinite(k));
-    const level = ks.length ? (100 * ks.reduce((s, k) => s + k, 0)) / ks.length / this.ceiling : null;
-    this.setText("assistance", level === null ? MISSING : formatNumber(level, 2));
+    const f = this.figures ?? {};
+    const number = (v, digits) => (typeof v === "number" && Number.isFinite(v) ? formatNumber(v, digits) : MISSING);
+    this.setText("steps", Number.isInteger(f.steps) ? String(f.steps) : MISSING);
+    this.setText("walking-time", typeof f.walking_time_s === "number" ? durationWords(f.walking_time_s) : MISSING);
+    this.setText("cadence", number(f.cadence_steps_per_min, 3));
+    this.setText("distance", number(f.distance_m, 3));
+    this.setText("assistance", number(f.assistance_now_pct, 2));
     for (const joint of this.actuated) {
       const effort = this.effort(joint);
       this.setText(`effort-value-${joint}`, effort === null ? MISSING : String(Math.round(effort)));

@@ -103,11 +103,11 @@ def replay(result: SimulationResult, supervisor: SafetySupervisor) -> list[Safet
     ],
 )
 def test_a_healthy_patient_walks_60_s_without_a_single_alarm(exo: str, kind: str) -> None:
-    """60 s of walking (whole strides, stance included: ``simulated_time_s``)."""
+    """60 s of walking (whole strides, stance included: ``walking_time_s``)."""
     sc = scenario("healthy", exo, kind)
     steps = math.ceil(WALK_S / sc.setup.gait.stride_time_s)
     result = Simulator(sc.setup, sc.make_controller()).run(steps)
-    assert result.simulated_time_s >= WALK_S
+    assert result.walking_time_s >= WALK_S
     supervisor = SafetySupervisor.for_gait(
         SafetyLimits(sc.setup.torque_limit_nm), sc.setup.exoskeleton, sc.setup.dt_s, sc.setup.gait
     )

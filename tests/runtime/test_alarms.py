@@ -300,11 +300,18 @@ def test_an_actuated_joint_still_stops_at_its_mechanical_limit() -> None:
 
 def test_foot_drop_on_a_knee_exoskeleton_under_mpc_keeps_assisting() -> None:
     """The issue's case: a rom_stop at the passive ankle (-35 deg) at 0.24 s stopped all
-    assistance for the rest of the session. Now: one standing low-priority notice, no stop,
-    and the knee gets torque to the end."""
-    events, frames = through_loop(scenario("foot-drop", "knee", "mpc"), 6.0)
+    assistance for the rest of the session. Now: a low-priority notice, no stop, and the knee
+    gets torque to the end. On the whole gait cycle the stance brings the ankle back onto
+    its pattern, so the notice clears there and stands again in the next swing: at most one
+    per stride."""
+    sc = scenario("foot-drop", "knee", "mpc")
+    events, frames = through_loop(sc, 6.0)
     assert [e for e in events if e.stops] == []
-    assert [(e.kind, e.joint, e.priority) for e in events] == [("rom_warning", "ankle", "low")]
+    kinds = [(e.kind, e.joint, e.priority) for e in events]
+    assert kinds[0] == ("rom_warning", "ankle", "low")
+    assert set(kinds) <= {("rom_warning", "ankle", "low"), ("rom_warning_cleared", "ankle", "info")}
+    strides = math.ceil(6.0 / sc.setup.gait.stride_time_s)
+    assert sum(k[0] == "rom_warning" for k in kinds) <= strides
     assert min(to_deg(f.q_rad)[2] for f in frames) < -35.0  # it did pass the old stop
     late = [abs(f.tau_command_nm[1]) for f in frames if f.t_s > 5.0]
     assert max(late) > 1.0

@@ -188,6 +188,7 @@ export class LivePanel {
     this.runState = run;
     if (state === "estop" && this.lastSafety !== "estop") this.mark("estop", "E-STOP", frame.t);
     this.lastSafety = state;
+    this.group.gaitPhase(frame.t, frame.gait_phase);
     this.bedside.onFrame(frame);
     for (const [joint, values] of Object.entries(joints)) {
       if (!values || typeof values !== "object") continue;

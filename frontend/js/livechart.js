@@ -1,7 +1,8 @@
 // Live charts on uPlot (vendored, frontend/vendor/uplot/): the whole session is kept, the view
 // follows the last WINDOW_S seconds until the therapist zooms (drag across a chart), pauses or
 // scrolls back; the cursor shows every series' value at that time (the legend), and markers
-// show the pauses, guidance/effort changes, e-stops and safety events on every chart.
+// show the pauses, guidance/effort changes, e-stops and safety events on every chart; a light
+// band marks each stance phase (the frames' `gait_phase`), swing left clear.
 //
 // Frames come faster than the screen refreshes: `push` only appends, `draw` (once per
 // animation frame) hands the arrays to uPlot when something changed. The three charts share
@@ -36,6 +37,15 @@ function markerPlugin(group) {
           ctx.rect(left, top, width, height);
           ctx.clip();
           ctx.font = `${Math.round(11 * devicePixelRatio)}px system-ui, sans-serif`;
+          // stance phases: a light band (the robot is transparent there), swing left clear
+          ctx.fillStyle = "rgba(110, 119, 129, 0.10)";
+          for (const [t0, t1] of group.stances) {
+            const end = t1 ?? hi;
+            if (end < lo || t0 > hi) continue;
+            const x0 = u.valToPos(Math.max(t0, lo), "x", true);
+            const x1 = u.valToPos(Math.min(end, hi), "x", true);
+            ctx.fillRect(x0, top, Math.max(1, x1 - x0), height);
+          }
           for (const m of group.markers) {
             if (m.t < lo || m.t > hi) continue;
             const style = MARKER_STYLE[m.kind] ?? MARKER_STYLE.safety;
@@ -65,6 +75,8 @@ export class ChartGroup {
     this.charts = [];
     /** @type {{t: number, kind: string, label?: string}[]} */
     this.markers = [];
+    /** @type {[number, number | null][]} stance phases [start, end] (end null: in stance now) */
+    this.stances = [];
     this.following = true;
     /** [lo, hi] of the view when not following */
     this.view = null;
@@ -82,6 +94,15 @@ export class ChartGroup {
     this.markers.push({ t, kind, label });
     if (this.markers.length > 2000) this.markers.splice(0, this.markers.length - 2000);
     for (const c of this.charts) c.dirty = true;
+  }
+
+  /** The frame's gait phase ("stance" or "swing") at `t`: opens or closes a stance band. */
+  gaitPhase(t, phase) {
+    if (!Number.isFinite(t)) return;
+    const open = this.stances.length && this.stances[this.stances.length - 1][1] === null;
+    if (phase === "stance" && !open) this.stances.push([t, null]);
+    else if (phase !== "stance" && open) this.stances[this.stances.length - 1][1] = t;
+    if (this.stances.length > 4000) this.stances.splice(0, this.stances.length - 4000);
   }
 
   /** Newest time any chart holds. */
@@ -129,6 +150,7 @@ export class ChartGroup {
 
   reset() {
     this.markers = [];
+    this.stances = [];
     for (const c of this.charts) c.clear();
     this.follow();
   }

@@ -5,8 +5,10 @@
   in from zero (torque in the first 100 ms below 2 N·m);
 * a safety stop: a banner with the joint, the value and the limit, the state and the
   assistance figure saying so, and the per-session reset with a reason;
-* a reload mid-session takes the same session up again without the link-loss policy; a
-  second screen observes until it takes control, and the first is told;
+* a reload mid-session takes the same session up again without the link-loss policy, with
+  the session's steps and walking time (the server's counters, not the screen's since its
+  reload), as the second screen shows them; a second screen observes until it takes
+  control, and the first is told;
 * healthy walking with the leg view on and ten more sockets: no warning, no notice, the
   page's socket at >= 45 frames/s, no frame lost (30 s in the suite, the issue's 60 s with
   ``make bedside``; tests/runtime/test_alarms.py walks 60 s under every controller).
@@ -238,6 +240,20 @@ def test_a_safety_stop_shows_a_banner_and_resets_with_a_reason(
     assert "knee strap re-adjusted" in audit.text
 
 
+def _seconds(words: str) -> float:
+    """ "1 min 05 s" or "12 s" (bedside.js durationWords) in seconds."""
+    m = re.fullmatch(r"(?:(\d+) min )?(\d+) s", words.strip())
+    assert m, words
+    return 60.0 * int(m.group(1) or 0) + int(m.group(2))
+
+
+def _walking_and_steps(page: Any) -> tuple[float, int]:
+    return (
+        _seconds(page.locator(tid("walking-time")).inner_text()),
+        int(page.locator(tid("steps")).inner_text()),
+    )
+
+
 def test_a_reload_keeps_the_session_and_a_second_screen_observes(
     live_server: Any, browser: Any, page: Any, therapist: tuple[str, str]
 ) -> None:
@@ -266,9 +282,14 @@ def test_a_reload_keeps_the_session_and_a_second_screen_observes(
     expect(page.locator(tid("connection"))).to_have_text("live")
     back_s = time.perf_counter() - reloaded
     page.wait_for_timeout(max(0.0, 9.0 - back_s) * 1000)  # past the 8 s timeout
+    walking, steps = _walking_and_steps(page)
     live = api_get(page, f"/sessions/{session_id}")["body"]["live"]
     assert live["link_loss"] == "ok" and live["assistance_scale"] == 1.0, live
     assert not [e for e in _events(live_server, session_id) if e["kind"] == "link_loss"]
+    # the reloaded page shows the session's figures, not its own since the reload
+    figures = live["figures"]
+    assert walking > back_s + 5.0 and abs(walking - figures["walking_time_s"]) < 1.5, figures
+    assert steps >= 6 and abs(steps - figures["steps"]) <= 2, (steps, figures)
 
     # a second screen (its own context: its own tab storage) observes, then takes over
     other = browser.new_context(viewport={"width": 1400, "height": 1000})
@@ -280,6 +301,10 @@ def test_a_reload_keeps_the_session_and_a_second_screen_observes(
         expect(second.locator(tid("session-pause"))).to_be_disabled()
         expect(second.locator(tid("alpha-slider"))).to_be_disabled()
         expect(page.locator(tid("control-banner"))).to_be_hidden()  # the first still controls
+        expect(second.locator(tid("steps"))).not_to_have_text("–")
+        walking_2, steps_2 = _walking_and_steps(second)
+        walking_1, steps_1 = _walking_and_steps(page)
+        assert abs(walking_2 - walking_1) <= 2.0 and abs(steps_2 - steps_1) <= 2
         second.click(tid("take-control"))
         expect(second.locator(tid("control-banner"))).to_be_hidden()
         expect(second.locator(tid("session-pause"))).to_be_enabled()

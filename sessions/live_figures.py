@@ -130,9 +130,7 @@ class LiveFigures:
         cadence = 60.0 * c.half_cycles / walking if walking >= CADENCE_FROM_S else None
         distance = None if self.speed_kmh is None else self.speed_kmh / 3.6 * walking
         assistance = (
-            100.0 * (c.k_sum / c.k_ticks) / self.ceiling
-            if c.k_ticks and self.ceiling > 0
-            else None
+            100.0 * (c.k_sum / c.k_ticks) / self.ceiling if c.k_ticks and self.ceiling > 0 else None
         )
         now = None
         if not assisting:

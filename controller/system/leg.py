@@ -42,7 +42,6 @@ from controller.system.patient import StepImpedance
 from controller.system.setup import SimulationSetup
 from controller.types import JointState
 
-
 STANCE_LOADING_RATE_PER_S = 10.0
 """How fast, 1/s, weight acceptance brings the loaded leg onto the stance pattern whatever the
 patient's own impedance (time constant 0.1 s, the loading response's 10 % of a 1 s cycle):
@@ -215,7 +214,9 @@ class SimulatedLeg:
         self._stance_e = self._x[:3] - self.stance_references[0].q_rad
         self._stance_tick = 0
 
-    def _apply_stance(self, clipped: NDArray[np.float64], command: NDArray[np.float64]) -> TickTruth:
+    def _apply_stance(
+        self, clipped: NDArray[np.float64], command: NDArray[np.float64]
+    ) -> TickTruth:
         """One stance tick of :meth:`start_stance`'s kinematics."""
         assert self._stance_tick is not None
         j = self._stance_tick

@@ -133,9 +133,7 @@ class SimulationSetup:
         n = self.stance_ticks
         phase = self.gait.toe_off_phase * np.arange(n, dtype=np.float64) / n
         q_d, qd_d, qdd_d = self.gait.sample_many(phase)
-        return [
-            ReferenceSample(float(phase[i]), 0, q_d[i], qd_d[i], qdd_d[i]) for i in range(n)
-        ]
+        return [ReferenceSample(float(phase[i]), 0, q_d[i], qd_d[i], qdd_d[i]) for i in range(n)]
 
     def leg_model(self) -> LegModel:
         """The leg's dynamics for this subject with the exoskeleton worn."""

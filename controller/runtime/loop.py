@@ -358,7 +358,7 @@ class RealTimeLoop:
         estimate = self._nan3 if stance else self._estimate(phase, measurement)
         ref = phase.reference
         command = np.zeros(3)
-        self._ramp_assistance()
+        self._ramp_assistance(stance)
         if state is None:
             command = self._output  # hold, as the drive does, until the supervisor stops it
         elif stance:
@@ -464,8 +464,14 @@ class RealTimeLoop:
         """Whether the controller's torque reaches the joints this tick (running, no stop)."""
         return self.run_state is RunState.RUNNING and not self.safety.stopped
 
-    def _ramp_assistance(self) -> None:
+    def _ramp_assistance(self, stance: bool = False) -> None:
+        """One tick of the assistance ramp. A rise waits through stance, where the robot is
+        transparent: it counts assisted (swing) time, so help resumed in stance comes in
+        from zero at the next toe-off, not at the share the stance's ticks would have
+        reached. A fall never waits."""
         gap = self._assistance_target - self.assistance_scale
+        if stance and gap > 0.0:
+            return
         if abs(gap) <= self._assistance_per_tick:
             self.assistance_scale = self._assistance_target
         else:

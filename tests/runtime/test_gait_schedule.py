@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from controller.runtime.commands import Pause, Resume
 from controller.runtime.loop import RealTimeLoop
 from controller.runtime.schedule import GaitSchedule, SwingSchedule, make_schedule
 from controller.runtime.sim_plant import SimPlant
@@ -127,3 +128,22 @@ def test_stance_follows_the_reference_and_fades_the_heel_strike_error() -> None:
     assert err[0] > 0.5  # the swing ended off the reference (a transparent robot)
     assert err[-1] < 0.05 * err[0] + 0.1  # faded by toe-off (encoder noise left)
     assert frames[n + m].subphase == 1 and frames[n + m].step == 1  # the next swing
+
+
+def test_help_resumed_in_stance_ramps_in_from_the_next_toe_off() -> None:
+    """The ramp at a Resume counts assisted time: resumed in stance, the next swing starts
+    from zero help, not from the share the stance's ticks would have reached."""
+    sc = _scenario(1.9, "gait")
+    setup = sc.setup
+    loop = RealTimeLoop(SimPlant(setup), sc.make_controller(), setup, clock=ManualClock())
+    n, cycle = setup.ticks_per_step, setup.ticks_per_cycle
+    try:
+        loop.run(n + 10)  # into the first stance
+        assert loop.handle(Pause()).ok and loop.handle(Resume()).ok
+        loop.run(cycle - n - 10)  # the rest of the stance: no rise
+        assert loop.assistance_scale == 0.0
+        frame = loop.tick()  # toe-off: the ramp's first tick
+        assert frame.subphase == 1
+        assert 0.0 < loop.assistance_scale <= 2.0 * setup.dt_s / loop.rearm_ramp_s
+    finally:
+        loop.stop(finished=True)

@@ -118,6 +118,18 @@ def test_a_healthy_patient_walks_60_s_without_a_single_alarm(exo: str, kind: str
         assert np.abs(result.tau_command_nm).max() > 1.0
 
 
+@pytest.mark.parametrize(("exo", "kind"), [("knee", "mpc"), ("full", "fixed")])
+def test_a_healthy_patient_walks_whole_cycles_through_the_loop_without_an_alarm(
+    exo: str, kind: str
+) -> None:
+    """The live clock (``schedule = "gait"``): the stance brings no alarm either."""
+    sc = scenario("healthy", exo, kind)
+    assert sc.setup.schedule == "gait"
+    events, frames = through_loop(sc, 12.0)
+    assert [(e.kind, e.joint) for e in events] == []
+    assert {f.subphase for f in frames} == {0, 1, 2}
+
+
 def test_the_normal_reference_itself_never_warns_where_table_1_would() -> None:
     """The Falisse reference crosses seed 002 Table 1 (knee 66 > 60, ankle -18.6 < -15): the
     task's range alone warns on it; the patient's own range does not."""

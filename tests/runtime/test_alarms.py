@@ -103,11 +103,11 @@ def replay(result: SimulationResult, supervisor: SafetySupervisor) -> list[Safet
     ],
 )
 def test_a_healthy_patient_walks_60_s_without_a_single_alarm(exo: str, kind: str) -> None:
-    """60 s of walking (whole strides, stance included: ``simulated_time_s``)."""
+    """60 s of walking (whole strides, stance included: ``walking_time_s``)."""
     sc = scenario("healthy", exo, kind)
     steps = math.ceil(WALK_S / sc.setup.gait.stride_time_s)
     result = Simulator(sc.setup, sc.make_controller()).run(steps)
-    assert result.simulated_time_s >= WALK_S
+    assert result.walking_time_s >= WALK_S
     supervisor = SafetySupervisor.for_gait(
         SafetyLimits(sc.setup.torque_limit_nm), sc.setup.exoskeleton, sc.setup.dt_s, sc.setup.gait
     )
@@ -116,6 +116,18 @@ def test_a_healthy_patient_walks_60_s_without_a_single_alarm(exo: str, kind: str
     # and the robot did assist (an alarm-free run that gave nothing would prove nothing)
     if kind != "transparent":
         assert np.abs(result.tau_command_nm).max() > 1.0
+
+
+@pytest.mark.parametrize(("exo", "kind"), [("knee", "mpc"), ("full", "fixed")])
+def test_a_healthy_patient_walks_whole_cycles_through_the_loop_without_an_alarm(
+    exo: str, kind: str
+) -> None:
+    """The live clock (``schedule = "gait"``): the stance brings no alarm either."""
+    sc = scenario("healthy", exo, kind)
+    assert sc.setup.schedule == "gait"
+    events, frames = through_loop(sc, 12.0)
+    assert [(e.kind, e.joint) for e in events] == []
+    assert {f.subphase for f in frames} == {0, 1, 2}
 
 
 def test_the_normal_reference_itself_never_warns_where_table_1_would() -> None:
@@ -300,11 +312,18 @@ def test_an_actuated_joint_still_stops_at_its_mechanical_limit() -> None:
 
 def test_foot_drop_on_a_knee_exoskeleton_under_mpc_keeps_assisting() -> None:
     """The issue's case: a rom_stop at the passive ankle (-35 deg) at 0.24 s stopped all
-    assistance for the rest of the session. Now: one standing low-priority notice, no stop,
-    and the knee gets torque to the end."""
-    events, frames = through_loop(scenario("foot-drop", "knee", "mpc"), 6.0)
+    assistance for the rest of the session. Now: a low-priority notice, no stop, and the knee
+    gets torque to the end. On the whole gait cycle the stance brings the ankle back onto
+    its pattern, so the notice clears there and stands again in the next swing: at most one
+    per stride."""
+    sc = scenario("foot-drop", "knee", "mpc")
+    events, frames = through_loop(sc, 6.0)
     assert [e for e in events if e.stops] == []
-    assert [(e.kind, e.joint, e.priority) for e in events] == [("rom_warning", "ankle", "low")]
+    kinds = [(e.kind, e.joint, e.priority) for e in events]
+    assert kinds[0] == ("rom_warning", "ankle", "low")
+    assert set(kinds) <= {("rom_warning", "ankle", "low"), ("rom_warning_cleared", "ankle", "info")}
+    strides = math.ceil(6.0 / sc.setup.gait.stride_time_s)
+    assert sum(k[0] == "rom_warning" for k in kinds) <= strides
     assert min(to_deg(f.q_rad)[2] for f in frames) < -35.0  # it did pass the old stop
     late = [abs(f.tau_command_nm[1]) for f in frames if f.t_s > 5.0]
     assert max(late) > 1.0

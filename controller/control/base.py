@@ -26,7 +26,12 @@ from controller.model.conventions import JOINTS
 from controller.model.dynamics import LegModel
 from controller.model.exoskeleton import Exoskeleton
 from controller.model.gait import GaitReference, ReferenceSample
-from controller.model.impedance import impedance_torque
+from controller.model.impedance import (
+    SEED_DAMPING_ON,
+    check_damping_on,
+    damping_target,
+    impedance_torque,
+)
 from controller.registry import Registry
 from controller.types import JointState, StepRecord
 
@@ -147,7 +152,9 @@ class FixedImpedance(BaseController):
 
         tau_a = K_r (q_d - q) - B_r q'
 
-    Stiffness and damping are one number for every joint or one per joint.
+    Stiffness and damping are one number for every joint or one per joint. ``damping_on``:
+    ``velocity`` (the seed's law above, the default here: a therapist's fixed setting keeps
+    its meaning) or ``velocity_error``, ``B_r (q'_d - q')`` (:mod:`controller.model.impedance`).
     """
 
     kind = "fixed"
@@ -156,7 +163,9 @@ class FixedImpedance(BaseController):
         self,
         stiffness_nm_per_rad: float | ArrayLike = 30.0,
         damping_nms_per_rad: float | ArrayLike = 2.0,
+        damping_on: str = SEED_DAMPING_ON,
     ) -> None:
+        self.damping_on = check_damping_on(damping_on)
         self._k = per_joint(
             stiffness_nm_per_rad, "stiffness_nm_per_rad", STIFFNESS_LIMIT_NM_PER_RAD
         )
@@ -173,7 +182,14 @@ class FixedImpedance(BaseController):
     def step(
         self, state: JointState, reference: ReferenceSample, dt_s: float
     ) -> NDArray[np.float64]:
-        return impedance_torque(self._k, self._b, reference.q_rad, state.q_rad, state.qd_rad_s)
+        return impedance_torque(
+            self._k,
+            self._b,
+            reference.q_rad,
+            state.q_rad,
+            state.qd_rad_s,
+            damping_target(self.damping_on, reference.qd_rad_s),
+        )
 
 
 CONTROLLER_KINDS = Registry(

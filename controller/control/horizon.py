@@ -26,12 +26,16 @@ LAST_PHASE = 1.0 - 1e-9
 """The horizon stops at the end of the swing's cycle (its phase never wraps into stance)."""
 
 
-def gait_series(gait: GaitReference) -> tuple[Vector, Vector, Vector, Vector]:
-    """(omega, shift, angle coefficients (2H, 3), angle constants (3,)) of ``gait``'s Fourier
-    series: ``q(phase) = sum cos(phase omega - shift) coef + constant`` (only the angles: the
-    horizon needs no velocity or acceleration)."""
-    coef = np.ascontiguousarray(gait._coef[:, :3], dtype=float)
-    constant = np.ascontiguousarray(gait._constant[:3], dtype=float)
+def gait_series(
+    gait: GaitReference, velocity: bool = False
+) -> tuple[Vector, Vector, Vector, Vector]:
+    """(omega, shift, coefficients (2H, 3 or 6), constants (3 or 6,)) of ``gait``'s Fourier
+    series: ``q(phase) = sum cos(phase omega - shift) coef + constant``: the angles, and with
+    ``velocity`` their velocities too (what a damper on the velocity error needs; no
+    acceleration)."""
+    columns = 6 if velocity else 3
+    coef = np.ascontiguousarray(gait._coef[:, :columns], dtype=float)
+    constant = np.ascontiguousarray(gait._constant[:columns], dtype=float)
     omega = np.ascontiguousarray(gait._omega, dtype=float)
     shift = np.ascontiguousarray(gait._shift, dtype=float)
     return omega, shift, coef, constant
@@ -47,9 +51,12 @@ def horizon_reference(
     constant: Vector,
     phases: Vector,
     q_ref: NDArray[np.float64],
+    qd_ref: NDArray[np.float64],
 ) -> None:
     """The reference angles at ``phase0 + j step_phase`` (held at :data:`LAST_PHASE`), for
-    ``j = 0..N``: ``phases`` (N + 1,) and ``q_ref`` (N + 1, 3) are written.
+    ``j = 0..N``: ``phases`` (N + 1,) and ``q_ref`` (N + 1, 3) are written, and the reference
+    velocities into ``qd_ref`` (N + 1, 3) when ``coef`` has their columns (six; with three,
+    ``qd_ref`` is left as it is).
 
     The phases are evenly spaced until the hold, so each harmonic's cosine is carried from
     tick to tick by the addition theorem (one rotation by ``omega step_phase``) instead of
@@ -68,12 +75,14 @@ def horizon_reference(
         rc[m] = math.cos(omega[m] * step_phase)
         rs[m] = math.sin(omega[m] * step_phase)
     carried = True
+    velocity = coef.shape[1] == 6
     for j in range(q_ref.shape[0]):
         phase = min(phase0 + float(j) * step_phase, LAST_PHASE)
         phases[j] = phase
         if j > 0:
             carried = carried and phase == phase0 + float(j) * step_phase and phase < 1.0
         q0, q1, q2 = constant[0], constant[1], constant[2]
+        v0, v1, v2 = (constant[3], constant[4], constant[5]) if velocity else (0.0, 0.0, 0.0)
         for m in range(n_harm):
             if j > 0 and carried:  # rotate by one tick: cos(a + d), sin(a + d)
                 cm = c[m] * rc[m] - s[m] * rs[m]
@@ -83,9 +92,17 @@ def horizon_reference(
             q0 += cm * coef[m, 0]
             q1 += cm * coef[m, 1]
             q2 += cm * coef[m, 2]
+            if velocity:
+                v0 += cm * coef[m, 3]
+                v1 += cm * coef[m, 4]
+                v2 += cm * coef[m, 5]
         q_ref[j, 0] = q0
         q_ref[j, 1] = q1
         q_ref[j, 2] = q2
+        if velocity:
+            qd_ref[j, 0] = v0
+            qd_ref[j, 1] = v1
+            qd_ref[j, 2] = v2
 
 
 @njit(cache=True)

@@ -65,6 +65,7 @@ from controller.control.rollout import (
     H_USER_B,
     H_USER_K,
     J_Q_DESIRED,
+    J_QD_DESIRED,
     J_STIFFNESS0,
     J_USER_TAU,
     N_OUT,
@@ -83,6 +84,7 @@ from controller.control.rollout import (
 from controller.errors import ConfigError
 from controller.model.conventions import OFFSET_RAD
 from controller.model.gait import ReferenceSample
+from controller.model.impedance import SEED_DAMPING_ON, check_damping_on
 from controller.types import JointState, StepRecord
 from controller.validation import check_ranges
 
@@ -108,6 +110,8 @@ class MpcParameters:
     ``cost`` chooses the formulation (module docstring); ``error_tolerance_deg`` is the
     tolerance of the ``assist`` cost and ``patient_update_weight`` the weight of the newest
     step in its running estimate of the patient's impedance (1: the last step alone).
+    ``damping_on`` is where the robot's damper acts (:mod:`controller.model.impedance`): on the
+    error to the reference's velocity (default) or, the seed's law, on the joint's velocity.
 
     Raises:
         ConfigError: a negative, non-finite or out-of-range value (the message names it).
@@ -125,12 +129,14 @@ class MpcParameters:
     cost: str = "assist"
     error_tolerance_deg: float = 5.0
     patient_update_weight: float = 0.5
+    damping_on: str = "velocity_error"
 
     def __post_init__(self) -> None:
         if self.cost not in COSTS:
             raise ConfigError(
                 f"controller.cost = {self.cost!r}: allowed values are {', '.join(COSTS)}"
             )
+        check_damping_on(self.damping_on)
         check_ranges(
             "controller",
             self,
@@ -213,7 +219,7 @@ class StiffnessMPC(BaseController):
     Args:
         alpha, beta, stiffness_max_nm_per_rad, damping_nms_per_rad, horizon, learning_rate,
             iterations, stiffness_rate_limit_nm_per_rad_s, cost, error_tolerance_deg,
-            patient_update_weight: see :class:`MpcParameters`.
+            patient_update_weight, damping_on: see :class:`MpcParameters`.
         stiffness_nm_per_rad: the stiffness at the start of the session (N m/rad).
         estimator: patient-torque estimator kind (``observer``, ``kalman``, ``augmented``).
     """
@@ -235,6 +241,7 @@ class StiffnessMPC(BaseController):
         cost: str = _DEFAULTS.cost,
         error_tolerance_deg: float = _DEFAULTS.error_tolerance_deg,
         patient_update_weight: float = _DEFAULTS.patient_update_weight,
+        damping_on: str = _DEFAULTS.damping_on,
     ) -> None:
         self.params = MpcParameters(
             alpha=alpha,
@@ -248,6 +255,7 @@ class StiffnessMPC(BaseController):
             cost=cost,
             error_tolerance_deg=error_tolerance_deg,
             patient_update_weight=patient_update_weight,
+            damping_on=damping_on,
         )
         initial = per_joint(
             stiffness_nm_per_rad,
@@ -277,7 +285,6 @@ class StiffnessMPC(BaseController):
         exo = context.exoskeleton
         self._active = exo.active_mask
         self._passive_k, self._passive_b = passive_impedance(exo)
-        self._series = gait_series(context.gait)
         from controller.estimation.impedance_ls import ImpedanceTracker
         from controller.estimation.registry import make_estimator
 
@@ -292,6 +299,8 @@ class StiffnessMPC(BaseController):
         assert self.context is not None
         p = self.params
         assist = p.cost == "assist"
+        self._velocity_error = p.damping_on != SEED_DAMPING_ON
+        self._series = gait_series(self.context.gait, velocity=self._velocity_error)
         self._problem = rollout_problem(
             self.context.model.constants,
             p.horizon,
@@ -315,6 +324,8 @@ class StiffnessMPC(BaseController):
         self._phases = np.zeros(p.horizon + 1)
         self._x0 = pr.x0  # [q, q'] of the tick, C-contiguous whatever the plant sends
         self._q_ref = pr.q_ref
+        self._qd_ref = pr.qd_ref  # stays zero under the seed's law
+        self._qd_desired = pr.joint[J_QD_DESIRED]
         self._warm = pr.joint[J_STIFFNESS0]
         self._q_desired = pr.joint[J_Q_DESIRED]
         self._held = pr.joint[J_USER_TAU]
@@ -450,10 +461,12 @@ class StiffnessMPC(BaseController):
         tau_user_hat = np.asarray(estimate, dtype=float)
         horizon_reference(
             reference.phase, dt_s / ctx.gait.stride_time_s, *self._series, self._phases,
-            self._q_ref,
+            self._q_ref, self._qd_ref,
         )  # fmt: skip
         self._patient_model(x0, tau_user_hat)
         self._q_desired[:] = reference.q_rad
+        if self._velocity_error:
+            self._qd_desired[:] = reference.qd_rad_s
         self._warm[:] = self._stiffness
         scalar = self._problem.scalar
         scalar[S_DT] = dt_s

@@ -51,7 +51,12 @@ from controller.control.rollout import (
 from controller.errors import ConfigError
 from controller.model.conventions import OFFSET_RAD
 from controller.model.gait import ReferenceSample
-from controller.model.impedance import impedance_torque
+from controller.model.impedance import (
+    SEED_DAMPING_ON,
+    check_damping_on,
+    damping_target,
+    impedance_torque,
+)
 from controller.types import JointState, StepRecord
 from controller.validation import check_ranges
 
@@ -78,12 +83,14 @@ class OptimalParameters:
     optimise_damping: bool = False
     substeps: int = 4
     cost: str = "assist"
+    damping_on: str = "velocity_error"
 
     def __post_init__(self) -> None:
         if self.cost not in COSTS:
             raise ConfigError(
                 f"controller.cost = {self.cost!r}: allowed values are {', '.join(COSTS)}"
             )
+        check_damping_on(self.damping_on)
         check_ranges(
             "controller",
             self,
@@ -125,6 +132,8 @@ class PerStepOptimal(BaseController):
         damping_max_nms_per_rad: ``B_max``.
         estimator: patient-torque estimator kind used before the least squares.
         cost: ``assist`` or ``seed`` (module docstring).
+        damping_on: where the damper acts, ``velocity_error`` (default) or the seed's
+            ``velocity`` (:mod:`controller.model.impedance`); the same in the prediction.
     """
 
     kind = "optimal"
@@ -140,6 +149,7 @@ class PerStepOptimal(BaseController):
         damping_max_nms_per_rad: float = _DEFAULTS.damping_max_nms_per_rad,
         estimator: str = "augmented",
         cost: str = _DEFAULTS.cost,
+        damping_on: str = _DEFAULTS.damping_on,
     ) -> None:
         self.params = OptimalParameters(
             alpha=alpha,
@@ -149,6 +159,7 @@ class PerStepOptimal(BaseController):
             damping_max_nms_per_rad=damping_max_nms_per_rad,
             optimise_damping=bool(optimise_damping),
             cost=cost,
+            damping_on=damping_on,
         )
         initial = per_joint(
             stiffness_nm_per_rad,
@@ -215,6 +226,7 @@ class PerStepOptimal(BaseController):
             reference.q_rad,
             state.q_rad,
             state.qd_rad_s,
+            damping_target(self.params.damping_on, reference.qd_rad_s),
         )
         return np.where(self._active, tau, 0.0)
 
@@ -276,6 +288,8 @@ class PerStepOptimal(BaseController):
             mode = EFFORT_TOTAL
         else:
             mode = EFFORT_ASSIST_AND_DAMPER if p.optimise_damping else EFFORT_ASSIST
+        _, qd_desired, _ = ctx.gait.sample_many(record.phase)
+        qd_ref = 0.0 if p.damping_on == SEED_DAMPING_ON else np.vstack([qd_desired, qd_desired[-1:]])
         problem = rollout_problem(
             ctx.model.constants,
             n,
@@ -293,6 +307,7 @@ class PerStepOptimal(BaseController):
             user_b=user_b[:, sub].T,
             x0=np.concatenate([record.q_desired_rad[0], self._initial_velocity(record)]),
             q_ref=np.vstack([record.q_desired_rad, record.q_desired_rad[-1:]]),
+            qd_ref=qd_ref,
         )
         cost, track, effort = rollout_cost(problem)
         return cost / n, track / n, effort / n

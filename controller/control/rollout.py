@@ -57,6 +57,7 @@ from controller.model.dynamics import (
     rotate_trig,
     trig_of,
 )
+from controller.model.impedance import impedance_law
 
 Vector = NDArray[np.float64]
 Matrix = NDArray[np.float64]
@@ -80,14 +81,15 @@ N_HORIZON = 4
     J_DAMPING,  # the robot damping the MPC holds over the horizon
     J_STIFFNESS0,  # the stiffness in force before the tick: the MPC's warm start
     J_Q_DESIRED,  # the impedance law's target at ``x0`` (the MPC's torque)
+    J_QD_DESIRED,  # the damper's target velocity at ``x0`` (zero under the seed's law)
     J_PASSIVE_K,  # springs and dampers of passive joints about their rest angles
     J_PASSIVE_B,
     J_PASSIVE_REST,
     J_USER_TAU,  # the patient torque held over the horizon (an estimate), added to the law
     J_ALPHA,  # weight of the squared error (1/rad^2)
     J_BETA,  # weight of the squared torque (1/(N m)^2)
-) = range(10)
-N_JOINT = 10
+) = range(11)
+N_JOINT = 11
 
 # Entries of ``RolloutProblem.scalar`` (N_SCALAR,).
 (
@@ -114,6 +116,10 @@ class RolloutProblem(NamedTuple):
     """(6,) ``[q, q']`` at the start of the horizon."""
     q_ref: Matrix
     """(N + 1, 3) the reference at ticks 0..N (model angles, rad)."""
+    qd_ref: Matrix
+    """(N + 1, 3) the damper's target velocity at ticks 0..N (rad/s): the reference's under
+    ``damping_on = "velocity_error"``, zero under the seed's law
+    (:mod:`controller.model.impedance`)."""
     horizon: NDArray[np.float64]
     """(N_HORIZON, N, 3) the ``H_*`` planes; the MPC's kernels write the robot's two."""
     joint: Matrix
@@ -144,6 +150,7 @@ def rollout_problem(
     damping: ArrayLike = 0.0,
     stiffness0: ArrayLike = 0.0,
     q_desired: ArrayLike = 0.0,
+    qd_desired: ArrayLike = 0.0,
     user_tau: ArrayLike = 0.0,
     robot_k: ArrayLike = 0.0,
     robot_b: ArrayLike = 0.0,
@@ -151,6 +158,7 @@ def rollout_problem(
     user_b: ArrayLike = 0.0,
     x0: ArrayLike = 0.0,
     q_ref: ArrayLike = 0.0,
+    qd_ref: ArrayLike = 0.0,
 ) -> RolloutProblem:
     """A :class:`RolloutProblem` of ``horizon`` ticks, each array C-contiguous and its own.
 
@@ -166,6 +174,7 @@ def rollout_problem(
         leg=np.array(leg, dtype=np.float64),
         x0=np.zeros(6),
         q_ref=np.zeros((horizon + 1, 3)),
+        qd_ref=np.zeros((horizon + 1, 3)),
         horizon=np.zeros((N_HORIZON, horizon, 3)),
         joint=np.zeros((N_JOINT, 3)),
         scalar=np.zeros(N_SCALAR),
@@ -180,7 +189,8 @@ def rollout_problem(
         problem.scalar[index] = number
     rows = (
         (J_ACTIVE, np.asarray(active, dtype=bool)), (J_DAMPING, damping),
-        (J_STIFFNESS0, stiffness0), (J_Q_DESIRED, q_desired), (J_PASSIVE_K, passive_k),
+        (J_STIFFNESS0, stiffness0), (J_Q_DESIRED, q_desired), (J_QD_DESIRED, qd_desired),
+        (J_PASSIVE_K, passive_k),
         (J_PASSIVE_B, passive_b), (J_PASSIVE_REST, passive_rest), (J_USER_TAU, user_tau),
         (J_ALPHA, alpha), (J_BETA, beta),
     )  # fmt: skip
@@ -191,6 +201,7 @@ def rollout_problem(
         problem.horizon[plane] = values
     problem.x0[:] = x0
     problem.q_ref[:] = q_ref
+    problem.qd_ref[:] = qd_ref
     return problem
 
 
@@ -211,7 +222,7 @@ def rollout_cost(problem: RolloutProblem, carry_trig: bool = False) -> tuple[flo
     The cost sums ticks 1..N: the error the chosen stiffness leads to and the torque the
     robot would apply there, as in eq. 6.3.
     """
-    k, x0, q_ref = problem.leg, problem.x0, problem.q_ref
+    k, x0, q_ref, qd_ref = problem.leg, problem.x0, problem.q_ref, problem.qd_ref
     robot_k = problem.horizon[H_ROBOT_K]
     robot_b = problem.horizon[H_ROBOT_B]
     user_k = problem.horizon[H_USER_K]
@@ -236,9 +247,9 @@ def rollout_cost(problem: RolloutProblem, carry_trig: bool = False) -> tuple[flo
     effort = 0.0
     for j in range(n):
         # Robot torque for this tick, from the state at its start (zero-order hold).
-        ta0 = robot_k[j, 0] * (q_ref[j, 0] - q0) - robot_b[j, 0] * w0
-        ta1 = robot_k[j, 1] * (q_ref[j, 1] - q1) - robot_b[j, 1] * w1
-        ta2 = robot_k[j, 2] * (q_ref[j, 2] - q2) - robot_b[j, 2] * w2
+        ta0 = impedance_law(robot_k[j, 0], robot_b[j, 0], q_ref[j, 0], q0, qd_ref[j, 0], w0)
+        ta1 = impedance_law(robot_k[j, 1], robot_b[j, 1], q_ref[j, 1], q1, qd_ref[j, 1], w1)
+        ta2 = impedance_law(robot_k[j, 2], robot_b[j, 2], q_ref[j, 2], q2, qd_ref[j, 2], w2)
         for _ in range(substeps):
             t0 = ta0 + user_tau[0] - passive_k[0] * (q0 - passive_rest[0]) - passive_b[0] * w0
             t1 = ta1 + user_tau[1] - passive_k[1] * (q1 - passive_rest[1]) - passive_b[1] * w1
@@ -266,9 +277,9 @@ def rollout_cost(problem: RolloutProblem, carry_trig: bool = False) -> tuple[flo
         s0 = robot_k[jn, 0] * e0  # the spring part of the impedance law
         s1 = robot_k[jn, 1] * e1
         s2 = robot_k[jn, 2] * e2
-        d0 = robot_b[jn, 0] * w0  # the damper part
-        d1 = robot_b[jn, 1] * w1
-        d2 = robot_b[jn, 2] * w2
+        d0 = robot_b[jn, 0] * (w0 - qd_ref[j + 1, 0])  # the damper part
+        d1 = robot_b[jn, 1] * (w1 - qd_ref[j + 1, 1])
+        d2 = robot_b[jn, 2] * (w2 - qd_ref[j + 1, 2])
         track += alpha[0] * e0 * e0 + alpha[1] * e1 * e1 + alpha[2] * e2 * e2
         if effort_mode == EFFORT_TOTAL:
             effort += beta[0] * (s0 - d0) ** 2 + beta[1] * (s1 - d1) ** 2 + beta[2] * (s2 - d2) ** 2
@@ -632,7 +643,10 @@ def mpc_solve(problem: RolloutProblem, out: NDArray[np.float64]) -> tuple[float,
         wanted = stiffness[i] - stiffness0[i]
         change = min(max(wanted, -max_change), max_change)
         new = stiffness0[i] + change if active else 0.0
-        torque = new * (joint[J_Q_DESIRED, i] - x0[i]) - joint[J_DAMPING, i] * x0[3 + i]
+        torque = impedance_law(
+            new, joint[J_DAMPING, i], joint[J_Q_DESIRED, i], x0[i], joint[J_QD_DESIRED, i],
+            x0[3 + i],
+        )  # fmt: skip
         out[OUT_STIFFNESS, i] = new
         out[OUT_TORQUE, i] = torque if active else 0.0
         out[OUT_CHANGE, i] = change

@@ -21,6 +21,7 @@ import numpy as np
 from controller.control.base import Controller, FixedImpedance
 from controller.model.conventions import JOINTS
 from controller.model.exoskeleton import Exoskeleton
+from controller.model.impedance import SEED_DAMPING_ON
 from controller.sim.metrics import average, joint_metrics
 from controller.sim.simulator import Simulator
 from controller.system.patient import Patient
@@ -118,9 +119,10 @@ def seed_table_10(
     )
 
     b = damping_nms_per_rad
-    StiffnessMPC(cost=cost, damping_nms_per_rad=b)  # refuse bad values before simulating
+    seed_law = {"cost": cost, "damping_nms_per_rad": b, "damping_on": SEED_DAMPING_ON}
+    StiffnessMPC(**seed_law)  # refuse bad values before simulating
     trials: dict[str, Callable[[], Controller]] = {
-        "mpc": lambda: StiffnessMPC(cost=cost, damping_nms_per_rad=b),
+        "mpc": lambda: StiffnessMPC(**seed_law),
         "fixed-80": lambda: FixedImpedance(80.0, b),
         "fixed-20": lambda: FixedImpedance(20.0, b),
     }
@@ -210,7 +212,7 @@ def seed_5_2(
     docs/reproducing-the-seed.md reports it) or ``seed`` (eq. 4.32 as the seed ran it)."""
     from controller.control.optimal import PerStepOptimal
 
-    PerStepOptimal(cost=cost)  # refuse a bad value before simulating
+    PerStepOptimal(cost=cost, damping_on=SEED_DAMPING_ON)  # refuse a bad value before simulating
     out: dict[str, Any] = {"steps": steps, "seed": seed, "cost": cost, "cases": {}}
     for preset in ("severe", "moderate", "mild"):
         if progress is not None:
@@ -218,7 +220,7 @@ def seed_5_2(
         setup = SimulationSetup(
             exoskeleton=Exoskeleton.named("full"), patient=Patient.from_preset(preset), seed=seed
         )
-        controller = PerStepOptimal(cost=cost)
+        controller = PerStepOptimal(cost=cost, damping_on=SEED_DAMPING_ON)
         trial, result = _trial(setup, controller, steps)
         last = np.array(controller.history[-10:])  # (10, 3, 2)
         estimate = controller.patient_estimate

@@ -23,12 +23,17 @@ def test_the_horizon_reference_is_the_gaits_own(phase0: float, speed: float) -> 
     gait = GaitReference.from_dataset(speed_kmh=speed)
     step = 0.005 / gait.stride_time_s
     n = 20
-    phases, q_ref = np.zeros(n + 1), np.zeros((n + 1, 3))
-    horizon_reference(phase0, step, *gait_series(gait), phases, q_ref)
+    phases, q_ref, qd_ref = np.zeros(n + 1), np.zeros((n + 1, 3)), np.zeros((n + 1, 3))
+    horizon_reference(phase0, step, *gait_series(gait), phases, q_ref, qd_ref)
     expected = np.minimum(phase0 + np.arange(n + 1) * step, LAST_PHASE)
-    want, _, _ = gait.sample_many(expected)
+    want, want_qd, _ = gait.sample_many(expected)
     np.testing.assert_array_equal(phases, expected)
     np.testing.assert_allclose(q_ref, want, rtol=0.0, atol=1e-13)
+    assert not qd_ref.any()  # angles only: the velocities are left alone
+    q_ref_v = np.zeros_like(q_ref)
+    horizon_reference(phase0, step, *gait_series(gait, velocity=True), phases, q_ref_v, qd_ref)
+    np.testing.assert_array_equal(q_ref_v, q_ref)
+    np.testing.assert_allclose(qd_ref, want_qd, rtol=0.0, atol=1e-11)
     assert np.ptp(q_ref[:, 1]) > 0.0 or phase0 > 0.999  # it moved along the swing
 
 

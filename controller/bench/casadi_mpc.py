@@ -131,14 +131,17 @@ class CasadiStiffnessProblem:
         x = ca.SX.sym("K", len(idx))
         x0 = ca.SX.sym("x0", 6)
         q_ref = ca.SX.sym("q_ref", n + 1, 3)
+        qd_ref = ca.SX.sym("qd_ref", n + 1, 3)
         user_tau = ca.SX.sym("user_tau", 3)
         user_k = ca.SX.sym("user_k", n, 3)
         user_b = ca.SX.sym("user_b", n, 3)
         gains: list[Any] = [0.0, 0.0, 0.0]
         for m, i in enumerate(idx):
             gains[i] = x[m]
-        cost = self._rollout(ca, gains, x0, q_ref, user_tau, user_k, user_b)
-        params = ca.vertcat(x0, ca.vec(q_ref), user_tau, ca.vec(user_k), ca.vec(user_b))
+        cost = self._rollout(ca, gains, x0, q_ref, qd_ref, user_tau, user_k, user_b)
+        params = ca.vertcat(
+            x0, ca.vec(q_ref), ca.vec(qd_ref), user_tau, ca.vec(user_k), ca.vec(user_b)
+        )
         self._cost = ca.Function("J", [x, params], [cost])
         nlp = {"x": x, "p": params, "f": cost}
         quiet: dict[str, Any] = {"print_time": False, "error_on_fail": False}
@@ -164,6 +167,7 @@ class CasadiStiffnessProblem:
         gains: list[Any],
         x0: Any,
         q_ref: Any,
+        qd_ref: Any,
         user_tau: Any,
         user_k: Any,
         user_b: Any,
@@ -176,7 +180,7 @@ class CasadiStiffnessProblem:
         tol2 = self.tolerance_rad**2
         cost = 0
         for j in range(self.horizon):
-            ta = [gains[i] * (q_ref[j, i] - q[i]) - rb[i] * w[i] for i in range(3)]
+            ta = [gains[i] * (q_ref[j, i] - q[i]) + rb[i] * (qd_ref[j, i] - w[i]) for i in range(3)]
             for _ in range(self.substeps):
                 t = [
                     ta[i]
@@ -195,7 +199,7 @@ class CasadiStiffnessProblem:
                 spring = gains[i] * e
                 cost += self.alpha[i] * e * e
                 if self.effort_mode == EFFORT_TOTAL:
-                    cost += self.beta[i] * (spring - rb[i] * w[i]) ** 2
+                    cost += self.beta[i] * (spring - rb[i] * (w[i] - qd_ref[j + 1, i])) ** 2
                 else:
                     cost += self.beta[i] * (spring * spring + tol2 * gains[i] ** 2)
         return cost
@@ -207,6 +211,7 @@ class CasadiStiffnessProblem:
             [
                 problem.x0,
                 problem.q_ref.ravel(order="F"),
+                problem.qd_ref.ravel(order="F"),
                 problem.joint[J_USER_TAU],
                 problem.horizon[H_USER_K].ravel(order="F"),
                 problem.horizon[H_USER_B].ravel(order="F"),

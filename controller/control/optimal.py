@@ -29,6 +29,7 @@ Two effort terms (``cost``), as the MPC's:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -75,7 +76,7 @@ class OptimalParameters:
         ConfigError: a negative, non-finite or out-of-range value (the message names it).
     """
 
-    alpha: float = 1.0e3
+    alpha: float = 1.0e4
     beta: float = 1.0
     stiffness_max_nm_per_rad: float = STIFFNESS_CEILING_NM_PER_RAD
     damping_nms_per_rad: float = 2.0
@@ -84,6 +85,7 @@ class OptimalParameters:
     substeps: int = 4
     cost: str = "assist"
     damping_on: str = "velocity_error"
+    error_tolerance_deg: float = 5.0
 
     def __post_init__(self) -> None:
         if self.cost not in COSTS:
@@ -101,6 +103,7 @@ class OptimalParameters:
                 "damping_nms_per_rad": (0.0, 50.0),
                 "damping_max_nms_per_rad": (0.0, 50.0),
                 "substeps": (1, 20),
+                "error_tolerance_deg": (0.0, 45.0),
             },
         )
         if self.alpha == 0.0 and self.beta == 0.0:
@@ -108,6 +111,11 @@ class OptimalParameters:
 
 
 _DEFAULTS = OptimalParameters()
+
+SEED_STUDY_SETTINGS: dict[str, Any] = {"alpha": 1.0e3, "error_tolerance_deg": 0.0, "damping_on": SEED_DAMPING_ON}
+"""What the reproduction of seed 002 §5.2 (Tables 7-9) runs with: the weights it was
+published with before the product's defaults moved (alpha 10^3, no error tolerance) and the
+seed's damping law."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -150,6 +158,7 @@ class PerStepOptimal(BaseController):
         estimator: str = "augmented",
         cost: str = _DEFAULTS.cost,
         damping_on: str = _DEFAULTS.damping_on,
+        error_tolerance_deg: float = _DEFAULTS.error_tolerance_deg,
     ) -> None:
         self.params = OptimalParameters(
             alpha=alpha,
@@ -160,6 +169,7 @@ class PerStepOptimal(BaseController):
             optimise_damping=bool(optimise_damping),
             cost=cost,
             damping_on=damping_on,
+            error_tolerance_deg=error_tolerance_deg,
         )
         initial = per_joint(
             stiffness_nm_per_rad,
@@ -296,6 +306,7 @@ class PerStepOptimal(BaseController):
             dt_s=ctx.dt_s,
             substeps=p.substeps,
             effort_mode=mode,
+            tolerance_rad=0.0 if p.cost == "seed" else float(np.deg2rad(p.error_tolerance_deg)),
             alpha=np.where(self._active, p.alpha, 0.0),
             beta=np.where(self._active, p.beta, 0.0),
             passive_k=self._passive_k,

@@ -35,7 +35,16 @@ from controller.errors import ConfigError
 MAX_WORKERS = 2
 STEPS = 14
 LAST_STEPS = 10
-TRIALS = ("mpc", "mpc-beta-x4", "fixed-80", "fixed-20")
+ADAPTIVE = ("mpc", "optimal")
+"""The adaptive controllers the properties are checked for, each at its defaults."""
+BETA_FACTOR = 4.0
+"""P4's larger ``beta / alpha``: the controller's default ``beta`` times this."""
+ADAPTIVE_DAMPING_ON = "velocity_error"
+"""Both adaptive controllers' default damping law (:mod:`controller.model.impedance`)."""
+FIXED_TRIALS = ("fixed-80", "fixed-20")
+ALL_TRIALS = (*(f"{c}{v}" for c in ADAPTIVE for v in ("", "-beta-x4")), *FIXED_TRIALS)
+"""Every trial a point may run."""
+
 IMPAIRMENT = ("mild", "moderate", "severe")
 E_RMS_TOLERANCE_DEG = 0.1
 """P2's margin. A patient who hardly needs help (healthy, active, 1.5 km/h, no damping, the
@@ -140,6 +149,7 @@ def run_trial(job: tuple[GridPoint, str, int]) -> TrialMetrics:
     """One trial of one point (top level, so worker processes can run it)."""
     from controller.control.base import Controller, FixedImpedance
     from controller.control.mpc import StiffnessMPC
+    from controller.control.optimal import PerStepOptimal
     from controller.model.exoskeleton import Exoskeleton
     from controller.model.gait import GaitReference
     from controller.sim.metrics import assistive_torque_rms_nm, average, joint_metrics
@@ -157,14 +167,16 @@ def run_trial(job: tuple[GridPoint, str, int]) -> TrialMetrics:
     )
     b = point.damping_nms_per_rad
     controller: Controller
-    if trial == "mpc":
-        controller = StiffnessMPC(damping_nms_per_rad=b)
-    elif trial == "mpc-beta-x4":
-        controller = StiffnessMPC(damping_nms_per_rad=b, beta=4.0)
-    elif trial.startswith("fixed-"):
-        controller = FixedImpedance(float(trial.removeprefix("fixed-")), b)
+    kind, _, variant = trial.partition("-")
+    if kind in ADAPTIVE and variant in ("", "beta-x4"):
+        cls = StiffnessMPC if kind == "mpc" else PerStepOptimal
+        beta = BETA_FACTOR * cls().params.beta if variant else cls().params.beta
+        controller = cls(damping_nms_per_rad=b, beta=beta)
+    elif kind == "fixed" and variant in ("80", "20"):
+        # the adaptive controllers' damping law, so the bounds differ from them in K alone
+        controller = FixedImpedance(float(variant), b, damping_on=ADAPTIVE_DAMPING_ON)
     else:
-        raise ConfigError(f"grid trial {trial!r}: allowed: {', '.join(TRIALS)}")
+        raise ConfigError(f"grid trial {trial!r}: allowed: {', '.join(ALL_TRIALS)}")
     result = Simulator(setup, controller).run(steps)
     active = exo.active_mask
     per_joint = joint_metrics(
@@ -186,6 +198,19 @@ def run_trial(job: tuple[GridPoint, str, int]) -> TrialMetrics:
 Results = dict[tuple[GridPoint, str], TrialMetrics]
 
 
+def grid_trials(controllers: Sequence[str] = ADAPTIVE) -> tuple[str, ...]:
+    """The trials of each point: each adaptive controller at its defaults and with ``beta``
+    :data:`BETA_FACTOR` times larger, and the fixed bounds.
+
+    Raises:
+        ConfigError: a controller that is not one of :data:`ADAPTIVE`.
+    """
+    unknown = sorted(set(controllers) - set(ADAPTIVE))
+    if unknown:
+        raise ConfigError(f"grid.controllers: {unknown[0]!r}; allowed: {', '.join(ADAPTIVE)}")
+    return (*(f"{c}{v}" for c in controllers for v in ("", "-beta-x4")), *FIXED_TRIALS)
+
+
 def run_grid(
     points: Iterable[GridPoint],
     steps: int = STEPS,
@@ -194,6 +219,7 @@ def run_grid(
     *,
     executor: str = "local",
     scheduler: str | None = None,
+    controllers: Sequence[str] = ADAPTIVE,
 ) -> Results:
     """Every trial of every point, on the cohort studies' engine
     (:func:`controller.sim.cohort.map_work`): up to ``workers`` local processes (at most 2
@@ -209,7 +235,8 @@ def run_grid(
         raise ConfigError(f"grid.workers = {workers}: allowed range is 1-{MAX_WORKERS}")
     if steps < LAST_STEPS:
         raise ConfigError(f"grid.steps = {steps}: at least {LAST_STEPS}")
-    jobs = [(p, t, steps) for p in points for t in TRIALS]
+    trials = grid_trials(controllers)
+    jobs = [(p, t, steps) for p in points for t in trials]
     metrics = map_work(
         run_trial,
         jobs,
@@ -227,49 +254,65 @@ def _where(p: GridPoint, **changed: Any) -> str:
 
 
 def check_properties(results: Results) -> PropertyReport:
-    """P1-P4 (module docstring) over every point whose comparison partners ran."""
+    """P1-P4 (module docstring) for every adaptive controller that ran, over every point whose
+    comparison partners ran; a failure's ``where`` names the controller."""
     report = PropertyReport(checked={"P1": 0, "P2": 0, "P3": 0, "P4": 0})
     points = sorted({p for p, _ in results})
+    ran = {t for _, t in results}
+    for kind in (k for k in ADAPTIVE if k in ran):
+        _check_controller(results, kind, points, report)
+    return report
+
+
+def _check_controller(
+    results: Results, kind: str, points: list[GridPoint], report: PropertyReport
+) -> None:
+    """P1-P4 of controller ``kind`` into ``report``."""
     have = set(points)
 
-    def m(p: GridPoint, trial: str = "mpc") -> TrialMetrics:
+    def m(p: GridPoint, trial: str = kind) -> TrialMetrics:
         return results[(p, trial)]
 
+    def where(p: GridPoint, **changed: Any) -> str:
+        return _where(p, controller=kind, **changed)
+
     for p in points:
-        mpc = m(p)
+        if (p, kind) not in results:
+            continue
+        own = m(p)
         if p.participation == "active":
             passive = replace(p, participation="passive")
             if passive in have:
                 report.checked["P1"] += 1
-                k_a, k_p = mpc.stiffness_mean_nm_per_rad, m(passive).stiffness_mean_nm_per_rad
+                k_a, k_p = own.stiffness_mean_nm_per_rad, m(passive).stiffness_mean_nm_per_rad
                 if not k_p > k_a:
                     report.failures.append(
-                        Violation("P1", _where(p, participation="active/passive"), (k_a, k_p))
+                        Violation("P1", where(p, participation="active/passive"), (k_a, k_p))
                     )
         e80, e20 = m(p, "fixed-80").e_rms_deg, m(p, "fixed-20").e_rms_deg
         report.checked["P2"] += 1
         tol = E_RMS_TOLERANCE_DEG
-        if not (e80 - tol <= mpc.e_rms_deg <= e20 + tol):
-            report.failures.append(Violation("P2", _where(p), (e80, mpc.e_rms_deg, e20)))
+        if not (e80 - tol <= own.e_rms_deg <= e20 + tol):
+            report.failures.append(Violation("P2", where(p), (e80, own.e_rms_deg, e20)))
         if p.participation == "active" and p.preset in IMPAIRMENT[:-1]:
             worse = replace(p, preset=IMPAIRMENT[IMPAIRMENT.index(p.preset) + 1])
             if worse in have:
                 report.checked["P3"] += 1
                 for name in ("stiffness_mean_nm_per_rad", "assistive_torque_rms_nm"):
-                    mild, bad = getattr(mpc, name), getattr(m(worse), name)
+                    mild, bad = getattr(own, name), getattr(m(worse), name)
                     if not bad >= mild:
                         report.failures.append(
                             Violation(
                                 "P3",
-                                _where(p, preset=f"{p.preset}<{worse.preset}", metric=name),
+                                where(p, preset=f"{p.preset}<{worse.preset}", metric=name),
                                 (mild, bad),
                             )
                         )
         report.checked["P4"] += 1
-        k1, k4 = mpc.stiffness_mean_nm_per_rad, m(p, "mpc-beta-x4").stiffness_mean_nm_per_rad
+        k1 = own.stiffness_mean_nm_per_rad
+        k4 = m(p, f"{kind}-beta-x4").stiffness_mean_nm_per_rad
         if not k4 <= k1:
-            report.failures.append(Violation("P4", _where(p), (k1, k4)))
-    return report
+            report.failures.append(Violation("P4", where(p), (k1, k4)))
 
 
 def summary_table(results: Results) -> dict[str, dict[str, float]]:

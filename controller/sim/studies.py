@@ -210,9 +210,9 @@ def seed_5_2(
 
     ``cost`` is the per-step optimum's effort term: ``assist`` (the product's default, as
     docs/reproducing-the-seed.md reports it) or ``seed`` (eq. 4.32 as the seed ran it)."""
-    from controller.control.optimal import PerStepOptimal
+    from controller.control.optimal import SEED_STUDY_SETTINGS, PerStepOptimal
 
-    PerStepOptimal(cost=cost, damping_on=SEED_DAMPING_ON)  # refuse a bad value before simulating
+    PerStepOptimal(cost=cost, **SEED_STUDY_SETTINGS)  # refuse a bad value before simulating
     out: dict[str, Any] = {"steps": steps, "seed": seed, "cost": cost, "cases": {}}
     for preset in ("severe", "moderate", "mild"):
         if progress is not None:
@@ -220,7 +220,7 @@ def seed_5_2(
         setup = SimulationSetup(
             exoskeleton=Exoskeleton.named("full"), patient=Patient.from_preset(preset), seed=seed
         )
-        controller = PerStepOptimal(cost=cost, damping_on=SEED_DAMPING_ON)
+        controller = PerStepOptimal(cost=cost, **SEED_STUDY_SETTINGS)
         trial, result = _trial(setup, controller, steps)
         last = np.array(controller.history[-10:])  # (10, 3, 2)
         estimate = controller.patient_estimate

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.control.optimal import PerStepOptimal
+from controller.control.optimal import SEED_STUDY_SETTINGS, PerStepOptimal
 from controller.errors import ConfigError
 from controller.model.exoskeleton import Exoskeleton
 from controller.sim.metrics import assistive_torque_rms_nm, average, joint_metrics
@@ -46,14 +46,15 @@ def test_more_impaired_patients_get_more_robot_torque(cases: dict) -> None:
 def test_seed_cost_inverts_the_knee_at_the_default_damping() -> None:
     """The cause the assist cost removes: with damping, eq. 4.32's whole-torque effort is lowest
     where the spring cancels the damper, so the patient who tracks better gets the stiffer knee
-    in sub-phase 2; the assist cost gives the weaker patient more there."""
+    in sub-phase 2; the assist cost gives the weaker patient more there (both at the seed's
+    weights and damping law)."""
     late_knee = {}
     for cost in ("seed", "assist"):
         for preset in ("mild", "severe"):
             setup = SimulationSetup(
                 exoskeleton=Exoskeleton.named("knee"), patient=Patient.from_preset(preset), seed=1
             )
-            controller = PerStepOptimal(cost=cost)
+            controller = PerStepOptimal(cost=cost, **SEED_STUDY_SETTINGS)
             Simulator(setup, controller).run(8)
             late_knee[(cost, preset)] = np.array(controller.history[-4:])[:, 1, :].mean(axis=0)
     assert late_knee[("seed", "mild")][1] > late_knee[("seed", "severe")][1]

@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench lint typecheck clean study-check faults grid bedside docs-tables crash-soak loop-check estop-soak
+.PHONY: run test bench lint typecheck clean study-check faults grid bedside docs-tables crash-soak loop-check estop-soak never-worse
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -45,10 +45,15 @@ loop-check: $(STAMP)
 study-check: $(STAMP)
 	$(BIN)/python -m pytest -m study tests/sim/test_cohort.py -q -s
 
-# The MPC's assist-as-needed properties over the whole grid (432 points, 1728 trials, two
-# worker processes; about 35 min on 2 cores). The suite runs a 72-trial sample.
+# The adaptive controllers' (mpc, optimal) assist-as-needed properties over the whole grid (432
+# points, 2592 trials, two worker processes). The suite runs a sample.
 grid: $(STAMP)
 	$(BIN)/python -m pytest -m study tests/control/test_assist_as_needed.py -q -s
+
+# Never worse than no robot: E_RMS of mpc and optimal at the defaults against transparent, every
+# preset and participation, seeds 1-5 (90 sessions, about 1 min); exit 1 where one is worse.
+never-worse: $(STAMP)
+	$(BIN)/python -m benchmarks.never_worse
 
 # The fault tests with the issue's 50 start/e-stop races (the suite runs a sample of 3).
 faults: $(STAMP)

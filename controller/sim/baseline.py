@@ -11,7 +11,7 @@ range over the seeds (max - min) / 2: with five seeds, what one seed may move th
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -33,8 +33,11 @@ class Trial:
     seed: int
 
 
-def run_trial(trial: Trial, steps: int = 30) -> dict[str, float]:
-    """E_RMS (deg) and robot torque RMS (N m) of one trial, through the CLI's scenario path."""
+def run_trial(
+    trial: Trial, steps: int = 30, params: Mapping[str, Any] | None = None
+) -> dict[str, float]:
+    """E_RMS (deg) and robot torque RMS (N m) of one trial, through the CLI's scenario path;
+    ``params``: controller settings other than the defaults (``{"damping_on": "velocity"}``)."""
     from controller.sim.scenario import load_scenario
     from controller.sim.simulator import Simulator
     from controller.sim.summary import summarize
@@ -43,7 +46,7 @@ def run_trial(trial: Trial, steps: int = 30) -> dict[str, float]:
         None,
         {
             "preset": trial.preset,
-            "controller": {"kind": trial.controller},
+            "controller": {"kind": trial.controller, **dict(params or {})},
             "patient": {"participation": trial.participation},
             "steps": steps,
             "seed": trial.seed,

@@ -23,7 +23,14 @@ Two effort terms (``cost``), as the MPC's:
   made cheaper by the other cancelling it). With the patient's impedance in the prediction
   the optimum then follows the patient: in the static limit ``e = d / (K_user + K_r)``,
   ``J ~ (alpha + beta K_r^2) / (K_user + K_r)^2`` is lowest at ``K_r = alpha / (beta K_user)``,
-  more for a weaker patient whatever the damping.
+  more for a weaker patient whatever the damping. As the MPC's, the stiffness is also priced
+  at an error tolerance, ``beta K_r^2 (q~^2 + tol^2)`` (``error_tolerance_deg``, 5 deg): without
+  it both terms scale with the predicted error and the optimum ignores its size (at alpha =
+  10^3 every knee got 5-7 N m/rad and a severe patient less torque than a mild one); with it a
+  larger error earns a stiffer robot, and alpha = 10^4 brings the active knee to 20-40 N m/rad.
+
+The robot's damper acts on the error to the reference's velocity by default (``damping_on``,
+:mod:`controller.model.impedance`), in the applied torque and in the prediction alike.
 """
 
 from __future__ import annotations
@@ -112,7 +119,11 @@ class OptimalParameters:
 
 _DEFAULTS = OptimalParameters()
 
-SEED_STUDY_SETTINGS: dict[str, Any] = {"alpha": 1.0e3, "error_tolerance_deg": 0.0, "damping_on": SEED_DAMPING_ON}
+SEED_STUDY_SETTINGS: dict[str, Any] = {
+    "alpha": 1.0e3,
+    "error_tolerance_deg": 0.0,
+    "damping_on": SEED_DAMPING_ON,
+}
 """What the reproduction of seed 002 §5.2 (Tables 7-9) runs with: the weights it was
 published with before the product's defaults moved (alpha 10^3, no error tolerance) and the
 seed's damping law."""
@@ -299,7 +310,9 @@ class PerStepOptimal(BaseController):
         else:
             mode = EFFORT_ASSIST_AND_DAMPER if p.optimise_damping else EFFORT_ASSIST
         _, qd_desired, _ = ctx.gait.sample_many(record.phase)
-        qd_ref = 0.0 if p.damping_on == SEED_DAMPING_ON else np.vstack([qd_desired, qd_desired[-1:]])
+        qd_ref = (
+            0.0 if p.damping_on == SEED_DAMPING_ON else np.vstack([qd_desired, qd_desired[-1:]])
+        )
         problem = rollout_problem(
             ctx.model.constants,
             n,

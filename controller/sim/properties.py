@@ -1,14 +1,16 @@
-"""Assist-as-needed properties of the stiffness MPC over a grid of patients and settings.
+"""Assist-as-needed properties of the adaptive controllers (the stiffness MPC and the per-step
+optimum, each at its defaults) over a grid of patients and settings.
 
 Seed 002 Table 10 shows the shape at one setting (1.9 km/h, damping 0, a healthy subject):
 more stiffness for a passive patient, tracking between fixed K = 80 and K = 20. The product
 runs elsewhere (the dashboard's damping is 2 N m s/rad, patients walk at 1.5-3.5 km/h), so the
 shape is checked where it runs. Each grid point is a patient (preset, participation, seed),
-a speed, a robot damping and an exoskeleton; at each, four trials: the MPC, the MPC with
-``beta`` four times larger, and fixed K = 80 and K = 20 with the same damping. Properties:
+a speed, a robot damping and an exoskeleton; at each, six trials: each adaptive controller
+at its defaults and with ``beta`` four times larger, and fixed K = 80 and K = 20 with the same
+damping and damping law. Properties, for each adaptive controller:
 
 * **P1** the passive patient gets more mean stiffness than the active one;
-* **P2** the MPC's E_RMS lies between fixed K = 80's and K = 20's (within
+* **P2** its E_RMS lies between fixed K = 80's and K = 20's (within
   :data:`E_RMS_TOLERANCE_DEG`, see there);
 * **P3** more impairment never gets less assistance: severe >= moderate >= mild in mean
   stiffness and in the robot's assistive (spring) torque, for active patients (a passive
@@ -59,8 +61,8 @@ FULL = {
     "seed": (1, 2, 3),
     "exoskeleton": ("knee", "full"),
 }
-"""The whole grid (``make grid``): 432 points, 1728 trials (33 min with two worker processes
-on a 2-core machine)."""
+"""The whole grid (``make grid``): 432 points, 2592 trials (the MPC's 1728 took 33 min with two
+worker processes on a 2-core machine; the per-step optimum's are slower)."""
 
 
 @dataclass(frozen=True, slots=True, order=True)

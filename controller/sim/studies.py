@@ -119,10 +119,13 @@ def seed_table_10(
     )
 
     b = damping_nms_per_rad
-    seed_law = {"cost": cost, "damping_nms_per_rad": b, "damping_on": SEED_DAMPING_ON}
-    StiffnessMPC(**seed_law)  # refuse bad values before simulating
+
+    def mpc() -> StiffnessMPC:  # the seed's damping law: its Table 10 reproduced unchanged
+        return StiffnessMPC(cost=cost, damping_nms_per_rad=b, damping_on=SEED_DAMPING_ON)
+
+    mpc()  # refuse bad values before simulating
     trials: dict[str, Callable[[], Controller]] = {
-        "mpc": lambda: StiffnessMPC(**seed_law),
+        "mpc": mpc,
         "fixed-80": lambda: FixedImpedance(80.0, b),
         "fixed-20": lambda: FixedImpedance(20.0, b),
     }

@@ -70,7 +70,8 @@ def test_each_controller_kind_serves_its_own_defaults(live_server: LiveServer) -
     kinds = r.json()
     presets = api.get("/api/presets").json()
     assert sorted(kinds) == sorted(presets["controllers"])
-    assert kinds["optimal"]["defaults"]["alpha"] == 1000.0
+    assert kinds["optimal"]["defaults"]["alpha"] == 10000.0
+    assert kinds["optimal"]["defaults"]["damping_on"] == "velocity_error"
     assert kinds["mpc"]["defaults"]["alpha"] == 15000.0
     assert kinds["mpc"]["weights"] and not kinds["fixed"]["weights"]
     assert kinds["oscillator"]["acts_on"] == ["hip"]

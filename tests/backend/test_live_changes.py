@@ -148,7 +148,11 @@ def test_a_new_controller_kind_is_recorded_as_one_change(
     session_id = _session(store)
     loops[session_id] = loop = FakeLoop(knee_stiffness=30.0)
     kind, params = live.set_controller(session_id, {"kind": "fixed"}, principal(store, "res"))
-    assert kind == "fixed" and params == {"stiffness_nm_per_rad": 30.0, "damping_nms_per_rad": 2.0}
+    assert kind == "fixed" and params == {
+        "stiffness_nm_per_rad": 30.0,
+        "damping_nms_per_rad": 2.0,
+        "damping_on": "velocity",
+    }
     assert loop.commands == [SetControllerParams(params, "fixed")]
     assert _changes(store) == [("kind", "fixed", "controller", 1.0)]
     with store.session() as db:

@@ -31,6 +31,7 @@ from controller.control.base import STIFFNESS_CEILING_NM_PER_RAD, ControlContext
 from controller.control.optimal import PerStepOptimal
 from controller.errors import ConfigError
 from controller.model.conventions import JOINTS
+from controller.model.impedance import SEED_DAMPING_ON
 from controller.system.setup import SimulationSetup
 from controller.types import StepRecord
 
@@ -51,6 +52,10 @@ BETA = 1.0
 5-7 N m/rad of any knee under the assist cost, too little to set a session by; 3 10^3 lands
 near the MPC's stiffness for the same patients (knee 17-20, hip 18-27 N m/rad from healthy to
 severe) and keeps the ordering at every joint; at 10^4 the ankle saturates at K_max."""
+SUGGESTION_LAW: dict[str, Any] = {"error_tolerance_deg": 0.0, "damping_on": SEED_DAMPING_ON}
+"""The optimum's formulation the weights above were chosen for: no error tolerance, and the
+damper on the joint's velocity, the law of the ``fixed`` controller the suggestion is applied
+with (its default), so the suggested stiffness is the one that law needs."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -170,6 +175,7 @@ def suggest_from_estimates(
         stiffness_nm_per_rad=min(30.0, stiffness_max_nm_per_rad),
         stiffness_max_nm_per_rad=stiffness_max_nm_per_rad,
         damping_nms_per_rad=damping_nms_per_rad_setting,
+        **SUGGESTION_LAW,
     )
     optimum.attach(ControlContext(setup.leg_model(), setup.gait, exo, setup.dt_s))
     record = reference_record(setup)

@@ -206,6 +206,7 @@ class PerStepOptimal(BaseController):
         self._stiffness = np.where(mask, np.repeat(self._initial[:, None], 2, axis=1), 0.0)
         self._damping = np.where(mask, self.params.damping_nms_per_rad, 0.0) * np.ones((3, 2))
         self._estimates: list[tuple[Vector, Vector]] = []
+        self._velocity_memo: tuple[StepRecord, Vector] | None = None
         self._column = 0  # the sub-phase column the last tick applied
         self.history: list[Vector] = []  # the robot stiffness (3, 2) used at each step
 
@@ -309,10 +310,7 @@ class PerStepOptimal(BaseController):
             mode = EFFORT_TOTAL
         else:
             mode = EFFORT_ASSIST_AND_DAMPER if p.optimise_damping else EFFORT_ASSIST
-        _, qd_desired, _ = ctx.gait.sample_many(record.phase)
-        qd_ref = (
-            0.0 if p.damping_on == SEED_DAMPING_ON else np.vstack([qd_desired, qd_desired[-1:]])
-        )
+        qd_ref = 0.0 if p.damping_on == SEED_DAMPING_ON else self._reference_velocity(record)
         problem = rollout_problem(
             ctx.model.constants,
             n,
@@ -335,6 +333,17 @@ class PerStepOptimal(BaseController):
         )
         cost, track, effort = rollout_cost(problem)
         return cost / n, track / n, effort / n
+
+    def _reference_velocity(self, record: StepRecord) -> Vector:
+        """(n + 1, 3) the reference's velocity along ``record``'s swing (the damper's target),
+        kept for the record the optimiser is scoring (SLSQP asks for hundreds of costs)."""
+        memo = self._velocity_memo
+        if memo is None or memo[0] is not record:
+            ctx = self.context
+            assert ctx is not None
+            _, qd, _ = ctx.gait.sample_many(record.phase)
+            memo = self._velocity_memo = (record, np.vstack([qd, qd[-1:]]))
+        return memo[1]
 
     def _initial_velocity(self, record: StepRecord) -> Vector:
         ctx = self.context

@@ -30,6 +30,7 @@ from backend.schemas import (
     WeightsOut,
 )
 from controller.control.base import CONTROLLER_KINDS, check_controller_acts
+from controller.model.impedance import SEED_DAMPING_ON
 from controller.sim.scenario import exoskeleton_of
 from sessions.outcomes import default_stiffness_ceiling
 from sessions.repository import effective_parameters, get_session
@@ -144,8 +145,9 @@ def read_suggestion(
         InstallationLimits.from_settings(settings).stiffness_max_nm_per_rad,
         float(in_force.get("stiffness_max_nm_per_rad", default_stiffness_ceiling())),
     )
+    law = str(in_force.get("damping_on", SEED_DAMPING_ON))  # the law the settings are for
     found = suggest_from_estimates(
-        setup, k_user, b_user, len(latest), k_cap, float(damping.max())
+        setup, k_user, b_user, len(latest), k_cap, float(damping.max()), damping_on=law
     ).as_dict()
     stiffness = [
         found["joints"][j]["stiffness_nm_per_rad"] if j in found["joints"] else 0.0 for j in JOINTS

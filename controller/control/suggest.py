@@ -15,8 +15,9 @@ Where the estimates come from:
 * a session's stored per-step estimates (the server's ``GET /api/sessions/{id}/suggestion``),
   through :func:`suggest_from_estimates`.
 
-Each joint's suggestion carries a sentence for the therapist: the sub-phase where the patient
-is weakest against :data:`REFERENCE_RANGE_NM_PER_RAD` and what follows from it.
+Each joint's suggestion carries a sentence for the therapist: the patient's estimated stiffness
+in both swing sub-phases against :data:`REFERENCE_RANGE_NM_PER_RAD` (where no stiffness
+support is needed) and the suggestion as a share of the support ceiling.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.control.base import STIFFNESS_CEILING_NM_PER_RAD, ControlContext
-from controller.control.optimal import PerStepOptimal
+from controller.control.optimal import OptimalParameters, PerStepOptimal
 from controller.errors import ConfigError
 from controller.model.conventions import JOINTS
 from controller.model.impedance import SEED_DAMPING_ON
@@ -36,6 +37,7 @@ from controller.system.setup import SimulationSetup
 from controller.types import StepRecord
 
 Vector = NDArray[np.float64]
+_OPTIMUM = OptimalParameters()
 
 SUBPHASE_NAMES = ("early swing", "late swing")
 REFERENCE_RANGE_NM_PER_RAD: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
@@ -46,16 +48,14 @@ REFERENCE_RANGE_NM_PER_RAD: dict[str, tuple[tuple[float, float], tuple[float, fl
 """The stiffness (N m/rad, sub-phase 1 / 2) of a patient who needs no stiffness help: from the
 ``mild`` preset's low end (seed 002 Table 6, case 3) to our ``healthy`` preset's high end."""
 
-ALPHA = 3.0e3
-BETA = 1.0
-"""The per-step optimum's weights here. Its default alpha (10^3, seed 002 §5.2's scale) asks
-5-7 N m/rad of any knee under the assist cost, too little to set a session by; 3 10^3 lands
-near the MPC's stiffness for the same patients (knee 17-20, hip 18-27 N m/rad from healthy to
-severe) and keeps the ordering at every joint; at 10^4 the ankle saturates at K_max."""
-SUGGESTION_LAW: dict[str, Any] = {"error_tolerance_deg": 0.0, "damping_on": SEED_DAMPING_ON}
-"""The optimum's formulation the weights above were chosen for: no error tolerance, and the
-damper on the joint's velocity, the law of the ``fixed`` controller the suggestion is applied
-with (its default), so the suggested stiffness is the one that law needs."""
+ALPHA = _OPTIMUM.alpha
+BETA = _OPTIMUM.beta
+"""The per-step optimum's own default weights and formulation (alpha 10^4, the 5 deg error
+tolerance): a larger predicted error earns a stiffer robot, so the suggestion separates
+patients. Knee exoskeleton, seeds 1-3, mild / moderate / severe: 36.8 / 42.4 / 51.0 N m/rad
+(half-range over the seeds at most 0.2); full exoskeleton, hip 33.0 / 38.7 / 46.0, knee 31.0 /
+34.4 / 41.4, ankle 40.3 / 46.2 / 52.6 (at most 0.8). Without the tolerance (alpha 3 10^3) the
+knee got 18.1 / 19.8 / 20.1, a difference a therapist cannot act on."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -127,21 +127,28 @@ def reference_record(setup: SimulationSetup) -> StepRecord:
     )
 
 
-def _reason(joint: str, k_user: Vector, k_robot: float) -> str:
-    """Where the patient is weakest against the reference range, and what follows."""
+def _reason(joint: str, k_user: Vector, k_robot: float, ceiling: float) -> str:
+    """One sentence for the therapist: the patient's stiffness in both swing sub-phases (always
+    both, so the sentence does not change its subject from one assessment to the next), how it
+    compares with :data:`REFERENCE_RANGE_NM_PER_RAD` (mild impairment or better), and the
+    suggestion as a share of the support ceiling (a number, not a label: the optimum chose
+    it from the whole prediction, not from this comparison)."""
     ranges = REFERENCE_RANGE_NM_PER_RAD[joint]
-    shortfall = [ranges[s][0] - k_user[s] for s in range(2)]
-    s = int(np.argmax(shortfall))
-    low, high = ranges[s]
-    where = f"{joint} stiffness in {SUBPHASE_NAMES[s]} {k_user[s]:.0f} N·m/rad"
-    if shortfall[s] > 0.0:
-        return (
-            f"{where}, below the healthy range {low:.0f}–{high:.0f}: assist ({k_robot:.0f} N·m/rad)"
-        )
-    return (
-        f"{where}, within or above the healthy range {low:.0f}–{high:.0f}: little assistance "
-        f"({k_robot:.0f} N·m/rad)"
+    below = [k_user[s] < ranges[s][0] for s in range(2)]
+    measured = (
+        f"{joint.capitalize()} stiffness {k_user[0]:.0f} N·m/rad in early swing, "
+        f"{k_user[1]:.0f} in late swing"
     )
+    lows = f"{ranges[0][0]:.0f} / {ranges[1][0]:.0f} N·m/rad"
+    if all(below):
+        verdict = f"below the range of mild impairment ({lows}) in both sub-phases"
+    elif any(below):
+        where = SUBPHASE_NAMES[below.index(True)]
+        verdict = f"below the range of mild impairment ({lows}) in {where}"
+    else:
+        verdict = f"in the range of mild impairment or better ({lows} and above)"
+    share = 100.0 * k_robot / ceiling if ceiling > 0.0 else 0.0
+    return f"{measured}: {verdict}; suggested {k_robot:.0f} N·m/rad, {share:.0f} % of the ceiling."
 
 
 def suggest_from_estimates(
@@ -153,6 +160,7 @@ def suggest_from_estimates(
     damping_nms_per_rad_setting: float = 2.0,
     alpha: float = ALPHA,
     beta: float = BETA,
+    damping_on: str = SEED_DAMPING_ON,
 ) -> Suggestion:
     """Settings for the patient whose impedance (3 joints x 2 sub-phases; NaN: not estimated)
     is given, on ``setup``'s exoskeleton, leg and gait, within the given bounds.
@@ -175,7 +183,7 @@ def suggest_from_estimates(
         stiffness_nm_per_rad=min(30.0, stiffness_max_nm_per_rad),
         stiffness_max_nm_per_rad=stiffness_max_nm_per_rad,
         damping_nms_per_rad=damping_nms_per_rad_setting,
-        **SUGGESTION_LAW,
+        damping_on=damping_on,
     )
     optimum.attach(ControlContext(setup.leg_model(), setup.gait, exo, setup.dt_s))
     record = reference_record(setup)
@@ -191,6 +199,6 @@ def suggest_from_estimates(
         joints[joint] = JointSuggestion(
             stiffness_nm_per_rad=round(k, 1),
             damping_nms_per_rad=round(float(b_robot[i] @ share), 2),
-            reason=_reason(joint, k_user[i], k),
+            reason=_reason(joint, k_user[i], k, stiffness_max_nm_per_rad),
         )
     return Suggestion(joints, alpha, beta, k_user, b_user, steps_used)

@@ -55,7 +55,7 @@ def test_suggestion_of_a_recorded_session(live_server: LiveServer, tmp_path: Pat
             knee[preset] = out["joints"]["knee"]["stiffness_nm_per_rad"]
             assert out["apply"]["stiffness_nm_per_rad"][1] == knee[preset]
         assert knee["severe"] > knee["mild"]
-        assert "below the healthy range" in out["joints"]["knee"]["reason"]  # the severe one
+        assert "below the range of mild impairment" in out["joints"]["knee"]["reason"]  # severe
 
 
 def test_suggestion_needs_an_estimated_step(live_server: LiveServer) -> None:

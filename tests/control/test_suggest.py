@@ -19,9 +19,9 @@ from controller.sim.scenario import load_scenario
 EXE = shutil.which("exotutor") or str(Path(sys.executable).with_name("exotutor"))
 
 
-def suggested(preset: str, exoskeleton: str = "knee") -> dict:
+def suggested(preset: str, exoskeleton: str = "knee", seed: int = 1) -> dict:
     setup = load_scenario(
-        None, {"preset": preset, "exoskeleton": {"configuration": exoskeleton}, "seed": 1}
+        None, {"preset": preset, "exoskeleton": {"configuration": exoskeleton}, "seed": seed}
     ).setup
     k, b, used = assess(setup)
     return suggest_from_estimates(setup, k, b, used).as_dict()
@@ -44,10 +44,13 @@ def test_more_impaired_patient_gets_a_stiffer_suggestion(full: dict[str, dict]) 
 
 def test_suggestion_says_why_in_the_therapists_terms(full: dict[str, dict]) -> None:
     severe = full["severe"]["joints"]["knee"]["reason"]
-    assert severe.startswith("knee stiffness in late swing")
-    assert "below the healthy range 70–100: assist" in severe
+    assert severe.startswith("Knee stiffness ") and " in early swing, " in severe
+    assert "below the range of mild impairment (100 / 70 N·m/rad)" in severe
+    assert "healthy" not in severe and "assist" not in severe
+    k = full["severe"]["joints"]["knee"]["stiffness_nm_per_rad"]
+    assert f"suggested {k:.0f} N·m/rad, {100 * k / 150:.0f} % of the ceiling" in severe
     mild = full["mild"]["joints"]["hip"]["reason"]
-    assert "within or above the healthy range" in mild and "little assistance" in mild
+    assert "in the range of mild impairment or better" in mild
     # The estimate the reason quotes is the patient's, close to what the simulator drew for a
     # severe knee in late swing (seed 002 Table 6: 30-50 N m/rad).
     late_knee = full["severe"]["estimated"]["joints"]["knee"]["stiffness_nm_per_rad"][1]
@@ -93,3 +96,22 @@ def test_cli_suggest(tmp_path: Path) -> None:
         [EXE, "suggest", "--preset", "weak"], capture_output=True, text=True, timeout=300
     )
     assert bad.returncode == 2 and "preset = 'weak'" in bad.stderr
+
+
+def test_suggestions_separate_the_presets_by_more_than_the_seeds_spread() -> None:
+    """Knee, seeds 1-3: each preset's suggested stiffness is apart from the next one's by more
+    than twice the spread (half the range) of the suggestion over the seeds, which is the
+    estimator's (patient drawn per step, estimated from 8 steps); the reason names both
+    sub-phases whatever the seed."""
+    knee: dict[str, list[float]] = {}
+    reasons: dict[str, set[str]] = {}
+    for preset in ("mild", "moderate", "severe"):
+        for seed in (1, 2, 3):
+            joint = suggested(preset, seed=seed)["joints"]["knee"]
+            knee.setdefault(preset, []).append(joint["stiffness_nm_per_rad"])
+            reasons.setdefault(preset, set()).add(joint["reason"].split(":")[1].split(";")[0])
+    spread = max(float(np.ptp(v)) / 2.0 for v in knee.values())
+    means = [float(np.mean(knee[p])) for p in ("mild", "moderate", "severe")]
+    assert means[1] - means[0] > max(2.0 * spread, 2.0)
+    assert means[2] - means[1] > max(2.0 * spread, 2.0)
+    assert all(len(r) == 1 for r in reasons.values())  # the same verdict on every seed

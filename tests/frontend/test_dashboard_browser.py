@@ -214,7 +214,7 @@ def test_researcher_applies_the_suggested_settings(live_server: Any, page: Any) 
         page.wait_for_timeout(1000)
         if reason.count():
             break
-    expect(reason).to_contain_text("knee stiffness in")
+    expect(reason).to_contain_text("in early swing")
     suggested = float(page.locator(tid("suggestion-knee-k")).inner_text())
     page.click(tid("suggestion-apply"))
     expect(page.locator(tid("suggestion-status"))).to_contain_text("Applied")

@@ -129,7 +129,9 @@ def test_grid_refuses_more_than_two_workers() -> None:
 @pytest.mark.study
 def test_default_mpc_holds_every_property_on_the_whole_grid() -> None:
     """``make grid``: 432 points (speeds 1.5-3.5 km/h, damping 0-5, four presets, active and
-    passive, three seeds, knee and full exoskeleton), 1728 trials."""
+    passive, three seeds, knee and full exoskeleton), 2592 trials, both adaptive controllers.
+    Strict: beyond the sample's known failures, probes at 3.5 km/h fail P1 at 2 N m s/rad too
+    (docs/science.md), so this fails until the properties or the controllers change."""
     results = run_grid(grid_points(), workers=2)
     report = check_properties(results)
     print(markdown_report(results, report))

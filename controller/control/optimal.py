@@ -23,12 +23,20 @@ Two effort terms (``cost``), as the MPC's:
   made cheaper by the other cancelling it). With the patient's impedance in the prediction
   the optimum then follows the patient: in the static limit ``e = d / (K_user + K_r)``,
   ``J ~ (alpha + beta K_r^2) / (K_user + K_r)^2`` is lowest at ``K_r = alpha / (beta K_user)``,
-  more for a weaker patient whatever the damping.
+  more for a weaker patient whatever the damping. As the MPC's, the stiffness is also priced
+  at an error tolerance, ``beta K_r^2 (q~^2 + tol^2)`` (``error_tolerance_deg``, 5 deg): without
+  it both terms scale with the predicted error and the optimum ignores its size (at alpha =
+  10^3 every knee got 5-7 N m/rad and a severe patient less torque than a mild one); with it a
+  larger error earns a stiffer robot, and alpha = 10^4 brings the active knee to 20-40 N m/rad.
+
+The robot's damper acts on the error to the reference's velocity by default (``damping_on``,
+:mod:`controller.model.impedance`), in the applied torque and in the prediction alike.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -51,7 +59,12 @@ from controller.control.rollout import (
 from controller.errors import ConfigError
 from controller.model.conventions import OFFSET_RAD
 from controller.model.gait import ReferenceSample
-from controller.model.impedance import impedance_torque
+from controller.model.impedance import (
+    SEED_DAMPING_ON,
+    check_damping_on,
+    damping_target,
+    impedance_torque,
+)
 from controller.types import JointState, StepRecord
 from controller.validation import check_ranges
 
@@ -70,7 +83,7 @@ class OptimalParameters:
         ConfigError: a negative, non-finite or out-of-range value (the message names it).
     """
 
-    alpha: float = 1.0e3
+    alpha: float = 1.0e4
     beta: float = 1.0
     stiffness_max_nm_per_rad: float = STIFFNESS_CEILING_NM_PER_RAD
     damping_nms_per_rad: float = 2.0
@@ -78,12 +91,15 @@ class OptimalParameters:
     optimise_damping: bool = False
     substeps: int = 4
     cost: str = "assist"
+    damping_on: str = "velocity_error"
+    error_tolerance_deg: float = 5.0
 
     def __post_init__(self) -> None:
         if self.cost not in COSTS:
             raise ConfigError(
                 f"controller.cost = {self.cost!r}: allowed values are {', '.join(COSTS)}"
             )
+        check_damping_on(self.damping_on)
         check_ranges(
             "controller",
             self,
@@ -94,6 +110,7 @@ class OptimalParameters:
                 "damping_nms_per_rad": (0.0, 50.0),
                 "damping_max_nms_per_rad": (0.0, 50.0),
                 "substeps": (1, 20),
+                "error_tolerance_deg": (0.0, 45.0),
             },
         )
         if self.alpha == 0.0 and self.beta == 0.0:
@@ -101,6 +118,15 @@ class OptimalParameters:
 
 
 _DEFAULTS = OptimalParameters()
+
+SEED_STUDY_SETTINGS: dict[str, Any] = {
+    "alpha": 1.0e3,
+    "error_tolerance_deg": 0.0,
+    "damping_on": SEED_DAMPING_ON,
+}
+"""What the reproduction of seed 002 §5.2 (Tables 7-9) runs with: the weights it was
+published with before the product's defaults moved (alpha 10^3, no error tolerance) and the
+seed's damping law."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -125,6 +151,8 @@ class PerStepOptimal(BaseController):
         damping_max_nms_per_rad: ``B_max``.
         estimator: patient-torque estimator kind used before the least squares.
         cost: ``assist`` or ``seed`` (module docstring).
+        damping_on: where the damper acts, ``velocity_error`` (default) or the seed's
+            ``velocity`` (:mod:`controller.model.impedance`); the same in the prediction.
     """
 
     kind = "optimal"
@@ -140,6 +168,8 @@ class PerStepOptimal(BaseController):
         damping_max_nms_per_rad: float = _DEFAULTS.damping_max_nms_per_rad,
         estimator: str = "augmented",
         cost: str = _DEFAULTS.cost,
+        damping_on: str = _DEFAULTS.damping_on,
+        error_tolerance_deg: float = _DEFAULTS.error_tolerance_deg,
     ) -> None:
         self.params = OptimalParameters(
             alpha=alpha,
@@ -149,6 +179,8 @@ class PerStepOptimal(BaseController):
             damping_max_nms_per_rad=damping_max_nms_per_rad,
             optimise_damping=bool(optimise_damping),
             cost=cost,
+            damping_on=damping_on,
+            error_tolerance_deg=error_tolerance_deg,
         )
         initial = per_joint(
             stiffness_nm_per_rad,
@@ -174,6 +206,7 @@ class PerStepOptimal(BaseController):
         self._stiffness = np.where(mask, np.repeat(self._initial[:, None], 2, axis=1), 0.0)
         self._damping = np.where(mask, self.params.damping_nms_per_rad, 0.0) * np.ones((3, 2))
         self._estimates: list[tuple[Vector, Vector]] = []
+        self._velocity_memo: tuple[StepRecord, Vector] | None = None
         self._column = 0  # the sub-phase column the last tick applied
         self.history: list[Vector] = []  # the robot stiffness (3, 2) used at each step
 
@@ -215,6 +248,7 @@ class PerStepOptimal(BaseController):
             reference.q_rad,
             state.q_rad,
             state.qd_rad_s,
+            damping_target(self.params.damping_on, reference.qd_rad_s),
         )
         return np.where(self._active, tau, 0.0)
 
@@ -276,12 +310,14 @@ class PerStepOptimal(BaseController):
             mode = EFFORT_TOTAL
         else:
             mode = EFFORT_ASSIST_AND_DAMPER if p.optimise_damping else EFFORT_ASSIST
+        qd_ref = 0.0 if p.damping_on == SEED_DAMPING_ON else self._reference_velocity(record)
         problem = rollout_problem(
             ctx.model.constants,
             n,
             dt_s=ctx.dt_s,
             substeps=p.substeps,
             effort_mode=mode,
+            tolerance_rad=0.0 if p.cost == "seed" else float(np.deg2rad(p.error_tolerance_deg)),
             alpha=np.where(self._active, p.alpha, 0.0),
             beta=np.where(self._active, p.beta, 0.0),
             passive_k=self._passive_k,
@@ -293,9 +329,21 @@ class PerStepOptimal(BaseController):
             user_b=user_b[:, sub].T,
             x0=np.concatenate([record.q_desired_rad[0], self._initial_velocity(record)]),
             q_ref=np.vstack([record.q_desired_rad, record.q_desired_rad[-1:]]),
+            qd_ref=qd_ref,
         )
         cost, track, effort = rollout_cost(problem)
         return cost / n, track / n, effort / n
+
+    def _reference_velocity(self, record: StepRecord) -> Vector:
+        """(n + 1, 3) the reference's velocity along ``record``'s swing (the damper's target),
+        kept for the record the optimiser is scoring (SLSQP asks for hundreds of costs)."""
+        memo = self._velocity_memo
+        if memo is None or memo[0] is not record:
+            ctx = self.context
+            assert ctx is not None
+            _, qd, _ = ctx.gait.sample_many(record.phase)
+            memo = self._velocity_memo = (record, np.vstack([qd, qd[-1:]]))
+        return memo[1]
 
     def _initial_velocity(self, record: StepRecord) -> Vector:
         ctx = self.context

@@ -178,14 +178,27 @@ default: 5 ms). The event loop (the e-stop's reply, the sockets) wakes dozens of
 request; behind a busy pump or recorder thread each wake-up waited up to 5 ms."""
 
 
-def _start_estop_listener(manager: SessionManager, settings: Settings) -> None:
+def _start_estop_listener(manager: SessionManager, settings: Settings, secret_key: str) -> None:
     """The e-stop listener process owns the words, one real-time priority above the loops,
-    its button socket in the data directory (:mod:`backend.estop_listener`)."""
+    its button socket in the data directory (:mod:`backend.estop_listener`) and its HTTP door
+    on the server's host (:mod:`backend.estop_http`)."""
+    from backend.estop_listener import DoorSettings
+    from backend.security import ALGORITHM
     from sessions.db import data_dir
 
     directory = Path(settings.data_dir) if settings.data_dir else data_dir()
     priority = settings.loop_realtime_priority
-    manager.estop.start_listener(directory, min(99, priority + 1) if priority else 0)
+    door = None
+    if settings.estop_door:
+        door = DoorSettings(
+            settings.host,
+            settings.estop_port,
+            secret_key,
+            ALGORITHM,
+            settings.tls_cert,
+            settings.tls_key,
+        )
+    manager.estop.start_listener(directory, min(99, priority + 1) if priority else 0, door)
 
 
 def trusted_hosts(settings: Settings) -> list[str]:
@@ -216,7 +229,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.manager = SessionManager(settings, database).open()
         app.state.read_log = ReadLog(app.state.manager.audit)
         store_watch = StoreWatch(database.probe, database.health).start()
-        _start_estop_listener(app.state.manager, settings)
+        _start_estop_listener(app.state.manager, settings, secret_key)
         if settings.warm_up_at_start and not settings.standby_loop:
             from controller.runtime.loop_process import warm_up_in_background
 
@@ -260,7 +273,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_exception_handler(RequestValidationError, _validation_error)
     for cls in (*STORE_FAULTS, *_driver_errors()):
         app.add_exception_handler(cls, _store_fault)
-    app.add_middleware(SecurityHeaders, frame_src="http: https:", hsts=True)
+
+    def door_port() -> int | None:
+        manager = getattr(app.state, "manager", None)
+        return manager.estop.direct_port if manager is not None else None
+
+    app.add_middleware(SecurityHeaders, frame_src="http: https:", hsts=True, door_port=door_port)
     app.add_middleware(TrustedHostMiddleware, allowed_hosts=trusted_hosts(settings))
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)  # outermost: first
     if settings.allowed_origins:

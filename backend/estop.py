@@ -53,9 +53,9 @@ from typing import Any
 
 from fastapi import HTTPException
 
-from backend.estop_listener import EStopListener, EStopListenerError
+from backend.estop_listener import DoorSettings, EStopListener, EStopListenerError
 from backend.security import Principal, read_token
-from controller.runtime.safety_block import SafetyBlock
+from controller.runtime.safety_block import SafetyBlock, acknowledgement
 from sessions.db import Database
 from sessions.models import AuditRecord
 
@@ -381,14 +381,27 @@ class EStopService:
                 }
         return out
 
-    def start_listener(self, directory: Path | None, priority: int = 0) -> bool:
-        """Hand the words to an e-stop listener process (its button socket in ``directory``).
+    @property
+    def direct_port(self) -> int | None:
+        """The port of the listener's HTTP door (:mod:`backend.estop_http`); None: no door."""
+        listener = self.listener
+        return listener.http_port if listener is not None and listener.alive else None
+
+    def start_listener(
+        self, directory: Path | None, priority: int = 0, door: DoorSettings | None = None
+    ) -> bool:
+        """Hand the words to an e-stop listener process (its button socket in ``directory``,
+        its HTTP door as ``door`` says).
 
         Returns:
             False (logged) if it did not come up: the service then sets the words itself.
         """
         listener = EStopListener(
-            directory, latched=self.latch.latched, priority=priority, on_event=self._heard
+            directory,
+            latched=self.latch.latched,
+            priority=priority,
+            on_event=self._heard,
+            door=door,
         )
         try:
             listener.start()
@@ -541,18 +554,16 @@ class EStopService:
             return None
 
     def _heard(self, event: dict[str, Any]) -> None:
-        """A press the listener took from the button socket (its reader thread): the words are
-        set already; latch, persist and audit it as any other press."""
+        """A press the listener took from the button socket or its HTTP door (its reader
+        thread): the words are set already; latch, persist and audit it as any other press."""
         if event.get("event") != "press":
             return
         by = str(event.get("by") or "button")
         self.latch.mark(True, by)
-        details = {
-            "sessions": list(event.get("sessions", [])),
-            "via": "button",
-            "uid": event.get("uid"),
-            "pid": event.get("pid"),
-        }
+        via = str(event.get("via") or "button")
+        details: dict[str, Any] = {"sessions": list(event.get("sessions", [])), "via": via}
+        if via == "button":
+            details.update(uid=event.get("uid"), pid=event.get("pid"))
         self.audit.submit(by, "estop", "all sessions", details)
         started = time.monotonic()
 
@@ -613,16 +624,11 @@ class EStopService:
         while True:
             for session_id, generation in list(pending.items()):
                 word = self._words.get(session_id)
-                tick = word.acknowledged_tick(generation) if word is not None else None
-                if tick is not None and word is not None:
-                    acked[str(session_id)] = {
-                        "tick": tick,
-                        "generation": word.acknowledged_generation,
-                        "estop": word.acknowledged_estop,
-                        "at_ns": word.acknowledged_ns,
-                    }
-                if tick is not None or word is None:
-                    out[str(session_id)] = tick if tick is not None else "ended"
+                ack = acknowledgement(word, generation) if word is not None else None
+                if ack is not None:
+                    acked[str(session_id)] = ack
+                if ack is not None or word is None:
+                    out[str(session_id)] = ack["tick"] if ack is not None else "ended"
                     del pending[session_id]
             if not pending or time.monotonic() >= deadline:
                 break

@@ -42,10 +42,11 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from controller.runtime.safety_block import SafetyBlock
+from controller.runtime.safety_block import SafetyBlock, acknowledgement
 
 LOG = logging.getLogger(__name__)
 
@@ -56,6 +57,12 @@ PRESS = b"ESTOP"
 LABEL_MAX = 64
 MESSAGE_MAX = 65536
 START_TIMEOUT_S = 20.0
+ACK_WAIT_S = 0.05
+"""Longest the HTTP door's reply waits for the loops' acknowledgements (the server's too)."""
+SECRET_ENV = "EXOTUTOR_ESTOP_SECRET"
+ALGORITHM_ENV = "EXOTUTOR_ESTOP_TOKEN_ALGORITHM"
+"""How the server hands the listener its token key (the environment, never the command line,
+which every user of the machine can read)."""
 _UCRED = struct.Struct("3i")
 
 
@@ -68,6 +75,36 @@ class _Listener:
         self.button = button
         self.latched = latched
         self.blocks: dict[int, SafetyBlock] = {}
+        self.lock = threading.Lock()
+        """Serialises the poll thread's work with the HTTP door's presses."""
+
+    def press_from_door(self, by: str, received_ns: int) -> dict[str, Any]:
+        """A press from the HTTP door (one of its threads): the words first, then the server
+        is told, then the reply waits up to :data:`ACK_WAIT_S` for the loops' ticks."""
+        with self.lock:
+            pressed = self.press(received_ns)
+            blocks = dict(self.blocks)
+            event = dict(pressed, event="press", by=by, via="direct")
+            with contextlib.suppress(OSError):
+                self.control.send(json.dumps(event).encode())
+        generations = {int(k): int(v) for k, v in pressed["generations"].items()}
+        ticks: dict[str, int | str] = {}
+        acknowledged: dict[str, dict[str, Any]] = {}
+        deadline = time.monotonic() + ACK_WAIT_S
+        while True:
+            for sid, generation in list(generations.items()):
+                ack = acknowledgement(blocks[sid], generation)
+                if ack is not None:
+                    acknowledged[str(sid)] = ack
+                    ticks[str(sid)] = ack["tick"]
+                    del generations[sid]
+            if not generations or time.monotonic() >= deadline:
+                break
+            time.sleep(0.0002)
+        ticks.update({str(sid): "starting" for sid in generations})
+        return dict(
+            pressed, latched=True, by=by, ticks=ticks, acknowledged=acknowledged, via="direct"
+        )
 
     def press(self, received_ns: int) -> dict[str, Any]:
         self.latched = True
@@ -145,16 +182,18 @@ class _Listener:
             with contextlib.suppress(OSError):
                 self.button.sendto(json.dumps(reply).encode(), address)
 
-    def run(self) -> None:
+    def run(self, http_port: int | None = None) -> None:
         poller = select.poll()
         poller.register(self.control, select.POLLIN)
         if self.button is not None:
             poller.register(self.button, select.POLLIN)
-        self.control.send(json.dumps({"event": "ready", "pid": os.getpid()}).encode())
+        ready = {"event": "ready", "pid": os.getpid(), "http_port": http_port}
+        self.control.send(json.dumps(ready).encode())
         while True:
             for fd, _mask in poller.poll():
                 if self.button is not None and fd == self.button.fileno():
-                    self.on_button()
+                    with self.lock:
+                        self.on_button()
                     continue
                 try:
                     data, fds, _flags, _addr = socket.recv_fds(self.control, MESSAGE_MAX, 8)
@@ -163,7 +202,8 @@ class _Listener:
                 received_ns = time.monotonic_ns()
                 if not data:
                     return  # the server is gone
-                self.on_control(json.loads(data), list(fds), received_ns)
+                with self.lock:
+                    self.on_control(json.loads(data), list(fds), received_ns)
 
 
 def _realtime(priority: int | None) -> None:
@@ -189,6 +229,29 @@ def _bind_button(path: Path) -> socket.socket | None:
     return sock
 
 
+def _open_door(listener: _Listener, args: argparse.Namespace) -> Any:
+    """The HTTP door (:class:`backend.estop_http.EStopDoor`) or None (logged): without it,
+    presses come through the web server and the button socket only."""
+    secret = os.environ.pop(SECRET_ENV, "")
+    if not args.http_host or not secret:
+        return None
+    from backend.estop_http import EStopDoor
+
+    try:
+        return EStopDoor(
+            listener.press_from_door,
+            secret=secret,
+            algorithm=os.environ.pop(ALGORITHM_ENV, "HS256"),
+            host=args.http_host,
+            port=args.http_port,
+            tls_cert=args.tls_cert,
+            tls_key=args.tls_key,
+        ).start()
+    except (OSError, ValueError) as err:
+        LOG.error("e-stop HTTP door not opened on port %s (%s)", args.http_port, err)
+        return None
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """The listener process (spawned by :class:`EStopListener`)."""
     parser = argparse.ArgumentParser(prog="python -m backend.estop_listener")
@@ -196,6 +259,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--socket", type=Path)
     parser.add_argument("--latched", type=int, default=0)
     parser.add_argument("--priority", type=int, default=0)
+    parser.add_argument("--http-host", help="serve the HTTP door (backend.estop_http) here")
+    parser.add_argument("--http-port", type=int, default=0)
+    parser.add_argument("--tls-cert", type=Path)
+    parser.add_argument("--tls-key", type=Path)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s estop-listener: %(message)s")
     import gc
@@ -204,15 +271,31 @@ def main(argv: Sequence[str] | None = None) -> None:
     _realtime(args.priority)
     control = socket.socket(fileno=args.control_fd)
     button = _bind_button(args.socket) if args.socket is not None else None
+    listener = _Listener(control, button, bool(args.latched))
+    door = _open_door(listener, args)
     try:
-        _Listener(control, button, bool(args.latched)).run()
+        listener.run(door.port if door is not None else None)
     finally:
+        if door is not None:
+            door.close()
         if button is not None and args.socket is not None:
             with contextlib.suppress(OSError):
                 args.socket.unlink()
 
 
 # -- the server's handle -----------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class DoorSettings:
+    """Where and how the listener serves its HTTP door (:mod:`backend.estop_http`)."""
+
+    host: str
+    port: int
+    secret: str
+    algorithm: str
+    tls_cert: Path | None = None
+    tls_key: Path | None = None
 
 
 class EStopListenerError(RuntimeError):
@@ -227,8 +310,9 @@ class EStopListener:
         latched: whether the e-stop is latched at start (the durable latch's state).
         priority: ``SCHED_FIFO`` priority to ask for (0: the normal scheduler).
         on_event: called from the listener's reader thread with each press the listener took
-            from the button socket (the JSON event: ``by``, ``sessions``, ``generations``,
-            ``received_ns``, ``set_ns``).
+            from the button socket or its HTTP door (the JSON event: ``by``, ``via``,
+            ``sessions``, ``generations``, ``received_ns``, ``set_ns``).
+        door: where the listener serves its HTTP door (:mod:`backend.estop_http`), or None.
     """
 
     def __init__(
@@ -238,7 +322,11 @@ class EStopListener:
         latched: bool,
         priority: int = 0,
         on_event: Callable[[dict[str, Any]], None] | None = None,
+        door: DoorSettings | None = None,
     ) -> None:
+        self.door = door
+        self.http_port: int | None = None
+        """The HTTP door's port once started (None: no door)."""
         self.socket_path = Path(directory) / SOCKET_NAME if directory is not None else None
         self.latched_at_start = latched
         self.priority = priority
@@ -275,7 +363,19 @@ class EStopListener:
             else:
                 LOG.error("e-stop button socket path too long for AF_UNIX: %s", self.socket_path)
                 self.socket_path = None
-        self._process = subprocess.Popen(command, pass_fds=(theirs.fileno(),))
+        env = dict(os.environ)
+        if self.door is not None:
+            command += ["--http-host", self.door.host, "--http-port", str(self.door.port)]
+            if self.door.tls_cert is not None and self.door.tls_key is not None:
+                command += [
+                    "--tls-cert",
+                    str(self.door.tls_cert),
+                    "--tls-key",
+                    str(self.door.tls_key),
+                ]
+            env[SECRET_ENV] = self.door.secret
+            env[ALGORITHM_ENV] = self.door.algorithm
+        self._process = subprocess.Popen(command, pass_fds=(theirs.fileno(),), env=env)
         theirs.close()
         ours.settimeout(START_TIMEOUT_S)
         try:
@@ -287,6 +387,8 @@ class EStopListener:
             self._process.kill()
             raise EStopListenerError("the e-stop listener did not start")
         ours.settimeout(None)
+        port = ready.get("http_port")
+        self.http_port = int(port) if port else None
         self._sock = ours
         self.alive = True
         self._reader = threading.Thread(target=self._read, name="estop-listener", daemon=True)

@@ -105,16 +105,48 @@ class SecurityHeaders:
             HTTP to this name again, for :data:`HSTS_MAX_AGE_S`).
     """
 
-    def __init__(self, app: ASGIApp, frame_src: str = "", hsts: bool = False) -> None:
+    def __init__(
+        self,
+        app: ASGIApp,
+        frame_src: str = "",
+        hsts: bool = False,
+        door_port: Callable[[], int | None] | None = None,
+    ) -> None:
         self.app = app
         self.hsts = hsts
+        self.frame_src = frame_src
+        self.door_port = door_port
+        self.csp = self._csp("")
+        self._csps: dict[str, bytes] = {}
+
+    def _csp(self, door: str) -> bytes:
+        """The policy; ``door``: the e-stop listener's door the page may also post to."""
         csp = (
             "default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; "
-            "img-src 'self' data: blob:; connect-src 'self' ws: wss:; "
-            f"frame-src 'self' {frame_src}".rstrip()
+            f"img-src 'self' data: blob:; connect-src 'self' ws: wss: {door}".rstrip()
+            + f"; frame-src 'self' {self.frame_src}".rstrip()
             + "; frame-ancestors 'self'; base-uri 'none'; form-action 'self'; object-src 'none'"
         )
-        self.csp = csp.encode()
+        return csp.encode()
+
+    def _policy(self, scope: Scope) -> bytes:
+        """The policy for this request: with the e-stop door's origin on the host it reached
+        (the door listens on a port of its own, see :mod:`backend.estop_http`)."""
+        port = self.door_port() if self.door_port is not None else None
+        if not port:
+            return self.csp
+        host = b""
+        for name, value in scope.get("headers", ()):
+            if name == b"host":
+                host = value
+                break
+        hostname = host.decode("latin-1").rsplit(":", 1)[0] if host else "127.0.0.1"
+        if host.startswith(b"["):
+            hostname = host.decode("latin-1").split("]", 1)[0] + "]"
+        door = f"{scope.get('scheme', 'http')}://{hostname}:{port}"
+        if door not in self._csps and len(self._csps) < 64:
+            self._csps[door] = self._csp(door)
+        return self._csps.get(door) or self._csp(door)
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -132,7 +164,7 @@ class SecurityHeaders:
                     (b"x-frame-options", b"SAMEORIGIN"),
                 ]
                 if not path.startswith(OWN_SCRIPT_PATHS):
-                    extra.append((b"content-security-policy", self.csp))
+                    extra.append((b"content-security-policy", self._policy(scope)))
                 if self.hsts and scope.get("scheme") == "https":
                     extra.append((b"strict-transport-security", HSTS_VALUE))
                 if path.startswith(NO_STORE_PREFIXES):

@@ -300,6 +300,12 @@ class EStopOut(BaseModel):
         description="Per session, the generation of its e-stop word this press set (what its "
         "loop acknowledges; GET /api/estop's acknowledged follows it).",
     )
+    direct_url: str | None = Field(
+        default=None,
+        description="Where to press the e-stop so that no other traffic of the web server can "
+        "delay it: the e-stop listener's own HTTP door (POST, the login token as the body or a "
+        "bearer header; the reply names each loop's tick). None: no door; press here.",
+    )
 
 
 class SafetyResetIn(BaseModel):

@@ -136,6 +136,14 @@ class Settings(BaseSettings):
     standby_loop: bool = True
     """Keep one loop process warmed up (at idle priority) ahead of the next start: a start
     then reaches its first tick in well under a second instead of seconds."""
+    estop_door: bool = True
+    """Serve the e-stop's own HTTP door from the e-stop listener process (``POST
+    /api/estop/direct`` on ``estop_port``, :mod:`backend.estop_http`): the dashboard presses
+    there, so no other traffic of the web server can delay a press."""
+    estop_port: int = Field(default=0, ge=0, le=65535)
+    """The door's TCP port on ``host`` (0: a free port, announced in ``GET /api/estop`` as
+    ``direct_url``). A clinic fixes it (e.g. 8001) and opens it beside the server's port, or
+    routes ``/api/estop/direct`` to it in its reverse proxy."""
     estop_at_parse: bool = True
     """Send a REST e-stop press from the HTTP parser, as its headers are read, before the
     event loop runs anything else for it (:mod:`backend.estop_parse`); off, it leaves from

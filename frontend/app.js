@@ -53,6 +53,8 @@ const WEIGHTED_CONTROLLERS = ["mpc", "optimal"];
 const $ = (id) => byTestId(id);
 
 const state = {
+  /** Where the e-stop is pressed first (GET /api/estop's direct_url; null: through the server). */
+  estopDoor: null,
   /** @type {{username: string, role: string} | null} */
   user: null,
   presets: null,
@@ -899,8 +901,9 @@ async function estop() {
     return;
   }
   try {
-    const reply = await api.post("/estop");
+    const reply = (await pressAtTheDoor()) ?? (await api.post("/estop"));
     setLatched(reply.latched, reply.durable);
+    if (reply.via === "direct") setTimeout(() => refreshEstop().catch(() => {}), 500);
     const ids = Array.isArray(reply.sessions) && reply.sessions.length ? ` (sessions ${reply.sessions.join(", ")})` : "";
     message(`E-STOP latched${ids}. Reset it before starting again.`, { sticky: true });
   } catch (err) {
@@ -914,9 +917,34 @@ async function estop() {
   await guarded(null, () => refreshSession());
 }
 
-async function refreshEstop() {
-  const reply = await api.get("/estop");
+/**
+ * Press at the e-stop listener's own door (GET /api/estop's direct_url), which no other
+ * traffic of the web server can delay; the token goes as the body, so the browser sends one
+ * simple request (no CORS preflight). Null where there is no door or it did not answer: the
+ * caller then presses through the server.
+ */
+async function pressAtTheDoor() {
+  if (!state.estopDoor) return null;
+  try {
+    const r = await fetch(state.estopDoor, {
+      method: "POST",
+      body: api.token,
+      headers: { "Content-Type": "text/plain" },
+      cache: "no-store",
+    });
+    return r.ok ? await r.json() : null;
+  } catch {
+    return null;
+  }
+}
+
+function noteEstop(reply) {
+  state.estopDoor = reply.direct_url ?? null;
   setLatched(reply.latched, reply.durable);
+}
+
+async function refreshEstop() {
+  noteEstop(await api.get("/estop"));
 }
 
 $("estop").addEventListener("click", estop);
@@ -1002,7 +1030,7 @@ function startPolling() {
     if (!api.token) return;
     // a failed poll is retried next second; a 401 has already shown the login form
     refreshSession().catch(() => {});
-    api.get("/estop").then((r) => setLatched(r.latched, r.durable), () => {});
+    api.get("/estop").then(noteEstop, () => {});
   }, POLL_MS);
 }
 

@@ -19,6 +19,8 @@ from fastapi import APIRouter, Body, Request, Response
 from backend.deps import AppSettings, Manager, ReadDB, Researcher, SessionId, SignedUser, Therapist
 from backend.errors import ConflictError
 from backend.estop import SENT_KEY
+from backend.estop_http import DIRECT_PATH
+from backend.manager import SessionManager
 from backend.routes.sessions import session_out
 from backend.schemas import (
     ControllerOut,
@@ -29,6 +31,7 @@ from backend.schemas import (
     WeightsIn,
     WeightsOut,
 )
+from backend.settings import Settings
 from controller.control.base import CONTROLLER_KINDS, check_controller_acts
 from controller.model.impedance import SEED_DAMPING_ON
 from controller.sim.scenario import exoskeleton_of
@@ -166,9 +169,26 @@ def read_suggestion(
     }
 
 
+def direct_url(request: Request, manager: SessionManager, settings: Settings) -> str | None:
+    """Where a page presses the e-stop through the listener's own door (None: no door): the
+    door's port on the host the page reached, or behind a proxy the path it routes there."""
+    port = manager.estop.direct_port
+    if port is None:
+        return None
+    if settings.behind_proxy:
+        return DIRECT_PATH
+    host = request.url.hostname or "127.0.0.1"
+    host = f"[{host}]" if ":" in host else host
+    return f"{request.url.scheme}://{host}:{port}{DIRECT_PATH}"
+
+
 @router.post("/estop", response_model=EStopOut)
 async def estop(
-    principal: SignedUser, manager: Manager, request: Request, response: Response
+    principal: SignedUser,
+    manager: Manager,
+    settings: AppSettings,
+    request: Request,
+    response: Response,
 ) -> EStopOut:
     """Zero torque on every running or starting session from its next tick; latched (on
     disk, across restarts) until reset. The handler's first act is one message to the e-stop
@@ -191,11 +211,14 @@ async def estop(
         set_ns=pressed.set_ns,
         via=pressed.via,
         generations=pressed.generations,
+        direct_url=direct_url(request, manager, settings),
     )
 
 
 @router.get("/estop", response_model=EStopOut)
-async def estop_state(_: SignedUser, manager: Manager) -> EStopOut:
+async def estop_state(
+    _: SignedUser, manager: Manager, settings: AppSettings, request: Request
+) -> EStopOut:
     """The latch, whether it is on disk yet (``durable``), and what each running loop last
     acknowledged (a press from the hardware button is followed to its tick here)."""
     state = manager.estop.state
@@ -205,6 +228,7 @@ async def estop_state(_: SignedUser, manager: Manager) -> EStopOut:
         at=state.at or None,
         durable=manager.estop.on_disk,
         acknowledged=manager.estop.acknowledgements(),
+        direct_url=direct_url(request, manager, settings),
     )
 
 

@@ -187,3 +187,19 @@ class SafetyBlock:
         words.release()
         self._mmap.close()
         self._closer()
+
+
+def acknowledgement(word: SafetyBlock, generation: int) -> dict[str, Any] | None:
+    """What the loop acknowledged once it acted on ``generation`` or a newer one (the tick
+    from which that took effect, the generation and the ``estop`` value it acted on, and
+    ``at_ns``); None while it has not. The one reading of an acknowledgement, for the server
+    and the e-stop listener alike."""
+    tick = word.acknowledged_tick(generation)
+    if tick is None:
+        return None
+    return {
+        "tick": tick,
+        "generation": word.acknowledged_generation,
+        "estop": word.acknowledged_estop,
+        "at_ns": word.acknowledged_ns,
+    }

@@ -22,7 +22,7 @@ import { STEPS, sliderScale } from "./js/scale.js";
 import { SuggestionPanel } from "./js/suggestion.js";
 import { TelemetryClient, telemetryUrl } from "./js/telemetry.js";
 import { robotState, stopAdvice } from "./js/safety.js";
-import { eventSentence, rampWords, setVocabulary, vocabulary } from "./js/vocabulary.js";
+import { controllerName, eventSentence, rampWords, setVocabulary, vocabulary } from "./js/vocabulary.js";
 import { LegView } from "./js/legview.js";
 import { showLoopNotice } from "./js/loopnotice.js";
 import { watchStore } from "./js/storenotice.js";
@@ -182,7 +182,7 @@ function showLiveSessions(list) {
       button.type = "button";
       button.dataset.testid = `live-session-${s.id}`;
       const who = (s.live?.controllers ?? []).map((c) => c.username).join(", ");
-      button.textContent = `#${s.id} · ${s.state} · ${s.controller?.kind ?? "?"}${who ? ` · controlled by ${who}` : ""}`;
+      button.textContent = `#${s.id} · ${s.state} · ${s.controller?.kind ? controllerName(s.controller.kind) : "?"}${who ? ` · controlled by ${who}` : ""}`;
       button.addEventListener("click", () =>
         guarded(null, async () => {
           const fresh = await api.get(`/sessions/${s.id}`);
@@ -250,7 +250,7 @@ async function loadPresets() {
   const defaults = presets.defaults ?? {};
   fillSelect($("session-preset"), Object.keys(presets.presets ?? {}).map((k) => [k, k]), defaults.preset);
   fillSelect($("session-exoskeleton"), Object.keys(presets.exoskeletons ?? {}).map((k) => [k, k]), defaults.exoskeleton);
-  fillSelect($("session-controller"), (presets.controllers ?? []).map((k) => [k, k]), defaults.controller);
+  fillSelect($("session-controller"), (presets.controllers ?? []).map((k) => [k, controllerName(k)]), defaults.controller);
   const fields = [
     ["session-alpha", "alpha-bounds", "alpha"],
     ["session-beta", "beta-bounds", "beta"],
@@ -450,7 +450,7 @@ async function loadSessions() {
         button.dataset.testid = `session-item-${s.id}`;
         button.setAttribute("aria-current", String(state.session?.id === s.id));
         const when = s.created_at ? new Date(s.created_at).toLocaleString() : "";
-        button.textContent = `#${s.id} · ${s.controller?.kind ?? "?"} · ${s.preset} · ${s.state} · ${when}`;
+        button.textContent = `#${s.id} · ${s.controller?.kind ? controllerName(s.controller.kind) : "?"} · ${s.preset} · ${s.state} · ${when}`;
         // the list may be a few seconds old: show the session as it is now
         button.addEventListener("click", () => guarded(null, async () => selectSession(await api.get(`/sessions/${s.id}`))));
         const item = document.createElement("li");

@@ -34,6 +34,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from controller.control.base import STIFFNESS_CEILING_NM_PER_RAD
+from controller.control.names import clinical_name
 from controller.runtime.alarms import (
     CLEAR_KINDS,
     EVENT_WORDS,
@@ -47,13 +48,20 @@ from sessions.progress import JointSeries, active_joints, present_joints, step_s
 from sessions.repository import get_session
 
 CONTROLLER_WORDS = {
-    "transparent": "transparent: the robot follows the leg and gives no help",
-    "fixed": "fixed help: the robot pulls towards the normal pattern with a constant stiffness",
-    "optimal": "assist-as-needed, adjusted after every step",
-    "mpc": "assist-as-needed, adjusted continuously (every 5 ms)",
+    "transparent": "the robot follows the leg and gives no help",
+    "fixed": "the robot pulls towards the normal pattern with a constant stiffness",
+    "optimal": "the least help that keeps the leg on the pattern, adjusted after every step",
+    "mpc": "the least help that keeps the leg on the pattern, adjusted every 5 ms",
     "oscillator": "hip assistance timed by the patient's own rhythm",
 }
-"""A controller kind as a therapist would say it."""
+"""What each controller does, after its one name (:func:`controller_words`)."""
+
+
+def controller_words(kind: str) -> str:
+    """``"assist-as-needed (MPC): the least help …"``: the kind's clinical name
+    (:mod:`controller.control.names`), then what it does."""
+    what = CONTROLLER_WORDS.get(kind)
+    return clinical_name(kind) + (f": {what}" if what else "")
 
 UNASSISTED_FROM = frozenset(ROBOT_STOP_KINDS) | {"paused", "link_loss"}
 """Events after which the robot gives no help until a Resume (or the link's return)."""
@@ -153,6 +161,7 @@ class SessionOutcome:
             "session_id": self.session_id,
             "state": self.state,
             "controller_kind": self.controller_kind,
+            "controller_name": clinical_name(self.controller_kind),
             "started_at": None if self.started_at is None else self.started_at.isoformat(),
             "ended_at": None if self.ended_at is None else self.ended_at.isoformat(),
             "duration_s": self.duration_s,
@@ -527,7 +536,7 @@ def settings_in_words(session: TherapySession) -> list[str]:
     for joint in present_joints(session.exoskeleton_configuration):
         modes["active" if joint in active else "passive"].append(joint)
     lines = [
-        f"Help: {CONTROLLER_WORDS.get(session.controller_kind, session.controller_kind)}.",
+        f"Help: {controller_words(session.controller_kind)}.",
         "Exoskeleton: "
         + (", ".join(modes["active"]) or "no joint")
         + " driven"

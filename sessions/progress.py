@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from controller.control.names import clinical_name
 from controller.model.conventions import JOINTS
 from controller.model.exoskeleton import CONFIGURATIONS, JointMode
 from sessions.models import Patient, StepMetric, TherapySession
@@ -209,6 +210,7 @@ class SessionSummary:
             "started_at": None if self.started_at is None else self.started_at.isoformat(),
             "exoskeleton_configuration": self.exoskeleton_configuration,
             "controller_kind": self.controller_kind,
+            "controller_name": clinical_name(self.controller_kind),
             "steps": self.steps,
             "joints": {j: s.as_dict() for j, s in self.joints.items()},
         }

@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 from sqlalchemy.orm import Session
 
+from controller.control.names import clinical_name
 from controller.model.conventions import JOINTS, model_rad_to_clinical_deg, model_rate_to_clinical
 from sessions.formatting import MISSING, format_number
 from sessions.models import StepMetric, TherapySession
@@ -99,6 +100,7 @@ def summary(db: Session, session_id: int, *, identifiable: bool = False) -> dict
             "exoskeleton_configuration": session.exoskeleton_configuration,
             "active_joints": list(active_joints(session.exoskeleton_configuration)),
             "controller_kind": session.controller_kind,
+            "controller_name": clinical_name(session.controller_kind),
             "controller_params": session.controller_params,
             "preset": session.preset,
             "scenario": session.scenario,
@@ -274,7 +276,8 @@ def _summary_page(info: dict[str, Any]) -> Figure:
         f"Started: {_when(s['started_at'])}    Ended: {_when(s['ended_at'])}",
         f"Plant: {s['plant']}    Exoskeleton: {s['exoskeleton_configuration']} (active: {', '.join(s['active_joints'])})",
         *textwrap.wrap(
-            f"Controller: {s['controller_kind']} {json.dumps(s['controller_params'])}",
+            f"Controller: {s['controller_name']} ({s['controller_kind']}) "
+            f"{json.dumps(s['controller_params'])}",
             95,
             subsequent_indent="    ",
         ),

@@ -8,10 +8,10 @@ import uPlot from "../vendor/uplot/uPlot.esm.js";
 import { MISSING, formatNumber } from "./format.js";
 import { el } from "./dom.js";
 import { arrow } from "./summary.js";
+import { controllerName } from "./vocabulary.js";
 
 const JOINT_ORDER = ["hip", "knee", "ankle"];
 const KIND_COLORS = { mpc: "#0b61d8", optimal: "#1a7f37", fixed: "#c2410c", transparent: "#57606a", oscillator: "#8250df" };
-const KIND_WORDS = { mpc: "adaptive (continuous)", optimal: "adaptive (per step)", fixed: "fixed help", transparent: "no help", oscillator: "hip rhythm" };
 const DAY_S = 86_400;
 
 /** A session's value of `metric` at `joint`, or null. */
@@ -91,7 +91,7 @@ function dateChart(box, sessions, pick, { yLabel, band = null, width }) {
     series: [
       { label: "session" },
       ...kinds.map((k) => ({
-        label: KIND_WORDS[k] ?? k,
+        label: controllerName(k),
         stroke: KIND_COLORS[k] ?? "#24292f",
         width: 2,
         spanGaps: true,
@@ -187,7 +187,7 @@ export function renderProgress(container, progress, normal = null, actuated = []
     el("tr", { "data-testid": `progress-row-${index}` }, [
       el("td", {}, cell(s.session_id)),
       el("td", {}, s.started_at ? shortDate(s.started_at) : MISSING),
-      el("td", {}, KIND_WORDS[s.controller_kind] ?? cell(s.controller_kind)),
+      el("td", {}, controllerName(s.controller_kind)),
       el("td", {}, cell(typeof s.steps === "number" ? 2 * s.steps : null)),
       ...joints.map((j) => el("td", {}, cell(sessionMetric(s, j, "e_rms_deg")))),
       ...driven.map((j) => el("td", {}, cell(effortOf(s, j)))),

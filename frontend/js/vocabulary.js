@@ -1,6 +1,7 @@
 // The server's words and limits, loaded once with /api/presets (its `vocabulary` and `limits`):
 // the safety states in order of severity and their labels, each event kind's priority, words
-// and sentence (controller/runtime/alarms.py), the session states (sessions/state.py), the
+// and sentence (controller/runtime/alarms.py), the session states (sessions/state.py), each
+// controller's clinical name (controller/control/names.py), the
 // stiffness that counts as 100 % assistance and the re-arm ramp's duration. The dashboard
 // keeps no copy of them, so the screen, the 3D view and the report say the same.
 
@@ -21,6 +22,8 @@ export const vocabulary = {
   stiffnessCeiling: null,
   /** @type {number | null} s */
   rearmRampS: null,
+  /** @type {Record<string, string>} controller kind → its one clinical name */
+  controllerNames: {},
 };
 
 /** The same set, holding `items` (modules keep a reference to it). */
@@ -38,6 +41,12 @@ export function setVocabulary(words, limits) {
   refill(vocabulary.terminal, words?.terminal_states);
   vocabulary.stiffnessCeiling = limits?.stiffness_ceiling_nm_per_rad ?? null;
   vocabulary.rearmRampS = limits?.rearm_ramp_s ?? null;
+  vocabulary.controllerNames = words?.controller_names ?? {};
+}
+
+/** A controller kind's clinical name ("assist-as-needed (MPC)"), the kind for one the server did not name. */
+export function controllerName(kind) {
+  return vocabulary.controllerNames[kind] ?? kind;
 }
 
 /** A safety state's label ("E-STOP"), the state itself for one the server did not name. */

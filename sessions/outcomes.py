@@ -44,7 +44,14 @@ from controller.runtime.alarms import (
 )
 from sessions.formatting import MISSING, format_number
 from sessions.models import ParameterChange, SafetyEvent, TherapySession
-from sessions.progress import JointSeries, active_joints, present_joints, step_series
+from sessions.progress import (
+    JointSeries,
+    active_joints,
+    effort_share_pct,
+    present_joints,
+    step_series,
+    summarize_series,
+)
 from sessions.repository import get_session
 
 CONTROLLER_WORDS = {
@@ -74,12 +81,6 @@ def _finite(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 
 
-def _rms_mean(values: np.ndarray) -> float | None:
-    """The session's RMS from per-step RMS values: ``sqrt(mean(rms²))`` over finite steps."""
-    finite = values[np.isfinite(values)]
-    return float(np.sqrt(np.mean(finite * finite))) if finite.size else None
-
-
 def default_stiffness_ceiling() -> float:
     """The assistance level's 100 % for controllers without a stiffness ceiling of their own:
     the optimising controllers' default ``stiffness_max_nm_per_rad``, N m/rad (the
@@ -101,14 +102,6 @@ def ceiling_of_params(params: Mapping[str, Any] | None) -> float:
     except (TypeError, ValueError):
         value = fallback
     return value if value > 0 else fallback
-
-
-def effort_share_pct(tau_user_rms: float | None, tau_robot_rms: float | None) -> float | None:
-    """The patient's share of the joint torque, %; None where either is unknown or both 0."""
-    if tau_user_rms is None or tau_robot_rms is None:
-        return None
-    total = abs(tau_user_rms) + abs(tau_robot_rms)
-    return None if total <= 0.0 else 100.0 * abs(tau_user_rms) / total
 
 
 @dataclass(frozen=True, slots=True)
@@ -208,14 +201,15 @@ def session_outcome(
         s = series.get(joint)
         if s is None:
             continue
-        user, robot = _rms_mean(s.tau_user_rms_nm), _rms_mean(s.tau_robot_rms_nm)
+        figures = summarize_series(s)
+        user, robot = figures.tau_user_rms_nm, figures.tau_robot_rms_nm
         actuated = joint in active
         k = s.robot_stiffness_nm_per_rad[np.isfinite(s.robot_stiffness_nm_per_rad)]
         effort = effort_share_pct(user, robot) if actuated else None
         joints[joint] = JointOutcome(
             joint=joint,
             actuated=actuated,
-            e_rms_deg=_rms_mean(s.e_rms_deg),
+            e_rms_deg=figures.e_rms_deg,
             tau_user_rms_nm=user,
             tau_robot_rms_nm=robot if actuated else None,
             effort_pct=effort,

@@ -140,9 +140,21 @@ def _mean(x: NDArray[np.float64]) -> float | None:
     return float(finite.mean()) if finite.size else None
 
 
+def effort_share_pct(tau_user_rms: float | None, tau_robot_rms: float | None) -> float | None:
+    """The patient's share of the joint torque, %; None where either is unknown or both 0."""
+    if tau_user_rms is None or tau_robot_rms is None:
+        return None
+    total = abs(tau_user_rms) + abs(tau_robot_rms)
+    return None if total <= 0.0 else 100.0 * abs(tau_user_rms) / total
+
+
 @dataclass(frozen=True, slots=True)
 class JointSummary:
-    """Means over a session's steps at one joint. None: nothing measured it."""
+    """One joint over a session: the means of its per-step values (per-step RMS averaged
+    over the steps, as the control core's metrics and the seed's tables do,
+    :func:`controller.sim.metrics.joint_metrics`). None: nothing measured it. The Progress view, the comparison of two
+    sessions, the summary and the report all read a session's figures from here
+    (:func:`summarize_series`), so they cannot disagree."""
 
     steps: int
     e_rms_deg: float | None
@@ -154,9 +166,15 @@ class JointSummary:
     patient_stiffness_by_subphase_nm_per_rad: tuple[float | None, float | None]
     patient_damping_by_subphase_nms_per_rad: tuple[float | None, float | None]
 
+    @property
+    def effort_pct(self) -> float | None:
+        """The patient's share of the joint torque (:func:`effort_share_pct`), %."""
+        return effort_share_pct(self.tau_user_rms_nm, self.tau_robot_rms_nm)
+
     def as_dict(self) -> dict[str, Any]:
         return {
             "steps": self.steps,
+            "effort_pct": self.effort_pct,
             "e_rms_deg": self.e_rms_deg,
             "tau_user_rms_nm": self.tau_user_rms_nm,
             "tau_robot_rms_nm": self.tau_robot_rms_nm,
@@ -173,7 +191,8 @@ class JointSummary:
 
 
 def summarize_series(series: JointSeries) -> JointSummary:
-    """The session means of one joint's per-step values."""
+    """One joint's session figures from its per-step values (the one function every view
+    of a session's figures uses)."""
     k_p, b_p = series.patient_stiffness_nm_per_rad, series.patient_damping_nms_per_rad
     return JointSummary(
         steps=len(series.step),

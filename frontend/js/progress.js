@@ -20,12 +20,10 @@ export function sessionMetric(session, joint, metric) {
   return typeof value === "number" && Number.isFinite(value) ? value : null;
 }
 
-/** The patient's share of the joint torque in a session, %, or null. */
+/** The patient's share of the joint torque in a session, %, or null: the server's figure
+ * (sessions/progress.py summarize_series, the same function Compare and the report use). */
 export function effortOf(session, joint) {
-  const u = sessionMetric(session, joint, "tau_user_rms_nm");
-  const r = sessionMetric(session, joint, "tau_robot_rms_nm");
-  if (u === null || r === null || Math.abs(u) + Math.abs(r) === 0) return null;
-  return (100 * Math.abs(u)) / (Math.abs(u) + Math.abs(r));
+  return sessionMetric(session, joint, "effort_pct");
 }
 
 function jointsOf(sessions) {

@@ -89,3 +89,28 @@ def test_a_single_session_has_no_trend_and_no_comparison(database: Database, sim
     assert len(one.sessions) == 1 and one.last_vs_previous == {}
     assert all(v is None for joint in one.trend_per_week.values() for v in joint.values())
     assert none.sessions == [] and none.trend_per_week == {}
+
+
+def test_progress_and_compare_give_one_figure_per_session(database: Database, sim_runs) -> None:
+    """The Progress view (patient_progress) and Compare/the summary (clinical_summary) read a
+    session's tracking error and effort from one function: the same numbers, to the last bit,
+    and both the core's (``exotutor simulate``'s) per-step means."""
+    from sessions.outcomes import clinical_summary
+
+    ids = [
+        record_run(database, sim_runs[k], started_at=T0 + timedelta(days=d))
+        for d, k in enumerate((10.0, 120.0))
+    ]
+    with database.session() as db:
+        progress = patient_progress(db, get_patient(db, "P-001")).as_dict()
+        compared = [clinical_summary(db, sid)["outcome"] for sid in ids]
+    by_id = {s["session_id"]: s for s in progress["sessions"]}
+    for outcome, k in zip(compared, (10.0, 120.0), strict=True):
+        shown = by_id[outcome["session_id"]]
+        oracle = _oracle(sim_runs[k])
+        for joint, figures in outcome["joints"].items():
+            assert shown["joints"][joint]["e_rms_deg"] == figures["e_rms_deg"]
+            assert figures["e_rms_deg"] == pytest.approx(oracle[joint].e_rms_deg, rel=1e-9)
+            if figures["effort_pct"] is not None:
+                assert shown["joints"][joint]["effort_pct"] == figures["effort_pct"]
+        assert shown["controller_name"] == outcome["controller_name"] == "fixed support"

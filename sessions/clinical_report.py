@@ -19,7 +19,6 @@ and the tables are bounded (:data:`MAX_EVENT_ROWS`).
 
 from __future__ import annotations
 
-import textwrap
 from collections.abc import Sequence
 from datetime import datetime
 from pathlib import Path
@@ -45,6 +44,7 @@ from sessions.outcomes import (
     stiffness_ceiling,
     without_assistance,
 )
+from sessions.page_text import POINTS_PER_INCH, fit, text_width_pt, wrap
 from sessions.progress import JointSeries, active_joints, present_joints, step_series
 from sessions.repository import get_session
 from sessions.telemetry import read_telemetry
@@ -54,13 +54,34 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
 PAGES = 2
+SETTINGS_LINES = 8
+"""Lines of settings on page 1 (the technical report lists every parameter)."""
+SIDE_WORDS = {"left": "left", "right": "right", "both": "both sides", "none": "not recorded"}
+"""The patient's affected side as page 1 says it (the store's ``affected_side``)."""
 PHASE_BINS = 100
 """Bins of the gait cycle (1 % each) for the measured mean ± SD."""
 MAX_EVENT_ROWS = 8
+EVENT_ROW_H = 0.018
+"""A line of the safety table, a fraction of the page height."""
+TREND_H = 0.13
+"""The across-sessions plots' height, a fraction of the page height."""
+FOOTER_TOP = 0.05
+"""Nothing but the footer (sign-off, page number) below this height."""
 """Lines of the safety summary; the rest are counted in one more line."""
 MAX_NOTES_CHARS = 1400
 """Notes longer than this are cut on the report (the full text is in the technical report)."""
 A4 = (8.27, 11.69)
+PAGE_W_PT, PAGE_H_PT = A4[0] * POINTS_PER_INCH, A4[1] * POINTS_PER_INCH
+MARGIN = 0.06
+"""Left and right margin, a fraction of the page width: no text runs past it."""
+INTENDED_USE = (
+    "Intended use: research prototype, not a certified medical device; for research under an "
+    "approved protocol, with a trained operator beside the participant at all times."
+)
+"""Page 1's footer line (docs/safety-and-intended-use.md says the rest)."""
+MIN_SPAN = {"e_rms_deg": 2.0, "effort_pct": 10.0}
+"""The smallest y range of an across-sessions plot (° or %): a nearly constant series is a
+flat line in a sensible range, not noise stretched over the whole axis."""
 BLUE, ORANGE, GREY, RED = "#0b61d8", "#c2410c", "#6e7781", "#cf222e"
 JOINT_COLORS = {"hip": "#0b61d8", "knee": "#1a7f37", "ankle": "#8250df"}
 JOINT_WORDS = {"hip": "hip flexion", "knee": "knee flexion", "ankle": "ankle dorsiflexion"}
@@ -156,27 +177,49 @@ def _page(title: str, subtitle: str) -> Figure:
     return fig
 
 
+BOX_H = 0.07
+"""A figure box's height, a fraction of the page height (label, value, two lines of note)."""
+
+
 def _box(
     fig: Figure, x: float, y: float, w: float, label: str, value: str, note: str, unit: str = ""
 ) -> None:
+    """A figure in a box: every string measured to stay inside it (the note wraps to two
+    lines, the value shortens before it reaches the unit)."""
     from matplotlib.patches import FancyBboxPatch
 
     fig.patches.append(
         FancyBboxPatch(
             (x, y),
             w,
-            0.062,
+            BOX_H,
             boxstyle="round,pad=0.004",
             transform=fig.transFigure,
             facecolor="#f6f8fa",
             edgecolor="#d0d7de",
+            gid="frame",
         )
     )
-    fig.text(x + 0.008, y + 0.050, label, fontsize=7.5, color=GREY, va="top")
-    fig.text(x + 0.008, y + 0.030, value, fontsize=13, fontweight="bold", va="center")
+    inner = (w - 0.014) * PAGE_W_PT
+    fig.text(x + 0.008, y + 0.064, fit(label, inner, 7.5), fontsize=7.5, color=GREY, va="top")
+    unit_w = text_width_pt(unit, 7.5) + 4.0 if unit else 0.0
+    value = fit(value, inner - unit_w, 13, "bold")
+    fig.text(x + 0.008, y + 0.040, value, fontsize=13, fontweight="bold", va="center")
     if unit:
-        fig.text(x + w - 0.006, y + 0.030, unit, fontsize=7.5, va="center", ha="right")
-    fig.text(x + 0.008, y + 0.009, note, fontsize=6.5, color=GREY, va="center")
+        fig.text(x + w - 0.006, y + 0.040, unit, fontsize=7.5, va="center", ha="right")
+    lines = wrap(note, inner, 6.5, max_lines=2)
+    fig.text(
+        x + 0.008, y + 0.026, "\n".join(lines), fontsize=6.5, color=GREY, va="top",
+        linespacing=1.15,
+    )  # fmt: skip
+
+
+def _fitted_cells(
+    rows: Sequence[Sequence[str]], widths: Sequence[float], width_frac: float
+) -> list[list[str]]:
+    """Cell texts shortened to their columns (matplotlib pads a cell by 10 % each side)."""
+    room = [0.8 * w * width_frac * PAGE_W_PT for w in widths]
+    return [[fit(str(c), room[i], 7.5) for i, c in enumerate(row)] for row in rows]
 
 
 def _table(
@@ -192,10 +235,12 @@ def _table(
     ax.axis("off")
     if not rows:
         return
+    if widths is None:
+        widths = [1.0 / len(header)] * len(header)
     table = ax.table(
-        cellText=[list(r) for r in rows],
-        colLabels=list(header),
-        colWidths=list(widths) if widths else None,
+        cellText=_fitted_cells(rows, widths, rect[2]),
+        colLabels=_fitted_cells([header], widths, rect[2])[0],
+        colWidths=list(widths),
         loc="upper left",
         cellLoc="left",
         bbox=Bbox.from_bounds(0.0, 0.0, 1.0, 1.0),
@@ -272,21 +317,33 @@ def _page_one(
         ("Therapist", therapist),
         ("Date", when_words(session.started_at)),
         ("Duration", duration_words(outcome.duration_s)),
-        ("Session", f"{session.id}, {textwrap.shorten(state, 60, placeholder='…')}"),
+        ("Affected side", SIDE_WORDS.get(session.patient.affected_side, MISSING)),
         ("Earlier sessions", str(len(earlier))),
     ]
+    key_w, col_w = 0.13, 0.43
     for n, (key, value) in enumerate(header):
         col, row = n % 2, n // 2
-        x = 0.06 + col * 0.46
-        y = 0.905 - row * 0.022
+        x = MARGIN + col * (col_w + 0.02)
+        y = 0.912 - row * 0.02
         fig.text(x, y, key, fontsize=8.5, color=GREY, va="top")
-        fig.text(x + 0.13, y, value, fontsize=8.5, fontweight="bold", va="top")
+        room = (col_w - key_w - 0.01) * PAGE_W_PT
+        fig.text(
+            x + key_w, y, fit(value, room, 8.5, "bold"), fontsize=8.5, fontweight="bold", va="top"
+        )
+    room = (1.0 - 2 * MARGIN - key_w) * PAGE_W_PT  # the state on a line of its own, whole width
+    fig.text(MARGIN, 0.852, "Session", fontsize=8.5, color=GREY, va="top")
+    fig.text(
+        MARGIN + key_w, 0.852, fit(f"{session.id}, {state}", room, 8.5, "bold"),
+        fontsize=8.5, fontweight="bold", va="top",
+    )  # fmt: skip
 
-    fig.text(0.06, 0.83, "Settings", fontsize=10, fontweight="bold", va="top")
+    fig.text(MARGIN, 0.826, "Settings", fontsize=10, fontweight="bold", va="top")
     lines: list[str] = []
     for line in settings_in_words(session):
-        lines += textwrap.wrap(line, 110, subsequent_indent="   ")
-    fig.text(0.06, 0.81, "\n".join(lines[:9]), fontsize=7.8, va="top", linespacing=1.45)
+        lines += wrap(line, (1.0 - 2 * MARGIN) * PAGE_W_PT, 7.8)
+    fig.text(
+        MARGIN, 0.806, "\n".join(lines[:SETTINGS_LINES]), fontsize=7.8, va="top", linespacing=1.4
+    )
 
     previous = {
         name: np.nanmean([getattr(o, name) for o in earlier if getattr(o, name) is not None])
@@ -308,12 +365,12 @@ def _page_one(
             before("cadence_steps_per_min", "/min"),
         ),
         ("Distance", format_number(outcome.distance_m, 3), "m", before("distance_m", "m")),
-        ("Walking time", duration_words(outcome.walking_time_s), "", "loop time walked"),
+        ("Walking time", duration_words(outcome.walking_time_s), "", "first step to last"),
         ("Assistance", format_number(outcome.assistance_pct, 2), "%", "robot stiffness / maximum"),
         ("Patient effort", format_number(outcome.effort_pct, 2), "%", before("effort_pct", "%")),
     ]
     for n, (label, value, unit, note) in enumerate(boxes):
-        _box(fig, 0.06 + n * 0.148, 0.6, 0.138, label, value, note, unit)
+        _box(fig, 0.06 + n * 0.148, 0.595, 0.138, label, value, note, unit)
 
     fig.text(0.06, 0.585, "Per joint", fontsize=10, fontweight="bold", va="top")
     rows = []
@@ -349,17 +406,15 @@ def _page_one(
         rows,
         widths=[0.12, 0.14, 0.15, 0.18, 0.14, 0.13, 0.14],
     )
-    fig.text(
-        0.06,
-        0.445,
+    caption = wrap(
         "Tracking error: RMS distance from the normal pattern over the swing phase (lower is "
         "closer).\nPatient effort: the patient's share of the joint torque; robot share: the "
         "rest. Assistance: robot stiffness as a share of its maximum.",
-        fontsize=6.8,
-        color=GREY,
-        va="top",
-        linespacing=1.4,
+        (1.0 - 2 * MARGIN) * PAGE_W_PT,
+        6.8,
+        max_lines=3,
     )
+    fig.text(0.06, 0.445, "\n".join(caption), fontsize=6.8, color=GREY, va="top", linespacing=1.3)
 
     joints = list(present_joints(session.exoskeleton_configuration))
     fig.text(0.06, 0.415, "Gait cycle", fontsize=10, fontweight="bold", va="top")
@@ -385,6 +440,10 @@ def _page_one(
         color=GREY,
     )
     fig.text(0.94, 0.035, "page 1 of 2", fontsize=7, color=GREY, ha="right")
+    fig.text(
+        MARGIN, 0.008, "\n".join(wrap(INTENDED_USE, (1.0 - 2 * MARGIN) * PAGE_W_PT, 6.8, "bold")),
+        fontsize=6.8, fontweight="bold", color=GREY, va="bottom", linespacing=1.25,
+    )  # fmt: skip
     return fig
 
 
@@ -428,7 +487,7 @@ def _page_two(
 
     active = list(active_joints(session.exoskeleton_configuration))
     t, assistance, effort = per_step_shares(series, active, stiffness_ceiling(session))
-    ax = fig.add_axes((0.1, 0.66, 0.84, 0.24))
+    ax = fig.add_axes((0.12, 0.68, 0.79, 0.22))  # room for the % label and the last tick
     ax.set_title("Assistance and patient effort, step by step", fontsize=10, loc="left")
     if t.size:
         minutes = t / 60.0
@@ -438,11 +497,16 @@ def _page_two(
         ax.plot(minutes, effort, ".", ms=1.5, color=ORANGE, alpha=0.35)
         ax.plot(minutes, _smooth(effort, width), color=ORANGE, lw=2, label="patient effort (%)")
         t0 = 0.0
+        span_min = max(float(minutes[-1] - minutes[0]), 1e-9)
+        labelled: list[float] = []
         for g in group_changes(session.parameter_changes):
             if g.first_t_s is None or g.parameter not in ("alpha", "beta", "kind"):
                 continue
             x = (float(g.first_t_s) - t0) / 60.0
             ax.axvline(x, color=GREY, lw=0.8, ls=":")
+            if any(abs(x - other) < 0.02 * span_min for other in labelled):
+                continue  # a word per change, but never one over another (the line stays)
+            labelled.append(x)
             word = {"alpha": "guidance", "beta": "effort", "kind": "controller"}[g.parameter]
             ax.text(
                 x, 0.97, f" {word} ", transform=ax.get_xaxis_transform(), fontsize=6,
@@ -461,7 +525,9 @@ def _page_two(
                 [(s - t0) / 60.0 for s in limits], 0, 0.04, transform=ax.get_xaxis_transform(),
                 color=RED, lw=0.5, alpha=0.5, label="limit reached (tick)",
             )  # fmt: skip
-        ax.legend(fontsize=6.5, loc="upper right", ncols=2)
+        ax.legend(  # below the axis: over the plot it covered the change words
+            fontsize=6.5, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncols=4, frameon=False
+        )
     else:
         ax.text(0.5, 0.5, "no steps recorded", ha="center", transform=ax.transAxes)
     ax.set_ylim(0, 105)
@@ -470,7 +536,9 @@ def _page_two(
     ax.tick_params(labelsize=7)
     ax.grid(alpha=0.3)
 
-    fig.text(0.06, 0.6, "Safety", fontsize=10, fontweight="bold", va="top")
+    y = 0.6  # the cursor down the page: each block starts where the one above ended
+    fig.text(MARGIN, y, "Safety", fontsize=10, fontweight="bold", va="top")
+    y -= 0.022
     groups = group_events(session.safety_events)
     rows = _events_rows(groups)
     unassisted = without_assistance(session, outcome.duration_s)
@@ -483,34 +551,37 @@ def _page_two(
             if spans
             else ""
         )
-        fig.text(
-            0.06,
-            0.578,
+        sentence = wrap(
             f"{sum(g.count for g in groups)} events, {stopped} of which stopped the robot. "
             f"Without assistance: {duration_words(unassisted['seconds'])} of "
             f"{duration_words(unassisted['of_seconds'])}" + (f" ({causes})." if spans else "."),
-            fontsize=8,
-            va="top",
+            (1.0 - 2 * MARGIN) * PAGE_W_PT,
+            8,
+            max_lines=3,
         )
-        height = 0.02 * (len(rows) + 1)
+        fig.text(MARGIN, y, "\n".join(sentence), fontsize=8, va="top", linespacing=1.3)
+        y -= len(sentence) * 8 * 1.3 / PAGE_H_PT + 0.008
+        height = EVENT_ROW_H * (len(rows) + 1)
         _table(
             fig,
-            (0.06, 0.565 - height, 0.88, height),
+            (MARGIN, y - height, 1.0 - 2 * MARGIN, height),
             ["what happened", "joint", "times", "when (session time)", "robot stopped"],
             rows,
             widths=[0.42, 0.1, 0.1, 0.22, 0.16],
         )
+        y -= height
     else:
-        fig.text(0.06, 0.578, "No safety event.", fontsize=8, va="top")
+        fig.text(MARGIN, y, "No safety event.", fontsize=8, va="top")
+        y -= 0.015
 
-    top = 0.565 - 0.02 * (len(rows) + 1) - 0.05 if rows else 0.53
-    fig.text(0.06, top, "Across sessions", fontsize=10, fontweight="bold", va="top")
+    top = y - 0.03
+    fig.text(MARGIN, top, "Across sessions", fontsize=10, fontweight="bold", va="top")
     everything = [*earlier, outcome]
     dated = [o for o in everything if o.started_at is not None]
     for n, (metric, label) in enumerate(
         (("e_rms_deg", "tracking error (°)"), ("effort_pct", "patient effort (%)"))
     ):
-        ax = fig.add_axes((0.1 + n * 0.46, top - 0.19, 0.36, 0.15))
+        ax = fig.add_axes((0.1 + n * 0.46, top - 0.04 - TREND_H, 0.36, TREND_H))
         shown = False
         for joint in active if metric == "effort_pct" else list(outcome.joints):
             pts = [
@@ -540,28 +611,27 @@ def _page_two(
         if shown:
             ax.legend(fontsize=6, loc="best")
             date_axis(ax, [o.started_at for o in dated if o.started_at is not None])
+            min_span(ax, MIN_SPAN[metric])
         else:
             ax.text(0.5, 0.5, "nothing measured", ha="center", transform=ax.transAxes)
+    caption_y = top - 0.04 - TREND_H - 0.035
     fig.text(
-        0.06,
-        top - 0.225,
+        MARGIN,
+        caption_y,
         "Circled: this session." + ("" if earlier else " First session: no trend yet."),
         fontsize=6.8,
         color=GREY,
     )
 
-    notes_top = top - 0.255
+    notes_top = caption_y - 0.018
     fig.text(0.06, notes_top, "Notes", fontsize=10, fontweight="bold", va="top")
     notes = (session.notes or "").strip() or "No notes."
     if len(notes) > MAX_NOTES_CHARS:
         notes = notes[:MAX_NOTES_CHARS].rstrip() + " … (continued in the technical report)"
-    wrapped: list[str] = []
-    for para in notes.splitlines() or [""]:
-        wrapped += textwrap.wrap(para, 120) or [""]
-    room = max(3, int((notes_top - 0.08) / 0.0135))
-    fig.text(
-        0.06, notes_top - 0.022, "\n".join(wrapped[:room]), fontsize=7.5, va="top", linespacing=1.4
-    )
+    line_h = 7.5 * 1.4 / PAGE_H_PT
+    room = max(1, int((notes_top - 0.022 - FOOTER_TOP) / line_h))
+    wrapped = wrap(notes, (1.0 - 2 * MARGIN) * PAGE_W_PT, 7.5, max_lines=room)
+    fig.text(MARGIN, notes_top - 0.022, "\n".join(wrapped), fontsize=7.5, va="top", linespacing=1.4)
     if session.signed_off_at is not None:
         sign = f"Signed off by {session.signed_off_by} on {when_words(session.signed_off_at)}."
     else:
@@ -571,19 +641,41 @@ def _page_two(
     return fig
 
 
+def date_ticks(dates: Sequence[datetime], most: int = 5) -> list[datetime]:
+    """At most ``most`` days to label, each once: the sessions' own days (midnight), spread
+    evenly, the first and the last kept. A date locator picks hours on a short span and
+    labels each with its day ("23 Dec, 23 Dec, 24 Dec"); a day label belongs to one day."""
+    days = sorted({d.replace(hour=0, minute=0, second=0, microsecond=0) for d in dates})
+    if len(days) <= most:
+        return days
+    picks = np.linspace(0, len(days) - 1, most).round().astype(int)
+    return [days[i] for i in sorted(set(picks.tolist()))]
+
+
 def date_axis(ax: Axes, dates: Sequence[datetime]) -> None:
-    """Dates on the x axis, a day either side when all sessions fall on one day (a single
-    session must not stretch the axis over years)."""
+    """Dates on the x axis, one label per day (:func:`date_ticks`), a day either side when all
+    sessions fall on one day (a single session must not stretch the axis over years)."""
     from datetime import timedelta
 
-    from matplotlib.dates import AutoDateLocator, DateFormatter
+    from matplotlib.dates import date2num
 
     lo, hi = min(dates), max(dates)
     pad = max(timedelta(hours=12), (hi - lo) / 12)
-    lo, hi = lo - pad, hi + pad
-    ax.set_xlim(lo, hi)  # type: ignore[arg-type]
-    ax.xaxis.set_major_locator(AutoDateLocator(minticks=2, maxticks=5))
-    ax.xaxis.set_major_formatter(DateFormatter("%d %b"))
+    ticks = date_ticks(dates)
+    lo, hi = min(lo - pad, ticks[0]), max(hi + pad, ticks[-1] + timedelta(days=1))
+    ax.set_xlim(date2num(lo), date2num(hi))
+    fmt = "%d %b %Y" if ticks[0].year != ticks[-1].year else "%d %b"
+    ax.set_xticks([date2num(t + timedelta(hours=12)) for t in ticks])
+    ax.set_xticklabels([t.strftime(fmt) for t in ticks])
+
+
+def min_span(ax: Axes, span: float) -> None:
+    """Widen the y axis to at least ``span`` around its data (a nearly constant series was
+    stretched over 86.00–86.15 %: noise drawn as a trend)."""
+    lo, hi = ax.get_ylim()
+    if hi - lo < span:
+        mid = (lo + hi) / 2.0
+        ax.set_ylim(mid - span / 2.0, mid + span / 2.0)
 
 
 def figures(db: Session, session_id: int) -> list[Figure]:

@@ -70,6 +70,7 @@ def controller_words(kind: str) -> str:
     what = CONTROLLER_WORDS.get(kind)
     return clinical_name(kind) + (f": {what}" if what else "")
 
+
 UNASSISTED_FROM = frozenset(ROBOT_STOP_KINDS) | {"paused", "link_loss"}
 """Events after which the robot gives no help until a Resume (or the link's return)."""
 

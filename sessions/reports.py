@@ -20,6 +20,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import textwrap
 from collections.abc import Iterator, Sequence
 from datetime import datetime
@@ -32,6 +33,12 @@ from sqlalchemy.orm import Session
 
 from controller.control.names import clinical_name
 from controller.model.conventions import JOINTS, model_rad_to_clinical_deg, model_rate_to_clinical
+from sessions.clinical_units import (
+    INTEGER_FIELDS,
+    LoopClock,
+    clinical_block,
+    clinical_column_names,
+)
 from sessions.formatting import MISSING, format_number
 from sessions.models import StepMetric, TherapySession
 from sessions.outcomes import group_changes, group_events
@@ -169,22 +176,40 @@ def iter_telemetry_csv(db: Session, session_id: int) -> Iterator[str]:
     """The telemetry CSV piece by piece (a header, then one piece per stored chunk): constant
     memory however long the session.
 
+    The stored columns come first, under their recorded names (the counters ``step``,
+    ``tick``, ``subphase`` as integers), then the clinical block of
+    :mod:`sessions.clinical_units` (``t_ns``, ``phase_pct``, ``{joint}_deg`` …): the screen's
+    and the report's units, appended so that readers of the old columns are unaffected.
+
     Raises:
         NotFoundError: no such session (before the first piece).
     """
-    get_session(db, session_id)
+    session = get_session(db, session_id)
     columns = telemetry_columns(db, session_id)
+    joints = present_joints(session.exoskeleton_configuration)
+    extra = clinical_column_names(joints)
+    counters = {columns.index(c) for c in INTEGER_FIELDS if c in columns}
+
+    def cell(i: int, v: float) -> str:
+        if i in counters and math.isfinite(v):
+            return str(int(v))
+        return f"{v:.7g}"
 
     def pieces() -> Iterator[str]:
         buffer = io.StringIO()
         writer = csv.writer(buffer)
-        writer.writerow(columns)
+        writer.writerow([*columns, *extra])
         yield buffer.getvalue()
+        clock = LoopClock()
         for rows in iter_chunks(db, session_id):
+            block = clinical_block(rows, columns, joints, clock)
+            added = [block[name] for name in extra]
             buffer.seek(0)
             buffer.truncate()
-            for row in rows:
-                writer.writerow([f"{v:.7g}" for v in row])
+            for n, row in enumerate(rows.tolist()):
+                stored = [cell(i, v) for i, v in enumerate(row)]
+                clinical = [str(int(added[0][n]))] + [f"{a[n]:.7g}" for a in added[1:]]
+                writer.writerow(stored + clinical)
             yield buffer.getvalue()
 
     return pieces()

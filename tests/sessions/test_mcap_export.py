@@ -159,6 +159,7 @@ def test_the_clinical_channel_speaks_the_screens_units_and_every_field_has_one(
         reader = make_reader(f)
         summary = reader.get_summary()
         assert summary is not None
+
         def described(title: str, props: dict) -> None:
             for name, prop in props.items():
                 assert prop.get("description"), f"{title}.{name} has no description"

@@ -14,8 +14,10 @@ import pypdfium2
 import pypdfium2.raw as pdfium_c
 import pytest
 
+from controller.model.conventions import model_rad_to_clinical_deg
 from controller.runtime.telemetry import PACKED_COLUMNS
 from sessions import reports
+from sessions.clinical_units import clinical_column_names
 from sessions.db import Database
 from sessions.errors import NotFoundError
 from sessions.progress import session_summary
@@ -141,10 +143,20 @@ def test_csv_of_metrics_and_of_raw_telemetry(database: Database, session_id: int
     )  # steps × sub-phases × joints
     assert [float(r["e_rms_deg"]) for r in rows] == [m.e_rms_deg for m in stored]
     table = list(csv.reader(io.StringIO(telemetry.getvalue())))
-    assert tuple(table[0]) == PACKED_COLUMNS
+    width = len(PACKED_COLUMNS)  # the stored columns first, as before, then the clinical block
+    assert tuple(table[0][:width]) == PACKED_COLUMNS
+    assert table[0][width:] == clinical_column_names(("hip", "knee", "ankle"))
     assert n_frames == len(table) - 1 == result.q_rad.size // 3
+    body = np.array([r[:width] for r in table[1:]], dtype=float)
+    np.testing.assert_allclose(body, frames.rows, rtol=1e-6, equal_nan=True)
+    named = list(csv.DictReader(io.StringIO(telemetry.getvalue())))
+    assert all(r["step"].isdigit() and r["tick"].isdigit() and r["t_ns"].isdigit() for r in named)
+    knee = model_rad_to_clinical_deg(frames.joint("q_rad").astype(np.float64))[:, 1]
+    np.testing.assert_allclose([float(r["knee_deg"]) for r in named], knee, rtol=1e-6)
+    tau = [float(r["knee_tau_robot_nm"]) for r in named]  # clinical sign: the knee's flips
+    np.testing.assert_allclose(tau, -frames.joint("tau_robot_nm")[:, 1], rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(
-        np.array(table[1:], dtype=float), frames.rows, rtol=1e-6, equal_nan=True
+        [float(r["phase_pct"]) for r in named], 100.0 * frames.column("phase"), rtol=1e-6
     )
 
 

@@ -600,108 +600,12 @@ def read_csv(path: str | Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def _num(row: Mapping[str, Any], key: str) -> float:
-    v = row.get(key)
-    return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else math.nan
-
-
-def _actuated_mean(row: Mapping[str, Any], prefix: str) -> float:
-    """Mean over the actuated joints of ``prefix.<joint>`` (or ``prefix.<joint>[i]``)."""
-    joints = [j for j in ("hip", "knee", "ankle") if row.get(f"exoskeleton.modes.{j}") == "active"]
-    values = []
-    for j in joints:
-        for key in (f"{prefix}.{j}", f"{prefix}.{j}[0]", f"{prefix}.{j}[1]"):
-            v = _num(row, key)
-            if math.isfinite(v):
-                values.append(v)
-    return float(np.mean(values)) if values else math.nan
-
-
 def write_summary_pdf(rows: Sequence[Mapping[str, Any]], path: str | Path) -> int:
-    """``summary.pdf``: E_RMS against robot torque per controller (as seed 002 Table 10 sets
-    tracking against assistance) and robot stiffness against the patient's stiffness (as
-    Tables 7-8 set the optimal K_r against the estimated impairment), then a table of means
-    per controller and preset. Returns the page count."""
-    import matplotlib
+    """``summary.pdf`` (:mod:`controller.sim.study_summary`): distinct runs, grouped by
+    controller, participation, weights and preset. Returns the page count."""
+    from controller.sim.study_summary import write_summary_pdf as write
 
-    matplotlib.use("Agg")
-    from matplotlib.backends.backend_pdf import PdfPages
-    from matplotlib.figure import Figure
-
-    ok = [r for r in rows if not r.get("error")]
-    kinds = sorted({str(r.get("controller", "")) for r in ok})
-    markers = dict(zip(kinds, itertools.cycle("os^Dv<>pP*"), strict=False))
-    pages = 0
-    with PdfPages(str(path)) as pdf:
-        fig = Figure(figsize=(11.0, 5.0))
-        ax1, ax2 = fig.subplots(1, 2)
-        for kind in kinds:
-            mine = [r for r in ok if str(r.get("controller", "")) == kind]
-            ax1.scatter(
-                [_num(r, "metrics.tau_robot_rms_nm") for r in mine],
-                [_num(r, "metrics.e_rms_deg") for r in mine],
-                label=kind,
-                marker=markers[kind],
-                alpha=0.7,
-            )
-            ax2.scatter(
-                [_actuated_mean(r, "patient_stiffness_mean_nm_per_rad") for r in mine],
-                [_actuated_mean(r, "robot_stiffness_mean_nm_per_rad") for r in mine],
-                label=kind,
-                marker=markers[kind],
-                alpha=0.7,
-            )
-        ax1.set_xlabel("robot torque RMS, actuated joints (N·m)")
-        ax1.set_ylabel("E_RMS, actuated joints (deg)")
-        ax1.set_title("tracking against assistance (seed 002 Table 10)")
-        ax2.set_xlabel("patient stiffness, mean of actuated joints (N·m/rad)\n← more impaired")
-        ax2.set_ylabel("robot stiffness, mean (N·m/rad)")
-        ax2.set_title("assistance against impairment (Tables 7-8)")
-        for ax in (ax1, ax2):
-            ax.grid(True, alpha=0.3)
-            if kinds:
-                ax.legend(title="controller")
-        failed = len(rows) - len(ok)
-        fig.suptitle(
-            f"cohort study: {len(rows)} runs" + (f", {failed} failed" if failed else ""),
-        )
-        fig.tight_layout()
-        pdf.savefig(fig)
-        pages += 1
-        fig = Figure(figsize=(11.0, 8.5))
-        ax = fig.subplots()
-        ax.axis("off")
-        groups: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
-        for r in ok:
-            groups.setdefault((str(r.get("controller", "")), str(r.get("preset", ""))), []).append(
-                r
-            )
-        header = ["controller", "preset", "runs", "E_RMS (deg)", "τ_robot RMS (N·m)", "K_robot"]
-        cells = []
-        for (kind, preset), mine in sorted(groups.items()):
-            cells.append(
-                [
-                    kind,
-                    preset,
-                    str(len(mine)),
-                    f"{np.nanmean([_num(r, 'metrics.e_rms_deg') for r in mine]):.3f}",
-                    f"{np.nanmean([_num(r, 'metrics.tau_robot_rms_nm') for r in mine]):.3f}",
-                    _fmt_mean([_actuated_mean(r, "robot_stiffness_mean_nm_per_rad") for r in mine]),
-                ]
-            )
-        if cells:
-            table = ax.table(cellText=cells[:40], colLabels=header, loc="upper center")
-            table.auto_set_font_size(False)
-            table.set_fontsize(8)
-        ax.set_title("means per controller and preset (last steps of each run)")
-        pdf.savefig(fig)
-        pages += 1
-    return pages
-
-
-def _fmt_mean(values: Sequence[float]) -> str:
-    finite = [v for v in values if math.isfinite(v)]
-    return f"{np.mean(finite):.1f}" if finite else "—"
+    return write(rows, path, [a.column for a in AXES])
 
 
 @dataclass(frozen=True, slots=True)

@@ -236,3 +236,40 @@ def test_the_property_grid_runs_on_the_same_engine_locally_and_on_dask() -> None
     local = run_grid(points, steps=LAST_STEPS, workers=1)
     dask = run_grid(points, steps=LAST_STEPS, workers=1, executor="dask")
     assert local and local == dask
+
+
+def test_the_summary_keeps_apart_what_it_would_pool_and_counts_a_run_once(tmp_path: Path) -> None:
+    """fixed under two β is one run, not two; active and passive, and each β of the MPC, are
+    separate lines of the table; K_robot has its unit; the plots' legends name the presets,
+    the participation and each β (read back from the PDF's text)."""
+    from pypdf import PdfReader
+
+    from controller.sim.cohort import AXES
+    from controller.sim.study_summary import distinct_runs, group_key
+
+    doc = {
+        "steps": 2,
+        "seeds": [1],
+        "presets": ["mild", "severe"],
+        "participation": ["active", "passive"],
+        "controllers": ["fixed", "mpc"],
+        "beta": [0.5, 2.0],
+    }
+    rows = run_study(parse_grid(doc))
+    assert len(rows) == 16
+    runs, duplicates = distinct_runs(rows, [a.column for a in AXES])
+    assert (len(runs), duplicates) == (12, 4)  # fixed × 2 presets × 2 participations: once
+    groups = {group_key(r) for r in runs}
+    assert len(groups) == 12
+    assert {g[1] for g in groups} == {"active", "passive"}
+    assert {g[3] for g in groups if g[0] == "mpc"} == {"0.5", "2"}
+    files = write_study(rows, tmp_path)
+    pages = [p.extract_text() for p in PdfReader(files.pdf).pages]
+    assert len(pages) == 2
+    assert "12 distinct runs (4 duplicate rows counted once)" in pages[0]
+    assert "preset mild" in pages[0] and "preset severe" in pages[0]
+    assert "passive (hollow)" in pages[0] and "β 0.5" in pages[0] and "β 2" in pages[0]
+    table = pages[1]
+    assert "K_robot (N·m/rad)" in table and "participation" in table
+    assert table.count("fixed support [fixed]") == 4  # 2 presets × 2 participations
+    assert table.count("assist-as-needed (MPC) [mpc]") == 8  # × 2 β

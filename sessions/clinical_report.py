@@ -173,7 +173,14 @@ def _page(title: str, subtitle: str) -> Figure:
 
     fig = Figure(figsize=A4)
     fig.text(0.06, 0.965, title, fontsize=15, fontweight="bold", va="top")
-    fig.text(0.06, 0.94, subtitle, fontsize=9, color=GREY, va="top")
+    fig.text(
+        0.06,
+        0.94,
+        fit(subtitle, (1.0 - 2 * MARGIN) * PAGE_W_PT, 9),
+        fontsize=9,
+        color=GREY,
+        va="top",
+    )
     return fig
 
 

@@ -195,6 +195,10 @@ def test_live_view_summary_signoff_report_repeat_compare_discard(
     expect(table).to_contain_text(f"Session {second}")
     expect(table).to_contain_text(f"Session {first}")
     expect(table).to_contain_text("knee tracking error")
+    compared = page.evaluate(
+        """() => Object.fromEntries([...document.querySelectorAll('[data-testid="compare-table"] tbody tr')]
+             .map((tr) => [tr.cells[0].textContent, tr.cells[1].textContent]))"""
+    )  # this session's column
 
     # discard a session that never started
     page.click(tid("session-create"))
@@ -219,6 +223,18 @@ def test_live_view_summary_signoff_report_repeat_compare_discard(
     expect(changes).to_contain_text(re.compile("[▲▼=]"))
     expect(changes).to_contain_text("°")
     assert page.locator(f"{tid('progress-changes')} tr").count() <= 12
+    # one name per controller, and the same figures as Compare for the same session
+    shown = page.evaluate(
+        """(sid) => { const t = document.querySelector('[data-testid="progress-table"]');
+             const heads = [...t.tHead.rows[0].cells].map((c) => c.textContent);
+             const row = [...t.tBodies[0].rows].find((r) => r.cells[0].textContent === String(sid));
+             return Object.fromEntries(heads.map((h, i) => [h, row.cells[i].textContent])); }""",
+        second,
+    )
+    assert shown["Help"] == "assist-as-needed (MPC)", shown
+    for joint in ("knee", "ankle"):
+        assert shown[f"{joint} tracking error (°)"] + " °" == compared[f"{joint} tracking error"]
+    assert shown["knee patient effort (%)"] + " %" == compared["knee patient effort"]
     page.screenshot(path=str(live_server.log_path.parent / "progress-1280x800.png"))
     assert not page.foreign  # type: ignore[attr-defined]
     page.context.close()

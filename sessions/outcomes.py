@@ -34,6 +34,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from controller.control.base import STIFFNESS_CEILING_NM_PER_RAD
+from controller.control.names import clinical_name
 from controller.runtime.alarms import (
     CLEAR_KINDS,
     EVENT_WORDS,
@@ -43,17 +44,32 @@ from controller.runtime.alarms import (
 )
 from sessions.formatting import MISSING, format_number
 from sessions.models import ParameterChange, SafetyEvent, TherapySession
-from sessions.progress import JointSeries, active_joints, present_joints, step_series
+from sessions.progress import (
+    JointSeries,
+    active_joints,
+    effort_share_pct,
+    present_joints,
+    step_series,
+    summarize_series,
+)
 from sessions.repository import get_session
 
 CONTROLLER_WORDS = {
-    "transparent": "transparent: the robot follows the leg and gives no help",
-    "fixed": "fixed help: the robot pulls towards the normal pattern with a constant stiffness",
-    "optimal": "assist-as-needed, adjusted after every step",
-    "mpc": "assist-as-needed, adjusted continuously (every 5 ms)",
+    "transparent": "the robot follows the leg and gives no help",
+    "fixed": "the robot pulls towards the normal pattern with a constant stiffness",
+    "optimal": "the least help that keeps the leg on the pattern, adjusted after every step",
+    "mpc": "the least help that keeps the leg on the pattern, adjusted every 5 ms",
     "oscillator": "hip assistance timed by the patient's own rhythm",
 }
-"""A controller kind as a therapist would say it."""
+"""What each controller does, after its one name (:func:`controller_words`)."""
+
+
+def controller_words(kind: str) -> str:
+    """``"assist-as-needed (MPC): the least help …"``: the kind's clinical name
+    (:mod:`controller.control.names`), then what it does."""
+    what = CONTROLLER_WORDS.get(kind)
+    return clinical_name(kind) + (f": {what}" if what else "")
+
 
 UNASSISTED_FROM = frozenset(ROBOT_STOP_KINDS) | {"paused", "link_loss"}
 """Events after which the robot gives no help until a Resume (or the link's return)."""
@@ -64,12 +80,6 @@ GROUP_GAP_S = 5.0
 
 def _finite(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
-
-
-def _rms_mean(values: np.ndarray) -> float | None:
-    """The session's RMS from per-step RMS values: ``sqrt(mean(rms²))`` over finite steps."""
-    finite = values[np.isfinite(values)]
-    return float(np.sqrt(np.mean(finite * finite))) if finite.size else None
 
 
 def default_stiffness_ceiling() -> float:
@@ -93,14 +103,6 @@ def ceiling_of_params(params: Mapping[str, Any] | None) -> float:
     except (TypeError, ValueError):
         value = fallback
     return value if value > 0 else fallback
-
-
-def effort_share_pct(tau_user_rms: float | None, tau_robot_rms: float | None) -> float | None:
-    """The patient's share of the joint torque, %; None where either is unknown or both 0."""
-    if tau_user_rms is None or tau_robot_rms is None:
-        return None
-    total = abs(tau_user_rms) + abs(tau_robot_rms)
-    return None if total <= 0.0 else 100.0 * abs(tau_user_rms) / total
 
 
 @dataclass(frozen=True, slots=True)
@@ -153,6 +155,7 @@ class SessionOutcome:
             "session_id": self.session_id,
             "state": self.state,
             "controller_kind": self.controller_kind,
+            "controller_name": clinical_name(self.controller_kind),
             "started_at": None if self.started_at is None else self.started_at.isoformat(),
             "ended_at": None if self.ended_at is None else self.ended_at.isoformat(),
             "duration_s": self.duration_s,
@@ -199,14 +202,15 @@ def session_outcome(
         s = series.get(joint)
         if s is None:
             continue
-        user, robot = _rms_mean(s.tau_user_rms_nm), _rms_mean(s.tau_robot_rms_nm)
+        figures = summarize_series(s)
+        user, robot = figures.tau_user_rms_nm, figures.tau_robot_rms_nm
         actuated = joint in active
         k = s.robot_stiffness_nm_per_rad[np.isfinite(s.robot_stiffness_nm_per_rad)]
         effort = effort_share_pct(user, robot) if actuated else None
         joints[joint] = JointOutcome(
             joint=joint,
             actuated=actuated,
-            e_rms_deg=_rms_mean(s.e_rms_deg),
+            e_rms_deg=figures.e_rms_deg,
             tau_user_rms_nm=user,
             tau_robot_rms_nm=robot if actuated else None,
             effort_pct=effort,
@@ -527,7 +531,7 @@ def settings_in_words(session: TherapySession) -> list[str]:
     for joint in present_joints(session.exoskeleton_configuration):
         modes["active" if joint in active else "passive"].append(joint)
     lines = [
-        f"Help: {CONTROLLER_WORDS.get(session.controller_kind, session.controller_kind)}.",
+        f"Help: {controller_words(session.controller_kind)}.",
         "Exoskeleton: "
         + (", ".join(modes["active"]) or "no joint")
         + " driven"

@@ -20,6 +20,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import textwrap
 from collections.abc import Iterator, Sequence
 from datetime import datetime
@@ -30,7 +31,14 @@ import numpy as np
 from numpy.typing import NDArray
 from sqlalchemy.orm import Session
 
+from controller.control.names import clinical_name
 from controller.model.conventions import JOINTS, model_rad_to_clinical_deg, model_rate_to_clinical
+from sessions.clinical_units import (
+    INTEGER_FIELDS,
+    LoopClock,
+    clinical_block,
+    clinical_column_names,
+)
 from sessions.formatting import MISSING, format_number
 from sessions.models import StepMetric, TherapySession
 from sessions.outcomes import group_changes, group_events
@@ -99,6 +107,7 @@ def summary(db: Session, session_id: int, *, identifiable: bool = False) -> dict
             "exoskeleton_configuration": session.exoskeleton_configuration,
             "active_joints": list(active_joints(session.exoskeleton_configuration)),
             "controller_kind": session.controller_kind,
+            "controller_name": clinical_name(session.controller_kind),
             "controller_params": session.controller_params,
             "preset": session.preset,
             "scenario": session.scenario,
@@ -167,22 +176,40 @@ def iter_telemetry_csv(db: Session, session_id: int) -> Iterator[str]:
     """The telemetry CSV piece by piece (a header, then one piece per stored chunk): constant
     memory however long the session.
 
+    The stored columns come first, under their recorded names (the counters ``step``,
+    ``tick``, ``subphase`` as integers), then the clinical block of
+    :mod:`sessions.clinical_units` (``t_ns``, ``phase_pct``, ``{joint}_deg`` …): the screen's
+    and the report's units, appended so that readers of the old columns are unaffected.
+
     Raises:
         NotFoundError: no such session (before the first piece).
     """
-    get_session(db, session_id)
+    session = get_session(db, session_id)
     columns = telemetry_columns(db, session_id)
+    joints = present_joints(session.exoskeleton_configuration)
+    extra = clinical_column_names(joints)
+    counters = {columns.index(c) for c in INTEGER_FIELDS if c in columns}
+
+    def cell(i: int, v: float) -> str:
+        if i in counters and math.isfinite(v):
+            return str(int(v))
+        return f"{v:.7g}"
 
     def pieces() -> Iterator[str]:
         buffer = io.StringIO()
         writer = csv.writer(buffer)
-        writer.writerow(columns)
+        writer.writerow([*columns, *extra])
         yield buffer.getvalue()
+        clock = LoopClock()
         for rows in iter_chunks(db, session_id):
+            block = clinical_block(rows, columns, joints, clock)
+            added = [block[name] for name in extra]
             buffer.seek(0)
             buffer.truncate()
-            for row in rows:
-                writer.writerow([f"{v:.7g}" for v in row])
+            for n, row in enumerate(rows.tolist()):
+                stored = [cell(i, v) for i, v in enumerate(row)]
+                clinical = [str(int(added[0][n]))] + [f"{a[n]:.7g}" for a in added[1:]]
+                writer.writerow(stored + clinical)
             yield buffer.getvalue()
 
     return pieces()
@@ -274,7 +301,8 @@ def _summary_page(info: dict[str, Any]) -> Figure:
         f"Started: {_when(s['started_at'])}    Ended: {_when(s['ended_at'])}",
         f"Plant: {s['plant']}    Exoskeleton: {s['exoskeleton_configuration']} (active: {', '.join(s['active_joints'])})",
         *textwrap.wrap(
-            f"Controller: {s['controller_kind']} {json.dumps(s['controller_params'])}",
+            f"Controller: {s['controller_name']} ({s['controller_kind']}) "
+            f"{json.dumps(s['controller_params'])}",
             95,
             subsequent_indent="    ",
         ),

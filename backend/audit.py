@@ -29,16 +29,27 @@ from sqlalchemy.orm import Session
 from backend.estop import AuditWriter
 from backend.throttle import NameUnderAttack
 from sessions.db import Database
-from sessions.models import AuditRecord
+from sessions.repository import add_audit_record
 
 LOG = logging.getLogger(__name__)
 READ_REPEAT_S = 600.0
 """How long one reader's further reads of the same thing of one session add no row, s."""
 
-ACCOUNT_ACTIONS = ("user_add", "user_role", "user_disable", "user_enable", "user_password")
-"""The account changes on record (``subject``: ``user NAME``)."""
+ACCOUNT_ACTIONS = (
+    "user_add",
+    "user_role",
+    "user_disable",
+    "user_enable",
+    "user_password",
+    "user_sites",
+)
+"""The account changes on record (``subject``: ``user NAME``; ``user_sites``: the
+memberships ``from`` → ``to``), through the API and the command line alike."""
+SITE_ACTIONS = ("site_add",)
+"""Site changes on record (``subject``: ``site NAME``)."""
 READ_ACTION = "read"
-"""A read of a patient's data (``subject``: ``session ID``, ``details.what``: which file)."""
+"""A read of a patient's data (``subject``: ``session ID`` or ``patient ID``, ``details.what``:
+which file or view)."""
 ATTACK_ACTION = "login_attack"
 """A user name that keeps failing to log in (``subject``: ``user NAME``)."""
 
@@ -47,7 +58,7 @@ def record(
     db: Session, actor: str, action: str, subject: str, details: dict[str, Any] | None = None
 ) -> None:
     """Add one audit row inside the caller's transaction (committed with its change)."""
-    db.add(AuditRecord(actor=actor, action=action, subject=subject[:64], details=details or {}))
+    add_audit_record(db, actor, action, subject, details)
 
 
 def report_attack(database: Database, attack: NameUnderAttack, address: str) -> None:
@@ -89,14 +100,21 @@ class ReadLog:
         self.audit = audit
         self.repeat_s = repeat_s
         self._clock = clock
-        self._seen: dict[tuple[str, str, int], float] = {}
+        self._seen: dict[tuple[str, str, str], float] = {}
         self._lock = threading.Lock()
 
     def read(self, actor: str, what: str, session_id: int) -> bool:
         """Record that ``actor`` read ``what`` of session ``session_id`` (False: recorded
         within ``repeat_s`` already); the row is queued, never waited for."""
+        return self._read(actor, what, f"session {session_id}")
+
+    def read_patient(self, actor: str, what: str, patient_id: int) -> bool:
+        """Record that ``actor`` read ``what`` (the record, the progress) of a patient."""
+        return self._read(actor, what, f"patient {patient_id}")
+
+    def _read(self, actor: str, what: str, subject: str) -> bool:
         now = self._clock()
-        key = (actor, what, session_id)
+        key = (actor, what, subject)
         with self._lock:
             last = self._seen.get(key)
             if last is not None and now - last < self.repeat_s:
@@ -104,7 +122,7 @@ class ReadLog:
             self._seen[key] = now
             if len(self._seen) > 50_000:
                 self._seen = {k: t for k, t in self._seen.items() if now - t < self.repeat_s}
-        self.audit.submit(actor, READ_ACTION, f"session {session_id}", {"what": what})
+        self.audit.submit(actor, READ_ACTION, subject, {"what": what})
         return True
 
 

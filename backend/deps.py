@@ -2,7 +2,10 @@
 
 The store (the database, a write transaction, or a read session), the session manager, the
 settings, the account cache, a session's id in the path, and the caller holding the right a route needs (checked
-by :mod:`backend.security`). Each reads what :func:`backend.app.create_app` put on
+by :mod:`backend.security`). The caller's sites bound every per-patient route here, once:
+:data:`VisibleSession` and :data:`VisiblePatient` resolve a path's id for the caller and answer
+404 for one of a site they are not in (:mod:`backend.scope`); :data:`Scoped` is the caller's
+scope for lists and creations. Each reads what :func:`backend.app.create_app` put on
 ``app.state``; none adds a parameter to the OpenAPI schema besides the path's id.
 """
 
@@ -11,11 +14,12 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import Annotated
 
-from fastapi import Depends, Path, Request
+from fastapi import Depends, HTTPException, Path, Request, status
 from sqlalchemy.orm import Session
 
 from backend.accounts import AccountCache
 from backend.manager import SessionManager
+from backend.scope import Scope, scope_of, visible_patient, visible_session
 from backend.security import Principal, current_principal, require, signed_principal
 from backend.settings import Settings
 from sessions.db import Database
@@ -68,3 +72,45 @@ SignedUser = Annotated[Principal, Depends(signed_principal)]
 Therapist = Annotated[Principal, Depends(require("therapist"))]
 Researcher = Annotated[Principal, Depends(require("researcher"))]
 Admin = Annotated[Principal, Depends(require("admin"))]
+
+
+def _scope(principal: CurrentUser, database: Store) -> Scope:
+    with database.session() as db:
+        return scope_of(db, principal)
+
+
+Scoped = Annotated[Scope, Depends(_scope)]
+"""The caller's sites (what lists filter by, where a new patient may go)."""
+PatientId = Annotated[int, Path(ge=1, le=2**31 - 1, description="A patient's id")]
+
+
+def _visible_session(session_id: SessionId, scope: Scoped, database: Store) -> int:
+    with database.session() as db:
+        visible_session(db, scope, session_id)
+    return session_id
+
+
+def _visible_patient(patient_id: PatientId, scope: Scoped, database: Store) -> int:
+    with database.session() as db:
+        visible_patient(db, scope, patient_id)
+    return patient_id
+
+
+VisibleSession = Annotated[int, Depends(_visible_session)]
+"""A session's id in the path, of a patient the caller may see (404 otherwise, as unknown)."""
+VisiblePatient = Annotated[int, Depends(_visible_patient)]
+"""A patient's id in the path, of one of the caller's sites (404 otherwise, as unknown)."""
+
+
+def _user_manager(scope: Scoped) -> Scope:
+    if not scope.manages_users:
+        raise HTTPException(
+            status.HTTP_403_FORBIDDEN,
+            detail=f"role {scope.principal.role!r} may not do this: it needs the admin right "
+            "(the global admin, or a site's admin)",
+        )
+    return scope
+
+
+UserManager = Annotated[Scope, Depends(_user_manager)]
+"""The global admin or a site admin: manages users (a site admin, her sites' only)."""

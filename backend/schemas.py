@@ -100,12 +100,17 @@ class Token(BaseModel):
 class Me(BaseModel):
     username: str
     role: str
+    sites: dict[str, str] = {}
+    """The caller's sites, each with what the membership adds (member, therapist, admin)."""
 
 
 class UserIn(_Body):
     username: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.@-]+$")]
     role: Annotated[str, OneOf(("therapist", "researcher", "admin"))]
     password: Annotated[str, Field(min_length=8, max_length=256)]
+    sites: list[Annotated[str, Field(min_length=1, max_length=64)]] | None = None
+    """The user's sites (membership ``member``); default the only site there is, or the
+    creating site admin's only site."""
 
 
 class UserOut(BaseModel):
@@ -113,6 +118,29 @@ class UserOut(BaseModel):
     username: str
     role: str
     created_at: datetime
+    sites: dict[str, str] = {}
+    """Site name → what the membership adds there (member, therapist, admin)."""
+
+
+class SiteIn(_Body):
+    name: Annotated[
+        str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+    ]
+
+
+class SiteOut(BaseModel):
+    id: int
+    name: str
+    created_at: datetime
+    members: int
+    patients: int
+
+
+class MembershipIn(_Body):
+    """One site of a user, with what the membership adds there."""
+
+    site: Annotated[str, Field(min_length=1, max_length=64)]
+    role: Annotated[str, OneOf(("member", "therapist", "admin"))] = "member"
 
 
 class PasswordIn(BaseModel):
@@ -149,6 +177,8 @@ class PatientIn(_Body):
     mass_kg: Annotated[float, Range(10.0, 300.0, "kg")] | None = None
     affected_side: Annotated[str, OneOf(SIDES)] = "none"
     notes: Annotated[str, Field(max_length=MAX_NOTES_CHARS)] = ""
+    site: Annotated[str, Field(min_length=1, max_length=64)] | None = None
+    """The patient's site; default the creator's only site."""
 
 
 class PatientPatch(_Body):
@@ -167,7 +197,9 @@ class PatientOut(BaseModel):
     mass_kg: float | None
     affected_side: str
     notes: str
+    """Empty for a researcher who is not a therapist member of the patient's site."""
     created_at: datetime
+    site: str = ""
 
 
 class ControllerIn(BaseModel):

@@ -27,6 +27,9 @@ token in the URL) or, for scripts, ``?token=…``. A browser's ``Origin`` must b
 own or one of ``EXOTUTOR_ALLOWED_ORIGINS``. The token is checked again about once a second:
 a logout, a password change or a disabled account closes the socket with 4401.
 
+Sites: a session of a patient of a site the caller is not in closes with 4404, as an unknown
+one (:mod:`backend.scope`); opening a socket is recorded as a read of the patient's data.
+
 Close codes: 4401 bad, missing or revoked token, 4403 foreign origin, 4404 unknown session,
 4409 session not running, 4422 bad query parameter, 4429 too many sockets of this user.
 """
@@ -48,8 +51,10 @@ from backend.estop import EStopPress, SentPress
 from backend.frames import FrameContext, decimate, frame_json
 from backend.manager import SessionManager
 from backend.runtime import SessionRuntime
+from backend.scope import scope_of, visible_session
 from backend.security import Principal, read_token
 from controller.errors import ExotutorError
+from sessions.errors import NotFoundError
 
 LOG = logging.getLogger(__name__)
 router = APIRouter()
@@ -306,6 +311,17 @@ def origin_allowed(ws: WebSocket, allowed: list[str]) -> bool:
     return origin in own or origin in allowed
 
 
+def _visible(app: Any, principal: Principal, session_id: int) -> bool:
+    """Whether the caller may see the session (:mod:`backend.scope`): one of another site's
+    patients is closed with 4404, as an unknown one."""
+    with app.state.database.session() as db:
+        try:
+            visible_session(db, scope_of(db, principal), session_id)
+        except NotFoundError:
+            return False
+    return True
+
+
 def _open_sockets(app: Any) -> dict[int, int]:
     counts: dict[int, int] | None = getattr(app.state, "open_sockets", None)
     if counts is None:
@@ -354,6 +370,9 @@ async def telemetry(ws: WebSocket, session_id: int) -> None:
     except ValueError as err:
         await ws.close(code=4422, reason=str(err)[:120])
         return
+    if not await asyncio.to_thread(_visible, app, principal, session_id):
+        await ws.close(code=4404, reason=f"session {session_id} does not exist")
+        return
     runtime = manager.runtime(session_id)
     if runtime is None:
         try:
@@ -363,6 +382,7 @@ async def telemetry(ws: WebSocket, session_id: int) -> None:
             return
         await ws.close(code=4409, reason=f"session {session_id} is not running")
         return
+    app.state.read_log.read(principal.username, "telemetry socket", session_id)
     conn = _Connection(ws, manager, runtime, principal, rate_hz, batch, fmt == "msgpack")
     client_id = manager.presence.connect(session_id, principal, device) if control else None
     conn.client_id = client_id

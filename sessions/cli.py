@@ -9,7 +9,10 @@
 * ``exotutor progress PATIENT_CODE [--json]``
 * ``exotutor patients add|list|delete``, ``exotutor sessions list|simulate``
 * ``exotutor db info|upgrade``
-* ``exotutor users add NAME --role therapist|researcher|admin [--password-stdin]``, ``users list``
+* ``exotutor users add NAME --role therapist|researcher|admin [--site SITE]… [--password-stdin]``,
+  ``users list``, ``users disable|enable|passwd NAME``, ``users role NAME --role R`` (every
+  change audited, the actor being the operating-system user)
+* ``exotutor sites add|list`` and ``users sites``: :mod:`sessions.sites_cli`
 """
 
 import getpass
@@ -25,13 +28,15 @@ from rich.console import Console
 
 from controller.cli._app import ERR_CONSOLE, fail
 from controller.errors import ExotutorError
+from sessions import sites_cli
+from sessions.sites_cli import SiteOption, cli_actor, parse_membership
 
 if TYPE_CHECKING:
     from sessions.db import Database
 
 
 @contextmanager
-def _store() -> Iterator["Database"]:
+def store() -> Iterator["Database"]:
     """The store as the application opens it (migrated, dead sessions marked); errors exit 2."""
     from sqlalchemy.exc import SQLAlchemyError
 
@@ -104,7 +109,7 @@ def report(
             )
     except ExotutorError as err:
         raise fail(err) from None
-    with _store() as database, database.session() as db:
+    with store() as database, database.session() as db:
         try:
             get_session(db, session_id)  # before any file is created
             if format == "pdf":
@@ -150,7 +155,7 @@ def export(
             StoreConfigError(f"--format {format!r}: allowed values are {', '.join(EXPORT_FORMATS)}")
         )
     path = out or Path(f"session-{session_id}.{format}")
-    with _store() as database, database.session() as db:
+    with store() as database, database.session() as db:
         try:
             get_session(db, session_id)  # before any file is created
             with ERR_CONSOLE.status("writing MCAP"):
@@ -192,7 +197,7 @@ def replay(
 
     from sessions.replay import plan_replay, plot_replay, run_replay
 
-    with _store() as database, database.session() as db:
+    with store() as database, database.session() as db:
         try:
             plan = plan_replay(db, session_id, alpha=alpha, beta=beta, controller=controller)
         except ExotutorError as err:
@@ -247,7 +252,7 @@ def progress(
     from sessions.progress import patient_progress
     from sessions.repository import get_patient
 
-    with _store() as database, database.session() as db:
+    with store() as database, database.session() as db:
         try:
             result = patient_progress(db, get_patient(db, patient))
         except ExotutorError as err:
@@ -301,16 +306,21 @@ def patients_add(
     notes: Annotated[str, typer.Option(help="Impairment notes.")] = "",
     height: Annotated[float | None, typer.Option(help="Height, m.")] = None,
     mass: Annotated[float | None, typer.Option(help="Mass, kg.")] = None,
+    site: Annotated[
+        str | None, typer.Option(help="The patient's site (default: the only site there is).")
+    ] = None,
 ) -> None:
-    """Add a patient."""
+    """Add a patient to a site."""
     from sessions.repository import create_patient
+    from sessions.sites import get_site
 
-    with _store() as database:
+    with store() as database:
         try:
             with database.transaction() as db:
                 p = create_patient(
                     db,
                     code,
+                    site_id=None if site is None else get_site(db, site, "--site").id,
                     birth_year=birth_year,
                     affected_side=side,
                     impairment_notes=notes,
@@ -330,7 +340,7 @@ def patients_list() -> None:
 
     from sessions.models import Patient
 
-    with _store() as database, database.session() as db:
+    with store() as database, database.session() as db:
         table = Table()
         for col in ("code", "sessions", "since"):
             table.add_column(col)
@@ -360,7 +370,7 @@ def patients_delete(
         confirm = typer.prompt(
             f"This deletes patient {code} and all their sessions. Type the code to confirm"
         )
-    with _store() as database:
+    with store() as database:
         try:
             with database.transaction() as db:
                 record = delete_patient(db, code, confirm=confirm, actor=actor or getpass.getuser())
@@ -378,7 +388,7 @@ def sessions_list(
 
     from sessions.repository import get_patient, list_sessions
 
-    with _store() as database, database.session() as db:
+    with store() as database, database.session() as db:
         try:
             rows = list_sessions(db, get_patient(db, patient) if patient else None)
         except ExotutorError as err:
@@ -417,7 +427,7 @@ def sessions_simulate(
     overrides: dict[str, object] = {
         k: v for k, v in (("steps", steps), ("seed", seed)) if v is not None
     }
-    with _store() as database:
+    with store() as database:
         try:
             sc = load_scenario(scenario, overrides)
             controller = sc.make_controller()
@@ -443,7 +453,7 @@ def db_info() -> None:
     """Where the database is and which schema revision it has."""
     from sessions.db import current_revision, data_dir, head_revision
 
-    with _store() as database:
+    with store() as database:
         typer.echo(f"url: {_safe_url(database)}")
         typer.echo(f"data directory (default SQLite): {data_dir()}")
         typer.echo(f"revision: {current_revision(database.engine)} (newest: {head_revision()})")
@@ -453,7 +463,7 @@ def db_upgrade() -> None:
     """Upgrade the database to the newest schema (also done at every start)."""
     from sessions.db import current_revision
 
-    with _store() as database:
+    with store() as database:
         typer.echo(f"{_safe_url(database)} is at revision {current_revision(database.engine)}")
 
 
@@ -475,35 +485,58 @@ def users_add(
     password_stdin: Annotated[
         bool, typer.Option("--password-stdin", help="Read the password from standard input.")
     ] = False,
+    site: SiteOption = None,
 ) -> None:
-    """Add a user; the password is asked for (twice) or read from standard input."""
-    from sessions.repository import create_user
+    """Add a user to one or more sites (default: the only site there is); the password is
+    asked for (twice) or read from standard input."""
+    from sessions.repository import add_audit_record, create_user
+    from sessions.sites import default_site, set_memberships
 
     password = _read_password(password_stdin, "password: ")
-    with _store() as database:
+    with store() as database:
         try:
             with database.transaction() as db:
+                sites = [parse_membership(s) for s in site or []] or [
+                    (default_site(db, field="--site").name, "member")
+                ]
                 user = create_user(db, name, role, password)
+                set_memberships(db, user, dict(sites))
                 user_id = user.id
+                actor = cli_actor()
+                add_audit_record(
+                    db, actor, "user_add", f"user {name}", {"user_id": user_id, "role": role}
+                )
+                add_audit_record(
+                    db, actor, "user_sites", f"user {name}", {"from": {}, "to": dict(sites)}
+                )
         except ExotutorError as err:
             raise fail(err) from None
-    ERR_CONSOLE.print(f"user {name!r} ({role}) added with id {user_id}", highlight=False)
+    where = ", ".join(s for s, _ in sites)
+    ERR_CONSOLE.print(f"user {name!r} ({role}) added with id {user_id} to {where}", highlight=False)
 
 
-def _update_account(name: str, done: str, **changes: object) -> None:
+def _update_account(name: str, done: str, action: str, **changes: object) -> None:
+    """Change an account (its tokens are revoked) with an audit row of ``action``."""
     from sqlalchemy import select
 
     from sessions.errors import NotFoundError
     from sessions.models import User
-    from sessions.repository import update_account
+    from sessions.repository import add_audit_record, update_account
 
-    with _store() as database:
+    with store() as database:
         try:
             with database.transaction() as db:
                 user = db.scalar(select(User).where(User.username == name))
                 if user is None:
                     raise NotFoundError(f"user {name!r} does not exist")
+                before = (user.role, bool(user.disabled))
                 update_account(db, user, **changes)  # type: ignore[arg-type]
+                details: dict[str, object] = {"user_id": user.id}
+                if "role" in changes:
+                    details |= {"from": before[0], "to": user.role}
+                if "disabled" in changes:
+                    details |= {"was_disabled": before[1], "disabled": bool(user.disabled)}
+                add_audit_record(db, cli_actor(), action, f"user {name}", details)
         except ExotutorError as err:
             raise fail(err) from None
     ERR_CONSOLE.print(f"user {name!r} {done}; their tokens are revoked", highlight=False)
@@ -514,12 +547,12 @@ UserName = Annotated[str, typer.Argument(help="The user's log-in name.")]
 
 def users_disable(name: UserName) -> None:
     """Disable an account: no more logins; a running server ends its sessions within 1 s."""
-    _update_account(name, "disabled", disabled=True)
+    _update_account(name, "disabled", "user_disable", disabled=True)
 
 
 def users_enable(name: UserName) -> None:
     """Enable a disabled account again (the user logs in anew)."""
-    _update_account(name, "enabled", disabled=False)
+    _update_account(name, "enabled", "user_enable", disabled=False)
 
 
 def users_passwd(
@@ -530,24 +563,40 @@ def users_passwd(
 ) -> None:
     """Set a user's password (asked for twice, or read from standard input)."""
     _update_account(
-        name, "has a new password", password=_read_password(password_stdin, "new password: ")
+        name,
+        "has a new password",
+        "user_password",
+        password=_read_password(password_stdin, "new password: "),
     )
 
 
+def users_role(
+    name: UserName,
+    role: Annotated[str, typer.Option(help="therapist, researcher or admin.")],
+) -> None:
+    """Change a user's role (their tokens end: the role is part of every token)."""
+    _update_account(name, f"is now {role}", "user_role", role=role)
+
+
 def users_list() -> None:
-    """Every user: id, name, role, when added, whether disabled."""
+    """Every user: id, name, role, sites, when added, whether disabled."""
     from rich.table import Table
     from sqlalchemy import select
 
     from sessions.models import User
+    from sessions.sites import memberships
 
-    with _store() as database, database.session() as db:
-        table = Table("id", "username", "role", "created", "disabled")
+    with store() as database, database.session() as db:
+        table = Table("id", "username", "role", "sites", "created", "disabled")
         for user in db.scalars(select(User).order_by(User.id)):
             table.add_row(
                 str(user.id),
                 user.username,
                 user.role,
+                ", ".join(
+                    s if r == "member" else f"{s} ({r})"
+                    for s, r in memberships(db, user.id).items()
+                ),
                 user.created_at.isoformat(),
                 "yes" if user.disabled else "",
             )
@@ -580,3 +629,5 @@ def register(app: typer.Typer) -> None:
     users_app.command("disable")(users_disable)
     users_app.command("enable")(users_enable)
     users_app.command("passwd")(users_passwd)
+    users_app.command("role")(users_role)
+    sites_cli.register(app, users_app)

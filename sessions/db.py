@@ -187,13 +187,37 @@ def current_revision(engine: Engine) -> str | None:
 
 
 def upgrade(engine: Engine, revision: str = "head") -> None:
-    """Migrate the database to ``revision`` (one transaction; a no-op when already there)."""
+    """Migrate the database to ``revision`` (one transaction; a no-op when already there).
+
+    On SQLite, foreign keys are off while it runs and checked before it commits (SQLite's
+    documented procedure for changing a table): a migration that rebuilds a table (Alembic's
+    batch mode copies it and drops the old one) would otherwise cascade the drop into every
+    child row, e.g. a patient's sessions.
+
+    Raises:
+        StoreConfigError: the migrated data breaks a foreign key (nothing is committed).
+    """
     from alembic import command
 
     cfg = alembic_config()
-    with engine.begin() as conn:
-        cfg.attributes["connection"] = conn
-        command.upgrade(cfg, revision)
+    with engine.connect() as conn:
+        sqlite = conn.dialect.name == "sqlite"
+        raw: Any = conn.connection.dbapi_connection
+        if sqlite:  # outside any transaction: inside one, SQLite ignores this pragma
+            raw.execute("PRAGMA foreign_keys=OFF")
+        try:
+            with conn.begin():
+                cfg.attributes["connection"] = conn
+                command.upgrade(cfg, revision)
+                if sqlite:
+                    broken = conn.exec_driver_sql("PRAGMA foreign_key_check").fetchall()
+                    if broken:
+                        raise StoreConfigError(
+                            f"migration to {revision}: rows break foreign keys: {broken[:5]}"
+                        )
+        finally:
+            if sqlite:
+                raw.execute("PRAGMA foreign_keys=ON")
 
 
 @dataclass

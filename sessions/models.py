@@ -37,6 +37,12 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 from sessions.state import SessionState
 
 ROLES = ("therapist", "researcher", "admin")
+SITE_ROLES = ("member", "therapist", "admin")
+"""What a membership adds in its site: ``member`` (the account's role, nothing more),
+``therapist`` (a researcher also sees the site's patients' notes and free text), ``admin``
+(manages the site's users and reads its audit log)."""
+DEFAULT_SITE = "default"
+"""The site the migration puts existing users and patients into."""
 SIDES = ("left", "right", "both", "none")
 PLANTS = ("sim", "can")
 STATES = tuple(s.value for s in SessionState)
@@ -106,6 +112,37 @@ class User(Base):
     """Part of every token; raised by a logout, a password change or a disable (revocation)."""
 
 
+class Site(Base):
+    """A clinic, ward or lab: patients belong to one, users are members of several.
+
+    What a user may see of patients, sessions, reports and sockets is bounded by the sites
+    they are members of (the global ``admin`` role sees every site).
+    """
+
+    __tablename__ = "sites"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(64), unique=True)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class SiteMember(Base):
+    """A user's membership of a site, with what it adds there (:data:`SITE_ROLES`)."""
+
+    __tablename__ = "site_members"
+    __table_args__ = (CheckConstraint(_in("role", SITE_ROLES), name="role"),)
+
+    user_id: Mapped[int] = mapped_column(
+        ForeignKey("users.id", ondelete="CASCADE"), primary_key=True
+    )
+    site_id: Mapped[int] = mapped_column(
+        ForeignKey("sites.id", ondelete="CASCADE"), primary_key=True, index=True
+    )
+    role: Mapped[str] = mapped_column(String(16), default="member", server_default="member")
+
+    site: Mapped[Site] = relationship()
+
+
 class Patient(Base):
     """A patient, known to the store only by a pseudonymous code (no name is ever stored)."""
 
@@ -125,7 +162,10 @@ class Patient(Base):
     height_m: Mapped[float | None] = mapped_column(Float)
     mass_kg: Mapped[float | None] = mapped_column(Float)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    site_id: Mapped[int] = mapped_column(ForeignKey("sites.id", ondelete="RESTRICT"), index=True)
+    """The one site the patient belongs to (who may see them: :mod:`backend.scope`)."""
 
+    site: Mapped[Site] = relationship()
     sessions: Mapped[list[TherapySession]] = relationship(
         back_populates="patient", passive_deletes=True, order_by="TherapySession.id"
     )

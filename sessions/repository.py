@@ -149,8 +149,10 @@ def create_patient(
     impairment_notes: str = "",
     height_m: float | None = None,
     mass_kg: float | None = None,
+    site_id: int | None = None,
 ) -> Patient:
-    """Add a patient under a pseudonymous ``code`` (never a name).
+    """Add a patient under a pseudonymous ``code`` (never a name), in site ``site_id``
+    (default: the store's only site, :func:`sessions.sites.default_site`).
 
     Raises:
         StoreConfigError: a value out of range or a code already in use.
@@ -178,8 +180,13 @@ def create_patient(
     )
     if db.scalar(select(Patient.id).where(Patient.code == code)) is not None:
         raise StoreConfigError(f"patient.code = {code!r}: already in use")
+    if site_id is None:
+        from sessions.sites import default_site
+
+        site_id = default_site(db, field="patient.site").id
     patient = Patient(
         code=code,
+        site_id=site_id,
         birth_year=birth_year,
         affected_side=affected_side,
         impairment_notes=impairment_notes,
@@ -498,6 +505,15 @@ def step_metrics(db: Session, session_id: int) -> list[StepMetric]:
             .order_by(StepMetric.step, StepMetric.subphase, StepMetric.id)
         )
     )
+
+
+def add_audit_record(
+    db: Session, actor: str, action: str, subject: str, details: Mapping[str, Any] | None = None
+) -> AuditRecord:
+    """Add one audit row inside the caller's transaction (committed with its change)."""
+    row = AuditRecord(actor=actor, action=action, subject=subject[:64], details=dict(details or {}))
+    db.add(row)
+    return row
 
 
 def audit_log(db: Session) -> list[AuditRecord]:

@@ -1,6 +1,7 @@
 """The REST API under ``/api``, one router per resource, each module its OpenAPI tag.
 
 ``auth`` logs in and out and hands out stream tickets; ``users`` is the admin's accounts;
+``sites`` the sites users are members of and patients belong to;
 ``patients`` the patients' records; ``sessions`` the sessions as records (create, list,
 summary, notes, sign-off) and the catalogues one is created from (presets, controllers);
 ``live`` drives a running session (start … stop, weights, controller, suggestion, e-stop,
@@ -25,12 +26,14 @@ from backend.routes import (
     reports,
     research,
     sessions,
+    sites,
     users,
 )
 
 ROUTERS: tuple[APIRouter, ...] = (
     auth.router,
     users.router,
+    sites.router,
     patients.router,
     sessions.router,
     live.router,

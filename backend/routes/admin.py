@@ -1,6 +1,9 @@
 """The admin's views of the server: the audit log (filtered), the user names under login
 attack now, and the sessions running now.
 
+A site's admin reads the audit log of her sites only (:func:`site_subjects`): rows about
+their sessions, patients, members and the site itself; the rest is the global admin's.
+
 User accounts are :mod:`backend.routes.users`'; these are what the admin screens read besides.
 """
 
@@ -11,10 +14,11 @@ from datetime import UTC, datetime
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request
-from sqlalchemy import select
+from sqlalchemy import ColumnElement, String, cast, literal, or_, select
 
-from backend.deps import Admin, Manager, ReadDB
-from sessions.models import AuditRecord, TherapySession
+from backend.deps import Admin, Manager, ReadDB, UserManager
+from backend.scope import Scope
+from sessions.models import AuditRecord, Patient, Site, SiteMember, TherapySession, User
 
 router = APIRouter(prefix="/api/admin", tags=["admin"])
 
@@ -23,7 +27,7 @@ MAX_AUDIT_ROWS = 500
 
 @router.get("/audit")
 def audit(
-    _: Admin,
+    scope: UserManager,
     db: ReadDB,
     user: Annotated[str | None, Query(max_length=64, description="Who acted")] = None,
     session: Annotated[int | None, Query(ge=1, le=2**31 - 1, description="A session id")] = None,
@@ -43,8 +47,11 @@ def audit(
     until: Annotated[datetime | None, Query(description="Only rows before (ISO 8601)")] = None,
     limit: Annotated[int, Query(ge=1, le=MAX_AUDIT_ROWS)] = 200,
 ) -> list[dict[str, Any]]:
-    """The audit log, newest first; filters combine (all must match)."""
+    """The audit log, newest first; filters combine (all must match). A site's admin sees
+    her sites' rows only."""
     stmt = select(AuditRecord).order_by(AuditRecord.id.desc()).limit(limit)
+    if scope.admin_sites is not None:
+        stmt = stmt.where(site_subjects(scope))
     if user:
         stmt = stmt.where(AuditRecord.actor == user)
     if session is not None:
@@ -68,6 +75,28 @@ def audit(
         }
         for r in db.scalars(stmt)
     ]
+
+
+def site_subjects(scope: Scope) -> ColumnElement[bool]:
+    """Audit rows about a site admin's sites: their sessions, patients, members, the sites."""
+    sites = sorted(scope.admin_sites or ())
+    patients = select(Patient.id).where(Patient.site_id.in_(sites))
+    return or_(
+        AuditRecord.subject.in_(
+            select(literal("session ") + cast(TherapySession.id, String)).where(
+                TherapySession.patient_id.in_(patients)
+            )
+        ),
+        AuditRecord.subject.in_(
+            select(literal("patient ") + cast(Patient.id, String)).where(Patient.site_id.in_(sites))
+        ),
+        AuditRecord.subject.in_(
+            select(literal("user ") + User.username)
+            .join(SiteMember, SiteMember.user_id == User.id)
+            .where(SiteMember.site_id.in_(sites))
+        ),
+        AuditRecord.subject.in_(select(literal("site ") + Site.name).where(Site.id.in_(sites))),
+    )
 
 
 def _utc(moment: datetime) -> datetime:

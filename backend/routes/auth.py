@@ -92,8 +92,13 @@ def change_own_password(
 
 
 @router.get("/auth/me", response_model=Me)
-def me(principal: CurrentUser) -> Me:
-    return Me(username=principal.username, role=principal.role)
+def me(principal: CurrentUser, database: Store) -> Me:
+    """Who one is: the role and one's sites (each with what the membership adds)."""
+    from sessions.sites import memberships
+
+    with database.session() as db:
+        sites = memberships(db, principal.user_id)
+    return Me(username=principal.username, role=principal.role, sites=sites)
 
 
 @router.post("/stream-tickets", response_model=TicketOut)

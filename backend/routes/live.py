@@ -16,7 +16,15 @@ from typing import Annotated, Any
 import numpy as np
 from fastapi import APIRouter, Body, Request, Response
 
-from backend.deps import AppSettings, Manager, ReadDB, Researcher, SessionId, SignedUser, Therapist
+from backend.deps import (
+    AppSettings,
+    Manager,
+    ReadDB,
+    Researcher,
+    SignedUser,
+    Therapist,
+    VisibleSession,
+)
 from backend.errors import ConflictError
 from backend.estop import SENT_KEY
 from backend.routes.sessions import session_out
@@ -40,7 +48,7 @@ router = APIRouter(prefix="/api", tags=["live"])
 def _lifecycle_route(action: str, doc: str) -> None:
     """``POST /api/sessions/{id}/<action>``: one manager call, then the session as it is now."""
 
-    def handler(session_id: SessionId, principal: Therapist, manager: Manager) -> SessionOut:
+    def handler(session_id: VisibleSession, principal: Therapist, manager: Manager) -> SessionOut:
         getattr(manager, action)(session_id, principal)
         return session_out(manager, session_id)
 
@@ -69,7 +77,7 @@ for _action, _doc in (
 
 @router.patch("/sessions/{session_id}/weights", response_model=WeightsOut)
 def patch_weights(
-    session_id: SessionId, body: WeightsIn, principal: Therapist, manager: Manager
+    session_id: VisibleSession, body: WeightsIn, principal: Therapist, manager: Manager
 ) -> WeightsOut:
     """New α (tracking) and β (robot torque) weights, applied at the next tick boundary."""
     return WeightsOut(**manager.changes.set_weights(session_id, body.alpha, body.beta, principal))
@@ -77,7 +85,7 @@ def patch_weights(
 
 @router.patch("/sessions/{session_id}/controller", response_model=ControllerOut)
 def patch_controller(
-    session_id: SessionId,
+    session_id: VisibleSession,
     principal: Researcher,
     manager: Manager,
     body: Annotated[
@@ -103,7 +111,7 @@ SUGGESTION_STEPS = 10
 
 @router.get("/sessions/{session_id}/suggestion")
 def read_suggestion(
-    session_id: SessionId, _: Therapist, db: ReadDB, settings: AppSettings
+    session_id: VisibleSession, _: Therapist, db: ReadDB, settings: AppSettings
 ) -> dict[str, Any]:
     """Suggested stiffness and damping per actuated joint (issue 17), from the session's stored
     per-step estimates of the patient (the mean of the latest 10 steps that have one) by the
@@ -217,7 +225,7 @@ async def estop_reset(principal: Therapist, manager: Manager) -> EStopOut:
 
 @router.post("/sessions/{session_id}/safety/reset", response_model=SafetyResetOut)
 def safety_reset(
-    session_id: SessionId, body: SafetyResetIn, principal: Therapist, manager: Manager
+    session_id: VisibleSession, body: SafetyResetIn, principal: Therapist, manager: Manager
 ) -> SafetyResetOut:
     """Clear this session's own safety stops (range of motion, velocity, drive fault …), with
     the reason on record; never the e-stop."""

@@ -19,7 +19,7 @@ from fastapi.responses import FileResponse, JSONResponse, Response, StreamingRes
 from starlette.background import BackgroundTask
 
 from backend.audit import Reads
-from backend.deps import ReadDB, SessionId, Store, Therapist
+from backend.deps import ReadDB, Store, Therapist, VisibleSession
 from backend.downloads import pdf_response, text_response
 from sessions.reports import iter_telemetry_csv, write_json, write_metrics_csv
 from sessions.repository import get_session
@@ -28,7 +28,9 @@ router = APIRouter(prefix="/api", tags=["reports"])
 
 
 @router.get("/sessions/{session_id}/report.json")
-def report_json(session_id: SessionId, principal: Therapist, db: ReadDB, reads: Reads) -> Response:
+def report_json(
+    session_id: VisibleSession, principal: Therapist, db: ReadDB, reads: Reads
+) -> Response:
     out = text_response(
         write_json, db, session_id, "application/json", f"session-{session_id}.json"
     )
@@ -37,7 +39,9 @@ def report_json(session_id: SessionId, principal: Therapist, db: ReadDB, reads: 
 
 
 @router.get("/sessions/{session_id}/report.csv")
-def report_csv(session_id: SessionId, principal: Therapist, db: ReadDB, reads: Reads) -> Response:
+def report_csv(
+    session_id: VisibleSession, principal: Therapist, db: ReadDB, reads: Reads
+) -> Response:
     out = text_response(
         write_metrics_csv, db, session_id, "text/csv", f"session-{session_id}-metrics.csv"
     )
@@ -47,7 +51,7 @@ def report_csv(session_id: SessionId, principal: Therapist, db: ReadDB, reads: R
 
 @router.get("/sessions/{session_id}/telemetry.csv")
 def telemetry_csv(
-    session_id: SessionId, principal: Therapist, database: Store, reads: Reads
+    session_id: VisibleSession, principal: Therapist, database: Store, reads: Reads
 ) -> StreamingResponse:
     """Every recorded frame, streamed chunk by chunk (constant memory for any length)."""
     with database.session() as db:
@@ -73,7 +77,7 @@ def telemetry_csv(
     responses={200: {"content": {"application/octet-stream": {}}}},
 )
 def telemetry_mcap(
-    session_id: SessionId, principal: Therapist, db: ReadDB, reads: Reads
+    session_id: VisibleSession, principal: Therapist, db: ReadDB, reads: Reads
 ) -> FileResponse:
     """The session's telemetry, step metrics and safety events as MCAP (Foxglove, Rerun,
     PlotJuggler): one JSON channel per signal group, stamped with the loop clock. Built in a
@@ -98,7 +102,7 @@ def telemetry_mcap(
 
 @router.get("/sessions/{session_id}/report.pdf")
 def report_pdf(
-    session_id: SessionId, principal: Therapist, database: Store, reads: Reads
+    session_id: VisibleSession, principal: Therapist, database: Store, reads: Reads
 ) -> Response:
     """The two-page clinical report, built once and then served from the store
     (:mod:`sessions.report_cache`); ``report-technical.pdf`` has every detail."""
@@ -109,7 +113,7 @@ def report_pdf(
 
 @router.get("/sessions/{session_id}/report-technical.pdf")
 def report_technical_pdf(
-    session_id: SessionId, principal: Therapist, database: Store, reads: Reads
+    session_id: VisibleSession, principal: Therapist, database: Store, reads: Reads
 ) -> Response:
     """The technical appendix: every page of the raw data, every change and event (grouped)."""
     out = pdf_response(database, session_id, "technical", f"session-{session_id}-technical.pdf")
@@ -119,7 +123,7 @@ def report_technical_pdf(
 
 @router.get("/sessions/{session_id}/fhir")
 def fhir_bundle(
-    session_id: SessionId, principal: Therapist, db: ReadDB, reads: Reads
+    session_id: VisibleSession, principal: Therapist, db: ReadDB, reads: Reads
 ) -> JSONResponse:
     """The session as a FHIR R4 Bundle: a pseudonymous Patient, the Procedure, and an
     Observation per figure (UCUM units; LOINC codes where LOINC has one)."""

@@ -6,8 +6,9 @@ from typing import Annotated
 
 from fastapi import APIRouter, Path, Response
 
-from backend.deps import ReadDB, Researcher, SessionId
+from backend.deps import ReadDB, Researcher, Scoped, VisibleSession
 from backend.jobs import JOBS, JobOut, ReplayIn
+from backend.scope import session_site
 from sessions.errors import NotFoundError
 
 router = APIRouter(prefix="/api", tags=["research"])
@@ -15,7 +16,7 @@ router = APIRouter(prefix="/api", tags=["research"])
 
 @router.post("/sessions/{session_id}/replay", response_model=JobOut, status_code=202)
 def start_replay(
-    session_id: SessionId, body: ReplayIn, _: Researcher, db: ReadDB, response: Response
+    session_id: VisibleSession, body: ReplayIn, _: Researcher, db: ReadDB, response: Response
 ) -> JobOut:
     """Re-simulate a recorded session (its patient's impedance step by step) under other
     weights or another controller. Answers at once with a job; poll ``GET /api/replays/{id}``
@@ -33,9 +34,12 @@ def start_replay(
 def read_replay(
     job_id: Annotated[str, Path(min_length=1, max_length=64, description="A replay job's id")],
     _: Researcher,
+    scope: Scoped,
+    db: ReadDB,
 ) -> JobOut:
     """A replay job: ``queued``, ``running``, ``done`` (with ``result``) or ``failed``."""
     job = JOBS.get(job_id)
-    if job is None:
+    site = None if job is None else session_site(db, job.session_id)
+    if job is None or site is None or not scope.sees(site):
         raise NotFoundError(f"replay job {job_id!r} does not exist (or was forgotten)")
     return job.out()

@@ -15,9 +15,10 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Path, Query, Response
 from sqlalchemy import delete, select
+from sqlalchemy.orm import Session
 
 from backend.audit import Reads
-from backend.deps import DB, CurrentUser, Manager, ReadDB, SessionId, Therapist
+from backend.deps import DB, CurrentUser, Manager, ReadDB, Scoped, Therapist, VisibleSession
 from backend.errors import ConflictError
 from backend.manager import SessionManager
 from backend.schemas import (
@@ -28,6 +29,7 @@ from backend.schemas import (
     SessionIn,
     SessionOut,
 )
+from backend.scope import Scope, session_site, visible_patient, visible_session
 from backend.vocabulary import browser_limits, browser_vocabulary
 from controller.control.base import CONTROLLER_KINDS, controller_joints
 from controller.model.exoskeleton import CONFIGURATIONS, RANGE_OF_MOTION_DEG
@@ -50,13 +52,17 @@ def session_out(manager: SessionManager, session_id: int) -> SessionOut:
 
 
 @router.post("/sessions", response_model=SessionOut, status_code=201)
-def add_session(body: SessionIn, principal: Therapist, db: DB, manager: Manager) -> SessionOut:
+def add_session(
+    body: SessionIn, principal: Therapist, scope: Scoped, db: DB, manager: Manager
+) -> SessionOut:
+    visible_patient(db, scope, body.patient_id)  # 404 for a patient of another site
     return manager.describe(manager.create(db, body, principal))
 
 
 @router.get("/sessions", response_model=list[SessionOut])
 def list_sessions(
     _: Therapist,
+    scope: Scoped,
     db: ReadDB,
     manager: Manager,
     patient_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
@@ -69,7 +75,7 @@ def list_sessions(
         ),
     ] = None,
 ) -> list[SessionOut]:
-    stmt = select(TherapySession).order_by(TherapySession.id)
+    stmt = select(TherapySession).where(scope.sessions_where()).order_by(TherapySession.id)
     if patient_id is not None:
         stmt = stmt.where(TherapySession.patient_id == patient_id)
     if state is not None:
@@ -80,7 +86,7 @@ def list_sessions(
 
 @router.get("/sessions/{session_id}", response_model=SessionOut)
 def read_session(
-    session_id: SessionId, principal: Therapist, manager: Manager, reads: Reads
+    session_id: VisibleSession, principal: Therapist, manager: Manager, reads: Reads
 ) -> SessionOut:
     out = session_out(manager, session_id)
     reads.read(principal.username, "session", session_id)  # one row per look, not per poll
@@ -89,26 +95,32 @@ def read_session(
 
 @router.get("/sessions/{session_id}/summary")
 def read_summary(
-    session_id: SessionId, principal: Therapist, db: ReadDB, reads: Reads
+    session_id: VisibleSession, principal: Therapist, scope: Scoped, db: ReadDB, reads: Reads
 ) -> dict[str, Any]:
     """The end-of-session summary: duration, steps, cadence, distance, assistance, the
     patient's effort and tracking error per joint against the patient's earlier sessions,
     settings in words, safety events grouped, notes and sign-off."""
-    out = clinical_summary(db, session_id)
+    out = _free_text(clinical_summary(db, session_id), scope, db, session_id)
     reads.read(principal.username, "summary", session_id)
     return out
 
 
 @router.get("/sessions/{session_id}/compare/{other_id}")
 def compare(
-    session_id: SessionId,
+    session_id: VisibleSession,
     other_id: Annotated[int, Path(ge=1, le=2**31 - 1, description="The other session's id")],
     principal: Therapist,
+    scope: Scoped,
     db: ReadDB,
     reads: Reads,
 ) -> dict[str, Any]:
     """Two sessions' summaries side by side (``sessions``: this one, then the other)."""
-    out = {"sessions": [clinical_summary(db, session_id), clinical_summary(db, other_id)]}
+    visible_session(db, scope, other_id)  # the other one is bounded by the caller's sites too
+    out = {
+        "sessions": [
+            _free_text(clinical_summary(db, sid), scope, db, sid) for sid in (session_id, other_id)
+        ]
+    }
     for sid in (session_id, other_id):
         reads.read(principal.username, "summary", sid)
     return out
@@ -116,10 +128,11 @@ def compare(
 
 @router.patch("/sessions/{session_id}/notes")
 def write_notes(
-    session_id: SessionId, body: NotesIn, principal: Therapist, db: DB
+    session_id: VisibleSession, body: NotesIn, principal: Therapist, scope: Scoped, db: DB
 ) -> dict[str, Any]:
     """The therapist's notes on the session; refused once the session is signed off."""
     session = get_session(db, session_id, lock=True)
+    scope.require_notes(session.patient.site_id)
     if session.signed_off_at is not None:
         raise ConflictError(
             f"session {session_id} was signed off by {session.signed_off_by}: its notes are final"
@@ -130,9 +143,12 @@ def write_notes(
 
 
 @router.post("/sessions/{session_id}/signoff")
-def sign_off(session_id: SessionId, principal: Therapist, db: DB) -> dict[str, Any]:
+def sign_off(
+    session_id: VisibleSession, principal: Therapist, scope: Scoped, db: DB
+) -> dict[str, Any]:
     """Sign the session's record off (an ended session, once): the notes become final."""
     session = get_session(db, session_id, lock=True)
+    scope.require_notes(session.patient.site_id)
     if session.state not in _ENDED:
         raise ConflictError(
             f"session {session_id} is {session.state}: only an ended session can be signed off"
@@ -156,7 +172,7 @@ def sign_off(session_id: SessionId, principal: Therapist, db: DB) -> dict[str, A
 
 
 @router.delete("/sessions/{session_id}", status_code=204)
-def discard(session_id: SessionId, principal: Therapist, db: DB) -> Response:
+def discard(session_id: VisibleSession, principal: Therapist, db: DB) -> Response:
     """Discard a session that never started (created, nothing recorded); an audit record
     keeps who discarded which."""
     session = get_session(db, session_id, lock=True)
@@ -178,6 +194,16 @@ def discard(session_id: SessionId, principal: Therapist, db: DB) -> Response:
     )
     db.flush()
     return Response(status_code=204)
+
+
+def _free_text(
+    summary: dict[str, Any], scope: Scope, db: Session, session_id: int
+) -> dict[str, Any]:
+    """The summary, its notes blanked for a caller who may not read the site's free text."""
+    site = session_site(db, session_id)
+    if site is not None and not scope.sees_notes(site) and "notes" in summary:
+        summary = {**summary, "notes": ""}
+    return summary
 
 
 # -- the catalogues a session is created from ----------------------------------------------

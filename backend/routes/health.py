@@ -6,8 +6,9 @@ from typing import Any
 
 from fastapi import APIRouter, Request, Response
 
-from backend.deps import AppSettings, CurrentUser, Manager, Store
+from backend.deps import AppSettings, CurrentUser, Manager, Scoped, Store
 from backend.schemas import ViewerOut
+from backend.scope import Scope, session_site
 from backend.viewer_proxy import COOKIE, COOKIE_TTL_S, viewer_cookie
 
 router = APIRouter(prefix="/api", tags=["health"])
@@ -34,10 +35,16 @@ async def health(manager: Manager, settings: AppSettings, store: Store) -> dict[
 
 @router.get("/viewer", response_model=ViewerOut)
 def viewer(
-    request: Request, response: Response, principal: CurrentUser, manager: Manager
+    request: Request,
+    response: Response,
+    principal: CurrentUser,
+    scope: Scoped,
+    manager: Manager,
+    store: Store,
 ) -> ViewerOut:
     """The 3D leg view for the dashboard's iframe: on this server's origin, behind this
-    login (a cookie scoped to ``/viewer`` is set; see :mod:`backend.viewer_proxy`)."""
+    login (a cookie scoped to ``/viewer`` is set; see :mod:`backend.viewer_proxy`).
+    ``session_id`` names the session it shows only to a caller who may see that session."""
     view = getattr(request.app.state, "viewer", None)
     if view is None:
         return ViewerOut(enabled=False)
@@ -56,5 +63,13 @@ def viewer(
         enabled=True,
         port=view.port,
         url=f"/viewer/?websocket={scheme}://{host}/viewer/ws&hideViserLogo",
-        session_id=manager.viewed_session(),
+        session_id=_visible_or_none(store, scope, manager.viewed_session()),
     )
+
+
+def _visible_or_none(store: Store, scope: Scope, session_id: int | None) -> int | None:
+    if session_id is None:
+        return None
+    with store.session() as db:
+        site = session_site(db, session_id)
+    return session_id if site is not None and scope.sees(site) else None

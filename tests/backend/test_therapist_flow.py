@@ -25,7 +25,11 @@ DT_S = 1.0 / 200.0
 
 def test_therapist_flow_end_to_end(live_server: LiveServer) -> None:
     api = live_server.client("thera")
-    assert api.get("/api/auth/me").json() == {"username": "thera", "role": "therapist"}
+    assert api.get("/api/auth/me").json() == {
+        "username": "thera",
+        "role": "therapist",
+        "sites": {"default": "member"},
+    }
     patient_id = new_patient(api)
     created = new_session(api, patient_id, duration_s=300.0)
     session_id = created["id"]

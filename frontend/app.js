@@ -138,7 +138,8 @@ function showLogin(reason) {
 
 async function enterWorkspace(user) {
   state.user = user;
-  $("current-user").textContent = `${user.username} (${user.role})`;
+  const sites = Object.keys(user.sites || {});
+  $("current-user").textContent = `${user.username} (${user.role}${sites.length ? `, ${sites.join(", ")}` : ""})`;
   $("current-user").hidden = false;
   $("logout").hidden = false;
   $("login-panel").hidden = true;
@@ -149,7 +150,9 @@ async function enterWorkspace(user) {
   $("researcher-panel").hidden = !technical;
   $("researcher-panel").open = technical; // below the charts: open, it costs no screen above them
   $("nav").hidden = false;
-  $("nav-admin").hidden = user.role !== "admin";
+  // the global admin, or a site's admin (her sites' users and audit log)
+  const siteAdmin = Object.values(user.sites || {}).includes("admin");
+  $("nav-admin").hidden = user.role !== "admin" && !siteAdmin;
   showView("session");
   await guarded(null, loadPresets);
   // a reload mid-session: take the session up again before anything else (the link-loss
@@ -204,7 +207,7 @@ $("login-form").addEventListener("submit", async (event) => {
     const reply = await api.login(form.username.value, form.password.value);
     sessionStorage.setItem(TOKEN_KEY, reply.access_token);
     form.password.value = "";
-    await enterWorkspace({ username: reply.username, role: reply.role });
+    await enterWorkspace(await api.get("/auth/me")); // with the caller's sites
   });
 });
 
@@ -417,7 +420,7 @@ function showView(view) {
     tab.setAttribute("aria-pressed", String(tab.dataset.view === view));
   }
   if (view === "progress") guarded($("progress-error"), loadProgress);
-  if (view === "admin") guarded(null, () => admin.load());
+  if (view === "admin") guarded(null, () => admin.load(state.user?.role === "admin"));
   if (view === "session") for (const c of live.group.charts) c.resize();
 }
 

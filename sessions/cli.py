@@ -502,13 +502,8 @@ def users_add(
                 user = create_user(db, name, role, password)
                 set_memberships(db, user, dict(sites))
                 user_id = user.id
-                actor = cli_actor()
-                add_audit_record(
-                    db, actor, "user_add", f"user {name}", {"user_id": user_id, "role": role}
-                )
-                add_audit_record(
-                    db, actor, "user_sites", f"user {name}", {"from": {}, "to": dict(sites)}
-                )
+                details = {"user_id": user_id, "role": role, "sites": dict(sites)}
+                add_audit_record(db, cli_actor(), "user_add", f"user {name}", details)
         except ExotutorError as err:
             raise fail(err) from None
     where = ", ".join(s for s, _ in sites)

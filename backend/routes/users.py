@@ -121,8 +121,8 @@ def add_user(body: UserIn, scope: UserManager, db: DB) -> UserOut:
     u = create_user(db, body.username, body.role, body.password)
     set_memberships(db, u, dict.fromkeys(sites, "member"))
     actor = scope.principal.username
-    record(db, actor, "user_add", f"user {u.username}", {"user_id": u.id, "role": u.role})
-    record(db, actor, "user_sites", f"user {u.username}", {"from": {}, "to": sites})
+    details = {"user_id": u.id, "role": u.role, "sites": sites}
+    record(db, actor, "user_add", f"user {u.username}", details)
     return _user_out(db, u)
 
 

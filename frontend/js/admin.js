@@ -1,8 +1,10 @@
-// The admin's screens: user accounts (add, disable, enable, reset password, role), the user
-// names under login attack (reported, never locked), the audit log (filter by user, session,
-// action, what, since; account changes and reads of patient data are on it) and the sessions
-// running now. The account endpoints are backend/routes/users.py's; the attacks, the log and
-// the running sessions backend/routes/admin.py's.
+// The admin's screens: user accounts (add, disable, enable, reset password, role, sites), the
+// sites (list, add), the user names under login attack (reported, never locked), the audit log
+// (filter by user, session, action, what, since; account changes and reads of patient data are
+// on it) and the sessions running now. A site's admin sees her sites' users, sites and audit
+// rows only (the server scopes them); the attacks and running sessions are the global admin's.
+// The account endpoints are backend/routes/users.py's, the sites backend/routes/sites.py's;
+// the attacks, the log and the running sessions backend/routes/admin.py's.
 
 import { el, showError } from "./dom.js";
 import { MISSING } from "./format.js";
@@ -10,7 +12,8 @@ import { MISSING } from "./format.js";
 const ROLES = ["therapist", "researcher", "admin"];
 const AUDIT_ACTIONS = [
   "read", "user_add", "user_role", "user_disable", "user_enable", "user_password",
-  "password_change", "login_attack", "estop", "sign_off", "discard_session",
+  "password_change", "user_sites", "site_add", "login_attack", "estop", "sign_off",
+  "discard_session",
 ];
 
 export class AdminView {
@@ -58,6 +61,21 @@ export class AdminView {
     });
     this.audit = el("tbody", { "data-testid": "audit-rows" });
     this.running = el("tbody", { "data-testid": "running-sessions" });
+    this.sites = el("tbody", { "data-testid": "admin-sites" });
+    this.siteForm = el("form", { class: "row", "data-testid": "admin-site-form" }, [
+      el("label", {}, ["Site name", el("input", { name: "name", required: true, maxlength: "64", pattern: "[A-Za-z0-9][A-Za-z0-9_.\\-]*", "data-testid": "admin-site-name", autocomplete: "off" })]),
+      el("button", { type: "submit", "data-testid": "admin-site-submit" }, "Add site"),
+    ]);
+    this.siteForm.addEventListener("submit", (event) => {
+      event.preventDefault();
+      this.guard(async () => {
+        const name = this.siteForm.name.value.trim();
+        await this.api.post("/sites", { name });
+        this.siteForm.reset();
+        this.say(`Site ${name} added.`);
+        await this.loadSites();
+      });
+    });
     this.attacks = el("ul", { class: "detail", "data-testid": "admin-login-attacks" });
     this.root.replaceChildren(
       this.error,
@@ -67,9 +85,15 @@ export class AdminView {
       el("h3", {}, "Users"),
       form,
       el("div", { class: "scroll-x" }, el("table", { class: "table" }, [
-        el("thead", {}, el("tr", {}, ["User", "Role", "Account", "Added", "Actions"].map((h) => el("th", { scope: "col" }, h)))),
+        el("thead", {}, el("tr", {}, ["User", "Role", "Account", "Added", "Sites", "Actions"].map((h) => el("th", { scope: "col" }, h)))),
         this.users,
       ])),
+      el("h3", {}, "Sites"),
+      this.siteForm,
+      el("table", { class: "table" }, [
+        el("thead", {}, el("tr", {}, ["Site", "Members", "Patients"].map((h) => el("th", { scope: "col" }, h)))),
+        this.sites,
+      ]),
       el("div", { class: "admin-grid" }, [
         el("div", {}, [
           el("h3", {}, "Audit log"),
@@ -103,19 +127,41 @@ export class AdminView {
     }
   }
 
-  async load() {
+  /** @param {boolean} global the global admin (else a site's admin: her sites only) */
+  async load(global = true) {
     this.build();
+    this.siteForm.hidden = !global;
+    const extra = global ? [this.loadAttacks(), this.loadRunning()] : [];
     await this.guard(() =>
-      Promise.all([this.loadUsers(), this.loadAttacks(), this.loadAudit(), this.loadRunning()]),
+      Promise.all([this.loadUsers(), this.loadSites(), this.loadAudit(), ...extra]),
     );
   }
 
   async loadUsers() {
-    const users = await this.api.get("/users/accounts");
-    this.users.replaceChildren(...users.map((u) => this.userRow(u)));
+    const [users, members] = await Promise.all([this.api.get("/users/accounts"), this.api.get("/users")]);
+    const sites = new Map(members.map((u) => [u.id, u.sites || {}]));
+    this.users.replaceChildren(...users.map((u) => this.userRow(u, sites.get(u.id) || {})));
   }
 
-  userRow(u) {
+  async loadSites() {
+    const sites = await this.api.get("/sites");
+    this.sites.replaceChildren(
+      ...sites.map((s) =>
+        el("tr", { "data-testid": `admin-site-${s.name}` }, [
+          el("th", { scope: "row" }, s.name),
+          el("td", {}, String(s.members)),
+          el("td", {}, String(s.patients)),
+        ]),
+      ),
+    );
+  }
+
+  /** A user's sites as the input shows them: "ward-b, default:admin". */
+  static sitesText(sites) {
+    return Object.entries(sites).map(([name, role]) => (role === "member" ? name : `${name}:${role}`)).join(", ");
+  }
+
+  userRow(u, memberships = {}) {
     const role = el("select", { "data-testid": `admin-role-${u.username}`, "aria-label": `Role of ${u.username}` }, ROLES.map((r) => el("option", { value: r }, r)));
     role.value = u.role;
     role.addEventListener("change", () =>
@@ -146,11 +192,25 @@ export class AdminView {
         this.say(`Password of ${u.username} set: they log in again everywhere.`);
       }),
     );
+    const sites = el("input", { value: AdminView.sitesText(memberships), "data-testid": `admin-sites-${u.username}`, "aria-label": `Sites of ${u.username} (name, or name:therapist, name:admin)` });
+    const setSites = el("button", { type: "button", class: "secondary", "data-testid": `admin-set-sites-${u.username}` }, "Set sites");
+    setSites.addEventListener("click", () =>
+      this.guard(async () => {
+        const body = sites.value.split(",").map((s) => s.trim()).filter(Boolean).map((entry) => {
+          const [site, siteRole] = entry.split(":");
+          return siteRole ? { site, role: siteRole } : site;
+        });
+        await this.api.request("PUT", `/users/${u.id}/sites`, { json: body });
+        this.say(`Sites of ${u.username} set.`);
+        await this.loadUsers();
+      }),
+    );
     return el("tr", { "data-testid": `admin-user-${u.username}` }, [
       el("th", { scope: "row" }, u.username),
       el("td", {}, role),
       el("td", { "data-testid": `admin-state-${u.username}` }, u.disabled ? "disabled" : "active"),
       el("td", {}, new Date(u.created_at).toLocaleDateString()),
+      el("td", {}, el("div", { class: "row" }, [sites, setSites])),
       el("td", {}, el("div", { class: "row" }, [toggle, password, reset])),
     ]);
   }

@@ -14,7 +14,6 @@ import subprocess
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import httpx
@@ -31,7 +30,7 @@ from tests.backend.conftest import (
     start_server,
     stop_server,
 )
-from tests.backend.wsclient import open_socket, telemetry_url
+from tests.backend.wsclient import open_socket, request, telemetry_url
 
 EXEMPT: dict[tuple[str, str], str] = {
     ("POST", "/api/auth/token"): "the login: no caller yet",
@@ -170,9 +169,9 @@ def _walk(c: Clinic, name: str) -> None:
 def test_exemptions_are_few_and_each_has_a_reason() -> None:
     assert len(EXEMPT) <= 15
     assert all(len(reason) > 10 for reason in EXEMPT.values())
-    assert not any(
-        "{" in path for _, path in EXEMPT
-    ), "a route naming an id is per-patient: it is never exempt"
+    assert not any("{" in path for _, path in EXEMPT), (
+        "a route naming an id is per-patient: it is never exempt"
+    )
 
 
 def test_every_route_refuses_a_therapist_of_another_site(clinic: Clinic) -> None:
@@ -212,9 +211,9 @@ def test_the_cross_therapist_attempts_all_get_404(clinic: Clinic) -> None:
         assert r.status_code == 404, (method, path, r.status_code, r.text[:200])
     # the 20th: taking control over the telemetry socket (closed as for an unknown session)
     token = c.server.token("bob")
-    with open_socket(telemetry_url(c.server, run, token, take_control="true")) as ws:
-        with pytest.raises(ConnectionClosed) as closed:
-            ws.recv(timeout=10)
+    url = telemetry_url(c.server, run, token, take_control="true")
+    with open_socket(url) as ws, pytest.raises(ConnectionClosed) as closed:
+        ws.recv(timeout=10)
     assert closed.value.rcvd is not None and closed.value.rcvd.code == 4404
     # nothing happened: the session still runs, the notes and the record are anna's
     anna = c.client("anna")
@@ -292,7 +291,9 @@ def test_account_changes_and_reads_are_audited(clinic: Clinic) -> None:
     cli(server, "users", "disable", "cleo")
     rows = boss.get("/api/admin/audit", params={"subject": "user cleo"}).json()
     actions = sorted(r["action"] for r in rows)
-    assert actions == ["user_add", "user_disable", "user_role", "user_sites", "user_sites"]
+    assert actions == ["user_add", "user_disable", "user_role", "user_sites"]
+    added = next(r for r in rows if r["action"] == "user_add")
+    assert added["details"]["sites"] == {"ward-b": "member"}
     assert all(r["actor"].endswith("(cli)") for r in rows)
     r = boss.post("/api/users", json={"username": "dora", "role": "therapist",
                                       "password": PASSWORD, "sites": ["default"]})  # fmt: skip
@@ -306,8 +307,10 @@ def test_account_changes_and_reads_are_audited(clinic: Clinic) -> None:
         "user_disable",
         "user_role",
         "user_sites",
-        "user_sites",
     ]
+    moved = next(r for r in rows if r["action"] == "user_sites")
+    assert moved["details"]["from"] == {"default": "member"}
+    assert moved["details"]["to"] == {"ward-b": "member"}
     # reads of a patient's data: who, what, when
     pid, ended = clinic.patient_id, clinic.ended_id
     anna.get(f"/api/patients/{pid}")
@@ -341,18 +344,14 @@ def test_one_audit_row_per_estop_press(clinic: Clinic) -> None:
     with open_socket(
         telemetry_url(clinic.server, clinic.running_id, clinic.server.token("anna"))
     ) as ws:
-        ws.send('{"type": "estop"}')
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:
-            if '"of": "estop"' in str(ws.recv(timeout=10)).replace('"of":"estop"', '"of": "estop"'):
-                break
+        assert request(ws, {"type": "estop"})["of"] == "estop"
     wait_for(lambda: presses() >= before + 2)
     time.sleep(1.0)  # a second row of either press would be written by now
     assert presses() == before + 2
     assert anna.post("/api/estop/reset").status_code == 200
 
 
-def test_cli_sites_list(clinic: Clinic, tmp_path: Path) -> None:
+def test_cli_sites_list(clinic: Clinic) -> None:
     import json
 
     out = cli(clinic.server, "sites", "list", "--json")

@@ -138,8 +138,8 @@ function showLogin(reason) {
 
 async function enterWorkspace(user) {
   state.user = user;
-  const sites = Object.keys(user.sites || {});
-  $("current-user").textContent = `${user.username} (${user.role}${sites.length ? `, ${sites.join(", ")}` : ""})`;
+  $("current-user").textContent = `${user.username} (${user.role})`;
+  $("current-user").title = `Sites: ${Object.keys(user.sites || {}).join(", ") || "none"}`;
   $("current-user").hidden = false;
   $("logout").hidden = false;
   $("login-panel").hidden = true;

@@ -260,6 +260,9 @@ def test_admin_manages_users_reads_the_audit_log_and_the_offline_docs(
     page.fill(tid("admin-add-password"), "newbie-password-1")
     page.click(tid("admin-add-submit"))
     expect(page.locator(tid("admin-state-newbie"))).to_have_text("active")
+    # one site on this server: the new user is a member of it, and the sites table shows it
+    expect(page.locator(tid("admin-sites-newbie"))).to_have_value("default")
+    expect(page.locator(tid("admin-site-default"))).to_be_visible()
 
     def login_status(password: str) -> int:
         return page.evaluate(

@@ -19,8 +19,9 @@ from fastapi.responses import FileResponse, JSONResponse, Response, StreamingRes
 from starlette.background import BackgroundTask
 
 from backend.audit import Reads
-from backend.deps import ReadDB, Store, Therapist, VisibleSession
+from backend.deps import ReadDB, Scoped, Store, Therapist, VisibleSession
 from backend.downloads import pdf_response, text_response
+from backend.scope import Scope, session_site
 from sessions.reports import iter_telemetry_csv, write_json, write_metrics_csv
 from sessions.repository import get_session
 
@@ -102,10 +103,12 @@ def telemetry_mcap(
 
 @router.get("/sessions/{session_id}/report.pdf")
 def report_pdf(
-    session_id: VisibleSession, principal: Therapist, database: Store, reads: Reads
+    session_id: VisibleSession, principal: Therapist, scope: Scoped, database: Store, reads: Reads
 ) -> Response:
     """The two-page clinical report, built once and then served from the store
-    (:mod:`sessions.report_cache`); ``report-technical.pdf`` has every detail."""
+    (:mod:`sessions.report_cache`); ``report-technical.pdf`` has every detail. Both carry the
+    therapist's notes: a researcher needs a therapist membership of the site (403)."""
+    _require_free_text(database, scope, session_id)
     out = pdf_response(database, session_id, "clinical", f"session-{session_id}.pdf")
     reads.read(principal.username, "report.pdf", session_id)
     return out
@@ -113,9 +116,10 @@ def report_pdf(
 
 @router.get("/sessions/{session_id}/report-technical.pdf")
 def report_technical_pdf(
-    session_id: VisibleSession, principal: Therapist, database: Store, reads: Reads
+    session_id: VisibleSession, principal: Therapist, scope: Scoped, database: Store, reads: Reads
 ) -> Response:
     """The technical appendix: every page of the raw data, every change and event (grouped)."""
+    _require_free_text(database, scope, session_id)
     out = pdf_response(database, session_id, "technical", f"session-{session_id}-technical.pdf")
     reads.read(principal.username, "report-technical.pdf", session_id)
     return out
@@ -123,19 +127,33 @@ def report_technical_pdf(
 
 @router.get("/sessions/{session_id}/fhir")
 def fhir_bundle(
-    session_id: VisibleSession, principal: Therapist, db: ReadDB, reads: Reads
+    session_id: VisibleSession, principal: Therapist, scope: Scoped, db: ReadDB, reads: Reads
 ) -> JSONResponse:
     """The session as a FHIR R4 Bundle: a pseudonymous Patient, the Procedure, and an
-    Observation per figure (UCUM units; LOINC codes where LOINC has one)."""
+    Observation per figure (UCUM units; LOINC codes where LOINC has one). The Procedure's
+    ``note`` (the therapist's notes) is left out for a researcher who is not a therapist
+    member of the site."""
     from sessions.fhir import bundle
 
     content = bundle(db, session_id)
+    site = session_site(db, session_id)
+    if site is not None and not scope.sees_notes(site):
+        for entry in content.get("entry", []):
+            entry.get("resource", {}).pop("note", None)
     reads.read(principal.username, "fhir", session_id)
     return JSONResponse(
         content,
         media_type="application/fhir+json",
         headers={"Content-Disposition": f'attachment; filename="session-{session_id}.fhir.json"'},
     )
+
+
+def _require_free_text(database: Store, scope: Scope, session_id: int) -> None:
+    """403 unless the caller may read the session's notes (:meth:`Scope.require_notes`)."""
+    with database.session() as db:
+        site = session_site(db, session_id)
+    if site is not None:
+        scope.require_notes(site)
 
 
 @router.get("/reference/normal")

@@ -233,6 +233,17 @@ def test_researchers_see_free_text_only_as_therapist_members(clinic: Clinic) -> 
     r = rhea.patch(f"/api/sessions/{ended}/notes", json={"notes": "x"})
     assert r.status_code == 403 and "notes" in r.json()["detail"]
     assert rhea.get(f"/api/sessions/{ended}").status_code == 200  # her site's session
+    assert rhea.get(f"/api/sessions/{ended}/report.csv").status_code == 200
+    r = rhea.get(f"/api/sessions/{ended}/report.pdf")  # the notes are printed in it
+    assert r.status_code == 403 and "notes" in r.json()["detail"]
+    procedures = [
+        e["resource"]
+        for e in rhea.get(f"/api/sessions/{ended}/fhir").json()["entry"]
+        if e["resource"]["resourceType"] == "Procedure"
+    ]
+    assert procedures and all("note" not in p for p in procedures)
+    fhir = rex.get(f"/api/sessions/{ended}/fhir").json()["entry"]
+    assert any(e["resource"].get("note") == [{"text": "tired"}] for e in fhir)
     assert rex.get(f"/api/patients/{pid}").json()["notes"] == "stroke 2025, left hemiparesis"
     assert rex.get(f"/api/sessions/{ended}/summary").json()["notes"] == "tired"
 

@@ -490,7 +490,7 @@ def users_add(
     """Add a user to one or more sites (default: the only site there is); the password is
     asked for (twice) or read from standard input."""
     from sessions.repository import add_audit_record, create_user
-    from sessions.sites import default_site, set_memberships
+    from sessions.sites import default_site
 
     password = _read_password(password_stdin, "password: ")
     with store() as database:
@@ -499,8 +499,7 @@ def users_add(
                 sites = [parse_membership(s) for s in site or []] or [
                     (default_site(db, field="--site").name, "member")
                 ]
-                user = create_user(db, name, role, password)
-                set_memberships(db, user, dict(sites))
+                user = create_user(db, name, role, password, dict(sites))
                 user_id = user.id
                 details = {"user_id": user_id, "role": role, "sites": dict(sites)}
                 add_audit_record(db, cli_actor(), "user_add", f"user {name}", details)

@@ -44,6 +44,7 @@ from sessions.models import (
     utcnow,
 )
 from sessions.passwords import MIN_PASSWORD_LENGTH, hash_password
+from sessions.sites import default_site, set_memberships
 from sessions.state import ACTIVE_STATES, TERMINAL_STATES, SessionState, check_transition
 
 CODE_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,31}$")
@@ -101,12 +102,20 @@ def update_account(
     return user
 
 
-def create_user(db: Session, username: str, role: str, password: str) -> User:
-    """Add a user with a salted password hash.
+def create_user(
+    db: Session,
+    username: str,
+    role: str,
+    password: str,
+    sites: Mapping[str, str] | None = None,
+) -> User:
+    """Add a user with a salted password hash, a member of ``sites`` (name → membership
+    role, :data:`sessions.models.SITE_ROLES`; default: the store's only site).
 
     Raises:
-        StoreConfigError: a malformed username, an unknown role, a short password, or a
-            username already taken.
+        StoreConfigError: a malformed username, an unknown role, a short password, a
+            username already taken, or no sites given while the store has several.
+        NotFoundError: an unknown site.
     """
     _require(
         bool(USERNAME_PATTERN.match(username)),
@@ -119,9 +128,12 @@ def create_user(db: Session, username: str, role: str, password: str) -> User:
     )
     if db.scalar(select(User.id).where(User.username == username)) is not None:
         raise StoreConfigError(f"user.username = {username!r}: already taken")
+    if sites is None:
+        sites = {default_site(db, field="user.sites").name: "member"}
     user = User(username=username, role=role, password_hash=hash_password(password))
     db.add(user)
     db.flush()
+    set_memberships(db, user, sites)
     return user
 
 
@@ -181,8 +193,6 @@ def create_patient(
     if db.scalar(select(Patient.id).where(Patient.code == code)) is not None:
         raise StoreConfigError(f"patient.code = {code!r}: already in use")
     if site_id is None:
-        from sessions.sites import default_site
-
         site_id = default_site(db, field="patient.site").id
     patient = Patient(
         code=code,

@@ -118,8 +118,7 @@ def add_user(body: UserIn, scope: UserManager, db: DB) -> UserOut:
         _check_sites(db, scope, set(sites))
     if db.scalar(select(User.id).where(User.username == body.username)) is not None:
         raise ConflictError(f"user.username = {body.username!r}: already taken")
-    u = create_user(db, body.username, body.role, body.password)
-    set_memberships(db, u, dict.fromkeys(sites, "member"))
+    u = create_user(db, body.username, body.role, body.password, dict.fromkeys(sites, "member"))
     actor = scope.principal.username
     details = {"user_id": u.id, "role": u.role, "sites": sites}
     record(db, actor, "user_add", f"user {u.username}", details)

@@ -368,3 +368,14 @@ def test_cli_sites_list(clinic: Clinic) -> None:
     out = cli(clinic.server, "sites", "list", "--json")
     sites = {s["name"]: s for s in json.loads(out[: out.rindex("]") + 1])}
     assert set(sites) == {"default", "ward-b"} and sites["default"]["patients"] >= 1
+    # two sites: a new user's must be named
+    done = subprocess.run(
+        [EXOTUTOR, "users", "add", "vic", "--role", "therapist", "--password-stdin"],
+        input=PASSWORD + "\n",
+        env=clinic.server.env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode != 0 and "--site" in done.stderr and "ward-b" in done.stderr
+    assert "vic" not in cli(clinic.server, "users", "list")

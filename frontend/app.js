@@ -140,6 +140,10 @@ async function enterWorkspace(user) {
   state.user = user;
   $("current-user").textContent = `${user.username} (${user.role})`;
   $("current-user").title = `Sites: ${Object.keys(user.sites || {}).join(", ") || "none"}`;
+  // a member of several sites says where a new patient goes (one site: that one, unasked)
+  const sites = Object.keys(user.sites || {});
+  fillSelect($("patient-site"), sites.map((name) => [name]));
+  $("patient-site-label").hidden = sites.length < 2;
   $("current-user").hidden = false;
   $("logout").hidden = false;
   $("login-panel").hidden = true;
@@ -376,6 +380,7 @@ $("patient-form").addEventListener("submit", async (event) => {
       mass_kg: number(form.mass_kg),
       affected_side: form.affected_side.value,
       notes: form.notes.value,
+      site: form.site.value || undefined,
     });
     form.reset();
     togglePatientForm(false);

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import subprocess
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -12,7 +13,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from backend.devserver import EXOTUTOR, LiveServer, start_server, stop_server
+from backend.devserver import EXOTUTOR, PASSWORD, LiveServer, start_server, stop_server
 from backend.estop import AuditWriter
 from backend.security import Principal
 from sessions.db import Database, open_database
@@ -21,10 +22,12 @@ from sessions.repository import audit_log, create_patient, create_user, get_user
 __all__ = [
     "EXOTUTOR",
     "LiveServer",
+    "add_member",
     "audit_actions",
     "new_patient",
     "new_session",
     "principal",
+    "run_cli",
     "start_running",
     "start_server",
     "stop_server",
@@ -87,6 +90,26 @@ def start_running(
             return body
         time.sleep(0.05)
     raise AssertionError(f"session {session_id} still starting after {timeout_s} s")
+
+
+def run_cli(server: LiveServer, *args: str, password: bool = False) -> str:
+    """Run ``exotutor ARGS`` against the server's store (its environment); its output."""
+    done = subprocess.run(
+        [EXOTUTOR, *args],
+        input=PASSWORD + "\n" if password else None,
+        env=server.env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 0, (args, done.stderr)
+    return done.stdout + done.stderr
+
+
+def add_member(server: LiveServer, name: str, role: str, *sites: str) -> None:
+    """Add a user with the real CLI, a member of ``sites`` (``NAME`` or ``NAME:ROLE``)."""
+    flags = [a for s in sites for a in ("--site", s)]
+    run_cli(server, "users", "add", name, "--role", role, *flags, "--password-stdin", password=True)
 
 
 # -- the coordinator's unit tests: a real store and audit writer, no server ----------------

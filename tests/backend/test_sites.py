@@ -24,8 +24,10 @@ from backend.devserver import PASSWORD
 from tests.backend.conftest import (
     EXOTUTOR,
     LiveServer,
+    add_member,
     new_patient,
     new_session,
+    run_cli,
     start_running,
     start_server,
     stop_server,
@@ -67,24 +69,6 @@ class Clinic:
         return self.server.client(name)
 
 
-def cli(server: LiveServer, *args: str, password: bool = False) -> str:
-    done = subprocess.run(
-        [EXOTUTOR, *args],
-        input=PASSWORD + "\n" if password else None,
-        env=server.env,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert done.returncode == 0, (args, done.stderr)
-    return done.stdout + done.stderr
-
-
-def _user(server: LiveServer, name: str, role: str, *sites: str) -> None:
-    flags = [a for s in sites for a in ("--site", s)]
-    cli(server, "users", "add", name, "--role", role, *flags, "--password-stdin", password=True)
-
-
 def wait_for(check: Any, timeout_s: float = 20.0) -> Any:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -99,20 +83,22 @@ def wait_for(check: Any, timeout_s: float = 20.0) -> Any:
 def clinic(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Clinic]:
     server = start_server(tmp_path_factory.mktemp("sites"))
     try:
-        _user(server, "boss", "admin")  # one site yet: default, without --site
-        cli(server, "sites", "add", "ward-b")
-        _user(server, "anna", "therapist", "default")
-        _user(server, "rhea", "researcher", "default")
-        _user(server, "rex", "researcher", "default:therapist")
-        _user(server, "bob", "therapist", "ward-b")
-        _user(server, "rob", "researcher", "ward-b")
-        _user(server, "sue", "therapist", "ward-b:admin")
+        add_member(server, "boss", "admin")  # one site yet: default, without --site
+        run_cli(server, "sites", "add", "ward-b")
+        add_member(server, "anna", "therapist", "default")
+        add_member(server, "rhea", "researcher", "default")
+        add_member(server, "rex", "researcher", "default:therapist")
+        add_member(server, "bob", "therapist", "ward-b")
+        add_member(server, "rob", "researcher", "ward-b")
+        add_member(server, "sue", "therapist", "ward-b:admin")
         anna = server.client("anna")
         pid = new_patient(anna)
         sid = int(new_session(anna, pid)["id"])
         running = int(new_session(anna, pid)["id"])
         code = anna.get(f"/api/patients/{pid}").json()["code"]
-        out = cli(server, "sessions", "simulate", "--patient", code, "--steps", "4", "--seed", "1")
+        out = run_cli(
+            server, "sessions", "simulate", "--patient", code, "--steps", "4", "--seed", "1"
+        )
         ended = int(re.search(r"session (\d+) recorded", out).group(1))  # type: ignore[union-attr]
         start_running(anna, running)
         job = server.client("rhea").post(f"/api/sessions/{ended}/replay", json={})
@@ -295,11 +281,11 @@ def test_a_site_admin_manages_her_sites_users_only(clinic: Clinic) -> None:
 def test_account_changes_and_reads_are_audited(clinic: Clinic) -> None:
     boss, anna = clinic.client("boss"), clinic.client("anna")
     server = clinic.server
-    cli(server, "users", "add", "cleo", "--role", "therapist", "--site", "ward-b",
+    run_cli(server, "users", "add", "cleo", "--role", "therapist", "--site", "ward-b",
         "--password-stdin", password=True)  # fmt: skip
-    cli(server, "users", "sites", "cleo", "--add", "default", "--remove", "ward-b")
-    cli(server, "users", "role", "cleo", "--role", "researcher")
-    cli(server, "users", "disable", "cleo")
+    run_cli(server, "users", "sites", "cleo", "--add", "default", "--remove", "ward-b")
+    run_cli(server, "users", "role", "cleo", "--role", "researcher")
+    run_cli(server, "users", "disable", "cleo")
     rows = boss.get("/api/admin/audit", params={"subject": "user cleo"}).json()
     actions = sorted(r["action"] for r in rows)
     assert actions == ["user_add", "user_disable", "user_role", "user_sites"]
@@ -365,7 +351,7 @@ def test_one_audit_row_per_estop_press(clinic: Clinic) -> None:
 def test_cli_sites_list(clinic: Clinic) -> None:
     import json
 
-    out = cli(clinic.server, "sites", "list", "--json")
+    out = run_cli(clinic.server, "sites", "list", "--json")
     sites = {s["name"]: s for s in json.loads(out[: out.rindex("]") + 1])}
     assert set(sites) == {"default", "ward-b"} and sites["default"]["patients"] >= 1
     # two sites: a new user's must be named
@@ -378,4 +364,4 @@ def test_cli_sites_list(clinic: Clinic) -> None:
         timeout=60,
     )
     assert done.returncode != 0 and "--site" in done.stderr and "ward-b" in done.stderr
-    assert "vic" not in cli(clinic.server, "users", "list")
+    assert "vic" not in run_cli(clinic.server, "users", "list")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 from sqlalchemy import func, select
+from sqlalchemy.orm import Session
 
 from backend.audit import record
 from backend.deps import DB, Admin, ReadDB, UserManager
@@ -19,7 +20,7 @@ from sessions.sites import create_site, list_sites
 router = APIRouter(prefix="/api", tags=["sites"])
 
 
-def _site_out(db: ReadDB, site: Site) -> SiteOut:
+def _site_out(db: Session, site: Site) -> SiteOut:
     members = db.scalar(select(func.count()).where(SiteMember.site_id == site.id)) or 0
     patients = db.scalar(select(func.count()).where(Patient.site_id == site.id)) or 0
     return SiteOut(

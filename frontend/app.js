@@ -141,6 +141,11 @@ function showLogin(reason) {
 async function enterWorkspace(user) {
   state.user = user;
   $("current-user").textContent = `${user.username} (${user.role})`;
+  $("current-user").title = `Sites: ${Object.keys(user.sites || {}).join(", ") || "none"}`;
+  // a member of several sites says where a new patient goes (one site: that one, unasked)
+  const sites = Object.keys(user.sites || {});
+  fillSelect($("patient-site"), sites.map((name) => [name]));
+  $("patient-site-label").hidden = sites.length < 2;
   $("current-user").hidden = false;
   $("logout").hidden = false;
   $("login-panel").hidden = true;
@@ -151,7 +156,9 @@ async function enterWorkspace(user) {
   $("researcher-panel").hidden = !technical;
   $("researcher-panel").open = technical; // below the charts: open, it costs no screen above them
   $("nav").hidden = false;
-  $("nav-admin").hidden = user.role !== "admin";
+  // the global admin, or a site's admin (her sites' users and audit log)
+  const siteAdmin = Object.values(user.sites || {}).includes("admin");
+  $("nav-admin").hidden = user.role !== "admin" && !siteAdmin;
   showView("session");
   await guarded(null, loadPresets);
   // a reload mid-session: take the session up again before anything else (the link-loss
@@ -206,7 +213,7 @@ $("login-form").addEventListener("submit", async (event) => {
     const reply = await api.login(form.username.value, form.password.value);
     sessionStorage.setItem(TOKEN_KEY, reply.access_token);
     form.password.value = "";
-    await enterWorkspace({ username: reply.username, role: reply.role });
+    await enterWorkspace(await api.get("/auth/me")); // with the caller's sites
   });
 });
 
@@ -375,6 +382,7 @@ $("patient-form").addEventListener("submit", async (event) => {
       mass_kg: number(form.mass_kg),
       affected_side: form.affected_side.value,
       notes: form.notes.value,
+      site: form.site.value || undefined,
     });
     form.reset();
     togglePatientForm(false);
@@ -419,7 +427,7 @@ function showView(view) {
     tab.setAttribute("aria-pressed", String(tab.dataset.view === view));
   }
   if (view === "progress") guarded($("progress-error"), loadProgress);
-  if (view === "admin") guarded(null, () => admin.load());
+  if (view === "admin") guarded(null, () => admin.load(state.user?.role === "admin"));
   if (view === "session") for (const c of live.group.charts) c.resize();
 }
 

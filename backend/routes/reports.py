@@ -19,8 +19,9 @@ from fastapi.responses import FileResponse, JSONResponse, Response, StreamingRes
 from starlette.background import BackgroundTask
 
 from backend.audit import Reads
-from backend.deps import ReadDB, SessionId, Store, Therapist
+from backend.deps import ReadDB, Scoped, Store, Therapist, VisibleSession
 from backend.downloads import pdf_response, text_response
+from backend.scope import Scope, session_site
 from sessions.reports import iter_telemetry_csv, write_json, write_metrics_csv
 from sessions.repository import get_session
 
@@ -28,7 +29,9 @@ router = APIRouter(prefix="/api", tags=["reports"])
 
 
 @router.get("/sessions/{session_id}/report.json")
-def report_json(session_id: SessionId, principal: Therapist, db: ReadDB, reads: Reads) -> Response:
+def report_json(
+    session_id: VisibleSession, principal: Therapist, db: ReadDB, reads: Reads
+) -> Response:
     out = text_response(
         write_json, db, session_id, "application/json", f"session-{session_id}.json"
     )
@@ -37,7 +40,9 @@ def report_json(session_id: SessionId, principal: Therapist, db: ReadDB, reads: 
 
 
 @router.get("/sessions/{session_id}/report.csv")
-def report_csv(session_id: SessionId, principal: Therapist, db: ReadDB, reads: Reads) -> Response:
+def report_csv(
+    session_id: VisibleSession, principal: Therapist, db: ReadDB, reads: Reads
+) -> Response:
     out = text_response(
         write_metrics_csv, db, session_id, "text/csv", f"session-{session_id}-metrics.csv"
     )
@@ -47,7 +52,7 @@ def report_csv(session_id: SessionId, principal: Therapist, db: ReadDB, reads: R
 
 @router.get("/sessions/{session_id}/telemetry.csv")
 def telemetry_csv(
-    session_id: SessionId, principal: Therapist, database: Store, reads: Reads
+    session_id: VisibleSession, principal: Therapist, database: Store, reads: Reads
 ) -> StreamingResponse:
     """Every recorded frame, streamed chunk by chunk (constant memory for any length)."""
     with database.session() as db:
@@ -73,7 +78,7 @@ def telemetry_csv(
     responses={200: {"content": {"application/octet-stream": {}}}},
 )
 def telemetry_mcap(
-    session_id: SessionId, principal: Therapist, db: ReadDB, reads: Reads
+    session_id: VisibleSession, principal: Therapist, db: ReadDB, reads: Reads
 ) -> FileResponse:
     """The session's telemetry, step metrics and safety events as MCAP (Foxglove, Rerun,
     PlotJuggler): one JSON channel per signal group, stamped with the loop clock. Built in a
@@ -98,10 +103,12 @@ def telemetry_mcap(
 
 @router.get("/sessions/{session_id}/report.pdf")
 def report_pdf(
-    session_id: SessionId, principal: Therapist, database: Store, reads: Reads
+    session_id: VisibleSession, principal: Therapist, scope: Scoped, database: Store, reads: Reads
 ) -> Response:
     """The two-page clinical report, built once and then served from the store
-    (:mod:`sessions.report_cache`); ``report-technical.pdf`` has every detail."""
+    (:mod:`sessions.report_cache`); ``report-technical.pdf`` has every detail. Both carry the
+    therapist's notes: a researcher needs a therapist membership of the site (403)."""
+    _require_free_text(database, scope, session_id)
     out = pdf_response(database, session_id, "clinical", f"session-{session_id}.pdf")
     reads.read(principal.username, "report.pdf", session_id)
     return out
@@ -109,9 +116,10 @@ def report_pdf(
 
 @router.get("/sessions/{session_id}/report-technical.pdf")
 def report_technical_pdf(
-    session_id: SessionId, principal: Therapist, database: Store, reads: Reads
+    session_id: VisibleSession, principal: Therapist, scope: Scoped, database: Store, reads: Reads
 ) -> Response:
     """The technical appendix: every page of the raw data, every change and event (grouped)."""
+    _require_free_text(database, scope, session_id)
     out = pdf_response(database, session_id, "technical", f"session-{session_id}-technical.pdf")
     reads.read(principal.username, "report-technical.pdf", session_id)
     return out
@@ -119,19 +127,33 @@ def report_technical_pdf(
 
 @router.get("/sessions/{session_id}/fhir")
 def fhir_bundle(
-    session_id: SessionId, principal: Therapist, db: ReadDB, reads: Reads
+    session_id: VisibleSession, principal: Therapist, scope: Scoped, db: ReadDB, reads: Reads
 ) -> JSONResponse:
     """The session as a FHIR R4 Bundle: a pseudonymous Patient, the Procedure, and an
-    Observation per figure (UCUM units; LOINC codes where LOINC has one)."""
+    Observation per figure (UCUM units; LOINC codes where LOINC has one). The Procedure's
+    ``note`` (the therapist's notes) is left out for a researcher who is not a therapist
+    member of the site."""
     from sessions.fhir import bundle
 
     content = bundle(db, session_id)
+    site = session_site(db, session_id)
+    if site is not None and not scope.sees_notes(site):
+        for entry in content.get("entry", []):
+            entry.get("resource", {}).pop("note", None)
     reads.read(principal.username, "fhir", session_id)
     return JSONResponse(
         content,
         media_type="application/fhir+json",
         headers={"Content-Disposition": f'attachment; filename="session-{session_id}.fhir.json"'},
     )
+
+
+def _require_free_text(database: Store, scope: Scope, session_id: int) -> None:
+    """403 unless the caller may read the session's notes (:meth:`Scope.require_notes`)."""
+    with database.session() as db:
+        site = session_site(db, session_id)
+    if site is not None:
+        scope.require_notes(site)
 
 
 @router.get("/reference/normal")

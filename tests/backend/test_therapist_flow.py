@@ -53,12 +53,13 @@ def test_therapist_flow_end_to_end(live_server: LiveServer) -> None:
         assert all(0.0 <= k["q_deg"] <= 90.0 for k in knees), "knee flexion outside 0-90 deg"
         assert max(k["k_robot_nm_per_rad"] for k in knees) > 0.0
         assert frames[0]["t"] < frames[-1]["t"]
-        assert (
-            64.0
-            <= min(f["phase_pct"] for f in frames)
-            <= max(f["phase_pct"] for f in frames)
-            <= 100.0
-        )
+        assert all(0.0 <= f["phase_pct"] <= 100.0 for f in frames)
+        # 3 s is more than a stride (1.7 s at 1.9 km/h): stance and swing both streamed, the
+        # swing in the late part of the cycle (toe-off at about 64 %)
+        swing = [f["phase_pct"] for f in frames if f["gait_phase"] == "swing"]
+        stance = [f["phase_pct"] for f in frames if f["gait_phase"] == "stance"]
+        assert swing and stance, {f["gait_phase"] for f in frames}
+        assert min(swing) >= 55.0 and max(stance) <= 70.0, (min(swing), max(stance))
 
         # -- α/β: REST and the socket, both recorded --------------------------------------------
         r = api.patch(f"/api/sessions/{session_id}/weights", json={"alpha": 2.0e4, "beta": 2.0})

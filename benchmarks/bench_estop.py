@@ -2,7 +2,8 @@
 loops' e-stop word, and to the loop's acknowledgement.
 
 One real server (``exotutor serve``, SQLite, the simulated leg at 200 Hz) runs one MPC
-session. For each load, ``presses`` e-stops (``POST /api/estop``, then a reset, at random
+session. For each load, ``presses`` e-stops (alternately ``POST /api/estop`` on the web
+server and at the e-stop listener's own door, ``<load>/door`` in the table; then a reset, at random
 moments of the loop's tick) are made from a process of their own, and three times kept per
 press, all on ``CLOCK_MONOTONIC`` (one clock for every process of the machine):
 
@@ -50,6 +51,8 @@ from backend.estop_listener import SOCKET_NAME, press_button
 from tests.backend.conftest import new_patient, new_session, start_running
 from tests.faults.test_attacks import login_flood
 
+DOORS = ("server", "door")
+"""Where a press is sent: the web server's REST route, or the e-stop listener's own door."""
 LOADS = ("idle", "weights", "logins", "weights+logins", "pdfs", "sockets")
 WEIGHTS_HZ = 10.0
 SOCKETS = 100
@@ -70,31 +73,40 @@ def _quantiles(values: list[float]) -> dict[str, float]:
 
 
 def _presses(base_url: str, token: str, sid: int, presses: int, out: Any) -> None:
-    """The presses, in a process of their own; their times (ms) into ``out``."""
+    """The presses, in a process of their own, alternating the two doors a page has: the web
+    server's ``POST /api/estop`` and the e-stop listener's own (``direct_url``, the token as
+    the body, as the dashboard sends it); their times (ms) into ``out``, per door."""
     rng = random.Random(sid)
-    word: list[float] = []
-    ack: list[float] = []
-    reply: list[float] = []
-    late = wrong = 0
+    figures = {door: {"word": [], "ack": [], "reply": [], "late": 0, "wrong": 0} for door in DOORS}
     headers = {"Authorization": f"Bearer {token}"}
-    with httpx.Client(base_url=base_url, headers=headers, timeout=60) as api:
-        api.get("/api/estop")  # the connection is open before the first press
-        for _ in range(presses):
+    with (
+        httpx.Client(base_url=base_url, headers=headers, timeout=60) as api,
+        httpx.Client(timeout=60) as direct,
+    ):
+        url = api.get("/api/estop").json().get("direct_url")  # both connections open first
+        if url:
+            direct.options(url)
+        for i in range(presses):
+            door = DOORS[i % 2] if url else "server"
+            times: dict[str, Any] = figures[door]
             sent = time.monotonic_ns()
-            r = api.post("/api/estop")
-            reply.append((time.monotonic_ns() - sent) / 1e6)
+            if door == "server":
+                r = api.post("/api/estop")
+            else:
+                r = direct.post(url, content=token, headers={"Content-Type": "text/plain"})
+            times["reply"].append((time.monotonic_ns() - sent) / 1e6)
             body = r.json()
             if body.get("set_ns"):
-                word.append((int(body["set_ns"]) - sent) / 1e6)
+                times["word"].append((int(body["set_ns"]) - sent) / 1e6)
             acked = body.get("acknowledged", {}).get(str(sid))
             if acked is None:
-                late += 1
+                times["late"] += 1
             else:
-                ack.append((int(acked["at_ns"]) - sent) / 1e6)
-                wrong += acked["estop"] is not True
+                times["ack"].append((int(acked["at_ns"]) - sent) / 1e6)
+                times["wrong"] += acked["estop"] is not True
             api.post("/api/estop/reset")
             time.sleep(rng.uniform(0.03, 0.09))  # a random moment of the next tick
-    out.put({"word": word, "ack": ack, "reply": reply, "late": late, "wrong": wrong})
+    out.put(figures)
 
 
 def _button(path: Path, presses: int, base_url: str, token: str, out: Any) -> None:
@@ -257,13 +269,16 @@ def bench_estop(presses: int = 200, loads: tuple[str, ...] = LOADS) -> dict[str,
             for kind in loads:
                 with _load(kind, server, sid, finished):
                     before = os.getloadavg()[0]
-                    times = _measure(_presses, (server.base_url, token, sid, presses))
-                out.update({f"{kind}.{k}": v for k, v in _row(times, before).items()})
+                    per_door = _measure(_presses, (server.base_url, token, sid, presses))
+                for door, times in per_door.items():
+                    name = kind if door == "server" else f"{kind}/{door}"
+                    if times["reply"]:
+                        out.update({f"{name}.{k}": v for k, v in _row(times, before).items()})
             path = Path(server.env["EXOTUTOR_DATA_DIR"]) / SOCKET_NAME
             before = os.getloadavg()[0]
             times = _measure(_button, (path, min(presses, 100), server.base_url, token))
             out.update({f"button.{k}": v for k, v in _row(times, before).items()})
-            target = "weights+logins"
+            target = "weights+logins/door"  # the dashboard's e-stop path
             if f"{target}.ack_p99_ms" in out:
                 out["target_met"] = (
                     "yes"
@@ -294,13 +309,14 @@ def print_table(result: dict[str, Any]) -> None:
         )
     if "target_met" in result:
         print(
-            f"  target (weights+logins: ack p99 ≤ {TARGET_P99_MS:g} ms, max ≤ "
+            f"  target (weights+logins at the listener's door: ack p99 ≤ {TARGET_P99_MS:g} ms, max ≤ "
             f"{TARGET_MAX_MS:g} ms, none late): {result['target_met']}"
         )
 
 
-def _order(name: str) -> int:
-    return LOADS.index(name) if name in LOADS else len(LOADS)
+def _order(name: str) -> tuple[int, str]:
+    load = name.split("/", 1)[0]
+    return (LOADS.index(load) if load in LOADS else len(LOADS), name)
 
 
 if __name__ == "__main__":

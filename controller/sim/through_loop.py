@@ -19,11 +19,12 @@ from controller.control.base import Controller
 from controller.errors import ConfigError
 from controller.runtime.loop import RealTimeLoop
 from controller.runtime.plant import make_plant
-from controller.runtime.safety import SafetyLimits
+from controller.runtime.safety import SafetyEvent, SafetyLimits
 from controller.runtime.telemetry import TelemetryFrame
 from controller.runtime.timing import ManualClock
 from controller.system.result import SimulationResult
 from controller.system.setup import SimulationSetup
+from controller.types import StepRecord
 
 
 def simulate_through_loop(
@@ -35,11 +36,16 @@ def simulate_through_loop(
     safety: SafetyLimits | None = None,
     progress: Callable[[int, int], None] | None = None,
     plant_options: Mapping[str, Any] | None = None,
+    on_step: Callable[[StepRecord], None] | None = None,
+    on_event: Callable[[SafetyEvent], None] | None = None,
 ) -> SimulationResult:
     """Run ``steps`` swing phases through the real-time loop (no pacing) on a named plant.
 
     The simulator's result holds swing phases only, so the run walks ``schedule = "swing"``
     whatever ``setup`` says.
+
+    ``on_step`` gets each finished step's record, as a live session's estimator does, and
+    ``on_event`` each safety event, as a live session's recorder does.
 
     The result is the simulator's, so ``summarize`` gives the same JSON as
     ``exotutor simulate``: true signals from the plant's world log, measured ones and the
@@ -61,7 +67,14 @@ def simulate_through_loop(
         raise ConfigError(f"plant = {plant!r}: has no simulated world to report on")
     frames: list[TelemetryFrame] = []
     loop = RealTimeLoop(
-        the_plant, controller, setup, safety=safety, clock=ManualClock(), publish=frames.append
+        the_plant,
+        controller,
+        setup,
+        safety=safety,
+        clock=ManualClock(),
+        publish=frames.append,
+        on_step=on_step,
+        on_event=on_event,
     )
     n = loop.phase.ticks_per_step
     started = time.perf_counter()

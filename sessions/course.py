@@ -40,9 +40,10 @@ from controller.system.patient import PRESETS
 from controller.system.result import SimulationResult
 from controller.types import StepRecord
 from sessions.db import Database, open_database
-from sessions.planner import Plan, plan_for_patient
+from sessions.planner import Plan, PlanLimits, plan_for_patient
 from sessions.progress import session_summary
-from sessions.repository import add_safety_event, create_patient, transition
+from sessions.models import Patient
+from sessions.repository import add_safety_event, create_patient, get_patient, transition
 from sessions.simulation import create_simulated_session, record_simulation
 
 DEFAULT_CONTROLLER = "mpc"
@@ -123,6 +124,8 @@ def simulate_course(
     seed: int = 1,
     steps: int | None = None,
     database: Database | None = None,
+    patient: str | None = None,
+    limits: PlanLimits | None = None,
     progress: Progress | None = None,
 ) -> dict[str, Any]:
     """Simulate ``sessions`` sessions; returns per session the settings, estimates, outcomes
@@ -134,6 +137,7 @@ def simulate_course(
         seed: session ``n`` runs with seed ``seed + n``.
         steps: steps per session (default the scenario's).
         database: the store (default a temporary SQLite database, removed afterwards).
+        patient: the code of a stored patient whose course it is (default a new patient).
 
     Raises:
         ConfigError: a bad count, recovery or scenario value.
@@ -149,7 +153,10 @@ def simulate_course(
     out: list[dict[str, Any]] = []
     with _store(database) as store:
         with store.transaction() as db:
-            patient_id = create_patient(db, f"course-{preset}-{seed}").id
+            if patient is not None:
+                patient_id = get_patient(db, patient).id
+            else:
+                patient_id = create_patient(db, f"course-{preset}-{seed}").id
         raw_n = base
         for n in range(sessions):
             raw_n = apply_overrides(
@@ -170,11 +177,9 @@ def simulate_course(
                     estimates.append(None)
 
             with store.transaction() as db:
-                from sessions.models import Patient
-
-                patient = db.get(Patient, patient_id)
-                assert patient is not None
-                session = create_simulated_session(db, patient, scenario)
+                owner = db.get(Patient, patient_id)
+                assert owner is not None
+                session = create_simulated_session(db, owner, scenario)
                 transition(db, session.id, "running")
                 session_id = session.id
             result = simulate_through_loop(
@@ -202,9 +207,9 @@ def simulate_course(
                 transition(db, session_id, "completed", reason="simulation finished")
             with store.transaction() as db:
                 summary = session_summary(db, session_id)
-                patient = db.get(Patient, patient_id)
-                assert patient is not None
-                plan = plan_for_patient(db, patient)
+                owner = db.get(Patient, patient_id)
+                assert owner is not None
+                plan = plan_for_patient(db, owner, limits)
             joint = plan.joint
             j = JOINTS.index(joint)
             s = summary.joints[joint]

@@ -320,3 +320,33 @@ class AuditRecord(Base):
     action: Mapped[str] = mapped_column(String(32))
     subject: Mapped[str] = mapped_column(String(64))
     details: Mapped[dict[str, Any]] = mapped_column(default=dict)
+
+
+PLAN_STATUSES = ("proposed", "accepted", "changed")
+
+
+class SessionPlan(Base):
+    """A plan for a patient's next session (:mod:`sessions.planner`): what was proposed, and
+    whether the therapist accepted it or changed it (``settings``: what they took).
+
+    ``proposal`` is the whole plan as the API gave it (values, reasons, trends, the step rule),
+    so the record says why each value was proposed even after the planner changes.
+    """
+
+    __tablename__ = "session_plans"
+    __table_args__ = (CheckConstraint(_in("status", PLAN_STATUSES), name="status"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    patient_id: Mapped[int] = mapped_column(
+        ForeignKey("patients.id", ondelete="CASCADE"), index=True
+    )
+    based_on_session_id: Mapped[int | None] = mapped_column(
+        ForeignKey("sessions.id", ondelete="SET NULL")
+    )
+    proposed_at: Mapped[datetime] = mapped_column(default=utcnow)
+    proposed_to: Mapped[str] = mapped_column(String(64))
+    proposal: Mapped[dict[str, Any]] = mapped_column(JSON)
+    status: Mapped[str] = mapped_column(String(16), default="proposed")
+    decided_at: Mapped[datetime | None]
+    decided_by: Mapped[str | None] = mapped_column(String(64))
+    settings: Mapped[dict[str, Any] | None] = mapped_column(JSON)

@@ -174,6 +174,16 @@ def _trend_at_last(values: Sequence[float]) -> float:
     return float(slope * x[-1] + intercept)
 
 
+def _moved_most(ks: Sequence[tuple[float | None, float | None]]) -> int:
+    """The swing sub-phase (0 early, 1 late) whose estimate moved most over the window: the
+    trend a therapist is told about."""
+    moves = []
+    for i in range(2):
+        known = [k[i] for k in ks if k[i] is not None]
+        moves.append(abs(known[-1] - known[0]) if len(known) >= 2 else -1.0)
+    return int(np.argmax(moves))
+
+
 def _noise(values: Sequence[float]) -> float:
     """The standard error of the trend's end point (the residual spread about the line);
     0 with fewer than 3 sessions."""
@@ -232,7 +242,7 @@ def propose(
         noise = _noise(values)
         if abs(gap_now - gap_first) > max(DEADBAND * gap_first, 2.0 * noise):
             scale = gap_now / max(gap_first, floor)
-        sub = gaps[-1][1]
+        sub = _moved_most([r.patient_stiffness_nm_per_rad for r in window])
         ks = [r.patient_stiffness_nm_per_rad[sub] for r in window]
         trend = {
             "metric": f"patient_stiffness_nm_per_rad ({SUBPHASE_NAMES[sub]})",

@@ -1,7 +1,8 @@
 """The REST API under ``/api``, one router per resource, each module its OpenAPI tag.
 
 ``auth`` logs in and out and hands out stream tickets; ``users`` is the admin's accounts;
-``patients`` the patients' records; ``sessions`` the sessions as records (create, list,
+``patients`` the patients' records; ``next_session`` the plan for a patient's next
+session (proposed, accepted or changed); ``sessions`` the sessions as records (create, list,
 summary, notes, sign-off) and the catalogues one is created from (presets, controllers);
 ``live`` drives a running session (start … stop, weights, controller, suggestion, e-stop,
 safety reset); ``reports`` a session's files (JSON, CSV, telemetry, PDFs, FHIR) and the
@@ -21,6 +22,7 @@ from backend.routes import (
     auth,
     health,
     live,
+    next_session,
     patients,
     reports,
     research,
@@ -32,6 +34,7 @@ ROUTERS: tuple[APIRouter, ...] = (
     auth.router,
     users.router,
     patients.router,
+    next_session.router,
     sessions.router,
     live.router,
     reports.router,

@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench lint typecheck clean study-check faults grid bedside docs-tables crash-soak loop-check estop-soak
+.PHONY: run test bench lint typecheck clean study-check faults grid bedside docs-tables crash-soak loop-check estop-soak course
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -49,6 +49,10 @@ study-check: $(STAMP)
 # worker processes; about 35 min on 2 cores). The suite runs a 72-trial sample.
 grid: $(STAMP)
 	$(BIN)/python -m pytest -m study tests/control/test_assist_as_needed.py -q -s
+
+# A simulated course of therapy (recovering, regressing, stable) over five seeds; the suite runs two.
+course: $(STAMP)
+	EXOTUTOR_COURSE_SEEDS=1,2,3,4,5 $(BIN)/python -m pytest tests/sessions/test_course.py -q
 
 # The fault tests with the issue's 50 start/e-stop races (the suite runs a sample of 3).
 faults: $(STAMP)

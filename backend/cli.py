@@ -14,6 +14,7 @@ import controller.cli
 from backend import commands as server_commands
 from controller.cli._app import new_app
 from sessions import cli as sessions_commands
+from sessions import course_cli
 
 
 def build_app() -> typer.Typer:
@@ -21,6 +22,7 @@ def build_app() -> typer.Typer:
     app = new_app()
     controller.cli.register(app)
     sessions_commands.register(app)
+    course_cli.register(app)
     server_commands.register(app)
     return app
 

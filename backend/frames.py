@@ -13,7 +13,11 @@ A frame (JSON form)::
      "figures": {"steps", "walking_time_s", "cadence_steps_per_min", "distance_m",
                  "assistance_pct", "t_s"},
      "joints": {"knee": {"q_deg", "q_ref_deg", "tau_robot_nm", "tau_user_est_nm",
-                         "k_robot_nm_per_rad", "k_user_est_nm_per_rad"}, ...}}
+                         "k_robot_nm_per_rad", "k_user_est_nm_per_rad", "k_driver"}, ...}}
+
+``k_driver`` is the cost term that moved the joint's stiffness at this tick and which way
+(:data:`controller.runtime.telemetry.DRIVER_CODES`: the sign is the direction, 1 the tracking
+term, 2 the effort term, 0 held or a controller that explains nothing).
 
 ``gait_phase`` marks the assisted leg's stance and swing (a frame's sub-phase 0 is stance).
 ``figures`` are the session's counters (:mod:`sessions.live_figures`), the same on every socket.
@@ -57,6 +61,7 @@ def _cols(field_name: str) -> list[int]:
 _Q, _QREF = _cols("q_rad"), _cols("q_desired_rad")
 _TAU, _TAU_CMD = _cols("tau_robot_nm"), _cols("tau_command_nm")
 _TAU_USER, _K_ROBOT = _cols("tau_user_estimate_nm"), _cols("robot_stiffness_nm_per_rad")
+_DRIVER = _cols("stiffness_driver")
 _T, _STEP, _TICK = _COL["t_s"], _COL["step"], _COL["tick"]
 _PHASE, _SUB = _COL["phase"], _COL["subphase"]
 
@@ -187,6 +192,7 @@ def frame_json(row: NDArray[np.floating], ctx: FrameContext, sent_at: float) -> 
             "tau_user_est_nm": _number(row[_TAU_USER[i]], 3),
             "k_robot_nm_per_rad": _number(row[_K_ROBOT[i]], 2),
             "k_user_est_nm_per_rad": k_user,
+            "k_driver": int(row[_DRIVER[i]]) if math.isfinite(row[_DRIVER[i]]) else 0,
         }
     tracking, torque = stage_cost(
         row, ctx.active, ctx.alpha, ctx.beta, ctx.cost, ctx.error_tolerance_rad

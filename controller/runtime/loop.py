@@ -78,7 +78,7 @@ from controller.runtime.safety import SafetyEvent, SafetyLimits, SafetySuperviso
 from controller.runtime.safety_block import SafetyBlock
 from controller.runtime.schedule import PhaseSample, PhaseStage, make_schedule
 from controller.runtime.step_planner import StepPlanner, plans_steps
-from controller.runtime.telemetry import TelemetryFrame
+from controller.runtime.telemetry import TelemetryFrame, driver_code
 from controller.runtime.timing import Clock, MonotonicClock, Pacer, TimingSummary
 from controller.system.setup import SimulationSetup
 from controller.types import JointState, StepRecord
@@ -208,6 +208,7 @@ class RealTimeLoop:
         self._write_error: tuple[str, str] | None = None
         self._plant_faulted = False
         self._nan3 = np.full(3, np.nan)
+        self._zeros3 = np.zeros(3)
         n = self.phase.ticks_per_step
         self._rec = {k: np.zeros((n, 3)) for k in ("q", "qd", "q_d", "tau")}
         self._rec_phase = np.zeros(n)
@@ -420,6 +421,11 @@ class RealTimeLoop:
                 getattr(self.controller, "damping_nms_per_rad", np.zeros(3)),
                 0.0,
             ),
+            stiffness_driver=np.where(
+                self._active, driver_code(getattr(self.controller, "explanation", None)), 0.0
+            )
+            if assisting
+            else self._zeros3,
         )
         if self._publish is not None:
             self._publish(frame)

@@ -8,7 +8,7 @@ so a second of 200 Hz telemetry is one compact array.
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,8 +24,34 @@ JOINT_FIELDS: tuple[str, ...] = (
     "tau_user_estimate_nm",
     "robot_stiffness_nm_per_rad",
     "robot_damping_nms_per_rad",
+    "stiffness_driver",
 )
-"""Per-joint fields, three values each (hip, knee, ankle), model convention."""
+"""Per-joint fields, three values each (hip, knee, ankle), model convention.
+``stiffness_driver`` is :func:`driver_code` of the tick (last, so older layouts are a prefix)."""
+
+DRIVER_CODES: dict[tuple[str, int], int] = {
+    ("tracking", 1): 1,
+    ("tracking", -1): -1,
+    ("effort", 1): 2,
+    ("effort", -1): -2,
+}
+"""The cost term that moved a joint's stiffness this tick and which way, as one number: the
+sign is the direction (+ stiffer, - softer), 1 the tracking term, 2 the effort term; 0 held
+(or a controller that explains nothing)."""
+
+
+def driver_code(explanation: object | None) -> NDArray[np.float64]:
+    """Per joint, :data:`DRIVER_CODES` of a controller's explanation of the tick (the MPC's
+    :class:`~controller.control.mpc.MpcExplanation`); zeros where there is none."""
+    if explanation is None:
+        return np.zeros(3)
+    drivers = getattr(explanation, "driver", None)
+    signs = getattr(explanation, "stiffness_change_sign", None)
+    if drivers is None or signs is None:
+        return np.zeros(3)
+    return np.array(
+        [DRIVER_CODES.get((d, int(s)), 0) for d, s in zip(drivers, signs, strict=True)], float
+    )
 
 SCALAR_FIELDS: tuple[str, ...] = ("t_s", "step", "tick", "phase", "subphase")
 
@@ -52,6 +78,7 @@ class TelemetryFrame:
     tau_user_estimate_nm: NDArray[np.float64]
     robot_stiffness_nm_per_rad: NDArray[np.float64]
     robot_damping_nms_per_rad: NDArray[np.float64]
+    stiffness_driver: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
 
     def pack(self) -> NDArray[np.float32]:
         """A flat float32 vector in the order of :data:`PACKED_COLUMNS`."""

@@ -24,6 +24,7 @@ from sessions.models import Patient, TherapySession
 from sessions.repository import effective_parameters
 
 WEIGHTS = ("alpha", "beta")
+CEILING = "stiffness_max_nm_per_rad"
 
 
 class ForbiddenError(ConfigError):
@@ -61,6 +62,8 @@ def scenario_document(body: SessionIn, patient: Patient, settings: Settings) -> 
         value = getattr(body, name)
         if value is not None:
             controller[name] = value
+    if body.stiffness_max_nm_per_rad is not None:
+        controller[CEILING] = body.stiffness_max_nm_per_rad
     subject: dict[str, float] = {}
     if patient.height_m is not None:
         subject["height_m"] = patient.height_m
@@ -100,6 +103,8 @@ def check_request(body: SessionIn, principal: Principal) -> None:
             f"alpha, beta: controller {kind!r} has no cost weights (mpc and optimal have)"
         )
     check_weights_for_role(principal, body.alpha, body.beta)
+    if body.stiffness_max_nm_per_rad is not None and CEILING not in effective_parameters(kind, {}):
+        raise ConfigError(f"{CEILING}: controller {kind!r} has no stiffness ceiling")
 
 
 def plan_for(session: TherapySession, settings: Settings) -> SessionPlan:

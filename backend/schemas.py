@@ -192,6 +192,11 @@ class SessionIn(_Body):
     beta: Beta | None = None
     speed_kmh: Annotated[float, Range(*SPEED_RANGE_KMH, "km/h")] = 1.9
     duration_s: Annotated[float, Range(*DURATION_RANGE_S, "s")] = 300.0
+    stiffness_max_nm_per_rad: Annotated[float, Range(1.0, 500.0, "N·m/rad")] | None = Field(
+        None,
+        description="The support ceiling: the most stiffness the controller may give (mpc, "
+        "optimal); the installation's limit still applies.",
+    )
     participation: Annotated[str, OneOf(("active", "passive"))] = "active"
     seed: Annotated[int, Range(0, 2**31 - 1)] = 0
     link_loss: LinkLossIn | None = None

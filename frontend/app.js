@@ -20,6 +20,7 @@ import { renderComparison, renderSummary } from "./js/summary.js";
 import { AdminView } from "./js/admin.js";
 import { STEPS, sliderScale } from "./js/scale.js";
 import { SuggestionPanel } from "./js/suggestion.js";
+import { FORM_INPUTS, PlanPanel } from "./js/plan.js";
 import { TelemetryClient, telemetryUrl } from "./js/telemetry.js";
 import { robotState, stopAdvice } from "./js/safety.js";
 import { eventSentence, rampWords, setVocabulary, vocabulary } from "./js/vocabulary.js";
@@ -84,6 +85,7 @@ const legView = new LegView(api);
 const sessionParams = new KeyValueEditor($("session-param-rows"), $("session-param-add"), "session-param");
 const controllerParams = new KeyValueEditor($("controller-param-rows"), $("controller-param-add"), "controller-param");
 const admin = new AdminView($("admin"), api);
+const plan = new PlanPanel(api, fillFromPlan);
 const suggestion = new SuggestionPanel($("suggestion-panel"), api, (reply) => {
   controllerParams.set(reply.params ?? {});
 });
@@ -345,6 +347,7 @@ async function selectPatient(id) {
   $("session-create").disabled = id === null;
   if (changed) $("progress").replaceChildren();
   await loadSessions();
+  if (changed) await guarded($("plan-error"), () => plan.load(id));
   if (state.view === "progress") await guarded($("progress-error"), loadProgress);
 }
 
@@ -481,9 +484,14 @@ $("session-form").addEventListener("submit", async (event) => {
       speed_kmh: number($("session-speed")),
       duration_s: number($("session-duration")),
     };
+    const ceiling = number($("session-ceiling"));
+    if (weighted && ceiling !== null) body.stiffness_max_nm_per_rad = ceiling;
     const policy = $("session-link-loss").value;
     if (policy) body.link_loss = { policy };
     const created = await api.post("/sessions", body);
+    await guarded($("plan-error"), () =>
+      plan.created({ controller: kind, alpha: body.alpha, beta: body.beta, stiffness_max_nm_per_rad: body.stiffness_max_nm_per_rad ?? null, speed_kmh: body.speed_kmh, duration_s: body.duration_s }),
+    );
     await selectSession(created);
     await loadSessions();
   });
@@ -1128,6 +1136,17 @@ $("session-discard").addEventListener("click", () =>
 );
 
 /** Fill the new-session form with the settings of the patient's last session. */
+/** The plan's values into the new-session form (the controller first: it decides the weights). */
+function fillFromPlan(values) {
+  const set = (id, value) => {
+    if (value !== null && value !== undefined) $(id).value = String(value);
+  };
+  set(FORM_INPUTS.controller, values.controller);
+  syncWeightInputs();
+  for (const [name, id] of Object.entries(FORM_INPUTS)) if (name !== "controller") set(id, values[name]);
+  $("repeat-status").textContent = "";
+}
+
 $("session-repeat").addEventListener("click", () =>
   guarded($("session-error"), async () => {
     const last = state.sessions.find((s) => s.started_at) ?? state.sessions[0];

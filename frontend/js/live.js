@@ -42,6 +42,7 @@ const CHARTS = {
   stiffness: {
     yLabel: "stiffness (N·m/rad)",
     minSpan: 5,
+    driverKey: "k_driver",
     series: [
       { key: "k_robot_nm_per_rad", label: "robot", color: ROBOT },
       { key: "k_user_est_nm_per_rad", label: "patient (est.)", color: PATIENT, dash: [8, 5] },
@@ -192,6 +193,7 @@ export class LivePanel {
     this.bedside.onFrame(frame);
     for (const [joint, values] of Object.entries(joints)) {
       if (!values || typeof values !== "object") continue;
+      values.step = frame.step;
       let kept = this.history.get(joint);
       if (!kept) {
         kept = { t: [], rows: [] };

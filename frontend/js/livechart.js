@@ -2,7 +2,9 @@
 // follows the last WINDOW_S seconds until the therapist zooms (drag across a chart), pauses or
 // scrolls back; the cursor shows every series' value at that time (the legend), and markers
 // show the pauses, guidance/effort changes, e-stops and safety events on every chart; a light
-// band marks each stance phase (the frames' `gait_phase`), swing left clear.
+// band marks each stance phase (the frames' `gait_phase`), swing left clear. A chart with a
+// `driverKey` (the stiffness chart) also marks, once per step, the cost term that moved the
+// stiffness most often in that step and which way (▲ stiffer, ▼ softer).
 //
 // Frames come faster than the screen refreshes: `push` only appends, `draw` (once per
 // animation frame) hands the arrays to uPlot when something changed. The three charts share
@@ -22,6 +24,59 @@ export const MARKER_STYLE = {
   estop: { color: "#d1001f", dash: [], label: "E-STOP" },
   safety: { color: "#9a6700", dash: [1, 3], label: "safety" },
 };
+
+/**
+ * The cost term that moved the stiffness and which way, as the frames' `k_driver` codes it:
+ * the sign is the direction, 1 the tracking term, 2 the effort term (0: held).
+ */
+export const DRIVER_STYLE = {
+  1: { color: "#0b61d8", glyph: "▲", label: "tracking: stiffer" },
+  "-1": { color: "#0b61d8", glyph: "▼", label: "tracking: softer" },
+  2: { color: "#8250df", glyph: "▲", label: "effort: stiffer" },
+  "-2": { color: "#8250df", glyph: "▼", label: "effort: softer" },
+};
+
+/** The code that moved the stiffness most often in a step (its ticks counted per code). */
+export function dominantDriver(counts) {
+  let best = 0;
+  let most = 0;
+  for (const [code, n] of Object.entries(counts)) {
+    if (n > most) [best, most] = [Number(code), n];
+  }
+  return best;
+}
+
+/** A uPlot plugin drawing, once per step, the term that moved the stiffness (a chart's own). */
+function driverPlugin(chart) {
+  return {
+    hooks: {
+      draw: [
+        (u) => {
+          const { ctx } = u;
+          const { left, top, width, height } = u.bbox;
+          const [lo, hi] = [u.scales.x.min, u.scales.x.max];
+          ctx.save();
+          ctx.beginPath();
+          ctx.rect(left, top, width, height);
+          ctx.clip();
+          ctx.font = `${Math.round(11 * devicePixelRatio)}px system-ui, sans-serif`;
+          let drawn = 0;
+          for (const m of chart.driverMarks) {
+            if (m.t < lo || m.t > hi) continue;
+            const style = DRIVER_STYLE[dominantDriver(m.counts)];
+            if (!style) continue;
+            const x = Math.round(u.valToPos(m.t, "x", true));
+            ctx.fillStyle = style.color;
+            ctx.fillText(`${style.glyph} ${style.label}`, x + 2 * devicePixelRatio, top + height - 4 * devicePixelRatio);
+            drawn += 1;
+          }
+          ctx.restore();
+          chart.root.dataset.driverMarks = String(drawn);
+        },
+      ],
+    },
+  };
+}
 
 /** A uPlot plugin drawing the group's markers as labelled vertical lines. */
 function markerPlugin(group) {
@@ -165,8 +220,10 @@ export class LiveChart {
    * @param {HTMLElement} root where uPlot puts its canvas and legend
    * @param {{series: {key: string, label: string, color: string, dash?: number[]}[], yLabel: string, minSpan?: number}} spec
    */
-  constructor(root, { series, yLabel, minSpan = 1 }) {
+  constructor(root, { series, yLabel, minSpan = 1, driverKey = null }) {
     this.root = root;
+    /** the frames' key of the term that moved this chart's value (`k_driver`), or null */
+    this.driverKey = driverKey;
     this.spec = series;
     this.yLabel = yLabel;
     this.minSpan = minSpan;
@@ -178,6 +235,8 @@ export class LiveChart {
   clear() {
     this.xs = [];
     this.ys = this.spec.map(() => []);
+    /** @type {{step: number, t: number, counts: Record<string, number>}[]} one per step */
+    this.driverMarks = [];
     this.dirty = true;
   }
 
@@ -195,12 +254,27 @@ export class LiveChart {
       const v = values[s.key];
       this.ys[i].push(typeof v === "number" && Number.isFinite(v) ? v : null);
     });
+    if (this.driverKey) this.countDriver(t, values);
     if (this.xs.length > MAX_POINTS) {
       const drop = this.xs.length - MAX_POINTS + 10_000;
       this.xs.splice(0, drop);
       for (const y of this.ys) y.splice(0, drop);
     }
     this.dirty = true;
+  }
+
+  /** Count the tick's driver into its step's marker (placed at the step's first tick). */
+  countDriver(t, values) {
+    const code = values[this.driverKey];
+    const step = values.step;
+    if (typeof step !== "number") return;
+    let last = this.driverMarks[this.driverMarks.length - 1];
+    if (!last || last.step !== step) {
+      last = { step, t, counts: {} };
+      this.driverMarks.push(last);
+      if (this.driverMarks.length > 20_000) this.driverMarks.splice(0, 1000);
+    }
+    if (typeof code === "number" && code !== 0) last.counts[code] = (last.counts[code] ?? 0) + 1;
   }
 
   ensurePlot() {
@@ -267,7 +341,7 @@ export class LiveChart {
           },
         ],
       },
-      plugins: group ? [markerPlugin(group)] : [],
+      plugins: [...(group ? [markerPlugin(group)] : []), ...(this.driverKey ? [driverPlugin(this)] : [])],
     };
     // uPlot's own drag-zoom would set the scale of this chart alone; the group sets all three
     opts.cursor.drag.setScale = false;

@@ -30,19 +30,20 @@ from typing import Any
 
 import numpy as np
 
+from controller.control.base import Controller
 from controller.errors import ConfigError
 from controller.estimation.impedance_ls import estimate_step_impedance
 from controller.model.conventions import JOINTS
 from controller.runtime.safety import SafetyEvent
-from controller.sim.scenario import apply_overrides, build_scenario
+from controller.sim.scenario import Scenario, apply_overrides, build_scenario
 from controller.sim.through_loop import simulate_through_loop
 from controller.system.patient import PRESETS
 from controller.system.result import SimulationResult
 from controller.types import StepRecord
 from sessions.db import Database, open_database
+from sessions.models import Patient
 from sessions.planner import Plan, PlanLimits, plan_for_patient
 from sessions.progress import session_summary
-from sessions.models import Patient
 from sessions.repository import add_safety_event, create_patient, get_patient, transition
 from sessions.simulation import create_simulated_session, record_simulation
 
@@ -91,7 +92,9 @@ def _store(database: Database | None) -> Iterator[Database]:
             db.close()
 
 
-def _with_estimates(result: SimulationResult, estimates: list[np.ndarray | None]) -> SimulationResult:
+def _with_estimates(
+    result: SimulationResult, estimates: list[np.ndarray | None]
+) -> SimulationResult:
     """The run with the estimator's per-step patient stiffness in place of the drawn truth
     (NaN where a step gave no estimate), so the store holds what a live session would."""
     k = np.stack(
@@ -100,7 +103,57 @@ def _with_estimates(result: SimulationResult, estimates: list[np.ndarray | None]
     return replace(result, patient_stiffness_nm_per_rad=k)
 
 
-def _settings_of(raw: Mapping[str, Any], controller_kind: str, params: Mapping[str, Any]) -> dict[str, Any]:
+def _run_session(
+    store: Database, patient_id: int, scenario: Scenario, controller: Controller
+) -> tuple[int, np.ndarray, list[SafetyEvent]]:
+    """One session as a live one: created, run through the loop with each step estimated,
+    stored (frames, metrics, the estimates, safety events) and completed. Returns its id, the
+    simulator's true patient stiffness (steps, 3, 2) and its safety events."""
+    setup = scenario.setup
+    model = setup.leg_model()
+    estimates: list[np.ndarray | None] = []
+    events: list[SafetyEvent] = []
+
+    def estimate(record: StepRecord) -> None:
+        try:
+            found = estimate_step_impedance(record, model, setup.exoskeleton)
+            estimates.append(found.stiffness_nm_per_rad)
+        except ConfigError:
+            estimates.append(None)
+
+    with store.transaction() as db:
+        owner = db.get(Patient, patient_id)
+        assert owner is not None
+        session_id = create_simulated_session(db, owner, scenario).id
+        transition(db, session_id, "running")
+    result = simulate_through_loop(
+        setup, controller, scenario.steps, on_step=estimate, on_event=events.append
+    )
+    with store.transaction() as db:
+        record_simulation(
+            db,
+            session_id,
+            _with_estimates(result, estimates),
+            robot_damping_nms_per_rad=getattr(controller, "damping_nms_per_rad", None),
+        )
+        for e in events:
+            add_safety_event(
+                db,
+                session_id,
+                e.kind,
+                e.t_s,
+                joint=e.joint or None,
+                value=e.value if math.isfinite(e.value) else None,
+                limit=e.limit if math.isfinite(e.limit) else None,
+                message=e.message,
+            )
+        transition(db, session_id, "completed", reason="simulation finished")
+    return session_id, result.patient_stiffness_nm_per_rad, events
+
+
+def _settings_of(
+    raw: Mapping[str, Any], controller_kind: str, params: Mapping[str, Any]
+) -> dict[str, Any]:
     return {
         "controller": controller_kind,
         **{k: params.get(k) for k in PLANNED},
@@ -112,7 +165,9 @@ def _next_raw(raw: dict[str, Any], plan: Plan) -> dict[str, Any]:
     values = plan.values()
     controller = {"kind": values["controller"]}
     controller.update({k: values[k] for k in PLANNED if values.get(k) is not None})
-    return apply_overrides(raw, {"controller": controller, "gait": {"speed_kmh": values["speed_kmh"]}})
+    return apply_overrides(
+        raw, {"controller": controller, "gait": {"speed_kmh": values["speed_kmh"]}}
+    )
 
 
 def simulate_course(
@@ -164,47 +219,7 @@ def simulate_course(
             )
             scenario = build_scenario(raw_n)
             controller = scenario.make_controller()
-            setup = scenario.setup
-            model = setup.leg_model()
-            estimates: list[np.ndarray | None] = []
-            events: list[SafetyEvent] = []
-
-            def estimate(record: StepRecord) -> None:
-                try:
-                    found = estimate_step_impedance(record, model, setup.exoskeleton)
-                    estimates.append(found.stiffness_nm_per_rad)
-                except ConfigError:
-                    estimates.append(None)
-
-            with store.transaction() as db:
-                owner = db.get(Patient, patient_id)
-                assert owner is not None
-                session = create_simulated_session(db, owner, scenario)
-                transition(db, session.id, "running")
-                session_id = session.id
-            result = simulate_through_loop(
-                setup, controller, scenario.steps, on_step=estimate, on_event=events.append
-            )
-            truth = result.patient_stiffness_nm_per_rad
-            with store.transaction() as db:
-                record_simulation(
-                    db,
-                    session_id,
-                    _with_estimates(result, estimates),
-                    robot_damping_nms_per_rad=getattr(controller, "damping_nms_per_rad", None),
-                )
-                for e in events:
-                    add_safety_event(
-                        db,
-                        session_id,
-                        e.kind,
-                        e.t_s,
-                        joint=e.joint or None,
-                        value=None if not math.isfinite(e.value) else e.value,
-                        limit=None if not math.isfinite(e.limit) else e.limit,
-                        message=e.message,
-                    )
-                transition(db, session_id, "completed", reason="simulation finished")
+            session_id, truth, events = _run_session(store, patient_id, scenario, controller)
             with store.transaction() as db:
                 summary = session_summary(db, session_id)
                 owner = db.get(Patient, patient_id)
@@ -218,10 +233,14 @@ def simulate_course(
                 "session_id": session_id,
                 "seed": seed + n,
                 "steps": scenario.steps,
-                "settings": _settings_of(raw_n, scenario.controller_kind, controller_params(controller, scenario)),
+                "settings": _settings_of(
+                    raw_n, scenario.controller_kind, controller_params(controller, scenario)
+                ),
                 "joint": joint,
                 "estimates": {
-                    "patient_stiffness_nm_per_rad": list(s.patient_stiffness_by_subphase_nm_per_rad),
+                    "patient_stiffness_nm_per_rad": list(
+                        s.patient_stiffness_by_subphase_nm_per_rad
+                    ),
                     "patient_stiffness_true_nm_per_rad": [
                         float(np.mean(truth[:, j, 0])),
                         float(np.mean(truth[:, j, 1])),
@@ -250,7 +269,7 @@ def simulate_course(
     }
 
 
-def controller_params(controller: Any, scenario: Any) -> dict[str, Any]:
+def controller_params(controller: Controller, scenario: Scenario) -> dict[str, Any]:
     """The planned parameters the controller runs with (its own values, defaults included)."""
     params = getattr(controller, "params", None)
     found = {k: getattr(params, k) for k in PLANNED if params is not None and hasattr(params, k)}

@@ -1,8 +1,6 @@
 """``exotutor course simulate``: a course of therapy through the loop and a temporary store
 (:mod:`sessions.course`), one progress line per session on stderr."""
 
-from __future__ import annotations
-
 import json
 import tomllib
 from pathlib import Path
@@ -18,7 +16,9 @@ def course_simulate(
     scenario: Annotated[
         Path | None, typer.Argument(help="Scenario TOML file; defaults without one.")
     ] = None,
-    preset: Annotated[str, typer.Option(help="The patient's impairment at the first session.")] = "moderate",
+    preset: Annotated[
+        str, typer.Option(help="The patient's impairment at the first session.")
+    ] = "moderate",
     sessions: Annotated[int, typer.Option(help="Number of sessions.", min=1, max=100)] = 10,
     recovery: Annotated[
         float,
@@ -28,7 +28,9 @@ def course_simulate(
         ),
     ] = 0.0,
     seed: Annotated[int, typer.Option(help="Seed of the first session (session n: seed + n).")] = 1,
-    steps: Annotated[int | None, typer.Option(help="Steps per session (default the scenario's).")] = None,
+    steps: Annotated[
+        int | None, typer.Option(help="Steps per session (default the scenario's).")
+    ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Simulate a course of sessions, each planned from the ones before (docs/plan.md)."""
@@ -43,7 +45,10 @@ def course_simulate(
 
     def line(n: int, total: int, entry: dict[str, Any]) -> None:
         s, o = entry["settings"], entry["outcomes"]
-        k_hat = [round(k, 1) if k is not None else None for k in entry["estimates"]["patient_stiffness_nm_per_rad"]]
+        k_hat = [
+            round(k, 1) if k is not None else None
+            for k in entry["estimates"]["patient_stiffness_nm_per_rad"]
+        ]
         ERR_CONSOLE.print(
             f"session {n}/{total}: {s['controller']} beta {s.get('beta')} ceiling "
             f"{s.get('stiffness_max_nm_per_rad')} speed {s['speed_kmh']} km/h | patient K {k_hat} | "
@@ -54,7 +59,12 @@ def course_simulate(
 
     try:
         out = simulate_course(
-            raw, preset=preset, sessions=sessions, recovery=recovery, seed=seed, steps=steps,
+            raw,
+            preset=preset,
+            sessions=sessions,
+            recovery=recovery,
+            seed=seed,
+            steps=steps,
             progress=line,
         )
     except ExotutorError as err:

@@ -54,7 +54,13 @@ CEILING_STEP_NM_PER_RAD = 20.0
 SPEED_STEP_KMH = 0.1
 DURATION_STEP = 0.2
 DEADBAND = 0.05
-"""A relative change below this is not proposed: the setting is held."""
+"""A relative change of a setting below this is not proposed: the setting is held."""
+GAP_DEADBAND = 0.10
+"""A change of the gap below this share of the reference gap (or below twice the sessions'
+spread about their trend) is not a trend: the support is held."""
+ERROR_DEADBAND = 0.05
+"""Tracking counts as improving when its trend over the window fell by more than this share
+(and by more than twice the sessions' spread about it)."""
 GAP_FLOOR = 0.1
 """The smallest gap counted, as a share of the unimpaired stiffness (no division by zero when
 the patient reaches it)."""
@@ -153,16 +159,11 @@ def _clip(x: float, low: float, high: float) -> float:
     return float(min(max(x, low), high))
 
 
-def _gap(joint: str, k: tuple[float | None, float | None]) -> tuple[float | None, int]:
-    """The mean gap to unimpaired over the sub-phases estimated, and the sub-phase whose gap
-    is largest (0 early, 1 late)."""
+def _gap(joint: str, k: tuple[float | None, float | None]) -> float | None:
+    """The mean gap to unimpaired over the sub-phases estimated (None: neither was)."""
     ref = UNIMPAIRED_STIFFNESS_NM_PER_RAD[joint]
-    gaps = [None if v is None else max(r - v, GAP_FLOOR * r) for v, r in zip(k, ref, strict=True)]
-    known = [g for g in gaps if g is not None]
-    if not known:
-        return None, 1
-    worst = max(range(2), key=lambda i: -1.0 if gaps[i] is None else float(gaps[i] or 0.0))
-    return float(np.mean(known)), worst
+    gaps = [max(r - v, GAP_FLOOR * r) for v, r in zip(k, ref, strict=True) if v is not None]
+    return float(np.mean(gaps)) if gaps else None
 
 
 def _trend_at_last(values: Sequence[float]) -> float:
@@ -179,7 +180,7 @@ def _moved_most(ks: Sequence[tuple[float | None, float | None]]) -> int:
     trend a therapist is told about."""
     moves = []
     for i in range(2):
-        known = [k[i] for k in ks if k[i] is not None]
+        known: list[float] = [v for k in ks if (v := k[i]) is not None]
         moves.append(abs(known[-1] - known[0]) if len(known) >= 2 else -1.0)
     return int(np.argmax(moves))
 
@@ -224,8 +225,9 @@ def propose(
     trend: dict[str, Any] = {}
     scale = 1.0
     if window and first is not None and last in usable:
-        gaps = [_gap(joint, r.patient_stiffness_nm_per_rad) for r in window]
-        values = [g for g, _ in gaps if g is not None]
+        values = [
+            g for r in window if (g := _gap(joint, r.patient_stiffness_nm_per_rad)) is not None
+        ]
         ref = UNIMPAIRED_STIFFNESS_NM_PER_RAD[joint]
         floor = GAP_FLOOR * float(np.mean(ref))
         gap_now = max(_trend_at_last(values), floor)
@@ -236,11 +238,11 @@ def propose(
             if r.params.get("beta") == first.params.get("beta")
             and r.params.get("stiffness_max_nm_per_rad")
             == first.params.get("stiffness_max_nm_per_rad")
-            and (g := _gap(joint, r.patient_stiffness_nm_per_rad)[0]) is not None
+            and (g := _gap(joint, r.patient_stiffness_nm_per_rad)) is not None
         ][:WINDOW]
         gap_first = float(np.mean(same)) if same else (values[0] if values else 1.0)
         noise = _noise(values)
-        if abs(gap_now - gap_first) > max(DEADBAND * gap_first, 2.0 * noise):
+        if abs(gap_now - gap_first) > max(GAP_DEADBAND * gap_first, 2.0 * noise):
             scale = gap_now / max(gap_first, floor)
         sub = _moved_most([r.patient_stiffness_nm_per_rad for r in window])
         ks = [r.patient_stiffness_nm_per_rad[sub] for r in window]
@@ -296,7 +298,9 @@ def _alpha(last: SessionRecord, limits: PlanLimits) -> Proposal:
     if alpha is None:
         return Proposal(None, None, f"{last.controller_kind} has no tracking weight.")
     value = _clip(float(alpha), *limits.alpha_range)
-    return Proposal(value, alpha, f"tracking weight α kept at {_fmt(value)}: β alone sets the balance.")
+    return Proposal(
+        value, alpha, f"tracking weight α kept at {_fmt(value)}: β alone sets the balance."
+    )
 
 
 def _beta(
@@ -355,13 +359,17 @@ def _ceiling(
 
 
 def _improving(window: Sequence[SessionRecord]) -> tuple[bool, list[float]]:
+    """Whether the tracking error's trend over the window fell by more than the deadband."""
     errors = [r.e_rms_deg for r in window if r.e_rms_deg is not None]
-    return len(errors) >= 2 and errors[-1] < errors[0], errors
+    if len(errors) < 3:
+        return False, errors
+    x = np.arange(len(errors), dtype=float)
+    slope = float(np.polyfit(x, np.asarray(errors), 1)[0])
+    drop = -slope * (len(errors) - 1)
+    return drop > max(ERROR_DEADBAND * float(np.mean(errors)), 2.0 * _noise(errors)), errors
 
 
-def _speed(
-    last: SessionRecord, window: Sequence[SessionRecord], limits: PlanLimits
-) -> Proposal:
+def _speed(last: SessionRecord, window: Sequence[SessionRecord], limits: PlanLimits) -> Proposal:
     improving, errors = _improving(window)
     trend = {"metric": "e_rms_deg", "values": [round(e, 2) for e in errors], "stops": last.stops}
     if last.stops:
@@ -374,26 +382,33 @@ def _speed(
         value = last.speed_kmh
         why = "tracking error did not fall: keep the speed"
     value = round(_clip(value, *limits.speed_range_kmh), 2)
-    return Proposal(value, last.speed_kmh, f"{why} ({_fmt(last.speed_kmh)} → {value:g} km/h).", trend)
+    return Proposal(
+        value, last.speed_kmh, f"{why} ({_fmt(last.speed_kmh)} → {value:g} km/h).", trend
+    )
 
 
-def _duration(
-    last: SessionRecord, window: Sequence[SessionRecord], limits: PlanLimits
-) -> Proposal:
+def _duration(last: SessionRecord, window: Sequence[SessionRecord], limits: PlanLimits) -> Proposal:
     improving, errors = _improving(window)
     trend = {"metric": "e_rms_deg", "values": [round(e, 2) for e in errors], "stops": last.stops}
     if last.stops:
-        value, why = last.duration_s * (1 - DURATION_STEP), "a safety stop last time: a shorter session"
+        value, why = (
+            last.duration_s * (1 - DURATION_STEP),
+            "a safety stop last time: a shorter session",
+        )
     elif improving:
-        value, why = last.duration_s * (1 + DURATION_STEP), "tracking improving with no safety stop: a longer session"
+        value, why = (
+            last.duration_s * (1 + DURATION_STEP),
+            "tracking improving with no safety stop: a longer session",
+        )
     else:
         value, why = last.duration_s, "keep the session's length"
     value = round(_clip(value, *limits.duration_range_s), 0)
-    return Proposal(value, last.duration_s, f"{why} ({last.duration_s:.0f} → {value:.0f} s).", trend)
+    return Proposal(
+        value, last.duration_s, f"{why} ({last.duration_s:.0f} → {value:.0f} s).", trend
+    )
 
 
 # -- from the store ------------------------------------------------------------------------
-
 
 
 def _speed_of(session: TherapySession) -> float:
@@ -434,11 +449,7 @@ def session_record(db: Session, session: TherapySession, joint: str) -> SessionR
 
 def plan_for_patient(db: Session, patient: Patient, limits: PlanLimits | None = None) -> Plan:
     """The plan from every finished session of ``patient`` (completed or stopped, with steps)."""
-    done = [
-        s
-        for s in patient.sessions
-        if s.state in TERMINAL_STATES
-    ]
+    done = [s for s in patient.sessions if s.state in TERMINAL_STATES]
     joint = "knee"
     if done:
         active = active_joints(done[-1].exoskeleton_configuration)

@@ -27,7 +27,7 @@ from sessions.errors import NotFoundError
 from sessions.models import SessionPlan, utcnow
 from sessions.planner import PlanLimits, plan_for_patient
 
-router = APIRouter(prefix="/api", tags=["plans"])
+router = APIRouter(prefix="/api", tags=["next_session"])
 PlanId = Annotated[int, Path(ge=1, le=2**31 - 1, description="A plan's id")]
 
 
@@ -53,7 +53,9 @@ def _out(plan: SessionPlan) -> dict[str, Any]:
 
 def _limits(settings: AppSettings) -> PlanLimits:
     return PlanLimits(
-        stiffness_max_nm_per_rad=InstallationLimits.from_settings(settings).stiffness_max_nm_per_rad,
+        stiffness_max_nm_per_rad=InstallationLimits.from_settings(
+            settings
+        ).stiffness_max_nm_per_rad,
         alpha_range=CLINICAL_ALPHA_RANGE,
         beta_range=CLINICAL_BETA_RANGE,
         speed_range_kmh=SPEED_RANGE_KMH,

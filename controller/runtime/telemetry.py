@@ -53,6 +53,7 @@ def driver_code(explanation: object | None) -> NDArray[np.float64]:
         [DRIVER_CODES.get((d, int(s)), 0) for d, s in zip(drivers, signs, strict=True)], float
     )
 
+
 SCALAR_FIELDS: tuple[str, ...] = ("t_s", "step", "tick", "phase", "subphase")
 
 PACKED_COLUMNS: tuple[str, ...] = SCALAR_FIELDS + tuple(

@@ -20,8 +20,14 @@ def _course(live_server: LiveServer, code: str, sessions: int, recovery: float) 
     database = open_database(url, recover=False)
     try:
         return simulate_course(
-            {}, preset="moderate", sessions=sessions, recovery=recovery, seed=3, steps=4,
-            database=database, patient=code,
+            {},
+            preset="moderate",
+            sessions=sessions,
+            recovery=recovery,
+            seed=3,
+            steps=4,
+            database=database,
+            patient=code,
         )
     finally:
         database.close()
@@ -53,7 +59,9 @@ def test_plan_reads_the_trend_keeps_bounds_and_steps_and_audits_the_decision(
     try:
         with database.session() as db:
             stored = [
-                session_summary(db, sid).joints["knee"].patient_stiffness_by_subphase_nm_per_rad[sub]
+                session_summary(db, sid)
+                .joints["knee"]
+                .patient_stiffness_by_subphase_nm_per_rad[sub]
                 for sid in trend["sessions"]
             ]
     finally:
@@ -71,7 +79,14 @@ def test_plan_reads_the_trend_keeps_bounds_and_steps_and_audits_the_decision(
     assert ceiling["value"] <= plan["limits"]["stiffness_max_nm_per_rad"]
     speed = plan["settings"]["speed_kmh"]
     assert abs(speed["value"] - speed["last"]) <= SPEED_STEP_KMH + 1e-9
-    for name in ("controller", "alpha", "beta", "stiffness_max_nm_per_rad", "speed_kmh", "duration_s"):
+    for name in (
+        "controller",
+        "alpha",
+        "beta",
+        "stiffness_max_nm_per_rad",
+        "speed_kmh",
+        "duration_s",
+    ):
         assert plan["settings"][name]["reason"].endswith("."), name
 
     # asking again with nothing new gives the same stored proposal
@@ -90,9 +105,11 @@ def test_plan_reads_the_trend_keeps_bounds_and_steps_and_audits_the_decision(
     )
     assert again.status_code == 409
 
-    rows = live_server.client("admin").get(
-        "/api/admin/audit", params={"subject": f"patient {patient_id}"}
-    ).json()
+    rows = (
+        live_server.client("admin")
+        .get("/api/admin/audit", params={"subject": f"patient {patient_id}"})
+        .json()
+    )
     actions = [row["action"] for row in rows]
     assert "plan_proposed" in actions and "plan_changed" in actions
     row = next(row for row in rows if row["action"] == "plan_changed")

@@ -11,7 +11,18 @@ from fastapi.routing import APIRoute
 from backend.app import create_app
 from backend.settings import Settings
 
-TAGS = ("auth", "users", "patients", "sessions", "live", "reports", "research", "admin", "health")
+TAGS = (
+    "auth",
+    "users",
+    "patients",
+    "next_session",
+    "sessions",
+    "live",
+    "reports",
+    "research",
+    "admin",
+    "health",
+)
 
 
 def test_each_operation_is_tagged_with_the_module_of_its_handler(tmp_path: Path) -> None:

@@ -31,8 +31,14 @@ def test_accept_fills_the_form_is_audited_and_the_chart_marks_the_driver(
     )
     try:  # three sessions of a recovering patient, stored as the server stores sessions
         simulate_course(
-            {}, preset="moderate", sessions=3, recovery=0.5, seed=5, steps=3,
-            database=database, patient=PATIENT,
+            {},
+            preset="moderate",
+            sessions=3,
+            recovery=0.5,
+            seed=5,
+            steps=3,
+            database=database,
+            patient=PATIENT,
         )
     finally:
         database.close()
@@ -56,9 +62,11 @@ def test_accept_fills_the_form_is_audited_and_the_chart_marks_the_driver(
     assert float(page.locator(tid("session-speed")).input_value()) == values["speed_kmh"]
     assert float(page.locator(tid("session-duration")).input_value()) == values["duration_s"]
 
-    rows = live_server.client("admin").get(
-        "/api/admin/audit", params={"action": "plan_accepted"}
-    ).json()
+    rows = (
+        live_server.client("admin")
+        .get("/api/admin/audit", params={"action": "plan_accepted"})
+        .json()
+    )
     mine = [row for row in rows if row["subject"] == f"patient {patient_id}"]
     assert mine and mine[0]["actor"] == "paula"
     assert mine[0]["details"]["settings"]["beta"] == values["beta"]

@@ -20,7 +20,10 @@ def _frames(kind: str, steps: int = 2) -> list[TelemetryFrame]:
     setup = replace(SimulationSetup(seed=3), schedule="swing")
     frames: list[TelemetryFrame] = []
     loop = RealTimeLoop(
-        make_plant("sim", setup), make_controller(kind), setup, clock=ManualClock(),
+        make_plant("sim", setup),
+        make_controller(kind),
+        setup,
+        clock=ManualClock(),
         publish=frames.append,
     )
     loop.start()
@@ -41,11 +44,16 @@ def test_the_mpc_frames_carry_the_term_that_moved_the_stiffness() -> None:
     assert moved.sum() > 10  # the MPC moves the knee's stiffness and says why
     # the sign is the direction the stiffness moved at that tick
     dk = np.diff(k)
-    assert np.all(np.sign(knee[1:][moved[1:] & (np.abs(dk) > 1e-3)]) == np.sign(dk[moved[1:] & (np.abs(dk) > 1e-3)]))
+    assert np.all(
+        np.sign(knee[1:][moved[1:] & (np.abs(dk) > 1e-3)])
+        == np.sign(dk[moved[1:] & (np.abs(dk) > 1e-3)])
+    )
     # a passive joint is never explained; a packed row keeps the column
     assert np.all(np.array([f.stiffness_driver[0] for f in frames]) == 0)
     row = frames[len(frames) // 2].pack()
-    assert np.allclose(TelemetryFrame.unpack(row).stiffness_driver, frames[len(frames) // 2].stiffness_driver)
+    assert np.allclose(
+        TelemetryFrame.unpack(row).stiffness_driver, frames[len(frames) // 2].stiffness_driver
+    )
     ctx = FrameContext(present=("hip", "knee", "ankle"), active=np.array([False, True, False]))
     out = frame_json(row, ctx, 0.0)
     assert out["joints"]["knee"]["k_driver"] == int(frames[len(frames) // 2].stiffness_driver[1])

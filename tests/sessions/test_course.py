@@ -19,7 +19,9 @@ STEPS = 6
 
 
 def _change(recovery: float, seed: int) -> float:
-    out = simulate_course({}, preset="moderate", sessions=10, recovery=recovery, seed=seed, steps=STEPS)
+    out = simulate_course(
+        {}, preset="moderate", sessions=10, recovery=recovery, seed=seed, steps=STEPS
+    )
     change = out["robot_stiffness_change"]
     assert change is not None
     return float(change)

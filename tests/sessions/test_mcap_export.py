@@ -15,6 +15,7 @@ import pytest
 from mcap.reader import make_reader
 from sqlalchemy import func, select
 
+from controller.runtime.telemetry import PACKED_COLUMNS
 from sessions.db import DATABASE_URL_ENV, Database
 from sessions.mcap_export import GROUPS, SAFETY_TOPIC, STEP_METRICS_TOPIC, export_mcap
 from sessions.models import StepMetric
@@ -127,7 +128,7 @@ def test_a_long_session_is_read_chunk_by_chunk(database: Database, tmp_path: Pat
         with database.transaction() as db:
             patient = create_patient(db, f"P-LONG-{frames}")
             session = create_session(db, patient, controller_kind="fixed", controller_params={})
-            rows = np.zeros((frames, 29), dtype=np.float32)
+            rows = np.zeros((frames, len(PACKED_COLUMNS)), dtype=np.float32)
             rows[:, 0] = np.arange(frames) / 200.0
             append_rows(db, session.id, rows)
             sid = session.id
@@ -137,5 +138,5 @@ def test_a_long_session_is_read_chunk_by_chunk(database: Database, tmp_path: Pat
         peaks[frames] = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
         assert summary.frames == frames
-    table_growth = (6000 - 1500) * 29 * 4  # 0.52 MB more telemetry
+    table_growth = (6000 - 1500) * len(PACKED_COLUMNS) * 4  # about 0.5 MB more telemetry
     assert peaks[6000] - peaks[1500] < 0.25 * table_growth, peaks

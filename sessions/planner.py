@@ -317,9 +317,9 @@ def _beta(
     beta = float(beta)
     target = float(first.params["beta"]) / max(scale, 1e-6)
     value = _clip(target, beta / BETA_FACTOR, beta * BETA_FACTOR)
-    value = _clip(value, *limits.beta_range)
     if abs(value - beta) <= DEADBAND * beta:
         value = beta
+    value = _clip(value, *limits.beta_range)  # a limit wins over the step
     why = _trend_sentence(trend, joint)
     if value > beta:
         say = f"raise the effort weight β from {_fmt(beta)} to {_fmt(value)} (less help)"
@@ -344,9 +344,9 @@ def _ceiling(
     ceiling = float(ceiling)
     target = float(first.params.get("stiffness_max_nm_per_rad", ceiling)) * scale
     value = _clip(target, ceiling - CEILING_STEP_NM_PER_RAD, ceiling + CEILING_STEP_NM_PER_RAD)
-    value = round(_clip(value, 5.0, limits.stiffness_max_nm_per_rad), 1)
     if abs(value - ceiling) <= DEADBAND * ceiling:
         value = ceiling
+    value = _clip(round(value, 1), 5.0, limits.stiffness_max_nm_per_rad)  # a limit wins
     why = _trend_sentence(trend, joint)
     verb = "raise" if value > ceiling else "lower" if value < ceiling else "keep"
     to = f"from {_fmt(ceiling)} to {_fmt(value)}" if value != ceiling else f"at {_fmt(value)}"

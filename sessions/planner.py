@@ -66,6 +66,9 @@ GAP_FLOOR = 0.1
 the patient reaches it)."""
 
 SUBPHASE_NAMES = ("early swing", "late swing")
+DEFAULT_SPEED_KMH = 1.9
+DEFAULT_DURATION_S = 300.0
+"""The new-session form's defaults (what a patient's first plan proposes)."""
 
 
 def _midpoints(joint: str) -> tuple[float, float]:
@@ -274,8 +277,8 @@ def _first_plan(limits: PlanLimits) -> dict[str, Proposal]:
         "stiffness_max_nm_per_rad": Proposal(
             limits.stiffness_max_nm_per_rad, None, "the installation's ceiling: " + why
         ),
-        "speed_kmh": Proposal(1.9, None, why),
-        "duration_s": Proposal(300.0, None, why),
+        "speed_kmh": Proposal(DEFAULT_SPEED_KMH, None, why),
+        "duration_s": Proposal(DEFAULT_DURATION_S, None, why),
     }
 
 
@@ -414,16 +417,16 @@ def _duration(last: SessionRecord, window: Sequence[SessionRecord], limits: Plan
 def _speed_of(session: TherapySession) -> float:
     scenario = session.scenario or {}
     raw = scenario.get("raw") or {}
-    return float(scenario.get("speed_kmh") or (raw.get("gait") or {}).get("speed_kmh") or 1.9)
+    return float(
+        scenario.get("speed_kmh") or (raw.get("gait") or {}).get("speed_kmh") or DEFAULT_SPEED_KMH
+    )
 
 
 def _duration_of(session: TherapySession) -> float:
+    """The session's planned length (a session made through the API stores it; a simulated
+    one, counted in steps, gets the form's default)."""
     scenario = session.scenario or {}
-    if scenario.get("duration_s"):
-        return float(scenario["duration_s"])
-    if session.started_at and session.ended_at:
-        return max((session.ended_at - session.started_at).total_seconds(), 1.0)
-    return 300.0
+    return float(scenario.get("duration_s") or DEFAULT_DURATION_S)
 
 
 def session_record(db: Session, session: TherapySession, joint: str) -> SessionRecord:

@@ -296,6 +296,14 @@ def _trend_sentence(trend: Mapping[str, Any], joint: str) -> str:
     )
 
 
+def _why_held(scale: float) -> str:
+    return (
+        "the change is within the sessions' own spread"
+        if scale == 1.0
+        else "the support already matches what the patient lacks"
+    )
+
+
 def _alpha(last: SessionRecord, limits: PlanLimits) -> Proposal:
     alpha = last.params.get("alpha")
     if alpha is None:
@@ -329,7 +337,7 @@ def _beta(
     elif value < beta:
         say = f"lower the effort weight β from {_fmt(beta)} to {_fmt(value)} (more help)"
     else:
-        say = f"keep the effort weight β at {_fmt(beta)}"
+        say = f"keep the effort weight β at {_fmt(beta)} ({_why_held(scale)})"
     return Proposal(value, beta, f"{why}: {say}.", dict(trend))
 
 
@@ -352,13 +360,15 @@ def _ceiling(
     value = _clip(round(value, 1), 5.0, limits.stiffness_max_nm_per_rad)  # a limit wins
     why = _trend_sentence(trend, joint)
     verb = "raise" if value > ceiling else "lower" if value < ceiling else "keep"
-    to = f"from {_fmt(ceiling)} to {_fmt(value)}" if value != ceiling else f"at {_fmt(value)}"
+    to = (
+        f"from {_fmt(ceiling)} to {_fmt(value)} N·m/rad"
+        if value != ceiling
+        else f"at {_fmt(value)} N·m/rad ({_why_held(scale)})"
+    )
     bound = ""
     if value >= limits.stiffness_max_nm_per_rad and target > value:
         bound = f" (the installation's limit is {_fmt(limits.stiffness_max_nm_per_rad)})"
-    return Proposal(
-        value, ceiling, f"{why}: {verb} the support ceiling {to} N·m/rad{bound}.", dict(trend)
-    )
+    return Proposal(value, ceiling, f"{why}: {verb} the support ceiling {to}{bound}.", dict(trend))
 
 
 def _improving(window: Sequence[SessionRecord]) -> tuple[bool, list[float]]:

@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench lint typecheck clean study-check faults grid bedside docs-tables crash-soak loop-check estop-soak never-worse
+.PHONY: run test bench lint typecheck clean study-check faults grid bedside docs-tables crash-soak loop-check estop-soak never-worse course
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -54,6 +54,10 @@ grid: $(STAMP)
 # preset and participation, seeds 1-5 (90 sessions, about 1 min); exit 1 where one is worse.
 never-worse: $(STAMP)
 	$(BIN)/python -m benchmarks.never_worse
+
+# A simulated course of therapy (recovering, regressing, stable) over five seeds; the suite runs two.
+course: $(STAMP)
+	EXOTUTOR_COURSE_SEEDS=1,2,3,4,5 $(BIN)/python -m pytest tests/sessions/test_course.py -q
 
 # The fault tests with the issue's 50 start/e-stop races (the suite runs a sample of 3).
 faults: $(STAMP)

@@ -2,7 +2,8 @@
 
 ``auth`` logs in and out and hands out stream tickets; ``users`` is the admin's accounts;
 ``sites`` the sites users are members of and patients belong to;
-``patients`` the patients' records; ``sessions`` the sessions as records (create, list,
+``patients`` the patients' records; ``next_session`` the plan for a patient's next
+session (proposed, accepted or changed); ``sessions`` the sessions as records (create, list,
 summary, notes, sign-off) and the catalogues one is created from (presets, controllers);
 ``live`` drives a running session (start … stop, weights, controller, suggestion, e-stop,
 safety reset); ``reports`` a session's files (JSON, CSV, telemetry, PDFs, FHIR) and the
@@ -22,6 +23,7 @@ from backend.routes import (
     auth,
     health,
     live,
+    next_session,
     patients,
     reports,
     research,
@@ -35,6 +37,7 @@ ROUTERS: tuple[APIRouter, ...] = (
     users.router,
     sites.router,
     patients.router,
+    next_session.router,
     sessions.router,
     live.router,
     reports.router,

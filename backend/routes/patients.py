@@ -86,7 +86,7 @@ def add_patient(body: PatientIn, _: Therapist, scope: Scoped, db: DB) -> Patient
 def read_patient(
     patient_id: VisiblePatient, principal: Therapist, scope: Scoped, db: ReadDB, reads: Reads
 ) -> PatientOut:
-    out = _patient_out(_get(db, patient_id), scope)
+    out = _patient_out(load_patient(db, patient_id), scope)
     reads.read_patient(principal.username, "patient", patient_id)
     return out
 
@@ -95,7 +95,7 @@ def read_patient(
 def edit_patient(
     patient_id: VisiblePatient, body: PatientPatch, _: Therapist, scope: Scoped, db: DB
 ) -> PatientOut:
-    patient = _get(db, patient_id)
+    patient = load_patient(db, patient_id)
     changes = body.model_dump(exclude_unset=True)
     if "notes" in changes:
         scope.require_notes(patient.site_id)
@@ -110,12 +110,13 @@ def read_progress(
     patient_id: VisiblePatient, principal: Therapist, db: ReadDB, reads: Reads
 ) -> dict[str, Any]:
     """Per-session summaries, trends per week and the change since the previous session."""
-    out = patient_progress(db, _get(db, patient_id)).as_dict()
+    out = patient_progress(db, load_patient(db, patient_id)).as_dict()
     reads.read_patient(principal.username, "progress", patient_id)
     return out
 
 
-def _get(db: Session, patient_id: int) -> Patient:
+def load_patient(db: Session, patient_id: int) -> Patient:
+    """The patient a VisiblePatient id names (404 if deleted since it was found)."""
     patient = db.get(Patient, patient_id)
     if patient is None:  # deleted since VisiblePatient found it
         raise NotFoundError(f"patient {patient_id} does not exist")

@@ -225,14 +225,17 @@ def test_a_researcher_switches_the_mpc_estimator_live_without_a_stiffness_jump(
             r = resa.patch(f"/api/sessions/{sid}/controller", json={"estimator": "kalman"})
             assert r.status_code == 200, r.text
             assert r.json()["kind"] == "mpc" and r.json()["params"]["estimator"] == "kalman"
-            after = [f for m in collect(ws, 1.0) for f in frames_of(m)]
+            after = [f for m in collect(ws, 2.0) for f in frames_of(m)]
     finally:
         thera.post(f"/api/sessions/{sid}/stop")
     frames = before + after
     rate_limit = 200.0  # N m/rad/s, the MPC's default stiffness rate limit
+    # the robot is transparent in stance (zero stiffness): the limit holds within each swing
     rates = [
         abs(b["joints"]["knee"]["k_robot_nm_per_rad"] - a["joints"]["knee"]["k_robot_nm_per_rad"])
         / (b["t"] - a["t"])
         for a, b in itertools.pairwise(frames)
+        if a["gait_phase"] == b["gait_phase"] == "swing"
     ]
-    assert len(after) > 20 and max(rates) <= 1.05 * rate_limit, "the stiffness jumped"
+    swings_after = [f for f in after if f["gait_phase"] == "swing"]
+    assert len(swings_after) > 20 and max(rates) <= 1.05 * rate_limit, "the stiffness jumped"

@@ -16,6 +16,7 @@ TAGS = (
     "users",
     "sites",
     "patients",
+    "next_session",
     "sessions",
     "live",
     "reports",

@@ -64,6 +64,7 @@ class Clinic:
     ended_id: int
     job_id: str
     user_id: int
+    plan_id: int
 
     def client(self, name: str) -> httpx.Client:
         return self.server.client(name)
@@ -105,7 +106,11 @@ def clinic(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Clinic]:
         assert job.status_code == 202, job.text
         users = server.client("boss").get("/api/users").json()
         anna_id = next(u["id"] for u in users if u["username"] == "anna")
-        yield Clinic(server, pid, sid, running, ended, job.json()["id"], anna_id)
+        plan = anna.get(f"/api/patients/{pid}/plan")
+        assert plan.status_code == 200, plan.text
+        yield Clinic(
+            server, pid, sid, running, ended, job.json()["id"], anna_id, int(plan.json()["id"])
+        )
     finally:
         stop_server(server)
 
@@ -117,6 +122,7 @@ def _fill(path: str, c: Clinic) -> str:
         "other_id": c.ended_id,
         "user_id": c.user_id,
         "job_id": c.job_id,
+        "plan_id": c.plan_id,
     }
 
     def value(match: re.Match[str]) -> str:

@@ -64,6 +64,7 @@ services:
       EXOTUTOR_MODE: production
       EXOTUTOR_HOST: 0.0.0.0
       EXOTUTOR_PORT: "8000"
+      EXOTUTOR_ESTOP_PORT: "8001"  # the e-stop listener's own door (the proxy routes to it)
       EXOTUTOR_DATABASE_URL: postgresql+psycopg://exotutor@db:5432/exotutor
       EXOTUTOR_DATABASE_PASSWORD_FILE: /run/secrets/db_password
       EXOTUTOR_SECRET_KEY_FILE: /run/secrets/secret_key
@@ -77,6 +78,7 @@ services:
       - appdata:/var/lib/exotutor  # SQLite fallback, the e-stop latch, logs
     expose:
       - "8000"  # to the proxy only: no port of the app is published on the host
+      - "8001"  # the e-stop's door, to the proxy only
     networks:
       - front
       - back

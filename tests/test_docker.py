@@ -164,6 +164,10 @@ def test_only_the_tls_proxy_publishes_ports_and_no_viser_port_anywhere() -> None
     assert "tls /certs/server.crt /certs/server.key" in caddyfile
     assert re.search(r"reverse_proxy app:8000\b", caddyfile)
     assert "8000" in [str(p) for p in app["expose"]]
+    # the e-stop's door is routed by the proxy to the port the app's listener serves it on
+    door = app["environment"]["EXOTUTOR_ESTOP_PORT"]
+    assert door in [str(p) for p in app["expose"]]
+    assert re.search(rf"handle /api/estop/direct \{{\s*reverse_proxy app:{door}\b", caddyfile)
 
 
 def test_the_compose_file_wires_postgres_its_volume_and_the_secrets() -> None:

@@ -2,10 +2,13 @@
 
 Each connection has its own cursor on the loop's shared memory and two tasks: a *sender*
 that wakes at the client's message rate, reads what is new, keeps the frames on the
-client's time grid (``rate_hz``, default 50, up to the loop rate) and sends them (one frame
-per message, or ``{"frames": [...]}`` when more than one is due), and a *receiver* for the
-client's messages. A sender waits for its own client only: a client that stops reading
-blocks its own sender, which on waking reads only the newest frames (at most
+client's time grid (``rate_hz``, default 50, up to the loop rate) and queues them (one
+frame per message, or ``{"frames": [...]}`` when more than one is due), a *receiver* for the
+client's messages, and a *writer* that sends what both queue through the socket's
+:class:`~backend.outbox.Outbox`: a frame that changes the safety state, and the e-stop's
+answer, go ahead of everything queued (the badge turns "estop" from the first frame that
+says so), routine frames beyond a few are dropped oldest first. A client that stops reading
+blocks its own writer only, and its sender reads only the newest frames (at most
 ``MAX_BATCH``), so nothing queues without bound and no other client, nor the loop, ever
 waits for it.
 
@@ -47,6 +50,7 @@ from backend.errors import ConflictError
 from backend.estop import EStopPress, SentPress
 from backend.frames import FrameContext, decimate, frame_json
 from backend.manager import SessionManager
+from backend.outbox import Lane, Outbox
 from backend.runtime import SessionRuntime
 from backend.security import Principal, read_token
 from controller.errors import ExotutorError
@@ -99,14 +103,35 @@ class _Connection:
         self.event_seen = runtime.recent_events[-1][0] if runtime.recent_events else 0
         self.client_id: int | None = None
         self.told_demoted = False
+        self.outbox = Outbox()
+        self.sent_state: str | None = None
+        """The safety state of the last frame queued (a change goes out on the urgent lane)."""
         self._presses: set[asyncio.Task[None]] = set()
 
     async def send(self, message: dict[str, Any]) -> None:
+        """Write one message now (the outbox's writer; everything else posts)."""
         async with self.send_lock:
             if self.binary:
                 await self.ws.send_bytes(msgpack.packb(message))
             else:
                 await self.ws.send_text(json.dumps(message, allow_nan=False))
+
+    def post(self, message: dict[str, Any], lane: Lane = "reply") -> None:
+        """Queue one message for the writer (:mod:`backend.outbox`: urgent lane first)."""
+        self.outbox.put(message, lane)
+
+    async def run_writer(self) -> None:
+        """Send what is posted, urgent first, until the socket fails."""
+        await self.outbox.drain_into(self.send)
+
+    async def flushed(self, timeout_s: float = 2.0) -> None:
+        """Wait until everything posted has gone out (the end notice before the close)."""
+        loop = asyncio.get_running_loop()
+        end = loop.time() + timeout_s
+        while any(self.outbox.waiting(lane) for lane in ("urgent", "reply", "frames")):
+            if loop.time() >= end:
+                return
+            await asyncio.sleep(0.01)
 
     def _refresh_context(self) -> None:
         rt, ctx = self.runtime, self.context
@@ -148,7 +173,7 @@ class _Connection:
                 by = self.manager.presence.demoted_by(self.client_id)
                 if by:
                     self.told_demoted = True
-                    await self.send({"type": "control", "controlling": False, "by": by})
+                    self.post({"type": "control", "controlling": False, "by": by})
             next_wake += wake_every
             delay = next_wake - loop.time()
             if delay < 0:  # we were held up (a slow client): start a fresh schedule
@@ -157,7 +182,8 @@ class _Connection:
             await asyncio.sleep(delay)
             rows = self.reader.read()
             if self.runtime.ended and len(rows) == 0:
-                await self.send(self.runtime.end_notice())
+                self.post(self.runtime.end_notice())
+                await self.flushed()
                 return
             if len(rows) == 0:
                 continue
@@ -169,7 +195,11 @@ class _Connection:
             now = time.time()
             frames = [frame_json(row, self.context, now) for row in picked]
             self.context.events = []
-            await self.send(frames[0] if len(frames) == 1 else {"frames": frames})
+            # a frame that changes the safety state goes ahead of the routine ones queued
+            changed = self.context.safety_state != self.sent_state
+            self.sent_state = self.context.safety_state
+            message = frames[0] if len(frames) == 1 else {"frames": frames}
+            self.post(message, "urgent" if changed else "frames")
 
     async def run_receiver(self, client_id: int | None) -> None:
         self.client_id = client_id
@@ -181,7 +211,7 @@ class _Connection:
                 if client_id is not None:
                     self.manager.presence.seen(client_id)
                 if '"heartbeat"' in text and text.replace(" ", "") == '{"type":"heartbeat"}':
-                    await self.send({"type": "ack", "of": "heartbeat"})
+                    self.post({"type": "ack", "of": "heartbeat"})
                     continue
                 if worker.done():
                     worker.result()  # the socket's send failed: end the connection
@@ -192,7 +222,7 @@ class _Connection:
                     press.add_done_callback(self._presses.discard)
                     continue
                 if work.full():
-                    await self.send({"type": "error", "detail": "too many requests in flight"})
+                    self.post({"type": "error", "detail": "too many requests in flight"})
                     continue
                 work.put_nowait(text)
         finally:
@@ -200,13 +230,14 @@ class _Connection:
 
     async def _press(self, sent: SentPress) -> None:
         """The rest of an e-stop sent the moment it was read, answered on a task of its own."""
-        await self.send(_estop_ack(await self.manager.estop.press(self.principal, sent)))
+        self.post(_estop_ack(await self.manager.estop.press(self.principal, sent)), "urgent")
 
     async def _work(self, work: asyncio.Queue[str]) -> None:
         """Answer the non-heartbeat messages one at a time, in the order they came."""
         while True:
             text = await work.get()
-            await self.send(await self._answer(text))
+            answer = await self._answer(text)
+            self.post(answer, "urgent" if answer.get("of") == "estop" else "reply")
 
     def controls(self) -> bool:
         return self.client_id is not None and self.manager.presence.controlling(self.client_id)
@@ -372,9 +403,12 @@ async def telemetry(ws: WebSocket, session_id: int) -> None:
     sockets[principal.user_id] = sockets.get(principal.user_id, 0) + 1
     sender = asyncio.create_task(conn.run_sender())
     receiver = asyncio.create_task(conn.run_receiver(client_id))
+    writer = asyncio.create_task(conn.run_writer())
     revoked = False
     try:
-        done, _pending = await asyncio.wait({sender, receiver}, return_when=asyncio.FIRST_COMPLETED)
+        done, _pending = await asyncio.wait(
+            {sender, receiver, writer}, return_when=asyncio.FIRST_COMPLETED
+        )
         for task in done:
             revoked |= isinstance(task.exception(), _RevokedError)
             if task.exception() is not None and not isinstance(
@@ -384,6 +418,7 @@ async def telemetry(ws: WebSocket, session_id: int) -> None:
     finally:
         sender.cancel()
         receiver.cancel()
+        writer.cancel()
         sockets[principal.user_id] -= 1
         if client_id is not None:
             manager.presence.disconnect(client_id)

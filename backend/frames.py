@@ -5,6 +5,8 @@ A frame (JSON form)::
     {"t": s, "sent_at": unix s, "tick": n, "step": n, "phase_pct": float,
      "gait_phase": "stance"|"swing", "run_state": str,
      "safety": {"state": "ok"|"warning"|"stopped"|"estop", "events": [str, ...],
+                "event_details": [{"kind", "priority", "joint", "value", "limit", "t_s",
+                                   "message"}, ...],
                 "priority": "high"|"medium"|"low"|null,
                 "notices": [{"kind", "priority", "joint", "value", "limit", "t_s",
                              "message"}, ...]},
@@ -82,6 +84,9 @@ class FrameContext:
     safety_state: str = "ok"
     assistance_scale: float = 1.0
     events: list[str] = field(default_factory=list)
+    event_details: list[dict[str, Any]] = field(default_factory=list)
+    """The same events as :attr:`events`, with kind, joint, value, limit and time (a screen
+    words them from the vocabulary and counts the repeats of one kind at one joint)."""
     notices: list[dict[str, Any]] = field(default_factory=list)
     """The low-priority conditions standing (:meth:`NoticeBoard.active`)."""
     figures: dict[str, Any] | None = None
@@ -202,6 +207,7 @@ def frame_json(row: NDArray[np.floating], ctx: FrameContext, sent_at: float) -> 
         "safety": {
             "state": ctx.safety_state,
             "events": list(ctx.events),
+            "event_details": list(ctx.event_details),
             "priority": safety_priority(ctx.safety_state, ctx.notices),
             "notices": list(ctx.notices),
         },

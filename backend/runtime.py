@@ -31,10 +31,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from backend.estimates import estimate_step
-from backend.frames import NoticeBoard
+from backend.frames import NoticeBoard, event_json
 from controller.errors import ExotutorError
 from controller.estimation.impedance_ls import StepImpedanceEstimate
-from controller.runtime.alarms import STOP_KINDS, event_sentence
+from controller.runtime.alarms import EVENT_PRIORITY, STOP_KINDS, event_sentence
 from controller.runtime.channel import TelemetryReader
 from controller.runtime.commands import Command, CommandReply, LoopStatus, Start, Stop
 from controller.runtime.loop_process import (
@@ -232,8 +232,13 @@ class SessionRuntime:
         self._estimates_lock = threading.Lock()
         self.recent_events: deque[tuple[int, str]] = deque(maxlen=RECENT_EVENTS)
         """(event number, message) of the latest safety events, for the dashboard."""
+        self.recent_details: deque[tuple[int, dict[str, Any]]] = deque(maxlen=RECENT_EVENTS)
+        """(event number, kind, joint, value, limit, t_s, message) of the same events: what a
+        screen needs to say them in the vocabulary's words and to group repeats."""
         self._event_number = 0
         self.active_stop: dict[str, Any] | None = None
+        self._reset_seen = False
+        """Whether a safety reset came before: the next stop then re-triggered (``again``)."""
         self.figures = LiveFigures(
             setup.dt_s,
             setup.gait.speed_kmh,
@@ -378,6 +383,7 @@ class SessionRuntime:
             LOG.exception("session %s: pump failed", self.session_id)
         self._event_number += 1
         self.recent_events.append((self._event_number, death.sentence))
+        self._detail("loop_died", death.t_s, death.cause)
         if self.recorder is not None:
             with contextlib.suppress(ExotutorError):
                 self.recorder.submit_safety_event("loop_died", death.t_s, message=death.cause)
@@ -389,6 +395,13 @@ class SessionRuntime:
             death.cause,
             death.t_s,
         )
+
+    def _detail(self, kind: str, t_s: float, message: str) -> None:
+        """The details of a server-side event (no joint, value or limit)."""
+        priority = EVENT_PRIORITY.get(kind)
+        detail: dict[str, Any] = {"kind": kind, "priority": priority, "joint": None}
+        detail |= {"value": None, "limit": None, "t_s": round(float(t_s), 4), "message": message}
+        self.recent_details.append((self._event_number, detail))
 
     def end_notice(self) -> dict[str, Any]:
         """The telemetry socket's last message: ``{"type": "end", "detail", "cause"}`` (cause:
@@ -415,8 +428,12 @@ class SessionRuntime:
             for row in rows:
                 self.recorder.submit_packed(row)
         for event in self._reader.events():
+            if event.kind == "reset":  # a stop after it is a new one ("stopped again")
+                self.active_stop = None
+                self._reset_seen = True
             if event.kind in STOP_KINDS and self.active_stop is None:
                 self.active_stop = {
+                    "again": self._reset_seen,
                     "kind": event.kind,
                     "joint": event.joint or None,
                     "value": event.value if np.isfinite(event.value) else None,
@@ -426,6 +443,7 @@ class SessionRuntime:
                 }
             self._event_number += 1
             self.recent_events.append((self._event_number, event.message))
+            self.recent_details.append((self._event_number, event_json(event)))
             self.notices.update(event)
             self.recorder.submit_safety_event(
                 event.kind,
@@ -473,6 +491,7 @@ class SessionRuntime:
         t_s = self.status().tick * self.setup.dt_s
         self._event_number += 1
         self.recent_events.append((self._event_number, message))
+        self._detail(kind, t_s, message)
         if self.recorder is not None:
             self.recorder.submit_safety_event(kind, t_s, message=message)
         LOG.warning("session %s: %s", self.session_id, message)

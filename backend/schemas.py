@@ -212,7 +212,8 @@ class LiveStatus(BaseModel):
     """The share of the controller's assistance the joints get now (0 while paused or stopped)."""
     link_loss: str | None = None
     stop: dict[str, Any] | None = None
-    """The stop that holds the session at zero torque: kind, joint, value, limit, t_s, message."""
+    """The stop that holds the session at zero torque: kind, joint, value, limit, t_s, message,
+    and ``again`` (true: it re-triggered after a safety reset of this session)."""
     controllers: list[dict[str, str]] = []
     """The screens controlling the session (username, device); the others observe."""
     dropped_frames: int = 0

@@ -146,6 +146,7 @@ class _Connection:
         ctx.assistance_scale = status.assistance_scale
         ctx.k_user_est_nm_per_rad = rt.k_user_est_nm_per_rad
         ctx.events = [m for n, m in list(rt.recent_events) if n > self.event_seen]
+        ctx.event_details = [d for n, d in list(rt.recent_details) if n > self.event_seen]
         ctx.notices = rt.notices.active()
         ctx.figures = rt.figures.snapshot(status.assistance_scale > 0.0)
         if rt.recent_events:
@@ -195,6 +196,7 @@ class _Connection:
             now = time.time()
             frames = [frame_json(row, self.context, now) for row in picked]
             self.context.events = []
+            self.context.event_details = []
             # a frame that changes the safety state goes ahead of the routine ones queued
             changed = self.context.safety_state != self.sent_state
             self.sent_state = self.context.safety_state

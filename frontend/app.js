@@ -22,7 +22,7 @@ import { STEPS, sliderScale } from "./js/scale.js";
 import { SuggestionPanel } from "./js/suggestion.js";
 import { TelemetryClient, telemetryUrl } from "./js/telemetry.js";
 import { robotState, stopAdvice } from "./js/safety.js";
-import { eventSentence, rampWords, setVocabulary, vocabulary } from "./js/vocabulary.js";
+import { eventSentence, linkLossWords, rampWords, setVocabulary, vocabulary } from "./js/vocabulary.js";
 import { LegView } from "./js/legview.js";
 import { showLoopNotice } from "./js/loopnotice.js";
 import { watchStore } from "./js/storenotice.js";
@@ -554,7 +554,7 @@ function renderSession() {
     ? `${s.controller?.kind ?? "?"} controller · preset ${s.preset} · ${s.exoskeleton} exoskeleton · ` +
       `${formatNumber(s.speed_kmh)} km/h · ${formatNumber(s.duration_s)} s planned` +
       (s.end_reason ? ` · ended: ${s.end_reason}` : "") +
-      (s.live?.link_loss ? ` · dashboard link lost: ${s.live.link_loss}` : "")
+      (s.live?.link_loss === "lost" ? ` · ${linkLossWords((s.live.assistance_scale ?? 0) > 0 ? "fading" : "off")}` : "")
     : "";
   $("session-start").disabled = st !== "created";
   $("session-pause").disabled = st !== "running" || held || watching;
@@ -603,7 +603,7 @@ function renderSafetyBanner(s) {
   }
   const shown = stop ?? { kind: "unknown", message: "a safety stop" };
   const at = typeof shown.t_s === "number" ? ` at ${shown.t_s.toFixed(2)} s` : "";
-  const cause = `Stopped by safety: ${eventSentence(shown)}${at}.`;
+  const cause = `${shown.again ? "Stopped again" : "Stopped"} by safety: ${eventSentence(shown)}${at}.`;
   if (status?.stop) liveStop(status.stop);
   if ($("safety-banner-cause").textContent !== cause) $("safety-banner-cause").textContent = cause;
   const advice = stopAdvice(shown);
@@ -614,8 +614,7 @@ function renderSafetyBanner(s) {
 
 /** Keep the server's stop in the event list (a stop before this page connected included). */
 function liveStop(stop) {
-  const stamp = typeof stop.t_s === "number" ? `t = ${stop.t_s.toFixed(2)} s: ` : "";
-  live.noteStop(`${stop.kind}|${stop.t_s}`, `${stamp}${stop.message ?? eventSentence(stop)}`);
+  live.noteStop(stop);
 }
 
 function renderControlBanner(s, watching) {
@@ -652,11 +651,27 @@ $("safety-reset-confirm").addEventListener("click", () =>
     if (!s) return;
     const reason = $("safety-reset-reason").value.trim();
     if (!reason) throw new Error("Give a reason for the reset (what was checked).");
+    const before = s.live?.stop ? `${s.live.stop.kind}|${s.live.stop.t_s}` : "";
     await api.post(`/sessions/${s.id}/safety/reset`, { reason });
     $("safety-reset-ask").hidden = true;
     $("safety-reset-reason").value = "";
-    message(`Safety reset for session ${s.id}: it is paused at zero torque. Press Resume to ramp assistance back in.`, { sticky: true });
-    await refreshSession(true);
+    // what the message says is what the session does: paused and resumable, or stopped again
+    // (the joint still beyond its limit re-triggers the stop at the next tick)
+    let fresh = s;
+    for (let i = 0; i < 8; i += 1) {
+      await refreshSession(true);
+      fresh = state.session;
+      const stop = fresh?.live?.stop;
+      const held = ["stopped", "estop"].includes(fresh?.live?.safety_state);
+      if (!held || (stop && `${stop.kind}|${stop.t_s}` !== before)) break;
+      await new Promise((resolve) => setTimeout(resolve, 250));
+    }
+    const stop = fresh?.live?.stop;
+    if (["stopped", "estop"].includes(fresh?.live?.safety_state) && stop) {
+      message(`Safety reset for session ${s.id}, but it stopped again: ${eventSentence(stop)}. Check the patient before the next reset.`, { sticky: true });
+    } else {
+      message(`Safety reset for session ${s.id}: it is paused at zero torque. Press Resume to ramp assistance back in ${rampWords()}.`, { sticky: true });
+    }
   }),
 );
 

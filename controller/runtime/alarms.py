@@ -137,6 +137,14 @@ EVENT_ACTIONS: dict[str, str] = {
 """What to do now, for a kind a person must act on at once and whose screen cannot say it
 otherwise (the dashboard's banner after a loop's death: the session's screen is gone)."""
 
+LINK_LOSS_BADGE: dict[str, str] = {
+    "fading": "control screen lost — assistance fading",
+    "off": "control screen lost — no assistance",
+}
+"""What a screen's safety badge says while no controlling screen answers (the link-loss policy
+runs): ``fading`` while assistance ramps down, ``off`` once it is zero. A badge reading "ok"
+at 0 % assistance would tell the observer nothing is wrong."""
+
 EVENT_SCALE: dict[str, float] = {"velocity_limit": math.degrees(1.0)}
 """What an event's value and limit are multiplied by for its sentence (rad/s to °/s); 1 for
 kinds not listed."""
@@ -185,6 +193,7 @@ def vocabulary() -> dict[str, Any]:
         "safety_states": list(SAFETY_STATES),
         "safety_state_labels": dict(SAFETY_STATE_LABELS),
         "stop_kinds": list(STOP_KINDS),
+        "link_loss_badge": dict(LINK_LOSS_BADGE),
         "events": {
             kind: {
                 "priority": EVENT_PRIORITY.get(kind),

@@ -11,7 +11,7 @@
 
 import { byTestId, fillSelect, el } from "./dom.js";
 import { MISSING, formatNumber } from "./format.js";
-import { vocabulary } from "./vocabulary.js";
+import { eventSentence, linkLossWords, vocabulary } from "./vocabulary.js";
 import { Bedside } from "./bedside.js";
 import { ChartGroup, LiveChart, WINDOW_S } from "./livechart.js";
 
@@ -57,6 +57,19 @@ const READOUTS = {
   "k-robot": "k_robot_nm_per_rad",
   "k-user": "k_user_est_nm_per_rad",
 };
+
+/** A stop's key: its kind and its loop time (the stream's row and the REST poll's agree). */
+function stopKey(stop) {
+  return `${stop.kind}|${typeof stop.t_s === "number" ? stop.t_s.toFixed(2) : ""}`;
+}
+
+/** "12:01:03": a server time (unix s) as a time of day on this screen; "" for none. */
+export function clockOf(unixS) {
+  if (typeof unixS !== "number" || !Number.isFinite(unixS)) return "";
+  const d = new Date(unixS * 1000);
+  const two = (n) => String(n).padStart(2, "0");
+  return `${two(d.getHours())}:${two(d.getMinutes())}:${two(d.getSeconds())}`;
+}
 
 export class LivePanel {
   constructor(root = document) {
@@ -116,7 +129,16 @@ export class LivePanel {
     this.events.replaceChildren();
     this.notices.replaceChildren();
     this.noticeKey = "";
-    this.stopsNoted = new Set();
+    /** @type {Map<string, HTMLElement>} the row of each stop, by kind and time */
+    this.stopRows = new Map();
+    /** @type {HTMLElement | null} the stop that holds now: a repeat of its kind joins it */
+    this.openStop = null;
+    /** @type {Map<string, {row: HTMLElement, count: number, first: string}>} repeats, by kind and joint */
+    this.repeats = new Map();
+    /** @type {Set<string>} details already listed (a batch repeats them on every frame) */
+    this.detailsSeen = new Set();
+    this.resetSeen = false;
+    this.badgeKey = "";
     this.fallback = null;
     this.safety = null;
     this.lastSafety = null;
@@ -166,11 +188,12 @@ export class LivePanel {
     if (now >= this.held.until || rank(state) >= rank(this.held.state)) {
       this.held = { state, until: now + HOLD_MS };
     }
-    const shown = this.held.state;
-    if (shown !== this.badge.textContent || this.badge.classList.contains("badge-stale")) this.setBadge(shown, false);
-    const stopping = (state === "stopped" || state === "estop") && this.lastSafety !== state;
-    this.logEvents(frame.t, frame.safety?.events, stopping);
-    this.showNotices(frame.safety?.notices);
+    this.setBadge(this.held.state, false);
+    this.logEvents(frame.t, frame.safety?.events);
+    this.listDetails(frame.safety?.event_details, frame.sent_at);
+    if (state !== "stopped" && state !== "estop") this.openStop = null;
+    const noHelp = state === "stopped" || state === "estop" || frame.assistance_scale === 0;
+    this.showNotices(frame.safety?.notices, noHelp);
     const joints = frame.joints && typeof frame.joints === "object" ? frame.joints : {};
     const names = Object.keys(joints);
     if (names.some((j) => !this.joints.includes(j))) {
@@ -215,29 +238,103 @@ export class LivePanel {
    * The low-priority notices standing (ROM warnings with hysteresis): a quiet list that
    * clears by itself, not a badge that never does.
    */
-  showNotices(notices) {
+  showNotices(notices, noHelp = false) {
     const list = Array.isArray(notices) ? notices : [];
-    const key = list.map((n) => n?.message ?? "").join("\n");
+    // while the robot gives no help, a notice must not say "assistance continues": it says
+    // the vocabulary's sentence and that the robot is at zero torque
+    const text = (n) => (noHelp ? `${eventSentence(n)}: the robot gives no help now` : String(n?.message ?? ""));
+    const key = `${noHelp}\n${list.map((n) => n?.message ?? "").join("\n")}`;
     if (key === this.noticeKey) return;
     this.noticeKey = key;
-    this.notices.replaceChildren(...list.map((n) => el("li", { "data-priority": n?.priority ?? "low" }, String(n?.message ?? ""))));
+    this.notices.replaceChildren(...list.map((n) => el("li", { "data-priority": n?.priority ?? "low" }, text(n))));
   }
 
-  /** A stop the server reports (it may predate this page's socket): listed once, kept. */
-  noteStop(key, text) {
-    if (this.stopsNoted.has(key)) return;
-    this.stopsNoted.add(key);
-    if ([...this.events.querySelectorAll("li.stop")].some((li) => li.textContent.includes(text))) return;
-    this.events.prepend(el("li", { class: "stop", "data-testid": "stop-event" }, text));
+  /**
+   * A stop the server reports (it may predate this page's socket, or be the same stop the
+   * stream listed): one row per stop, keyed by its kind and time like the stream's rows.
+   * @param {{kind: string, joint?: string|null, value?: number|null, limit?: number|null, t_s?: number, message?: string, again?: boolean}} stop
+   */
+  noteStop(stop, sentAt = null) {
+    this.stopRow(stop, sentAt);
   }
 
-  /** Events, newest first; a stop (high priority) is kept for the whole session. */
-  logEvents(t, events, stopping = false) {
+  /** The row of one stop: new, or the one already listed for it (or for its kind while it holds). */
+  stopRow(detail, sentAt) {
+    const key = stopKey(detail);
+    const known = this.stopRows.get(key);
+    if (known) return known;
+    if (this.openStop && this.openStop.dataset.kind === detail.kind) {
+      // the same stop pressed or tripped again while it still holds (the button and the
+      // socket, two screens): one row, counted
+      const count = Number(this.openStop.dataset.count) + 1;
+      this.openStop.dataset.count = String(count);
+      this.openStop.querySelector(".count").textContent = ` ×${count}`;
+      this.stopRows.set(key, this.openStop);
+      return this.openStop;
+    }
+    const again = Boolean(detail.again) || this.resetSeen;
+    const words = `${again ? "stopped again: " : ""}${eventSentence(detail)}`;
+    const stamp = clockOf(sentAt);
+    const row = el(
+      "li",
+      { class: "stop", "data-testid": "stop-event", "data-kind": detail.kind, "data-count": "1" },
+      [`${stamp ? `${stamp} ` : ""}${typeof detail.t_s === "number" ? `(t = ${detail.t_s.toFixed(2)} s) ` : ""}${words}`, el("span", { class: "count" }, "")],
+    );
+    this.events.prepend(row);
+    this.stopRows.set(key, row);
+    this.openStop = row;
+    return row;
+  }
+
+  /**
+   * The stream's events in the vocabulary's words, newest first: a stop gets a row of its
+   * own (kept for the session), a repeat of the same kind at the same joint joins the row
+   * before it with a count and a time span ("×30, 12:01:03–12:01:19").
+   * @param {Array<{kind: string, joint?: string|null, value?: number|null, limit?: number|null, t_s?: number, message?: string}>} details
+   * @param {number} [sentAt] the frame's server time, unix s
+   */
+  listDetails(details, sentAt) {
+    if (!Array.isArray(details)) return;
+    for (const detail of details) {
+      if (!detail || typeof detail.kind !== "string") continue;
+      const seen = `${detail.kind}|${detail.joint ?? ""}|${detail.t_s}|${detail.message ?? ""}`;
+      if (this.detailsSeen.has(seen)) continue;
+      this.detailsSeen.add(seen);
+      if (vocabulary.stopKinds.has(detail.kind)) {
+        this.stopRow(detail, sentAt);
+        this.resetSeen = false;
+        continue;
+      }
+      if (detail.kind === "reset") {
+        this.resetSeen = true;
+        this.openStop = null;
+      }
+      const group = `${detail.kind}|${detail.joint ?? ""}`;
+      const stamp = clockOf(sentAt);
+      const known = this.repeats.get(group);
+      if (known && known.row.isConnected && this.events.firstElementChild === known.row) {
+        known.count += 1;
+        known.row.dataset.count = String(known.count);
+        known.row.querySelector(".count").textContent = ` ×${known.count}, ${known.first}–${stamp}`;
+        continue;
+      }
+      const row = el(
+        "li",
+        { "data-testid": "event-row", "data-kind": detail.kind, "data-joint": detail.joint ?? "", "data-count": "1", "data-priority": detail.priority ?? "info" },
+        [`${stamp ? `${stamp} ` : ""}${eventSentence(detail)}`, el("span", { class: "count" }, "")],
+      );
+      this.events.prepend(row);
+      this.repeats.set(group, { row, count: 1, first: stamp });
+      const routine = [...this.events.children].filter((li) => !li.classList.contains("stop"));
+      for (const li of routine.slice(MAX_EVENTS)) li.remove();
+    }
+  }
+
+  /** Chart markers for the stream's events (the list itself is `listDetails`'s). */
+  logEvents(t, events) {
     const now = new Set(Array.isArray(events) ? events.map(String) : []);
     for (const event of now) {
       if (this.activeEvents.has(event)) continue;
-      const stamp = typeof t === "number" ? `t = ${t.toFixed(2)} s: ` : "";
-      this.events.prepend(el("li", { class: stopping ? "stop" : false, "data-testid": stopping ? "stop-event" : false }, stamp + event));
       // one marker per kind of event every SAFETY_MARK_S: a limit brushed at every step
       // would otherwise bury the curves
       const kind = event.split(/[:( ]/)[0];
@@ -245,17 +342,32 @@ export class LivePanel {
         this.markedAt.set(kind, t);
         this.mark("safety", kind.replace(/_/g, " "), t);
       }
-      const routine = [...this.events.children].filter((li) => !li.classList.contains("stop"));
-      for (const li of routine.slice(MAX_EVENTS)) li.remove();
     }
     this.activeEvents = now;
   }
 
+  /**
+   * The badge: the safety state, or (the state ok or warning) the lost control screen in
+   * words, amber while assistance fades and red once it is gone: never a green "ok" at 0 %.
+   */
   setBadge(state, stale) {
     const known = vocabulary.safetyStates.includes(state);
-    this.badge.textContent = state ?? MISSING;
-    this.badge.className = `badge badge-${known ? state : "none"}${stale ? " badge-stale" : ""}`;
+    const lost = this.fallback?.link_loss === "lost" && !this.ended && (state === "ok" || state === "warning");
+    const fading = lost && (this.lastFrame?.assistance_scale ?? this.fallback?.assistance_scale ?? 0) > 0;
+    const mode = lost ? (fading ? "fading" : "off") : "";
+    const key = `${state}|${stale}|${mode}`;
+    if (key === this.badgeKey) return;
+    this.badgeKey = key;
+    this.badge.dataset.state = state ?? "";
+    this.badge.textContent = lost ? linkLossWords(mode) : (state ?? MISSING);
+    const look = lost ? `linkloss-${mode}` : known ? state : "none";
+    this.badge.className = `badge badge-${look}${stale ? " badge-stale" : ""}`;
     this.badge.title = stale ? "no live frame: last known state" : "live";
+  }
+
+  /** The state the badge shows (its text may be the link-loss words instead). */
+  get badgeState() {
+    return this.badge.dataset.state || null;
   }
 
   /**
@@ -266,6 +378,7 @@ export class LivePanel {
     this.fallback = live ?? null;
     this.ended = ended;
     this.changed = true;
+    if (!this.stale) this.setBadge(this.held.state, false);
   }
 
   get stale() {
@@ -281,12 +394,10 @@ export class LivePanel {
   render() {
     if (this.stale && this.ended) {
       this.setText("run-state", "ended");
-      if (!this.badge.classList.contains("badge-stale")) this.setBadge(this.badge.textContent === MISSING ? null : this.badge.textContent, true);
+      this.setBadge(this.badgeState, true);
     } else if (this.stale) {
       const state = this.fallback?.safety_state ?? this.safety;
-      if (state !== this.badge.textContent || !this.badge.classList.contains("badge-stale")) {
-        if (state !== null && state !== undefined) this.setBadge(state, true);
-      }
+      if (state !== null && state !== undefined) this.setBadge(state, true);
       if (this.fallback) {
         this.setText("run-state", String(this.fallback.run_state ?? MISSING));
         this.setText("misses", String(this.fallback.misses ?? MISSING));

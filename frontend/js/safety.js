@@ -27,7 +27,9 @@ export function robotState(session) {
   const live = session?.live ?? null;
   if (!live) return session?.state ?? null;
   if (live.safety_state === "estop") return `${stateLabel("estop")}: zero torque`;
-  if (live.safety_state === "stopped") return `stopped by safety${live.stop ? `: ${eventSentence(live.stop)}` : ""}`;
+  if (live.safety_state === "stopped") {
+    return `${live.stop?.again ? "stopped again" : "stopped by safety"}${live.stop ? `: ${eventSentence(live.stop)}` : ""}`;
+  }
   if (session.state === "paused") return "paused: zero torque";
   return session.state;
 }

@@ -13,6 +13,10 @@ export const vocabulary = {
   stateLabels: {},
   /** @type {Record<string, {priority: string|null, words: string, sentence: string, scale: number, digits: number}>} */
   events: {},
+  /** @type {Set<string>} kinds that stop the robot (zero torque until a reset) */
+  stopKinds: new Set(),
+  /** @type {Record<string, string>} the badge's words for a lost control screen ("fading", "off") */
+  linkLossBadge: {},
   /** @type {Set<string>} states with a loop: the telemetry socket opens and Stop works */
   live: new Set(),
   /** @type {Set<string>} ended states */
@@ -34,6 +38,8 @@ export function setVocabulary(words, limits) {
   vocabulary.safetyStates = words?.safety_states ?? [];
   vocabulary.stateLabels = words?.safety_state_labels ?? {};
   vocabulary.events = words?.events ?? {};
+  refill(vocabulary.stopKinds, words?.stop_kinds);
+  vocabulary.linkLossBadge = words?.link_loss_badge ?? {};
   refill(vocabulary.live, words?.live_states);
   refill(vocabulary.terminal, words?.terminal_states);
   vocabulary.stiffnessCeiling = limits?.stiffness_ceiling_nm_per_rad ?? null;
@@ -67,4 +73,9 @@ export function eventSentence(event) {
 /** How long assistance takes to ramp back in at a Resume, as the messages say it ("over … s"). */
 export function rampWords() {
   return `over ${formatNumber(vocabulary.rearmRampS)} s`;
+}
+
+/** The badge's words while no controlling screen answers: "fading" (assistance ramps down) or "off". */
+export function linkLossWords(mode) {
+  return vocabulary.linkLossBadge[mode] ?? `${vocabulary.events.link_loss?.words ?? "link lost"}`;
 }

@@ -79,6 +79,13 @@ class InstallationLimits:
             stale_ms=min(self.stale_ms, stale_ms) if stale_ms is not None else self.stale_ms,
         )
 
+    def rom_bounds_deg(self) -> dict[str, tuple[float, float]]:
+        """The widest range of motion a patient's may be, per joint (clinical degrees): the
+        walking task's range widened by the stop margin, where the mechanical stops sit."""
+        margin = self.rom_stop_margin_deg
+        task = range_of_motion_deg("walking")
+        return {joint: (lo - margin, hi + margin) for joint, (lo, hi) in task.items()}
+
     def check_scenario(self, tables: Mapping[str, Any], active: Mapping[str, bool]) -> None:
         """Refuse scenario tables asking for more than the installation allows.
 
@@ -97,13 +104,14 @@ class InstallationLimits:
             _at_most("safety.stale_ms", safety["stale_ms"], self.stale_ms, "ms")
         rom = safety.get("rom_deg") if isinstance(safety, Mapping) else None
         if isinstance(rom, Mapping):
-            task = range_of_motion_deg("walking")
+            mechanical = self.rom_bounds_deg()
             for joint, bounds in rom.items():
-                if joint not in task or not isinstance(bounds, list | tuple) or len(bounds) != 2:
+                if joint not in mechanical or not isinstance(bounds, list | tuple):
                     continue  # the scenario's own check names the joint or the shape
+                if len(bounds) != 2:
+                    continue
                 low, high = (float(b) for b in bounds)
-                margin = self.rom_stop_margin_deg  # the mechanical stops sit this far out
-                lo_mech, hi_mech = task[joint][0] - margin, task[joint][1] + margin
+                lo_mech, hi_mech = mechanical[joint]
                 if low < lo_mech or high > hi_mech:
                     raise ConfigError(
                         f"safety.rom_deg.{joint} = [{low:g}, {high:g}]: a patient's range of "

@@ -288,7 +288,10 @@ class SessionManager:
         raw = scenario_document(body, patient, self.settings)
         scenario = build_scenario(raw)
         active = active_joints(scenario.setup.exoskeleton.active_mask)
-        self.limits.check_scenario(dict(body.scenario or {}), active)
+        tables = dict(body.scenario or {})
+        if body.rom_deg:  # the patient's range of motion, as the scenario's safety table has it
+            tables["safety"] = {**dict(tables.get("safety") or {}), "rom_deg": body.rom_deg}
+        self.limits.check_scenario(tables, active)
         self.limits.check_controller(
             {k: v for k, v in body.controller.model_dump().items() if k != "kind"}, active
         )

@@ -43,14 +43,19 @@ class Outbox:
         """Routine frame messages dropped unsent (superseded or beyond ``max_frames``)."""
 
     def put(self, message: dict[str, Any], lane: Lane = "reply") -> None:
-        """Queue one message on ``lane`` (never waits)."""
+        """Queue one message on ``lane`` (never waits). A frame message dropped unsent hands
+        its safety events on to the message that replaces it: no event is lost to a client
+        that fell behind, only routine samples."""
+        frames = self._lanes["frames"]
         if lane == "urgent":
-            self.dropped_frames += len(self._lanes["frames"])
-            self._lanes["frames"].clear()
+            for old in reversed(frames):
+                _carry_events(old, message)
+            self.dropped_frames += len(frames)
+            frames.clear()
         queue = self._lanes[lane]
         queue.append(message)
         if lane == "frames" and len(queue) > self.max_frames:
-            queue.popleft()
+            _carry_events(queue.popleft(), queue[0])
             self.dropped_frames += 1
         self._ready.set()
 
@@ -79,3 +84,20 @@ class Outbox:
         until ``send`` fails: the socket is gone)."""
         while True:
             await send(await self.get())
+
+
+def _frames_in(message: dict[str, Any]) -> list[dict[str, Any]]:
+    batch = message.get("frames")
+    return list(batch) if isinstance(batch, list) else [message]
+
+
+def _carry_events(dropped: dict[str, Any], into: dict[str, Any]) -> None:
+    """Put the safety events of a dropped frame message before those of ``into``'s first
+    frame (``safety.events`` and ``safety.event_details``)."""
+    target = _frames_in(into)[0].get("safety")
+    if not isinstance(target, dict):
+        return
+    for key in ("events", "event_details"):
+        carried = [e for f in _frames_in(dropped) for e in (f.get("safety") or {}).get(key, [])]
+        if carried:
+            target[key] = carried + list(target.get(key, []))

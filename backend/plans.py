@@ -77,6 +77,8 @@ def scenario_document(body: SessionIn, patient: Patient, settings: Settings) -> 
     }
     if subject:
         overrides["subject"] = subject
+    if body.rom_deg:
+        overrides["safety"] = {"rom_deg": {j: list(b) for j, b in body.rom_deg.items()}}
     return apply_overrides(dict(body.scenario or {}), overrides)
 
 

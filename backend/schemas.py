@@ -15,6 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, GetCoreSchemaHandler, GetJson
 from pydantic_core import core_schema
 
 from controller.control.base import CONTROLLER_KINDS
+from controller.model.conventions import JOINTS
 from controller.model.exoskeleton import CONFIGURATIONS
 from controller.model.gait import SPEED_RANGE_KMH
 from controller.system.patient import PRESETS
@@ -195,6 +196,12 @@ class SessionIn(_Body):
     participation: Annotated[str, OneOf(("active", "passive"))] = "active"
     seed: Annotated[int, Range(0, 2**31 - 1)] = 0
     link_loss: LinkLossIn | None = None
+    rom_deg: dict[Annotated[str, OneOf(JOINTS)], tuple[float, float]] | None = Field(
+        None,
+        description="The patient's range of motion per joint, clinical degrees (low, high), "
+        "within the exoskeleton's mechanical range (GET /api/presets: bounds.rom_deg); the "
+        "supervisor's warning and stop bands follow it. Joints left out keep the task's range.",
+    )
     scenario: dict[str, Any] | None = Field(
         None,
         description="Researchers: scenario-file tables (as in scenarios/*.toml) under the "

@@ -184,8 +184,10 @@ def discard(session_id: SessionId, principal: Therapist, db: DB) -> Response:
 
 
 @router.get("/presets")
-def presets(_: CurrentUser) -> dict[str, Any]:
-    """Impairment presets, exoskeleton configurations, controllers, and the allowed ranges."""
+def presets(_: CurrentUser, manager: Manager) -> dict[str, Any]:
+    """Impairment presets, exoskeleton configurations, controllers, and the allowed ranges
+    (``bounds.rom_deg``: the widest range of motion a patient's may be, per joint)."""
+    rom_bounds = manager.limits.rom_bounds_deg()
     return {
         "presets": {
             name: {
@@ -215,6 +217,7 @@ def presets(_: CurrentUser) -> dict[str, Any]:
             "beta": {"therapist": list(CLINICAL_BETA_RANGE), "researcher": [0.0, 1e9]},
             "speed_kmh": list(SPEED_RANGE_KMH),
             "duration_s": list(DURATION_RANGE_S),
+            "rom_deg": {joint: list(bounds) for joint, bounds in rom_bounds.items()},
         },
         "defaults": {
             "alpha": effective_parameters("mpc", {})["alpha"],

@@ -55,3 +55,24 @@ def test_the_writer_sends_urgent_first_while_routine_frames_wait() -> None:
         return sent
 
     assert asyncio.run(scenario()) == [{"t": 0}, {"t": 3, "state": "estop"}]
+
+
+def test_a_dropped_frame_hands_its_safety_events_on() -> None:
+    def frame(t: int, kind: str | None = None) -> dict[str, Any]:
+        details = [{"kind": kind, "t_s": t}] if kind else []
+        return {
+            "t": t,
+            "safety": {"state": "ok", "events": [kind] if kind else []}
+            | {"event_details": details},
+        }
+
+    box = Outbox(max_frames=1)
+    box.put(frame(0, "rom_fade"), "frames")
+    box.put(frame(1), "frames")  # frame 0 dropped: its rom_fade rides on frame 1
+    box.put({"frames": [frame(2, "reset"), frame(3)]}, "urgent")  # frame 1 superseded
+    sent = box.pop()
+    assert sent is not None
+    first = sent["frames"][0]["safety"]
+    assert first["events"] == ["rom_fade", "reset"]
+    assert [d["kind"] for d in first["event_details"]] == ["rom_fade", "reset"]
+    assert box.pop() is None

@@ -26,6 +26,9 @@ import { eventSentence, linkLossWords, rampWords, setVocabulary, vocabulary } fr
 import { LegView } from "./js/legview.js";
 import { showLoopNotice } from "./js/loopnotice.js";
 import { watchStore } from "./js/storenotice.js";
+import { RomForm } from "./js/romform.js";
+import { guardJumps } from "./js/jumpguard.js";
+import { ReplayPanel } from "./js/replay.js";
 
 const TOKEN_KEY = "exotutor.token";
 /** The session this screen controls (kept across a reload: the screen takes it up again). */
@@ -84,6 +87,8 @@ const legView = new LegView(api);
 const sessionParams = new KeyValueEditor($("session-param-rows"), $("session-param-add"), "session-param");
 const controllerParams = new KeyValueEditor($("controller-param-rows"), $("controller-param-add"), "controller-param");
 const admin = new AdminView($("admin"), api);
+const romForm = new RomForm($("rom-rows"));
+const replay = new ReplayPanel(api, $);
 const suggestion = new SuggestionPanel($("suggestion-panel"), api, (reply) => {
   controllerParams.set(reply.params ?? {});
 });
@@ -261,6 +266,7 @@ async function loadPresets() {
     applyBounds($(inputId), $(hintId), name);
     if (!$(inputId).value && defaults[name] !== undefined) $(inputId).value = String(defaults[name]);
   }
+  romForm.setBounds(presets.bounds?.rom_deg ?? {}, presets.range_of_motion_deg?.walking ?? {});
   for (const name of ["alpha", "beta"]) {
     const slider = $(`${name}-slider`);
     const bounds = boundsOf(name);
@@ -483,6 +489,8 @@ $("session-form").addEventListener("submit", async (event) => {
     };
     const policy = $("session-link-loss").value;
     if (policy) body.link_loss = { policy };
+    const rom = romForm.value();
+    if (rom) body.rom_deg = rom;
     const created = await api.post("/sessions", body);
     await selectSession(created);
     await loadSessions();
@@ -588,6 +596,7 @@ function renderSession() {
   }
   live.setFallback(s?.live ?? null, TERMINAL.has(st));
   suggestion.setSession(s ?? null);
+  replay.setSession(TERMINAL.has(st) ? s : null);
 }
 
 /** A stop holds the session: say what, where, how far, and what to do (never scrolls away). */
@@ -869,8 +878,16 @@ async function sendWeights() {
   }
 }
 
+const WEIGHT_WORDS = { alpha: "guidance α", beta: "effort β" };
+const jumpAsk = { box: $("weights-jump-ask"), text: $("weights-jump-text"), yes: $("weights-jump-yes"), no: $("weights-jump-no") };
 for (const name of ["alpha", "beta"]) {
   const slider = $(`${name}-slider`);
+  guardJumps(slider, jumpAsk, (target) => {
+    const scale = state.scales[name];
+    const now = scale ? formatNumber(scale.fromSlider(Number(slider.value))) : "?";
+    const next = scale ? formatNumber(scale.fromSlider(target)) : "?";
+    return `Change ${WEIGHT_WORDS[name]} from ${now} to ${next} for the walking patient?`;
+  });
   slider.addEventListener("input", () => {
     const scale = state.scales[name];
     if (scale) $(`${name}-slider-value`).textContent = formatNumber(scale.fromSlider(Number(slider.value)));

@@ -6,7 +6,13 @@
 // words are the server's vocabulary (vocabulary.js), so every screen (banner, state line,
 // event list) and the report say the same.
 
-import { eventSentence, stateLabel } from "./vocabulary.js";
+import { stateLabel, vocabulary } from "./vocabulary.js";
+
+/** A stop in the vocabulary's short words, at its joint: "joint beyond its allowed range at the knee". */
+export function stopWords(stop) {
+  const words = (vocabulary.events[stop.kind]?.words ?? stop.kind).replace(/^stopped: /, "");
+  return `${words}${stop.joint ? ` at the ${stop.joint}` : ""}`;
+}
 
 /** What the therapist should do about a stop. */
 export function stopAdvice(stop) {
@@ -28,7 +34,8 @@ export function robotState(session) {
   if (!live) return session?.state ?? null;
   if (live.safety_state === "estop") return `${stateLabel("estop")}: zero torque`;
   if (live.safety_state === "stopped") {
-    return `${live.stop?.again ? "stopped again" : "stopped by safety"}${live.stop ? `: ${eventSentence(live.stop)}` : ""}`;
+    // the pill says what in words; the banner beside it gives the numbers (one line each)
+    return `${live.stop?.again ? "stopped again" : "stopped by safety"}${live.stop ? `: ${stopWords(live.stop)}` : ""}`;
   }
   if (session.state === "paused") return "paused: zero torque";
   return session.state;

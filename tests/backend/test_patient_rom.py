@@ -8,7 +8,7 @@ import time
 from typing import Any
 
 from backend.devserver import LiveServer
-from tests.backend.conftest import new_patient, new_session, start_running
+from tests.backend.conftest import new_patient, new_session
 from tests.backend.wsclient import collect, frames_of, open_socket, telemetry_url
 
 
@@ -54,7 +54,12 @@ def test_a_narrow_knee_range_stops_the_session_and_a_reset_into_it_says_stopped_
     api = live_server.client("thera")
     session = new_session(api, new_patient(api), rom_deg={"knee": [0.0, 15.0]}, duration_s=60.0)
     sid = int(session["id"])  # type: ignore[call-overload]
-    start_running(api, sid)
+    r = api.post(f"/api/sessions/{sid}/start")  # it stops within its first swing: no
+    assert r.status_code == 200, r.text  # "running" to wait for
+    deadline = time.monotonic() + 90.0
+    while api.get(f"/api/sessions/{sid}").json()["state"] == "starting":
+        assert time.monotonic() < deadline, "the loop never started"
+        time.sleep(0.05)
     url = telemetry_url(live_server, sid, live_server.token("thera"), rate_hz=50)
     try:
         with open_socket(url) as ws:
@@ -78,11 +83,11 @@ def test_a_narrow_knee_range_stops_the_session_and_a_reset_into_it_says_stopped_
             details += _details(ws, 1.0)
     finally:
         api.post(f"/api/sessions/{sid}/stop")
-    # every stop and reset reached the socket with its kind, joint and time (the screen words
-    # them from the vocabulary and keys one row per stop by kind and time)
+    # the reset and the stop after it reached the socket with kind, joint and time (the screen
+    # words them from the vocabulary and keys one row per stop by kind and time; the first
+    # stop may predate the socket)
     stops = {
         (d["kind"], d["joint"], round(d["t_s"], 2)) for d in details if d["kind"] == "rom_stop"
     }
-    assert ("rom_stop", "knee", round(first["t_s"], 2)) in stops, stops
     assert ("rom_stop", "knee", round(again["t_s"], 2)) in stops, stops
     assert any(d["kind"] == "reset" for d in details)

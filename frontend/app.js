@@ -613,12 +613,25 @@ function renderSafetyBanner(s) {
   const shown = stop ?? { kind: "unknown", message: "a safety stop" };
   const at = typeof shown.t_s === "number" ? ` at ${shown.t_s.toFixed(2)} s` : "";
   const cause = `${shown.again ? "Stopped again" : "Stopped"} by safety: ${eventSentence(shown)}${at}.`;
+  // a stop that re-triggered after a reset: the message (which said "paused, press Resume")
+  // says so too, once per stop
+  if (shown.again) stoppedAgain(s.id, shown);
   if (status?.stop) liveStop(status.stop);
   if ($("safety-banner-cause").textContent !== cause) $("safety-banner-cause").textContent = cause;
   const advice = stopAdvice(shown);
   if ($("safety-banner-advice").textContent !== advice) $("safety-banner-advice").textContent = advice;
   // the e-stop has its own reset, apart (top of the page); this one is the session's own
   $("safety-reset").hidden = safety !== "stopped" || state.observing;
+}
+
+let againSaid = "";
+
+/** Say once per stop that a session stopped again after its safety reset. */
+function stoppedAgain(id, stop) {
+  const key = `${id}|${stop.kind}|${stop.t_s}`;
+  if (key === againSaid) return;
+  againSaid = key;
+  message(`Safety reset for session ${id}, but it stopped again: ${eventSentence(stop)}. Check the patient before the next reset.`, { sticky: true });
 }
 
 /** Keep the server's stop in the event list (a stop before this page connected included). */
@@ -671,18 +684,23 @@ $("safety-reset-confirm").addEventListener("click", () =>
       await refreshSession(true);
       fresh = state.session;
       const stop = fresh?.live?.stop;
-      const held = ["stopped", "estop"].includes(fresh?.live?.safety_state);
+      const held = holds(fresh?.live?.safety_state);
       if (!held || (stop && `${stop.kind}|${stop.t_s}` !== before)) break;
       await new Promise((resolve) => setTimeout(resolve, 250));
     }
     const stop = fresh?.live?.stop;
-    if (["stopped", "estop"].includes(fresh?.live?.safety_state) && stop) {
-      message(`Safety reset for session ${s.id}, but it stopped again: ${eventSentence(stop)}. Check the patient before the next reset.`, { sticky: true });
+    if (holds(fresh?.live?.safety_state) && stop) {
+      stoppedAgain(s.id, stop);
     } else {
       message(`Safety reset for session ${s.id}: it is paused at zero torque. Press Resume to ramp assistance back in ${rampWords()}.`, { sticky: true });
     }
   }),
 );
+
+/** Whether a safety state holds the robot at zero torque (a stop or the e-stop). */
+function holds(safety) {
+  return safety === "stopped" || safety === "estop";
+}
 
 async function refreshSession(force = false) {
   if (!state.session || !api.token) return;

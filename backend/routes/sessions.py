@@ -184,10 +184,11 @@ def discard(session_id: SessionId, principal: Therapist, db: DB) -> Response:
 
 
 @router.get("/presets")
-def presets(_: CurrentUser, manager: Manager) -> dict[str, Any]:
+def presets(_: CurrentUser, manager: Manager = None) -> dict[str, Any]:  # type: ignore[assignment]
     """Impairment presets, exoskeleton configurations, controllers, and the allowed ranges
-    (``bounds.rom_deg``: the widest range of motion a patient's may be, per joint)."""
-    rom_bounds = manager.limits.rom_bounds_deg()
+    (``bounds.rom_deg``: the widest range of motion a patient's may be, per joint, from this
+    installation's limits; the server always injects the manager, a direct call may not)."""
+    rom_bounds = manager.limits.rom_bounds_deg() if manager is not None else {}
     return {
         "presets": {
             name: {

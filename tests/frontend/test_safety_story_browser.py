@@ -106,6 +106,8 @@ def test_repeats_group_stops_are_one_row_each_and_a_reset_is_in_words(
     live_server: Any, page: Any, therapist: tuple[str, str]
 ) -> None:
     log_in(page, live_server.base_url, *therapist)
+    # the vocabulary comes with /api/presets, just after the workspace shows
+    expect(page.locator(f"{tid('session-preset')} option").first).to_be_attached()
     rows = page.evaluate(
         """async () => {
             const { LivePanel } = await import("/js/live.js");

@@ -22,7 +22,7 @@ import { STEPS, sliderScale } from "./js/scale.js";
 import { SuggestionPanel } from "./js/suggestion.js";
 import { TelemetryClient, telemetryUrl } from "./js/telemetry.js";
 import { robotState, stopAdvice } from "./js/safety.js";
-import { eventSentence, linkLossWords, rampWords, setVocabulary, vocabulary } from "./js/vocabulary.js";
+import { eventSentence, linkLossMode, linkLossWords, rampWords, setVocabulary, vocabulary } from "./js/vocabulary.js";
 import { LegView } from "./js/legview.js";
 import { showLoopNotice } from "./js/loopnotice.js";
 import { watchStore } from "./js/storenotice.js";
@@ -562,7 +562,7 @@ function renderSession() {
     ? `${s.controller?.kind ?? "?"} controller · preset ${s.preset} · ${s.exoskeleton} exoskeleton · ` +
       `${formatNumber(s.speed_kmh)} km/h · ${formatNumber(s.duration_s)} s planned` +
       (s.end_reason ? ` · ended: ${s.end_reason}` : "") +
-      (s.live?.link_loss === "lost" ? ` · ${linkLossWords((s.live.assistance_scale ?? 0) > 0 ? "fading" : "off")}` : "")
+      (s.live?.link_loss === "lost" ? ` · ${linkLossWords(linkLossMode(s.live.assistance_scale))}` : "")
     : "";
   $("session-start").disabled = st !== "created";
   $("session-pause").disabled = st !== "running" || held || watching;

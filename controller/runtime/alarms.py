@@ -138,12 +138,14 @@ EVENT_ACTIONS: dict[str, str] = {
 otherwise (the dashboard's banner after a loop's death: the session's screen is gone)."""
 
 LINK_LOSS_BADGE: dict[str, str] = {
+    "held": "control screen lost — assistance unchanged",
     "fading": "control screen lost — assistance fading",
     "off": "control screen lost — no assistance",
 }
 """What a screen's safety badge says while no controlling screen answers (the link-loss policy
-runs): ``fading`` while assistance ramps down, ``off`` once it is zero. A badge reading "ok"
-at 0 % assistance would tell the observer nothing is wrong."""
+runs): ``held`` while assistance is whole (the ``hold`` policy, or a ramp not begun),
+``fading`` while it ramps down, ``off`` once it is zero. A badge reading "ok" at 0 %
+assistance would tell the observer nothing is wrong."""
 
 EVENT_SCALE: dict[str, float] = {"velocity_limit": math.degrees(1.0)}
 """What an event's value and limit are multiplied by for its sentence (rad/s to °/s); 1 for

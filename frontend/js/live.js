@@ -11,7 +11,7 @@
 
 import { byTestId, fillSelect, el } from "./dom.js";
 import { MISSING, formatNumber } from "./format.js";
-import { eventSentence, linkLossWords, vocabulary } from "./vocabulary.js";
+import { eventSentence, linkLossMode, linkLossWords, vocabulary } from "./vocabulary.js";
 import { Bedside } from "./bedside.js";
 import { ChartGroup, LiveChart, WINDOW_S } from "./livechart.js";
 
@@ -348,13 +348,14 @@ export class LivePanel {
 
   /**
    * The badge: the safety state, or (the state ok or warning) the lost control screen in
-   * words, amber while assistance fades and red once it is gone: never a green "ok" at 0 %.
+   * words, amber while assistance holds or fades and red once it is gone: never a green "ok"
+   * at 0 %.
    */
   setBadge(state, stale) {
     const known = vocabulary.safetyStates.includes(state);
     const lost = this.fallback?.link_loss === "lost" && !this.ended && (state === "ok" || state === "warning");
-    const fading = lost && (this.lastFrame?.assistance_scale ?? this.fallback?.assistance_scale ?? 0) > 0;
-    const mode = lost ? (fading ? "fading" : "off") : "";
+    const scale = this.lastFrame?.assistance_scale ?? this.fallback?.assistance_scale ?? 0;
+    const mode = lost ? linkLossMode(scale) : "";
     const key = `${state}|${stale}|${mode}`;
     if (key === this.badgeKey) return;
     this.badgeKey = key;

@@ -79,3 +79,9 @@ export function rampWords() {
 export function linkLossWords(mode) {
   return vocabulary.linkLossBadge[mode] ?? `${vocabulary.events.link_loss?.words ?? "link lost"}`;
 }
+
+/** Which link-loss words an assistance share (0–1) calls for: whole, ramping down, or gone. */
+export function linkLossMode(scale) {
+  const share = typeof scale === "number" ? scale : 0;
+  return share >= 1 ? "held" : share > 0 ? "fading" : "off";
+}

@@ -238,6 +238,7 @@ def test_the_observer_badge_shows_the_lost_control_screen(
     log_in(page, live_server.base_url, *therapist)
     create_patient(page, "STORY-LINK")
     page.select_option(tid("session-controller"), "fixed")
+    page.select_option(tid("session-link-loss"), "ramp")  # this server's default holds
     page.fill(tid("session-duration"), "120")
     page.click(tid("session-create"))
     expect(page.locator(tid("session-state"))).to_have_text("created")
@@ -254,8 +255,13 @@ def test_the_observer_badge_shows_the_lost_control_screen(
         expect(badge).to_have_text(re.compile(r"^\s*(ok|warning)\s*$"))
         page.context.close()  # the controlling screen goes: its heartbeats stop
         expect(badge).to_have_text(re.compile("control screen lost"), timeout=20_000)
-        expect(badge).to_have_class(re.compile("badge-linkloss-(fading|off)"))
-        expect(badge).to_have_text("control screen lost — no assistance", timeout=20_000)
+        expect(badge).to_have_class(re.compile("badge-linkloss-(held|fading|off)"))
+        try:
+            expect(badge).to_have_text("control screen lost — no assistance", timeout=20_000)
+        except AssertionError:
+            live = api_get(second, f"/sessions/{session_id}")["body"]["live"]
+            shown = second.locator(tid("assistance")).inner_text()
+            raise AssertionError((live, shown)) from None
         expect(badge).to_have_class(re.compile("badge-linkloss-off"))
         second.click(tid("take-control"))
         second.click(tid("session-stop"))

@@ -133,11 +133,13 @@ export class LivePanel {
     this.stopRows = new Map();
     /** @type {HTMLElement | null} the stop that holds now: a repeat of its kind joins it */
     this.openStop = null;
-    /** @type {Map<string, {row: HTMLElement, count: number, first: string}>} repeats, by kind and joint */
+    /** @type {Map<string, {row: HTMLElement, count: number, first: string, episode: number}>} repeats, by kind and joint */
     this.repeats = new Map();
     /** @type {Set<string>} details already listed (a batch repeats them on every frame) */
     this.detailsSeen = new Set();
     this.resetSeen = false;
+    /** stops and resets counted: repeats of one kind join one row within an episode */
+    this.episode = 0;
     this.badgeKey = "";
     this.fallback = null;
     this.safety = null;
@@ -283,13 +285,14 @@ export class LivePanel {
     this.events.prepend(row);
     this.stopRows.set(key, row);
     this.openStop = row;
+    this.episode += 1;
     return row;
   }
 
   /**
    * The stream's events in the vocabulary's words, newest first: a stop gets a row of its
-   * own (kept for the session), a repeat of the same kind at the same joint joins the row
-   * before it with a count and a time span ("×30, 12:01:03–12:01:19").
+   * own (kept for the session), a repeat of the same kind at the same joint since the last
+   * stop or reset joins its row with a count and a time span ("×30, 12:01:03–12:01:19").
    * @param {Array<{kind: string, joint?: string|null, value?: number|null, limit?: number|null, t_s?: number, message?: string}>} details
    * @param {number} [sentAt] the frame's server time, unix s
    */
@@ -308,14 +311,17 @@ export class LivePanel {
       if (detail.kind === "reset") {
         this.resetSeen = true;
         this.openStop = null;
+        this.episode += 1;
       }
       const group = `${detail.kind}|${detail.joint ?? ""}`;
       const stamp = clockOf(sentAt);
       const known = this.repeats.get(group);
-      if (known && known.row.isConnected && this.events.firstElementChild === known.row) {
+      // a repeat joins its row (moved to the top) until a stop or a reset begins a new episode
+      if (known && known.row.isConnected && known.episode === this.episode) {
         known.count += 1;
         known.row.dataset.count = String(known.count);
         known.row.querySelector(".count").textContent = ` ×${known.count}, ${known.first}–${stamp}`;
+        this.events.prepend(known.row);
         continue;
       }
       const row = el(
@@ -324,7 +330,7 @@ export class LivePanel {
         [`${stamp ? `${stamp} ` : ""}${eventSentence(detail)}`, el("span", { class: "count" }, "")],
       );
       this.events.prepend(row);
-      this.repeats.set(group, { row, count: 1, first: stamp });
+      this.repeats.set(group, { row, count: 1, first: stamp, episode: this.episode });
       const routine = [...this.events.children].filter((li) => !li.classList.contains("stop"));
       for (const li of routine.slice(MAX_EVENTS)) li.remove();
     }

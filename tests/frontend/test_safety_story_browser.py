@@ -117,7 +117,11 @@ def test_repeats_group_stops_are_one_row_each_and_a_reset_is_in_words(
             const t0 = new Date(2026, 0, 5, 12, 1, 3).getTime() / 1000;
             const fade = (i) => ({kind: "rom_fade", priority: "medium", joint: "knee",
                                   value: 46.2754, limit: 40, t_s: 10 + i * 0.55, message: ""});
-            for (let i = 0; i < 30; i += 1) panel.listDetails([fade(i)], t0 + (i * 16) / 29);
+            const warn = (i) => ({...fade(i), kind: "rom_warning", priority: "low", t_s: 10.1 + i * 0.55});
+            for (let i = 0; i < 30; i += 1) {
+                panel.listDetails([fade(i)], t0 + (i * 16) / 29);
+                if (i % 5 === 0) panel.listDetails([warn(i)], t0 + (i * 16) / 29);  // between
+            }
             const estop = {kind: "estop", priority: "high", joint: null, value: null, limit: null,
                            t_s: 30.004, message: "e-stop"};
             panel.listDetails([estop], t0 + 20);
@@ -135,8 +139,9 @@ def test_repeats_group_stops_are_one_row_each_and_a_reset_is_in_words(
         }"""
     )
     kinds = [r["kind"] for r in rows]
-    assert kinds == ["rom_stop", "reset", "estop", "rom_fade"], rows  # newest first
+    assert kinds == ["rom_stop", "reset", "estop", "rom_fade", "rom_warning"], rows  # newest first
     fade = rows[3]
+    assert rows[4]["count"] == "6", rows[4]  # interleaved with the fades, still one row
     assert fade["count"] == "30", fade
     assert "×30, 12:01:03–12:01:19" in fade["text"], fade
     assert "help faded near the end of the allowed range at the knee" in fade["text"], fade

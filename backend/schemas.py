@@ -15,6 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, GetCoreSchemaHandler, GetJson
 from pydantic_core import core_schema
 
 from controller.control.base import CONTROLLER_KINDS
+from controller.model.conventions import JOINTS
 from controller.model.exoskeleton import CONFIGURATIONS
 from controller.model.gait import SPEED_RANGE_KMH
 from controller.system.patient import PRESETS
@@ -232,6 +233,12 @@ class SessionIn(_Body):
     participation: Annotated[str, OneOf(("active", "passive"))] = "active"
     seed: Annotated[int, Range(0, 2**31 - 1)] = 0
     link_loss: LinkLossIn | None = None
+    rom_deg: dict[Annotated[str, OneOf(JOINTS)], tuple[float, float]] | None = Field(
+        None,
+        description="The patient's range of motion per joint, clinical degrees (low, high), "
+        "within the exoskeleton's mechanical range (GET /api/presets: bounds.rom_deg); the "
+        "supervisor's warning and stop bands follow it. Joints left out keep the task's range.",
+    )
     scenario: dict[str, Any] | None = Field(
         None,
         description="Researchers: scenario-file tables (as in scenarios/*.toml) under the "
@@ -249,7 +256,8 @@ class LiveStatus(BaseModel):
     """The share of the controller's assistance the joints get now (0 while paused or stopped)."""
     link_loss: str | None = None
     stop: dict[str, Any] | None = None
-    """The stop that holds the session at zero torque: kind, joint, value, limit, t_s, message."""
+    """The stop that holds the session at zero torque: kind, joint, value, limit, t_s, message,
+    and ``again`` (true: it re-triggered after a safety reset of this session)."""
     controllers: list[dict[str, str]] = []
     """The screens controlling the session (username, device); the others observe."""
     dropped_frames: int = 0

@@ -23,10 +23,13 @@ import { SuggestionPanel } from "./js/suggestion.js";
 import { FORM_INPUTS, PlanPanel } from "./js/plan.js";
 import { TelemetryClient, telemetryUrl } from "./js/telemetry.js";
 import { robotState, stopAdvice } from "./js/safety.js";
-import { controllerName, eventSentence, rampWords, setVocabulary, vocabulary } from "./js/vocabulary.js";
+import { controllerName, eventSentence, linkLossMode, linkLossWords, rampWords, setVocabulary, vocabulary } from "./js/vocabulary.js";
 import { LegView } from "./js/legview.js";
 import { showLoopNotice } from "./js/loopnotice.js";
 import { watchStore } from "./js/storenotice.js";
+import { RomForm } from "./js/romform.js";
+import { guardJumps } from "./js/jumpguard.js";
+import { ReplayPanel } from "./js/replay.js";
 
 const TOKEN_KEY = "exotutor.token";
 /** The session this screen controls (kept across a reload: the screen takes it up again). */
@@ -88,6 +91,8 @@ const sessionParams = new KeyValueEditor($("session-param-rows"), $("session-par
 const controllerParams = new KeyValueEditor($("controller-param-rows"), $("controller-param-add"), "controller-param");
 const admin = new AdminView($("admin"), api);
 const plan = new PlanPanel(api, fillFromPlan);
+const romForm = new RomForm($("rom-rows"));
+const replay = new ReplayPanel(api, $);
 const suggestion = new SuggestionPanel($("suggestion-panel"), api, (reply) => {
   controllerParams.set(reply.params ?? {});
 });
@@ -272,6 +277,7 @@ async function loadPresets() {
     applyBounds($(inputId), $(hintId), name);
     if (!$(inputId).value && defaults[name] !== undefined) $(inputId).value = String(defaults[name]);
   }
+  romForm.setBounds(presets.bounds?.rom_deg ?? {}, presets.range_of_motion_deg?.walking ?? {});
   for (const name of ["alpha", "beta"]) {
     const slider = $(`${name}-slider`);
     const bounds = boundsOf(name);
@@ -498,6 +504,8 @@ $("session-form").addEventListener("submit", async (event) => {
     if (weighted && ceiling !== null) body.stiffness_max_nm_per_rad = ceiling;
     const policy = $("session-link-loss").value;
     if (policy) body.link_loss = { policy };
+    const rom = romForm.value();
+    if (rom) body.rom_deg = rom;
     const created = await api.post("/sessions", body);
     await guarded($("plan-error"), () =>
       plan.created({ controller: kind, alpha: body.alpha, beta: body.beta, stiffness_max_nm_per_rad: body.stiffness_max_nm_per_rad ?? null, speed_kmh: body.speed_kmh, duration_s: body.duration_s }),
@@ -572,7 +580,7 @@ function renderSession() {
     ? `${s.controller?.kind ?? "?"} controller · preset ${s.preset} · ${s.exoskeleton} exoskeleton · ` +
       `${formatNumber(s.speed_kmh)} km/h · ${formatNumber(s.duration_s)} s planned` +
       (s.end_reason ? ` · ended: ${s.end_reason}` : "") +
-      (s.live?.link_loss ? ` · dashboard link lost: ${s.live.link_loss}` : "")
+      (s.live?.link_loss === "lost" ? ` · ${linkLossWords(linkLossMode(s.live.assistance_scale))}` : "")
     : "";
   $("session-start").disabled = st !== "created";
   $("session-pause").disabled = st !== "running" || held || watching;
@@ -606,6 +614,7 @@ function renderSession() {
   }
   live.setFallback(s?.live ?? null, TERMINAL.has(st));
   suggestion.setSession(s ?? null);
+  replay.setSession(TERMINAL.has(st) ? s : null);
 }
 
 /** A stop holds the session: say what, where, how far, and what to do (never scrolls away). */
@@ -621,7 +630,10 @@ function renderSafetyBanner(s) {
   }
   const shown = stop ?? { kind: "unknown", message: "a safety stop" };
   const at = typeof shown.t_s === "number" ? ` at ${shown.t_s.toFixed(2)} s` : "";
-  const cause = `Stopped by safety: ${eventSentence(shown)}${at}.`;
+  const cause = `${shown.again ? "Stopped again" : "Stopped"} by safety: ${eventSentence(shown)}${at}.`;
+  // a stop that re-triggered after a reset: the message (which said "paused, press Resume")
+  // says so too, once per stop
+  if (shown.again) stoppedAgain(s.id, shown);
   if (status?.stop) liveStop(status.stop);
   if ($("safety-banner-cause").textContent !== cause) $("safety-banner-cause").textContent = cause;
   const advice = stopAdvice(shown);
@@ -630,10 +642,19 @@ function renderSafetyBanner(s) {
   $("safety-reset").hidden = safety !== "stopped" || state.observing;
 }
 
+let againSaid = "";
+
+/** Say once per stop that a session stopped again after its safety reset. */
+function stoppedAgain(id, stop) {
+  const key = `${id}|${stop.kind}|${stop.t_s}`;
+  if (key === againSaid) return;
+  againSaid = key;
+  message(`Safety reset for session ${id}, but it stopped again: ${eventSentence(stop)}. Check the patient before the next reset.`, { sticky: true });
+}
+
 /** Keep the server's stop in the event list (a stop before this page connected included). */
 function liveStop(stop) {
-  const stamp = typeof stop.t_s === "number" ? `t = ${stop.t_s.toFixed(2)} s: ` : "";
-  live.noteStop(`${stop.kind}|${stop.t_s}`, `${stamp}${stop.message ?? eventSentence(stop)}`);
+  live.noteStop(stop);
 }
 
 function renderControlBanner(s, watching) {
@@ -670,13 +691,34 @@ $("safety-reset-confirm").addEventListener("click", () =>
     if (!s) return;
     const reason = $("safety-reset-reason").value.trim();
     if (!reason) throw new Error("Give a reason for the reset (what was checked).");
+    const before = s.live?.stop ? `${s.live.stop.kind}|${s.live.stop.t_s}` : "";
     await api.post(`/sessions/${s.id}/safety/reset`, { reason });
     $("safety-reset-ask").hidden = true;
     $("safety-reset-reason").value = "";
-    message(`Safety reset for session ${s.id}: it is paused at zero torque. Press Resume to ramp assistance back in.`, { sticky: true });
-    await refreshSession(true);
+    // what the message says is what the session does: paused and resumable, or stopped again
+    // (the joint still beyond its limit re-triggers the stop at the next tick)
+    let fresh = s;
+    for (let i = 0; i < 8; i += 1) {
+      await refreshSession(true);
+      fresh = state.session;
+      const stop = fresh?.live?.stop;
+      const held = holds(fresh?.live?.safety_state);
+      if (!held || (stop && `${stop.kind}|${stop.t_s}` !== before)) break;
+      await new Promise((resolve) => setTimeout(resolve, 250));
+    }
+    const stop = fresh?.live?.stop;
+    if (holds(fresh?.live?.safety_state) && stop) {
+      stoppedAgain(s.id, stop);
+    } else {
+      message(`Safety reset for session ${s.id}: it is paused at zero torque. Press Resume to ramp assistance back in ${rampWords()}.`, { sticky: true });
+    }
   }),
 );
+
+/** Whether a safety state holds the robot at zero torque (a stop or the e-stop). */
+function holds(safety) {
+  return safety === "stopped" || safety === "estop";
+}
 
 async function refreshSession(force = false) {
   if (!state.session || !api.token) return;
@@ -872,8 +914,16 @@ async function sendWeights() {
   }
 }
 
+const WEIGHT_WORDS = { alpha: "guidance α", beta: "effort β" };
+const jumpAsk = { box: $("weights-jump-ask"), text: $("weights-jump-text"), yes: $("weights-jump-yes"), no: $("weights-jump-no") };
 for (const name of ["alpha", "beta"]) {
   const slider = $(`${name}-slider`);
+  guardJumps(slider, jumpAsk, (target) => {
+    const scale = state.scales[name];
+    const now = scale ? formatNumber(scale.fromSlider(Number(slider.value))) : "?";
+    const next = scale ? formatNumber(scale.fromSlider(target)) : "?";
+    return `Change ${WEIGHT_WORDS[name]} from ${now} to ${next} for the walking patient?`;
+  });
   slider.addEventListener("input", () => {
     const scale = state.scales[name];
     if (scale) $(`${name}-slider-value`).textContent = formatNumber(scale.fromSlider(Number(slider.value)));

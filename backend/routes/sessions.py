@@ -210,8 +210,11 @@ def _free_text(
 
 
 @router.get("/presets")
-def presets(_: CurrentUser) -> dict[str, Any]:
-    """Impairment presets, exoskeleton configurations, controllers, and the allowed ranges."""
+def presets(_: CurrentUser, manager: Manager = None) -> dict[str, Any]:  # type: ignore[assignment]
+    """Impairment presets, exoskeleton configurations, controllers, and the allowed ranges
+    (``bounds.rom_deg``: the widest range of motion a patient's may be, per joint, from this
+    installation's limits; the server always injects the manager, a direct call may not)."""
+    rom_bounds = manager.limits.rom_bounds_deg() if manager is not None else {}
     return {
         "presets": {
             name: {
@@ -241,6 +244,7 @@ def presets(_: CurrentUser) -> dict[str, Any]:
             "beta": {"therapist": list(CLINICAL_BETA_RANGE), "researcher": [0.0, 1e9]},
             "speed_kmh": list(SPEED_RANGE_KMH),
             "duration_s": list(DURATION_RANGE_S),
+            "rom_deg": {joint: list(bounds) for joint, bounds in rom_bounds.items()},
         },
         "defaults": {
             "alpha": effective_parameters("mpc", {})["alpha"],

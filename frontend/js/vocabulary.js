@@ -14,6 +14,10 @@ export const vocabulary = {
   stateLabels: {},
   /** @type {Record<string, {priority: string|null, words: string, sentence: string, scale: number, digits: number}>} */
   events: {},
+  /** @type {Set<string>} kinds that stop the robot (zero torque until a reset) */
+  stopKinds: new Set(),
+  /** @type {Record<string, string>} the badge's words for a lost control screen ("fading", "off") */
+  linkLossBadge: {},
   /** @type {Set<string>} states with a loop: the telemetry socket opens and Stop works */
   live: new Set(),
   /** @type {Set<string>} ended states */
@@ -37,6 +41,8 @@ export function setVocabulary(words, limits) {
   vocabulary.safetyStates = words?.safety_states ?? [];
   vocabulary.stateLabels = words?.safety_state_labels ?? {};
   vocabulary.events = words?.events ?? {};
+  refill(vocabulary.stopKinds, words?.stop_kinds);
+  vocabulary.linkLossBadge = words?.link_loss_badge ?? {};
   refill(vocabulary.live, words?.live_states);
   refill(vocabulary.terminal, words?.terminal_states);
   vocabulary.stiffnessCeiling = limits?.stiffness_ceiling_nm_per_rad ?? null;
@@ -76,4 +82,15 @@ export function eventSentence(event) {
 /** How long assistance takes to ramp back in at a Resume, as the messages say it ("over … s"). */
 export function rampWords() {
   return `over ${formatNumber(vocabulary.rearmRampS)} s`;
+}
+
+/** The badge's words while no controlling screen answers: "fading" (assistance ramps down) or "off". */
+export function linkLossWords(mode) {
+  return vocabulary.linkLossBadge[mode] ?? `${vocabulary.events.link_loss?.words ?? "link lost"}`;
+}
+
+/** Which link-loss words an assistance share (0–1) calls for: whole, ramping down, or gone. */
+export function linkLossMode(scale) {
+  const share = typeof scale === "number" ? scale : 0;
+  return share >= 1 ? "held" : share > 0 ? "fading" : "off";
 }

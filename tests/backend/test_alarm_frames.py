@@ -58,10 +58,12 @@ def test_foot_drop_on_the_knee_exoskeleton_streams_a_notice_and_keeps_assisting(
     late = frames[len(frames) // 2 :]
     assert all(f["safety"]["state"] in ("ok", "warning") for f in frames)
     assert min(f["joints"]["ankle"]["q_deg"] for f in frames) < -35.0  # past the old stop
-    notices = [(n["kind"], n["joint"], n["priority"]) for n in late[-1]["safety"]["notices"]]
-    assert notices == [("rom_warning", "ankle", "low")]
-    assert "passive ankle" in late[-1]["safety"]["notices"][0]["message"]
-    assert {f["safety"]["priority"] for f in late} <= {"low", "medium"}
+    # the warning stands while the ankle drops in swing and clears in stance (the whole cycle)
+    seen = {(n["kind"], n["joint"], n["priority"]) for f in late for n in f["safety"]["notices"]}
+    assert seen == {("rom_warning", "ankle", "low")}
+    noticed = [f for f in late if f["safety"]["notices"]]
+    assert noticed and "passive ankle" in noticed[-1]["safety"]["notices"][0]["message"]
+    assert {f["safety"]["priority"] for f in late} <= {None, "low", "medium"}
     assert max(abs(f["joints"]["knee"]["tau_command_nm"] or 0.0) for f in late) > 0.5
     stored = api.get(f"/api/sessions/{sid}").json()
     assert stored["state"] == "completed" and "thera" in stored["end_reason"]  # by the stop

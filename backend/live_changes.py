@@ -138,7 +138,9 @@ class LiveChanges:
         if "stiffness_nm_per_rad" in merged and (
             new_kind is not None or "stiffness_nm_per_rad" in changes
         ):
-            self._check_stiffness_step(session_id, merged["stiffness_nm_per_rad"])
+            self._check_stiffness_step(
+                session_id, merged["stiffness_nm_per_rad"], base.get("stiffness_nm_per_rad")
+            )
         t_s = self._apply_live(
             session_id,
             SetControllerParams(changes if new_kind is None else merged, new_kind),
@@ -181,8 +183,12 @@ class LiveChanges:
                 bucket = self._budgets[session_id] = TokenBucket(rate, max(2.0 * rate, 1.0))
         bucket.take(f"live changes of session {session_id}")
 
-    def _check_stiffness_step(self, session_id: int, new_k: Any) -> None:
+    def _check_stiffness_step(self, session_id: int, new_k: Any, setting: Any = None) -> None:
         """Refuse a live stiffness increase above the per-change limit (a decrease is safe).
+
+        The step is taken from the stiffness the loop applies: the latest frame's in swing;
+        in stance, where the robot is transparent (zero), from the swing's setting in force
+        (``setting``; none given, from zero), which is what the next toe-off will apply.
 
         Raises:
             ConfigError: naming ``stiffness_nm_per_rad``, the step and the limit.
@@ -193,7 +199,10 @@ class LiveChanges:
             return
         active = runtime.setup.exoskeleton.active_mask
         target = np.broadcast_to(np.asarray(new_k, dtype=float), (3,))
-        step = np.where(active, target - frame.robot_stiffness_nm_per_rad, 0.0)
+        live = frame.robot_stiffness_nm_per_rad
+        if frame.subphase == 0 and setting is not None:  # stance: the swing's setting
+            live = np.broadcast_to(np.asarray(setting, dtype=float), (3,))
+        step = np.where(active, target - live, 0.0)
         limit = self.settings.stiffness_step_limit_nm_per_rad
         if float(np.max(step)) > limit:
             raise ConfigError(

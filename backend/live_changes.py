@@ -15,6 +15,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from backend.errors import ConflictError
 from backend.limits import InstallationLimits
@@ -138,9 +139,7 @@ class LiveChanges:
         if "stiffness_nm_per_rad" in merged and (
             new_kind is not None or "stiffness_nm_per_rad" in changes
         ):
-            self._check_stiffness_step(
-                session_id, merged["stiffness_nm_per_rad"], base.get("stiffness_nm_per_rad")
-            )
+            self._check_stiffness_step(session_id, merged["stiffness_nm_per_rad"])
         t_s = self._apply_live(
             session_id,
             SetControllerParams(changes if new_kind is None else merged, new_kind),
@@ -183,12 +182,26 @@ class LiveChanges:
                 bucket = self._budgets[session_id] = TokenBucket(rate, max(2.0 * rate, 1.0))
         bucket.take(f"live changes of session {session_id}")
 
-    def _check_stiffness_step(self, session_id: int, new_k: Any, setting: Any = None) -> None:
+    def stiffness_reachable(self, session_id: int, wanted: Any) -> NDArray[np.float64] | None:
+        """``wanted`` (per joint) lowered to what one live change may raise the stiffness to
+        now: the last swing's stiffness plus the step limit, less a tenth of it for an adaptive
+        controller's own moves before the change arrives; None: the loop is not running."""
+        runtime = self.runtime(session_id)
+        frame = runtime.latest_frame() if runtime is not None else None
+        if runtime is None or frame is None:
+            return None
+        if frame.subphase == 0:  # stance
+            frame = runtime.process.channel.latest_swing_frame() or frame
+        step = 0.9 * self.settings.stiffness_step_limit_nm_per_rad
+        ceiling = frame.robot_stiffness_nm_per_rad + step
+        target = np.broadcast_to(np.asarray(wanted, dtype=float), (3,))
+        return np.minimum(target, np.floor(10.0 * ceiling) / 10.0)
+
+    def _check_stiffness_step(self, session_id: int, new_k: Any) -> None:
         """Refuse a live stiffness increase above the per-change limit (a decrease is safe).
 
-        The step is taken from the stiffness the loop applies: the latest frame's in swing;
-        in stance, where the robot is transparent (zero), from the swing's setting in force
-        (``setting``; none given, from zero), which is what the next toe-off will apply.
+        The step is taken from the stiffness the loop applied in its latest swing: in stance
+        the robot is transparent (zero), and the next toe-off goes on from the last swing.
 
         Raises:
             ConfigError: naming ``stiffness_nm_per_rad``, the step and the limit.
@@ -197,12 +210,11 @@ class LiveChanges:
         frame = runtime.latest_frame() if runtime is not None else None
         if runtime is None or frame is None:
             return
+        if frame.subphase == 0:  # stance
+            frame = runtime.process.channel.latest_swing_frame() or frame
         active = runtime.setup.exoskeleton.active_mask
         target = np.broadcast_to(np.asarray(new_k, dtype=float), (3,))
-        live = frame.robot_stiffness_nm_per_rad
-        if frame.subphase == 0 and setting is not None:  # stance: the swing's setting
-            live = np.broadcast_to(np.asarray(setting, dtype=float), (3,))
-        step = np.where(active, target - live, 0.0)
+        step = np.where(active, target - frame.robot_stiffness_nm_per_rad, 0.0)
         limit = self.settings.stiffness_step_limit_nm_per_rad
         if float(np.max(step)) > limit:
             raise ConfigError(

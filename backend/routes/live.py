@@ -115,7 +115,7 @@ SUGGESTION_STEPS = 10
 
 @router.get("/sessions/{session_id}/suggestion")
 def read_suggestion(
-    session_id: VisibleSession, _: Therapist, db: ReadDB, settings: AppSettings
+    session_id: VisibleSession, _: Therapist, db: ReadDB, settings: AppSettings, manager: Manager
 ) -> dict[str, Any]:
     """Suggested stiffness and damping per actuated joint (issue 17), from the session's stored
     per-step estimates of the patient (the mean of the latest 10 steps that have one) by the
@@ -163,6 +163,16 @@ def read_suggestion(
     stiffness = [
         found["joints"][j]["stiffness_nm_per_rad"] if j in found["joints"] else 0.0 for j in JOINTS
     ]
+    apply = {"stiffness_nm_per_rad": stiffness, "damping_nms_per_rad": float(damping.max())}
+    note = None
+    reachable = manager.changes.stiffness_reachable(session_id, stiffness)
+    if reachable is not None and np.any(reachable < np.asarray(stiffness) - 1e-9):
+        apply["stiffness_nm_per_rad"] = [round(float(k), 1) for k in reachable]
+        note = (
+            "a live change raises the stiffness at most "
+            f"{settings.stiffness_step_limit_nm_per_rad:g} N·m/rad at a time: this applies "
+            "the first step; apply again for the rest"
+        )
     return {
         "session_id": session_id,
         **found,
@@ -173,7 +183,8 @@ def read_suggestion(
             "alpha": in_force.get("alpha"),
             "beta": in_force.get("beta"),
         },
-        "apply": {"stiffness_nm_per_rad": stiffness, "damping_nms_per_rad": float(damping.max())},
+        "apply": apply,
+        "apply_note": note,
     }
 
 

@@ -27,7 +27,7 @@ from controller.runtime.commands import (
     RunState,
 )
 from controller.runtime.safety import SafetyEvent
-from controller.runtime.telemetry import PACKED_COLUMNS, TelemetryFrame
+from controller.runtime.telemetry import PACKED_COLUMNS, SCALAR_FIELDS, TelemetryFrame
 
 N_COLUMNS = len(PACKED_COLUMNS)
 
@@ -153,6 +153,20 @@ class StateChannel:
             controller_params=dict(params or {}),
             assistance_scale=float(b[10]),
         )
+
+    def latest_swing_frame(self) -> TelemetryFrame | None:
+        """The newest frame of a swing (sub-phase above 0) still in the ring, or None: in
+        stance the robot is transparent, and what it will apply at the next toe-off is what
+        it applied in the last swing."""
+        column = SCALAR_FIELDS.index("subphase")
+        n = int(self.frame_count[0])
+        for back in range(1, min(n, self.frame_capacity - 1) + 1):
+            row = self.frames[(n - back) % self.frame_capacity].copy()
+            if int(self.frame_count[0]) - (n - back) >= self.frame_capacity - 1:
+                return None  # overwritten while read
+            if int(row[column]) != 0:
+                return TelemetryFrame.unpack(row)
+        return None
 
     def latest_frame(self) -> TelemetryFrame | None:
         """The newest frame, or None before the first tick."""

@@ -90,7 +90,8 @@ export class SuggestionPanel {
     showError(this.error, null);
     try {
       const reply = await this.api.patch(`/sessions/${this.session.id}/controller`, this.suggestion.apply);
-      this.status.textContent = `Applied: ${JSON.stringify(reply.params?.stiffness_nm_per_rad)} N·m/rad.`;
+      const note = this.suggestion.apply_note ? ` (${this.suggestion.apply_note})` : "";
+      this.status.textContent = `Applied: ${JSON.stringify(reply.params?.stiffness_nm_per_rad)} N·m/rad${note}.`;
       this.onApplied(reply);
     } catch (err) {
       showError(this.error, err);

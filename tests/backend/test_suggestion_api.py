@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import re
 import subprocess
+import time
 from pathlib import Path
 
 import httpx
 
 from backend.devserver import EXOTUTOR, LiveServer
 
-from .conftest import new_patient, new_session, unique_code
+from .conftest import new_patient, new_session, start_running, unique_code
 
 
 def recorded(server: LiveServer, api: httpx.Client, preset: str, tmp: Path) -> int:
@@ -56,6 +57,34 @@ def test_suggestion_of_a_recorded_session(live_server: LiveServer, tmp_path: Pat
             assert out["apply"]["stiffness_nm_per_rad"][1] == knee[preset]
         assert knee["severe"] > knee["mild"]
         assert "below the range of mild impairment" in out["joints"]["knee"]["reason"]  # severe
+
+
+def test_the_suggestion_of_a_running_session_is_a_change_the_loop_accepts(
+    live_server: LiveServer,
+) -> None:
+    """Live, the suggested stiffness can lie more than one live step above the loop's: the
+    body the suggestion gives to apply is then the first step (with a note saying so), and
+    the live change it makes is accepted."""
+    with live_server.client("resa") as api:
+        sid = int(new_session(api, new_patient(api), preset="severe")["id"])
+        start_running(api, sid)
+        try:
+            deadline = time.monotonic() + 60.0
+            while (r := api.get(f"/api/sessions/{sid}/suggestion")).status_code == 409:
+                assert time.monotonic() < deadline, r.text
+                time.sleep(0.5)
+            out = r.json()
+            wanted = out["joints"]["knee"]["stiffness_nm_per_rad"]
+            applied = out["apply"]["stiffness_nm_per_rad"][1]
+            if out["apply_note"] is None:
+                assert applied == wanted
+            else:
+                assert applied < wanted and "apply again" in out["apply_note"]
+            changed = api.patch(f"/api/sessions/{sid}/controller", json=out["apply"])
+            assert changed.status_code == 200, changed.text
+            assert changed.json()["params"]["stiffness_nm_per_rad"][1] == applied
+        finally:
+            api.post(f"/api/sessions/{sid}/stop")
 
 
 def test_suggestion_needs_an_estimated_step(live_server: LiveServer) -> None:

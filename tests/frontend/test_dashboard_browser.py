@@ -221,5 +221,10 @@ def test_researcher_applies_the_suggested_settings(live_server: Any, page: Any) 
     expect(page.locator(tid("suggestion-error"))).to_be_hidden()
     controller = api_get(page, f"/sessions/{session_id}")["body"]["controller"]
     params = controller.get("params", controller)
-    assert abs(params["stiffness_nm_per_rad"][1] - suggested) < 0.06
+    applied = params["stiffness_nm_per_rad"][1]
+    status = page.locator(tid("suggestion-status")).inner_text()
+    if "apply again" in status:  # more than one live step above the live stiffness
+        assert 0.0 < applied < suggested and "20 N·m/rad at a time" in status, status
+    else:
+        assert abs(applied - suggested) < 0.06, status
     page.click(tid("session-stop"))

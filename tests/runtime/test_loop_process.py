@@ -46,6 +46,23 @@ def test_state_channel_readers_lose_old_frames_not_the_loop() -> None:
     assert (event.kind, event.joint, event.value, event.limit) == ("rom_stop", "knee", 76.0, 60.0)
 
 
+def test_the_latest_swing_frame_is_found_behind_a_stance() -> None:
+    """In stance (sub-phase 0) the robot is transparent: the live-change policy asks what
+    the last swing applied, which lies behind the stance's frames in the ring."""
+    z = np.zeros(3)
+    channel = StateChannel(frame_capacity=16, event_capacity=4)
+    assert channel.latest_swing_frame() is None
+    for k in range(12):
+        sub = 1 if k < 5 else 0  # five swing ticks, then stance
+        k_robot = z + (10.0 + k if sub else 0.0)
+        channel.write_frame(TelemetryFrame(k * 0.005, 0, k, 0.7, sub, z, z, z, z, z, z, k_robot, z))
+    found = channel.latest_swing_frame()
+    assert found is not None and found.tick == 4 and found.robot_stiffness_nm_per_rad[1] == 14.0
+    for k in range(12, 40):  # a stance longer than the ring: no swing left to ask
+        channel.write_frame(TelemetryFrame(k * 0.005, 0, k, 0.1, 0, z, z, z, z, z, z, z, z))
+    assert channel.latest_swing_frame() is None
+
+
 @pytest.mark.parametrize("plant", ["sim", "can-emulator"])
 def test_loop_process_round_trip(plant: str) -> None:
     config = LoopConfig(setup=SimulationSetup(seed=3), plant=plant, frame_capacity=8192)

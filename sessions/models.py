@@ -206,6 +206,9 @@ class TherapySession(Base):
     telemetry_columns: Mapped[list[str] | None] = mapped_column(JSON)
     recorded_frames: Mapped[int] = mapped_column(default=0, server_default="0")
     dropped_frames: Mapped[int] = mapped_column(default=0, server_default="0")
+    figures: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    """The bedside figures the server counted (:mod:`sessions.live_figures`), as of the last
+    committed frame; None for a session recorded without them (a simulated one, or older)."""
     owner_host: Mapped[str | None] = mapped_column(String(255))
     owner_pid: Mapped[int | None]
     heartbeat_at: Mapped[datetime | None]

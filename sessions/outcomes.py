@@ -6,9 +6,12 @@ and joint), never from the raw telemetry, so the summary of a session and of eve
 session of the patient is a few queries.
 
 * **gait cycles**: finished swings of the assisted leg (one per gait cycle, the store's
-  ``step``); **steps** count both legs, two per gait cycle, as a clinician counts them;
-* **walking time**: loop time from the first step's start to the last step's end. Pauses
-  count: a paused session keeps the gait going with the robot transparent;
+  ``step``); **steps** count both legs' heel strikes, and **walking time** is loop time from
+  the first frame to the last, as the server counted them live for every screen
+  (:mod:`sessions.live_figures`, stored with the session as ``figures``). A session recorded
+  without them (simulated, or older) counts two steps per gait cycle and the time from the
+  first step's start to the last step's end. Pauses count: a paused session keeps the gait
+  going with the robot transparent;
 * **cadence**: steps (both legs) per minute of walking time; **distance**: the treadmill's, speed ×
   walking time;
 * **patient effort** per actuated joint: the patient's share of the joint torque,
@@ -218,8 +221,10 @@ def session_outcome(
             assistance_pct=(100.0 * float(k.mean()) / ceiling) if actuated and k.size else None,
         )
     cycles = max((len(s.step) for s in series.values()), default=0)
-    steps = 2 * cycles
-    walking = walking_time_s(series.values())
+    steps, walking = 2 * cycles, walking_time_s(series.values())
+    counted = session.figures or {}
+    if counted.get("walking_time_s"):  # what the server counted live: every screen showed it
+        steps, walking = int(counted["steps"]), float(counted["walking_time_s"])
     stored = dict(session.scenario or {})
     speed = _finite(stored.get("speed_kmh")) if stored.get("speed_kmh") is not None else None
     duration = None

@@ -616,6 +616,7 @@ class Recorder:
                     )
                 for est in w.estimate_updates:
                     self._update_estimate(conn, est)
+                counted = {} if self.figures is None else {"figures": self.figures.snapshot()}
                 conn.execute(
                     update(TherapySession)
                     .where(TherapySession.id == self.session_id)
@@ -623,6 +624,7 @@ class Recorder:
                         recorded_frames=TherapySession.recorded_frames + frames,
                         dropped_frames=self._dropped + self._lost,
                         heartbeat_at=utcnow(),
+                        **counted,
                     )
                 )
         except (IntegrityError, DataError) as err:  # rows the database will never take

@@ -9,6 +9,8 @@ import threading
 import time
 from typing import Any
 
+import pytest
+
 from tests.backend.conftest import LiveServer, new_patient, new_session, start_running
 from tests.backend.wsclient import collect, frames_of, open_socket, telemetry_url
 
@@ -58,3 +60,46 @@ def test_two_screens_opened_at_different_times_show_the_same_figures(
     # the live status carries the same counters
     assert live["figures"]["steps"] >= opened["steps"]
     assert live["figures"]["walking_time_s"] >= opened["walking_time_s"]
+
+
+def test_the_summary_gives_the_figures_the_screens_showed(live_server: LiveServer) -> None:
+    """The end-of-session summary (and so the report) reads the server's own counts, stored
+    with the frames they counted: they equal a fresh count over every stored frame, and
+    they are no fewer than the last a screen showed."""
+    import csv
+    import io
+
+    import numpy as np
+
+    from controller.runtime.telemetry import PACKED_COLUMNS
+    from sessions.live_figures import LiveFigures
+
+    api = live_server.client("thera")
+    sid = int(new_session(api, new_patient(api), duration_s=60.0, speed_kmh=2.6)["id"])
+    start_running(api, sid)
+    seen: list[dict[str, Any]] = []
+    try:
+        _frames(telemetry_url(live_server, sid, live_server.token("thera")), 7.0, seen)
+    finally:
+        api.post(f"/api/sessions/{sid}/stop")
+    deadline = time.monotonic() + 30.0
+    while api.get(f"/api/sessions/{sid}").json()["state"] in ("running", "stopping"):
+        assert time.monotonic() < deadline
+        time.sleep(0.2)
+    outcome = api.get(f"/api/sessions/{sid}/summary").json()["outcome"]
+    shown = seen[-1]["figures"]
+    assert outcome["steps"] >= shown["steps"] and outcome["walking_time_s"] >= shown["t_s"]
+    rows = list(csv.DictReader(io.StringIO(api.get(f"/api/sessions/{sid}/telemetry.csv").text)))
+    count = LiveFigures(0.005, 2.6, np.array([False, True, False]), 150.0)
+    for r in rows:
+        row = np.full(len(PACKED_COLUMNS), np.nan)
+        row[PACKED_COLUMNS.index("t_s")] = float(r["t_s"])
+        row[PACKED_COLUMNS.index("phase")] = float(r["phase"])
+        row[PACKED_COLUMNS.index("subphase")] = float(r["subphase"])
+        count.take(row)
+    recount = count.snapshot()
+    assert outcome["steps"] == recount["steps"], (outcome, recount)
+    assert abs(outcome["walking_time_s"] - recount["walking_time_s"]) < 0.006
+    assert outcome["cadence_steps_per_min"] == pytest.approx(
+        60.0 * recount["steps"] / recount["walking_time_s"], rel=1e-3
+    )

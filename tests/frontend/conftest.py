@@ -46,16 +46,22 @@ def foreign_requests() -> list[str]:
 def page(browser: Any, live_server: Any, foreign_requests: list[str]) -> Iterator[Any]:
     """A fresh page that records every script error; a test fails if the page had any.
 
-    Requests to anything but the server are recorded and refused, and so is the 3D view's
+    Requests to anything but the server (and its e-stop listener's door, on the server's host)
+    are recorded and refused, and so is the 3D view's
     page (``/viewer/``, relayed by the server): its WebGL scene, drawn in software here, would
     cost seconds of the two CPUs; that the page embeds it is checked on the iframe's address.
     """
     context = browser.new_context(accept_downloads=True, viewport={"width": 1400, "height": 1000})
     server = origin(live_server.base_url)
 
+    host = urlsplit(live_server.base_url).hostname
+
     def only_our_server(route: Any) -> None:
         url = route.request.url
-        if origin(url) == server and not urlsplit(url).path.startswith("/viewer/"):
+        parts = urlsplit(url)
+        ours = origin(url) == server and not parts.path.startswith("/viewer/")
+        door = parts.hostname == host and parts.path == "/api/estop/direct"  # the e-stop's own
+        if ours or door:
             route.continue_()
         else:
             foreign_requests.append(url)

@@ -105,6 +105,7 @@ def test_sessions_refuse_what_the_controller_refuses(database: Database) -> None
         assert s.controller_params == {
             "stiffness_nm_per_rad": float(default.stiffness_nm_per_rad[0]),
             "damping_nms_per_rad": float(default.damping_nms_per_rad[0]),
+            "damping_on": default.damping_on,  # the fixed support keeps seed 002's law
         }
 
 
@@ -127,7 +128,11 @@ def test_parameter_changes_are_an_audit_trail(database: Database) -> None:
         change_parameter(db, sid, "gain", 1.0)
     with database.transaction() as db:
         s = get_session(db, sid)
-        assert s.controller_params == {"stiffness_nm_per_rad": 45.0, "damping_nms_per_rad": 3.0}
+        assert s.controller_params == {
+            "stiffness_nm_per_rad": 45.0,
+            "damping_nms_per_rad": 3.0,
+            "damping_on": "velocity",
+        }
         trail = [
             (c.parameter, c.old_value, c.new_value, c.reason, c.user.username)
             for c in s.parameter_changes

@@ -35,6 +35,7 @@ from pathlib import Path
 
 from sqlalchemy.orm import Session
 
+from backend.admission import Admission, Claim
 from backend.errors import ConflictError
 from backend.estop import AuditWriter, EStopLatch, EStopService
 from backend.limits import InstallationLimits
@@ -60,6 +61,8 @@ WATCHDOG_PERIOD_S = 0.1
 LATCHED = "the e-stop is latched: a therapist must reset it first"
 LINK_LOSS_WATCHDOG = Principal(0, "link-loss watchdog", "admin")
 """Who a link-loss ``stop`` policy ends a session as (in its end reason and records)."""
+DEFAULT_DEVICE = "default"
+"""The installation's own device (its plant and limits are the server's settings)."""
 LOOP_SUPERVISOR = "server"
 """The actor of a ``loop_died`` audit record (the server noticed; no person acted)."""
 
@@ -120,6 +123,7 @@ class SessionManager:
         self.database = database
         self._runtimes: dict[int, SessionRuntime] = {}
         self._lock = threading.RLock()
+        self.admission = Admission()
         self.limits = InstallationLimits.from_settings(settings)
         if latch is None:
             latch = EStopLatch(Path(settings.data_dir) if settings.data_dir else data_dir())
@@ -325,7 +329,9 @@ class SessionManager:
         it all along (its loop reads the e-stop word from its first tick).
 
         Raises:
-            ConflictError: the e-stop is latched, too many sessions run, or not ``created``.
+            ConflictError: the e-stop is latched, too many sessions run, the patient or the
+                device is in another live session (:mod:`backend.admission`), or not
+                ``created``.
             NotFoundError: no such session.
         """
         if self.estop.latched:
@@ -338,6 +344,7 @@ class SessionManager:
                 )
             plan = plan_for(session, self.settings)
             link = LinkLossIn.model_validate(dict(session.scenario or {}).get("link_loss", {}))
+            claim = Claim(session_id, session.patient_id, DEFAULT_DEVICE, self.settings.plant)
         with self._lock:
             if session_id in self._runtimes:
                 raise ConflictError(f"session {session_id} is already starting")
@@ -346,17 +353,23 @@ class SessionManager:
                     f"{len(self._runtimes)} sessions are running: at most "
                     f"{self.settings.max_running_sessions} may run at once"
                 )
-            runtime = SessionRuntime(
-                session_id,
-                plan,
-                self.database,
-                on_end=self._ended,
-                on_run_state=self._loop_state,
-                standby=self._take_standby(),
-                spool_dir=self.settings.spool_dir(),
-            )
+            self.admission.claim(claim)  # ConflictError: the patient or the device is live
+            try:
+                runtime = SessionRuntime(
+                    session_id,
+                    plan,
+                    self.database,
+                    on_end=self._ended,
+                    on_run_state=self._loop_state,
+                    standby=self._take_standby(),
+                    spool_dir=self.settings.spool_dir(),
+                )
+            except BaseException:
+                self.admission.release(session_id)
+                raise
             if not self.estop.attach(session_id, runtime.safety_block):  # refused, or reached
                 runtime.end()
+                self.admission.release(session_id)
                 raise ConflictError(LATCHED)
             self._runtimes[session_id] = runtime
             self.presence.watch(session_id, link)
@@ -511,6 +524,7 @@ class SessionManager:
         with self._lock:
             self.presence.forget(session_id)
             self.estop.detach(session_id)
+            self.admission.release(session_id)
             return self._runtimes.pop(session_id, None)
 
     def _require_runtime(self, session_id: int) -> SessionRuntime:

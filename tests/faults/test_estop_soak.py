@@ -228,7 +228,8 @@ def test_every_press_at_any_moment_reaches_the_torque(soak_server: LiveServer) -
     try:
         for moment, channel in plan:
             if moment == "starting":
-                sid = int(new_session(api, patient, duration_s=60.0)["id"])
+                sid = int(new_session(api, new_patient(api), duration_s=60.0)["id"])  # one live
+                # session per patient: the second start is for another patient
                 sessions.append(sid)
                 assert api.post(f"/api/sessions/{sid}/start").status_code == 200
                 time.sleep(rng.uniform(0.0, 0.4))

@@ -155,6 +155,9 @@ def doctor(
 
 
 def register(app: typer.Typer) -> None:
-    """Add `serve` and `doctor` (called by the composition root, never on import)."""
+    """Add `serve`, `doctor` and `devices` (called by the composition root, never on import)."""
+    from backend import devices_cli
+
     app.command()(serve)
     app.command()(doctor)
+    devices_cli.register(app)

@@ -65,6 +65,7 @@ class LiveChanges:
         database: the sessions and their parameter records.
         limits: the installation's limits.
         runtime: the running loop of a session id, or None where none runs.
+        limits_of: the limits of a session's device (default: ``limits`` for every one).
     """
 
     def __init__(
@@ -73,10 +74,12 @@ class LiveChanges:
         database: Database,
         limits: InstallationLimits,
         runtime: Callable[[int], SessionRuntime | None],
+        limits_of: Callable[[TherapySession], InstallationLimits] | None = None,
     ) -> None:
         self.settings = settings
         self.database = database
         self.limits = limits
+        self.limits_of = limits_of
         self.runtime = runtime
         self._budgets: dict[int, TokenBucket] = {}
         self._lock = threading.Lock()
@@ -132,7 +135,8 @@ class LiveChanges:
             merged = effective_parameters(kind, {**base, **changes})  # validates, or raises
             modes = CONFIGURATIONS.get(session.exoskeleton_configuration)
             active = active_joints([m is JointMode.ACTIVE for m in modes] if modes else [1, 1, 1])
-        self.limits.check_controller(changes, active)
+            limits = self.limits if self.limits_of is None else self.limits_of(session)
+        limits.check_controller(changes, active)
         # The loop keeps the stiffness in force across a rebuild of the same kind; a new
         # kind, or a new stiffness asked for, starts from the value given.
         if "stiffness_nm_per_rad" in merged and (

@@ -21,7 +21,8 @@ zero torque; clearing it leaves the session ``paused``, and only Resume brings a
 back, ramping in from zero over the loop's re-arm ramp. The stored state follows the loop's
 (the runtime's pump reports each change it did not ask for).
 
-Building a manager starts nothing: :meth:`SessionManager.open` starts the audit writer, the
+Building a manager starts nothing (on an empty store it adds the device ``default`` from the
+installation's settings, :mod:`backend.devices`): :meth:`SessionManager.open` starts the audit writer, the
 link-loss watchdog and the standby loop process, :meth:`SessionManager.close` ends them.
 """
 
@@ -36,6 +37,7 @@ from pathlib import Path
 from sqlalchemy.orm import Session
 
 from backend.admission import Admission, Claim
+from backend.devices import device_settings, ensure_default_device
 from backend.errors import ConflictError
 from backend.estop import AuditWriter, EStopLatch, EStopService
 from backend.limits import InstallationLimits
@@ -51,8 +53,9 @@ from controller.runtime.commands import Command, Pause, ResetSafety, Resume, Set
 from controller.runtime.loop_process import StandbyLoop
 from controller.sim.scenario import build_scenario
 from sessions.db import Database, data_dir
+from sessions.devices import device_for_session
 from sessions.errors import NotFoundError
-from sessions.models import Patient, TherapySession, User
+from sessions.models import DEFAULT_DEVICE, Patient, TherapySession, User
 from sessions.repository import create_session, get_session, transition
 from sessions.state import ACTIVE_STATES, SessionState
 
@@ -61,8 +64,6 @@ WATCHDOG_PERIOD_S = 0.1
 LATCHED = "the e-stop is latched: a therapist must reset it first"
 LINK_LOSS_WATCHDOG = Principal(0, "link-loss watchdog", "admin")
 """Who a link-loss ``stop`` policy ends a session as (in its end reason and records)."""
-DEFAULT_DEVICE = "default"
-"""The installation's own device (its plant and limits are the server's settings)."""
 LOOP_SUPERVISOR = "server"
 """The actor of a ``loop_died`` audit record (the server noticed; no person acted)."""
 
@@ -121,6 +122,7 @@ class SessionManager:
     ) -> None:
         self.settings = settings
         self.database = database
+        ensure_default_device(database, settings)  # the first start: the device ``default``
         self._runtimes: dict[int, SessionRuntime] = {}
         self._lock = threading.RLock()
         self.admission = Admission()
@@ -129,7 +131,9 @@ class SessionManager:
             latch = EStopLatch(Path(settings.data_dir) if settings.data_dir else data_dir())
         self.audit = audit if audit is not None else AuditWriter(database)
         self.estop = EStopService(latch, self.audit)
-        self.changes = LiveChanges(settings, database, self.limits, self.runtime)
+        self.changes = LiveChanges(
+            settings, database, self.limits, self.runtime, limits_of=self.limits_of
+        )
         self.presence = Presence(_LoopActions(self), self.audit, clock)
         self._stop = threading.Event()
         self._watchdog = threading.Thread(target=self._watch, name="link-loss", daemon=True)
@@ -214,6 +218,15 @@ class SessionManager:
 
     # -- reading ----------------------------------------------------------------------------
 
+    def settings_of(self, session: TherapySession) -> Settings:
+        """The settings ``session`` runs under: its device's (the server's where it has none)."""
+        device = session.device
+        return self.settings if device is None else device_settings(self.settings, device)
+
+    def limits_of(self, session: TherapySession) -> InstallationLimits:
+        """The installation limits of ``session``'s device."""
+        return InstallationLimits.from_settings(self.settings_of(session))
+
     def runtime(self, session_id: int) -> SessionRuntime | None:
         with self._lock:
             return self._runtimes.get(session_id)
@@ -259,6 +272,7 @@ class SessionManager:
             patient_id=session.patient_id,
             state=session.state,
             plant=session.plant,
+            device=session.device.name if session.device is not None else None,
             preset=session.preset,
             exoskeleton=session.exoskeleton_configuration,
             controller={"kind": session.controller_kind, **params},
@@ -289,11 +303,13 @@ class SessionManager:
         if patient is None:
             raise NotFoundError(f"patient {body.patient_id} does not exist")
         check_request(body, principal)
+        device = device_for_session(db, patient.site_id, body.device)
+        limits = InstallationLimits.from_settings(device_settings(self.settings, device))
         raw = scenario_document(body, patient, self.settings)
         scenario = build_scenario(raw)
         active = active_joints(scenario.setup.exoskeleton.active_mask)
-        self.limits.check_scenario(dict(body.scenario or {}), active)
-        self.limits.check_controller(
+        limits.check_scenario(dict(body.scenario or {}), active)
+        limits.check_controller(
             {k: v for k, v in body.controller.model_dump().items() if k != "kind"}, active
         )
         link = body.link_loss or LinkLossIn(
@@ -302,13 +318,13 @@ class SessionManager:
             ramp_s=self.settings.link_loss_ramp_s,
         )
         raw.pop("controller", None)
-        return create_session(
+        session = create_session(
             db,
             patient,
             controller_kind=scenario.controller_kind,
             controller_params=dict(scenario.controller_params),
             exoskeleton_configuration=body.exoskeleton,
-            plant="sim" if self.settings.plant == "sim" else "can",
+            plant="sim" if device.plant == "sim" else "can",
             therapist=db.get(User, principal.user_id),
             preset=body.preset,
             scenario={
@@ -320,6 +336,9 @@ class SessionManager:
                 "link_loss": link.model_dump(),
             },
         )
+        session.device_id = device.id
+        db.flush()
+        return session
 
     # -- lifecycle --------------------------------------------------------------------------
 
@@ -342,9 +361,12 @@ class SessionManager:
                 raise ConflictError(
                     f"session {session_id} is {session.state}: only a created session can start"
                 )
-            plan = plan_for(session, self.settings)
+            device = session.device
+            settings = self.settings_of(session)
+            plan = plan_for(session, settings)
             link = LinkLossIn.model_validate(dict(session.scenario or {}).get("link_loss", {}))
-            claim = Claim(session_id, session.patient_id, DEFAULT_DEVICE, self.settings.plant)
+            name = DEFAULT_DEVICE if device is None else device.name
+            claim = Claim(session_id, session.patient_id, name, settings.plant)
         with self._lock:
             if session_id in self._runtimes:
                 raise ConflictError(f"session {session_id} is already starting")

@@ -227,6 +227,11 @@ class SessionIn(_Body):
     participation: Annotated[str, OneOf(("active", "passive"))] = "active"
     seed: Annotated[int, Range(0, 2**31 - 1)] = 0
     link_loss: LinkLossIn | None = None
+    device: Annotated[str, Field(min_length=1, max_length=64)] | None = Field(
+        None,
+        description="The device (exoskeleton) to run on, by name; default: the only device "
+        "of the patient's site.",
+    )
     scenario: dict[str, Any] | None = Field(
         None,
         description="Researchers: scenario-file tables (as in scenarios/*.toml) under the "
@@ -259,6 +264,8 @@ class SessionOut(BaseModel):
     patient_id: int
     state: str
     plant: str
+    device: str | None = None
+    """The device's name (None: a session from before devices)."""
     preset: str | None
     exoskeleton: str
     controller: dict[str, Any]

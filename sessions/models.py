@@ -45,6 +45,10 @@ DEFAULT_SITE = "default"
 """The site the migration puts existing users and patients into."""
 SIDES = ("left", "right", "both", "none")
 PLANTS = ("sim", "can")
+DEVICE_PLANTS = ("sim", "can", "can-emulator")
+"""What drives a device's joints: the simulator, real CANopen drives, or emulated ones."""
+DEFAULT_DEVICE = "default"
+"""The device the server creates at its first start from the installation's settings."""
 STATES = tuple(s.value for s in SessionState)
 
 NAMING = {
@@ -171,6 +175,35 @@ class Patient(Base):
     )
 
 
+class Device(Base):
+    """One exoskeleton (or a simulated one) of a site: its plant, its CAN wiring and its
+    installation limits (key/values of the server's limit settings; a key not named: the
+    server's own). One live session per device that moves drives (:mod:`backend.admission`).
+
+    ``owner_host`` names the server the device is wired to (several servers on one database
+    may each own some); None: any.
+    """
+
+    __tablename__ = "devices"
+    __table_args__ = (CheckConstraint(_in("plant", DEVICE_PLANTS), name="plant"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(64), unique=True)
+    site_id: Mapped[int] = mapped_column(ForeignKey("sites.id", ondelete="RESTRICT"), index=True)
+    plant: Mapped[str] = mapped_column(String(16))
+    interface: Mapped[str | None] = mapped_column(String(32))
+    channel: Mapped[str | None] = mapped_column(String(64))
+    node_ids: Mapped[dict[str, Any]] = mapped_column(default=dict)
+    """Drive node id per actuated joint, e.g. ``{"knee": 2}`` (empty: the drive defaults)."""
+    limits: Mapped[dict[str, Any]] = mapped_column(default=dict)
+    """Installation limits of this device, by the server setting's name (e.g.
+    ``{"velocity_limit_rad_s": 8.0, "torque_limit_nm": {"knee": 40.0}}``)."""
+    owner_host: Mapped[str | None] = mapped_column(String(255))
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+    site: Mapped[Site] = relationship()
+
+
 class TherapySession(Base):
     """One session of a patient in the exoskeleton (or the simulator), with what it ran with.
 
@@ -215,8 +248,14 @@ class TherapySession(Base):
     """Who signed the session's record off (a user name, kept if the account goes); the notes
     are then final."""
     signed_off_at: Mapped[datetime | None]
+    device_id: Mapped[int | None] = mapped_column(
+        ForeignKey("devices.id", ondelete="RESTRICT"), index=True
+    )
+    """The device the session runs on (None: a session from before devices, or a simulation
+    run from the command line)."""
 
     patient: Mapped[Patient] = relationship(back_populates="sessions")
+    device: Mapped[Device | None] = relationship()
     therapist: Mapped[User | None] = relationship()
     parameter_changes: Mapped[list[ParameterChange]] = relationship(
         passive_deletes=True, order_by="ParameterChange.id"

@@ -8,7 +8,7 @@ from datetime import UTC, datetime
 
 from sqlalchemy import func, select, text
 
-from sessions.db import current_revision, make_engine, open_database, upgrade
+from sessions.db import current_revision, head_revision, make_engine, open_database, upgrade
 from sessions.models import DEFAULT_SITE, ParameterChange, Patient, Site, SiteMember, User
 from sessions.repository import get_session
 
@@ -55,7 +55,7 @@ def test_existing_users_and_patients_move_to_site_default(empty_db_url: str) -> 
     engine.dispose()
     database = open_database(empty_db_url)  # the application's start upgrades
     try:
-        assert current_revision(database.engine) == "0005"
+        assert current_revision(database.engine) == head_revision()
         with database.session() as db:
             site = db.scalar(select(Site).where(Site.name == DEFAULT_SITE))
             assert site is not None

@@ -69,8 +69,11 @@ class Admission:
         with self._lock:
             self._claims.pop(session_id, None)
 
+    def sessions_on(self, device: str) -> list[int]:
+        """The live sessions on ``device`` (at most one, except on a shared one)."""
+        with self._lock:
+            return sorted(c.session_id for c in self._claims.values() if c.device == device)
+
     def holder(self, device: str) -> int | None:
         """The live session on ``device`` (the newest, on a shared one), or None."""
-        with self._lock:
-            ids = [c.session_id for c in self._claims.values() if c.device == device]
-        return max(ids, default=None)
+        return max(self.sessions_on(device), default=None)

@@ -19,7 +19,7 @@ from sqlalchemy.orm import Session
 
 from backend.accounts import AccountCache
 from backend.manager import SessionManager
-from backend.scope import Scope, scope_of, visible_patient, visible_session
+from backend.scope import Scope, scope_of, visible_device, visible_patient, visible_session
 from backend.security import Principal, current_principal, require, signed_principal
 from backend.settings import Settings
 from sessions.db import Database
@@ -96,6 +96,17 @@ def _visible_patient(patient_id: PatientId, scope: Scoped, database: Store) -> i
     return patient_id
 
 
+DeviceId = Annotated[int, Path(ge=1, le=2**31 - 1, description="A device's id")]
+
+
+def _visible_device(device_id: DeviceId, scope: Scoped, database: Store) -> int:
+    with database.session() as db:
+        visible_device(db, scope, device_id)
+    return device_id
+
+
+VisibleDevice = Annotated[int, Depends(_visible_device)]
+"""A device's id in the path, of one of the caller's sites (404 otherwise, as unknown)."""
 VisibleSession = Annotated[int, Depends(_visible_session)]
 """A session's id in the path, of a patient the caller may see (404 otherwise, as unknown)."""
 VisiblePatient = Annotated[int, Depends(_visible_patient)]

@@ -146,3 +146,18 @@ def ensure_default_device(database: Database, settings: Settings) -> bool:
             db.flush()
         create_device(db, DEFAULT_DEVICE, site, **default_device_spec(settings))
     return True
+
+
+def device_row(device: Device) -> dict[str, Any]:
+    """A device as ``devices list --json`` and ``GET /api/devices`` show it."""
+    return {
+        "id": device.id,
+        "name": device.name,
+        "site": device.site.name,
+        "plant": device.plant,
+        "interface": device.interface,
+        "channel": device.channel,
+        "node_ids": dict(device.node_ids or {}),
+        "limits": dict(device.limits or {}),
+        "owner_host": device.owner_host,
+    }

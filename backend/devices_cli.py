@@ -97,21 +97,6 @@ def devices_add(
     ERR_CONSOLE.print(f"device {name!r} added with id {device_id}", highlight=False)
 
 
-def device_row(device: Any) -> dict[str, Any]:
-    """A device as ``devices list --json`` and ``GET /api/devices`` show it."""
-    return {
-        "id": device.id,
-        "name": device.name,
-        "site": device.site.name,
-        "plant": device.plant,
-        "interface": device.interface,
-        "channel": device.channel,
-        "node_ids": dict(device.node_ids or {}),
-        "limits": dict(device.limits or {}),
-        "owner_host": device.owner_host,
-    }
-
-
 def devices_list(
     as_json: Annotated[bool, typer.Option("--json", help="JSON instead of a table.")] = False,
 ) -> None:
@@ -119,6 +104,7 @@ def devices_list(
     from rich.console import Console
     from rich.table import Table
 
+    from backend.devices import device_row
     from sessions.cli import store
     from sessions.devices import list_devices
 

@@ -505,6 +505,46 @@ class EStopService:
             {str(sid): generation for sid, generation in generations.items()},
         )
 
+    async def press_sessions(
+        self, principal: Principal, session_ids: list[int], subject: str
+    ) -> EStopPress:
+        """One device's e-stop: only ``session_ids``' words are set (zero torque from their
+        next tick), through the listener as a global press is; the latch is not touched, so
+        every other loop runs on and other devices may start. The session stays at zero
+        torque until the e-stop's reset (:meth:`reset` clears every word) and its Resume.
+        One audit row, on ``subject`` (e.g. ``device NAME``)."""
+        received_ns = time.monotonic_ns()
+        reply = await self._listener_call(
+            {"op": "press", "by": principal.username, "sessions": list(session_ids)}
+        )
+        via = "listener"
+        if reply is None:
+            via = "server"
+            with self._lock:
+                generations = {
+                    sid: self._words[sid].set_estop(True)
+                    for sid in session_ids
+                    if sid in self._words
+                }
+            set_ns = time.monotonic_ns()
+        else:
+            generations = {int(k): int(v) for k, v in reply["generations"].items()}
+            received_ns, set_ns = int(reply["received_ns"]), int(reply["set_ns"])
+        sessions = sorted(generations)
+        self.audit.submit(principal.username, "estop", subject, {"sessions": sessions, "via": via})
+        ticks, acknowledged = await self._acknowledged(generations)
+        return EStopPress(
+            sessions,
+            ticks,
+            True,
+            self.latch.state,
+            acknowledged,
+            received_ns,
+            set_ns,
+            via,
+            {str(sid): generation for sid, generation in generations.items()},
+        )
+
     async def reset(self, principal: Principal) -> list[int]:
         """Clear the latch only (a therapist, after checking the patients), durably: every
         session stays paused at zero torque until someone presses its Resume (a ramp from

@@ -106,13 +106,19 @@ class _Listener:
             pressed, latched=True, by=by, ticks=ticks, acknowledged=acknowledged, via="direct"
         )
 
-    def press(self, received_ns: int) -> dict[str, Any]:
-        self.latched = True
-        generations = {str(sid): block.set_estop(True) for sid, block in self.blocks.items()}
+    def press(self, received_ns: int, sessions: list[int] | None = None) -> dict[str, Any]:
+        """Set the words: every one (the global e-stop, which latches), or only those of
+        ``sessions`` (one device's e-stop: the latch stays as it is)."""
+        if sessions is None:
+            self.latched = True
+            blocks = self.blocks
+        else:
+            blocks = {sid: self.blocks[sid] for sid in sessions if sid in self.blocks}
+        generations = {str(sid): block.set_estop(True) for sid, block in blocks.items()}
         set_ns = time.monotonic_ns()
         return {
             "ok": True,
-            "sessions": sorted(self.blocks),
+            "sessions": sorted(blocks),
             "generations": generations,
             "received_ns": received_ns,
             "set_ns": set_ns,
@@ -122,7 +128,8 @@ class _Listener:
         op = message.get("op")
         reply: dict[str, Any] = {"id": message.get("id")}
         if op == "press":
-            reply.update(self.press(received_ns))
+            only = message.get("sessions")
+            reply.update(self.press(received_ns, None if only is None else [int(x) for x in only]))
         elif op == "attach":
             sid = int(message["session"])
             if not fds:

@@ -136,6 +136,42 @@ class SiteOut(BaseModel):
     patients: int
 
 
+class DeviceOut(BaseModel):
+    """A device (an exoskeleton, or a simulated one) of a site."""
+
+    id: int
+    name: str
+    site: str
+    plant: str
+    interface: str | None = None
+    channel: str | None = None
+    node_ids: dict[str, int] = Field(default_factory=dict)
+    limits: dict[str, Any] = Field(default_factory=dict)
+    owner_host: str | None = None
+    session: int | None = None
+    """The live session on the device (starting, running or paused), if any."""
+
+
+class DeviceHealthOut(BaseModel):
+    """What the server knows of a device now: its live session's loop and the last stop.
+
+    ``drive_state``, ``heartbeat_age_ms`` and ``bus_load_pct`` are None where the plant does
+    not report them to the server (the simulator has no drive; the CAN loop keeps them in
+    its own process)."""
+
+    device: str
+    plant: str
+    ok: bool
+    session: int | None = None
+    run_state: str | None = None
+    safety_state: str | None = None
+    drive_state: str | None = None
+    heartbeat_age_ms: float | None = None
+    bus_load_pct: float | None = None
+    last_fault: dict[str, Any] | None = None
+    message: str
+
+
 class MembershipIn(_Body):
     """One site of a user, with what the membership adds there."""
 

@@ -22,7 +22,7 @@ from sqlalchemy.orm import Session
 from backend.plans import ForbiddenError
 from backend.security import Principal
 from sessions.errors import NotFoundError
-from sessions.models import Patient, Site, SiteMember, TherapySession
+from sessions.models import Device, Patient, Site, SiteMember, TherapySession
 
 
 @dataclass(frozen=True, slots=True)
@@ -125,6 +125,18 @@ def visible_session(db: Session, scope: Scope, session_id: int) -> TherapySessio
     session = db.get(TherapySession, session_id)
     assert session is not None
     return session
+
+
+def visible_device(db: Session, scope: Scope, device_id: int) -> Device:
+    """The device, if it is of one of the caller's sites.
+
+    Raises:
+        NotFoundError: no such device, or one of a site the caller is not in (the same 404).
+    """
+    device = db.get(Device, device_id)
+    if device is None or not scope.sees(device.site_id):
+        raise NotFoundError(f"device {device_id} does not exist")
+    return device
 
 
 def session_site(db: Session, session_id: int) -> int | None:

@@ -1,7 +1,8 @@
 """The REST API under ``/api``, one router per resource, each module its OpenAPI tag.
 
 ``auth`` logs in and out and hands out stream tickets; ``users`` is the admin's accounts;
-``sites`` the sites users are members of and patients belong to;
+``sites`` the sites users are members of and patients belong to; ``devices`` a site's
+exoskeletons, their health and each one's own e-stop;
 ``patients`` the patients' records; ``sessions`` the sessions as records (create, list,
 summary, notes, sign-off) and the catalogues one is created from (presets, controllers);
 ``live`` drives a running session (start … stop, weights, controller, suggestion, e-stop,
@@ -20,6 +21,7 @@ from fastapi import APIRouter
 from backend.routes import (
     admin,
     auth,
+    devices,
     health,
     live,
     patients,
@@ -34,6 +36,7 @@ ROUTERS: tuple[APIRouter, ...] = (
     auth.router,
     users.router,
     sites.router,
+    devices.router,
     patients.router,
     sessions.router,
     live.router,

@@ -51,7 +51,7 @@ EXEMPT: dict[tuple[str, str], str] = {
     ("POST", "/api/patients"): "creates in the caller's own site (a site elsewhere is a 422)",
 }
 """Routes that are not per-patient, each with why (kept short on purpose)."""
-LISTS = {("GET", "/api/patients"), ("GET", "/api/sessions")}
+LISTS = {("GET", "/api/patients"), ("GET", "/api/sessions"), ("GET", "/api/devices")}
 """Routes that answer 200 with a list that must hold nothing of the other site."""
 
 
@@ -64,6 +64,8 @@ class Clinic:
     ended_id: int
     job_id: str
     user_id: int
+    device_id: int
+    """The site ``default``'s device (the one the server made at its first start)."""
 
     def client(self, name: str) -> httpx.Client:
         return self.server.client(name)
@@ -105,7 +107,8 @@ def clinic(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Clinic]:
         assert job.status_code == 202, job.text
         users = server.client("boss").get("/api/users").json()
         anna_id = next(u["id"] for u in users if u["username"] == "anna")
-        yield Clinic(server, pid, sid, running, ended, job.json()["id"], anna_id)
+        device_id = next(d["id"] for d in anna.get("/api/devices").json() if d["name"] == "default")
+        yield Clinic(server, pid, sid, running, ended, job.json()["id"], anna_id, device_id)
     finally:
         stop_server(server)
 
@@ -117,6 +120,7 @@ def _fill(path: str, c: Clinic) -> str:
         "other_id": c.ended_id,
         "user_id": c.user_id,
         "job_id": c.job_id,
+        "device_id": c.device_id,
     }
 
     def value(match: re.Match[str]) -> str:
@@ -142,6 +146,7 @@ def _walk(c: Clinic, name: str) -> None:
             assert r.status_code == 200, (method, path, r.text)
             assert all(x.get("id") != c.patient_id for x in r.json() if "code" in x), path
             assert all(x.get("patient_id") != c.patient_id for x in r.json()), path
+            assert all(x.get("id") != c.device_id for x in r.json() if "plant" in x), path
             continue
         assert r.status_code in (403, 404), (name, method, path, r.status_code, r.text[:200])
         if r.status_code == 404:  # the same answer as an id that does not exist

@@ -1,0 +1,97 @@
+"""Devices: a site's exoskeletons (``GET /api/devices``, scoped to the caller's sites as
+patients are), each one's health, and each one's own e-stop.
+
+``POST /api/devices/{id}/estop`` sets only the word of the device's live session, through
+the e-stop listener as the global press does (:meth:`backend.estop.EStopService.
+press_sessions`); it does not latch the global e-stop, so other devices run on. The global
+``POST /api/estop`` still stops every device.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Depends
+
+from backend.deps import Manager, ReadDB, Scoped, SignedUser, Therapist, VisibleDevice
+from backend.devices import device_row
+from backend.schemas import DeviceHealthOut, DeviceOut, EStopOut
+from sessions.devices import list_devices
+from sessions.models import Device
+
+router = APIRouter(prefix="/api", tags=["devices"])
+
+
+def _device_name(device_id: VisibleDevice, db: ReadDB) -> str:
+    device = db.get(Device, device_id)
+    assert device is not None  # VisibleDevice checked it
+    return device.name
+
+
+DeviceName = Annotated[str, Depends(_device_name)]
+"""The name of the device in the path (read in the thread pool, never on the event loop)."""
+
+
+@router.get("/devices", response_model=list[DeviceOut])
+def get_devices(_: Therapist, scope: Scoped, db: ReadDB, manager: Manager) -> list[DeviceOut]:
+    """The devices of the caller's sites (every one for the global admin), each with its live
+    session."""
+    sites = None if scope.sites is None else sorted(scope.sites)
+    return [
+        DeviceOut(**device_row(d), session=manager.admission.holder(d.name))
+        for d in list_devices(db, sites)
+    ]
+
+
+@router.get("/devices/{device_id}/health", response_model=DeviceHealthOut)
+def device_health(
+    device_id: VisibleDevice, _: Therapist, db: ReadDB, manager: Manager
+) -> DeviceHealthOut:
+    """Whether the device is fit to run: its live session's loop state, safety state and the
+    stop that holds it (the last fault); a simulated device is ok unless its session is
+    stopped."""
+    device = db.get(Device, device_id)
+    assert device is not None  # VisibleDevice checked it
+    session = manager.admission.holder(device.name)
+    live = manager.live(session) if session is not None else None
+    if live is None:
+        return DeviceHealthOut(
+            device=device.name,
+            plant=device.plant,
+            ok=True,
+            message="idle: no session runs on it"
+            + ("" if device.plant == "sim" else " (exotutor devices check NAME tests its drives)"),
+        )
+    stopped = live.safety_state in ("stopped", "estop")
+    return DeviceHealthOut(
+        device=device.name,
+        plant=device.plant,
+        ok=not stopped,
+        session=session,
+        run_state=live.run_state,
+        safety_state=live.safety_state,
+        last_fault=live.stop,
+        message=(live.stop or {}).get("message", "stopped")
+        if stopped
+        else f"session {session} is {live.run_state}",
+    )
+
+
+@router.post("/devices/{device_id}/estop", response_model=EStopOut)
+async def device_estop(name: DeviceName, principal: SignedUser, manager: Manager) -> EStopOut:
+    """Zero torque on this device's live session (every one, on a shared simulator) from its
+    next tick, every other device running on; it holds until ``POST /api/estop/reset`` and
+    the session's Resume. One audit row."""
+    ids = manager.admission.sessions_on(name)
+    pressed = await manager.estop.press_sessions(principal, ids, f"device {name}")
+    return EStopOut(
+        latched=pressed.latch.latched,
+        sessions=pressed.sessions,
+        ticks=pressed.ticks,
+        by=principal.username,
+        acknowledged=pressed.acknowledged,
+        received_ns=pressed.received_ns,
+        set_ns=pressed.set_ns,
+        via=pressed.via,
+        generations=pressed.generations,
+    )

@@ -15,6 +15,7 @@ TAGS = (
     "auth",
     "users",
     "sites",
+    "devices",
     "patients",
     "sessions",
     "live",

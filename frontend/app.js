@@ -345,10 +345,22 @@ async function loadPatients(preferred) {
   await selectPatient(select.value ? Number(select.value) : null);
 }
 
+/** The devices of the patient's site in the new-session form (its only one chosen). */
+async function fillDevices(patient) {
+  if (state.devices === undefined) {
+    const devices = await api.get("/devices").catch(() => []);
+    state.devices = Array.isArray(devices) ? devices : [];
+  }
+  const ours = state.devices.filter((d) => !patient || !patient.site || d.site === patient.site);
+  const options = ours.map((d) => [d.name, `${d.name} (${d.plant}${d.session ? `, in session #${d.session}` : ""})`]);
+  fillSelect($("session-device"), ours.length === 1 ? options : [["", "— choose a device —"], ...options], ours[0]?.name);
+}
+
 async function selectPatient(id) {
   const changed = id !== state.patientId;
   state.patientId = id;
   const patient = state.patients.find((p) => p.id === id);
+  await fillDevices(patient);
   $("patient-detail").textContent = patient ? patientDetail(patient) : "";
   $("session-form-title").textContent = patient ? `New session for ${patient.code}` : "New session";
   $("session-create").disabled = id === null;
@@ -493,6 +505,8 @@ $("session-form").addEventListener("submit", async (event) => {
     };
     const policy = $("session-link-loss").value;
     if (policy) body.link_loss = { policy };
+    const device = $("session-device").value;
+    if (device) body.device = device;
     const created = await api.post("/sessions", body);
     await selectSession(created);
     await loadSessions();

@@ -150,6 +150,8 @@ def test_out_of_range_alpha_shows_the_servers_message(
 ) -> None:
     log_in(page, live_server.base_url, *therapist)
     create_patient(page, "BRW-002")
+    # the site's only device is chosen for the new session
+    expect(page.locator(tid("session-device"))).to_have_value("default")
     bounds = page.locator(tid("alpha-bounds")).inner_text()
     assert "therapist" in bounds
     page.select_option(tid("session-controller"), "mpc")

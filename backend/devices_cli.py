@@ -12,8 +12,6 @@ being the operating-system user who ran the command, as for sites
 (:func:`sessions.sites_cli.cli_actor`).
 """
 
-from __future__ import annotations
-
 import json
 from typing import Annotated, Any
 

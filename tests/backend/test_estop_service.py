@@ -341,3 +341,32 @@ def test_the_http_parser_sends_a_press_before_the_event_loop_runs_anything_for_i
     assert isinstance(sent, SentPress) and sent.future is not None
     assert sent.future.result(5.0)["generations"] == {"6": word.generation}
     assert word.estop
+
+
+@pytest.mark.parametrize("via", ["listener", "server"])
+def test_a_device_press_sets_only_its_sessions_words_and_latches_nothing(
+    service: EStopService, store: Database, audit: AuditWriter, tmp_path: Path, via: str
+) -> None:
+    if via == "listener":
+        assert service.start_listener(tmp_path / "data")
+    try:
+        pressed_loop, other = SafetyBlock(), SafetyBlock()
+        assert service.attach(1, pressed_loop) and service.attach(2, other)
+
+        async def press() -> object:
+            acting = asyncio.ensure_future(_loop_acting(pressed_loop, 55))
+            pressed = await service.press_sessions(principal(store, "thera"), [1], "device exo-2")
+            await acting
+            return pressed
+
+        pressed = asyncio.run(press())
+        assert pressed.via == via  # type: ignore[attr-defined]
+        assert pressed_loop.estop and not other.estop
+        assert pressed.sessions == [1] and pressed.ticks == {"1": 55}  # type: ignore[attr-defined]
+        assert not service.latched and not pressed.latch.latched  # type: ignore[attr-defined]
+        assert service.attach(3, SafetyBlock()), "other devices may still start"
+        assert audit_actions(store, audit) == [("thera", "estop", "device exo-2")]
+        asyncio.run(service.reset(principal(store, "thera")))
+        assert not pressed_loop.estop
+    finally:
+        service.close()

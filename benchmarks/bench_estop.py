@@ -245,8 +245,9 @@ def bench_estop(presses: int = 200, loads: tuple[str, ...] = LOADS) -> dict[str,
             api = server.client("thera")
             patient = new_patient(api)
             finished = []
-            for _ in range(2):  # finished sessions for the PDF load
-                done = int(new_session(api, patient, duration_s=5.0)["id"])
+            for _ in range(2):  # finished sessions for the PDF load (one live session per
+                # patient: each its own, as they run at once)
+                done = int(new_session(api, new_patient(api), duration_s=5.0)["id"])
                 start_running(api, done)
                 finished.append(done)
             time.sleep(6.0)

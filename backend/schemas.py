@@ -137,6 +137,42 @@ class SiteOut(BaseModel):
     patients: int
 
 
+class DeviceOut(BaseModel):
+    """A device (an exoskeleton, or a simulated one) of a site."""
+
+    id: int
+    name: str
+    site: str
+    plant: str
+    interface: str | None = None
+    channel: str | None = None
+    node_ids: dict[str, int] = Field(default_factory=dict)
+    limits: dict[str, Any] = Field(default_factory=dict)
+    owner_host: str | None = None
+    session: int | None = None
+    """The live session on the device (starting, running or paused), if any."""
+
+
+class DeviceHealthOut(BaseModel):
+    """What the server knows of a device now: its live session's loop and the last stop.
+
+    ``drive_state``, ``heartbeat_age_ms`` and ``bus_load_pct`` are None where the plant does
+    not report them to the server (the simulator has no drive; the CAN loop keeps them in
+    its own process)."""
+
+    device: str
+    plant: str
+    ok: bool
+    session: int | None = None
+    run_state: str | None = None
+    safety_state: str | None = None
+    drive_state: str | None = None
+    heartbeat_age_ms: float | None = None
+    bus_load_pct: float | None = None
+    last_fault: dict[str, Any] | None = None
+    message: str
+
+
 class MembershipIn(_Body):
     """One site of a user, with what the membership adds there."""
 
@@ -239,6 +275,11 @@ class SessionIn(_Body):
         "within the exoskeleton's mechanical range (GET /api/presets: bounds.rom_deg); the "
         "supervisor's warning and stop bands follow it. Joints left out keep the task's range.",
     )
+    device: Annotated[str, Field(min_length=1, max_length=64)] | None = Field(
+        None,
+        description="The device (exoskeleton) to run on, by name; default: the only device "
+        "of the patient's site.",
+    )
     scenario: dict[str, Any] | None = Field(
         None,
         description="Researchers: scenario-file tables (as in scenarios/*.toml) under the "
@@ -272,6 +313,8 @@ class SessionOut(BaseModel):
     patient_id: int
     state: str
     plant: str
+    device: str | None = None
+    """The device's name (None: a session from before devices)."""
     preset: str | None
     exoskeleton: str
     controller: dict[str, Any]

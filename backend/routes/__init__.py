@@ -1,7 +1,8 @@
 """The REST API under ``/api``, one router per resource, each module its OpenAPI tag.
 
 ``auth`` logs in and out and hands out stream tickets; ``users`` is the admin's accounts;
-``sites`` the sites users are members of and patients belong to;
+``sites`` the sites users are members of and patients belong to; ``devices`` a site's
+exoskeletons, their health and each one's own e-stop;
 ``patients`` the patients' records; ``next_session`` the plan for a patient's next
 session (proposed, accepted or changed); ``sessions`` the sessions as records (create, list,
 summary, notes, sign-off) and the catalogues one is created from (presets, controllers);
@@ -21,6 +22,7 @@ from fastapi import APIRouter
 from backend.routes import (
     admin,
     auth,
+    devices,
     health,
     live,
     next_session,
@@ -36,6 +38,7 @@ ROUTERS: tuple[APIRouter, ...] = (
     auth.router,
     users.router,
     sites.router,
+    devices.router,
     patients.router,
     next_session.router,
     sessions.router,

@@ -51,7 +51,7 @@ EXEMPT: dict[tuple[str, str], str] = {
     ("POST", "/api/patients"): "creates in the caller's own site (a site elsewhere is a 422)",
 }
 """Routes that are not per-patient, each with why (kept short on purpose)."""
-LISTS = {("GET", "/api/patients"), ("GET", "/api/sessions")}
+LISTS = {("GET", "/api/patients"), ("GET", "/api/sessions"), ("GET", "/api/devices")}
 """Routes that answer 200 with a list that must hold nothing of the other site."""
 
 
@@ -65,6 +65,8 @@ class Clinic:
     job_id: str
     user_id: int
     plan_id: int
+    device_id: int
+    """The site ``default``'s device (the one the server made at its first start)."""
 
     def client(self, name: str) -> httpx.Client:
         return self.server.client(name)
@@ -108,8 +110,17 @@ def clinic(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Clinic]:
         anna_id = next(u["id"] for u in users if u["username"] == "anna")
         plan = anna.get(f"/api/patients/{pid}/plan")
         assert plan.status_code == 200, plan.text
+        device_id = next(d["id"] for d in anna.get("/api/devices").json() if d["name"] == "default")
         yield Clinic(
-            server, pid, sid, running, ended, job.json()["id"], anna_id, int(plan.json()["id"])
+            server,
+            pid,
+            sid,
+            running,
+            ended,
+            job.json()["id"],
+            anna_id,
+            int(plan.json()["id"]),
+            device_id,
         )
     finally:
         stop_server(server)
@@ -123,6 +134,7 @@ def _fill(path: str, c: Clinic) -> str:
         "user_id": c.user_id,
         "job_id": c.job_id,
         "plan_id": c.plan_id,
+        "device_id": c.device_id,
     }
 
     def value(match: re.Match[str]) -> str:
@@ -148,6 +160,7 @@ def _walk(c: Clinic, name: str) -> None:
             assert r.status_code == 200, (method, path, r.text)
             assert all(x.get("id") != c.patient_id for x in r.json() if "code" in x), path
             assert all(x.get("patient_id") != c.patient_id for x in r.json()), path
+            assert all(x.get("id") != c.device_id for x in r.json() if "plant" in x), path
             continue
         assert r.status_code in (403, 404), (name, method, path, r.status_code, r.text[:200])
         if r.status_code == 404:  # the same answer as an id that does not exist

@@ -89,6 +89,12 @@ export class SuggestionPanel {
     if (!this.session || !this.suggestion) return;
     showError(this.error, null);
     try {
+      // asked again now: while the session runs, what one live change may apply moves with
+      // the loop's own stiffness (and a new estimated step may have changed the suggestion)
+      if (vocabulary.live.has(this.session.state)) {
+        this.suggestion = await this.api.get(`/sessions/${this.session.id}/suggestion`);
+        this.render();
+      }
       const reply = await this.api.patch(`/sessions/${this.session.id}/controller`, this.suggestion.apply);
       const note = this.suggestion.apply_note ? ` (${this.suggestion.apply_note})` : "";
       this.status.textContent = `Applied: ${JSON.stringify(reply.params?.stiffness_nm_per_rad)} N·m/rad${note}.`;

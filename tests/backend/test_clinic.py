@@ -34,7 +34,9 @@ def test_summary_notes_signoff_reports_fhir_compare_discard(live_server: LiveSer
 
     summary = api.get(f"/api/sessions/{second}/summary").json()
     outcome = summary["outcome"]
-    assert outcome["steps"] == 2 * outcome["gait_cycles"] > 0
+    # steps: both legs' heel strikes as the server counted them live, two a gait cycle
+    # (within one stride at the session's ends: it starts and ends where the clock stood)
+    assert outcome["steps"] > 0 and abs(outcome["steps"] - 2 * outcome["gait_cycles"]) <= 2
     assert outcome["walking_time_s"] > 0 and outcome["distance_m"] > 0
     assert abs(outcome["distance_m"] - outcome["walking_time_s"] * 1.9 / 3.6) < 1e-9
     knee = outcome["joints"]["knee"]

@@ -36,7 +36,9 @@ class FakeLoop:
         self.setup = SimpleNamespace(
             dt_s=0.002, exoskeleton=SimpleNamespace(active_mask=np.array([False, True, False]))
         )
-        self._frame = SimpleNamespace(robot_stiffness_nm_per_rad=np.array([0.0, knee_stiffness, 0]))
+        self._frame = SimpleNamespace(
+            subphase=1, robot_stiffness_nm_per_rad=np.array([0.0, knee_stiffness, 0])
+        )
 
     def command(self, command: object) -> CommandReply:
         self.commands.append(command)

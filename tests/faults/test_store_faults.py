@@ -307,20 +307,20 @@ def _small_tmpfs(directory: Path, size: str) -> Iterator[Path]:
 
 def test_a_full_disk_mid_session(tmp_path: Path) -> None:
     _need_root("mount -t tmpfs")
-    with _small_tmpfs(tmp_path / "data", "8m") as data:
+    with _small_tmpfs(tmp_path / "data", "16m") as data:
         server = add_users(start_server(tmp_path, {"EXOTUTOR_VISER_ENABLED": "false"}))
         filler = data / "filler"
         try:
 
             def begin() -> None:
-                with filler.open("wb") as out, contextlib.suppress(OSError):
+                with contextlib.suppress(OSError), filler.open("wb") as out:
                     while True:  # until the disk is full (ENOSPC)
                         out.write(b"\0" * 65536)
                         out.flush()
 
             def end() -> None:
                 _detail_of_503(server)
-                filler.unlink()
+                filler.unlink(missing_ok=True)
 
             _run_fault(server, begin, end, FAULT_S)
         finally:

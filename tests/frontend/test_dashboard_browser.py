@@ -217,10 +217,12 @@ def test_researcher_applies_the_suggested_settings(live_server: Any, page: Any) 
         if reason.count():
             break
     expect(reason).to_contain_text("in early swing")
-    suggested = float(page.locator(tid("suggestion-knee-k")).inner_text())
     page.click(tid("suggestion-apply"))
+    page.wait_for_timeout(500)
+    error = page.locator(tid("suggestion-error"))
+    assert not error.is_visible(), error.inner_text()
     expect(page.locator(tid("suggestion-status"))).to_contain_text("Applied")
-    expect(page.locator(tid("suggestion-error"))).to_be_hidden()
+    suggested = float(page.locator(tid("suggestion-knee-k")).inner_text())  # as applied
     controller = api_get(page, f"/sessions/{session_id}")["body"]["controller"]
     params = controller.get("params", controller)
     applied = params["stiffness_nm_per_rad"][1]

@@ -1046,7 +1046,8 @@ $("estop-reset-confirm").addEventListener("click", () =>
   guarded(null, async () => {
     const reply = await api.post("/estop/reset");
     setLatched(reply.latched);
-    const ids = Array.isArray(reply.sessions) && reply.sessions.length ? `Sessions ${reply.sessions.join(", ")} are` : "Every session is";
+    const n = Array.isArray(reply.sessions) ? reply.sessions.length : 0;
+    const ids = n === 1 ? `Session ${reply.sessions[0]} is` : n > 1 ? `Sessions ${reply.sessions.join(", ")} are` : "Every session is";
     message(
       reply.latched
         ? "E-stop still latched."

@@ -65,8 +65,9 @@ export class LegView {
     this.note.textContent = want3d
       ? "3D view (drawn by this computer's graphics hardware)."
       : this.url
-        ? `This computer has no graphics hardware for the 3D view (${gl.name || "no WebGL"}): a 2D stick figure from the live angles instead.`
+        ? "This computer has no graphics hardware for the 3D view: a 2D stick figure from the live angles instead."
         : "The 3D view is off on this server: a 2D stick figure from the live angles.";
+    this.note.title = gl.name ? `graphics: ${gl.name}` : "graphics: no WebGL"; // for a technician
     this.force3d.hidden = want3d || !this.url;
     this.render3d();
   }

@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench lint typecheck clean study-check faults grid bedside docs-tables crash-soak loop-check estop-soak never-worse course
+.PHONY: run test bench lint typecheck clean study-check faults grid bedside docs-tables crash-soak loop-check estop-soak never-worse course long-session
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -68,9 +68,15 @@ faults: $(STAMP)
 crash-soak: $(STAMP)
 	EXOTUTOR_CRASH_SOAK=20 $(BIN)/python -m pytest tests/backend/test_server_crash.py -q -s
 
-# The e-stop soak: 1000 presses at random moments of a session's life, from REST, the socket
-# and the button's datagram, each checked at the loop's torque (the suite runs 30).
-estop-soak: $(STAMP)
+# A 1 kHz session of 10 min on the CAN emulator through the real server, the dashboard open in
+# Chromium as its controlling screen; its misses beside the floor's (exit 1 unless it ends ok).
+long-session: $(STAMP) $(CHROMIUM)
+	$(BIN)/python -m benchmarks.long_session
+
+# The e-stop soak: 1000 presses at random moments of a session's life, from REST, the socket,
+# the button's datagram and the listener's own door, each checked at the loop's torque and on
+# a watching browser page (the suite runs 30).
+estop-soak: $(STAMP) $(CHROMIUM)
 	EXOTUTOR_ESTOP_PRESSES=1000 $(BIN)/python -m pytest tests/faults/test_estop_soak.py -q
 
 # The bedside browser tests with the issue's 60 s of healthy walking (the suite walks 30 s).

@@ -225,14 +225,26 @@ def schedule_like_a_drive(priority: int = EMULATOR_RT_PRIORITY) -> str:
     ``priority`` (below the loop's 50, so it never preempts the loop) where allowed, else the
     normal scheduler at nice -10 where allowed. Never what the spawning process happened to
     run under (a standby loop warms up under SCHED_IDLE). Returns the policy it got."""
+    threads = _threads()
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        for tid in threads:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
         return "fifo"
     except (OSError, AttributeError):
         pass
     with contextlib.suppress(OSError, AttributeError):
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        for tid in threads:
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
     return "nice" if raise_priority() else "normal"
+
+
+def _threads() -> list[int]:
+    """This process's threads (Linux: a policy is per thread, and those started before it was
+    set keep theirs); elsewhere the calling thread."""
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return [0]
 
 
 def _die_with_parent(parent_pid: int) -> None:
@@ -245,11 +257,21 @@ def _die_with_parent(parent_pid: int) -> None:
         os._exit(0)
 
 
+def _up(conn: Connection, info: dict[str, Any]) -> None:
+    """The drives are on the bus: from now on they answer like a drive (every thread of the
+    process). The start-up before (imports, the physics' tables: up to seconds of CPU) ran at
+    the normal priority: under SCHED_FIFO it held a CPU that another device's drives, at the
+    same priority, needed for their cycle, and on two cores they lost their heartbeats."""
+    schedule_like_a_drive()
+    conn.send(("ready", info))
+
+
 def child_main(argv: Sequence[str]) -> None:
     """``python -m controller.hardware.emulator_process FD PARENT_PID``."""
     fd, parent_pid = int(argv[0]), int(argv[1])
     _die_with_parent(parent_pid)
-    schedule_like_a_drive()
+    with contextlib.suppress(OSError, AttributeError):  # not the spawning loop's SCHED_FIFO
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     leave_loop_cpu()  # a drive is another computer: never on the loop's CPU
     logging.basicConfig(level=logging.WARNING, format="emulator: %(levelname)s %(message)s")
     conn = Connection(fd)
@@ -260,7 +282,7 @@ def child_main(argv: Sequence[str]) -> None:
             conn.recv()  # "close", or end-of-file when the parent is gone
 
     try:
-        report = serve(spec, wait, on_ready=lambda info: conn.send(("ready", info)))
+        report = serve(spec, wait, on_ready=lambda info: _up(conn, info))
     except Exception as err:
         with contextlib.suppress(OSError):
             conn.send(("failed", f"{type(err).__name__}: {err}"))

@@ -482,15 +482,19 @@ def _serve(
 ) -> None:
     """The loop process: build, report ready, then tick and answer commands until Stop."""
     sys.setswitchinterval(config.switch_interval_s)
-    if config.realtime_priority is not None:
-        set_realtime_priority(config.realtime_priority)
     if config.loop_cpu is not None:
         pin_to_cpu(config.loop_cpu)
     spool: SpoolWriter | None = None
     try:
+        # The warm-up (seconds of imports and compiled kernels) runs at the normal priority:
+        # under SCHED_FIFO it would hold a CPU that another device's running loop and drive
+        # need, and on two cores starve their heartbeats. The priority comes before the build,
+        # so the threads the loop starts inherit it.
         LOG.info("loop warm-up took %.2f s", warm_up(config))
         if config.warm_live_changes:
             LOG.info("live-change warm-up took %.2f s", warm_up_live_changes(config))
+        if config.realtime_priority is not None:
+            set_realtime_priority(config.realtime_priority)
         spool = _open_spool(config)
         loop = config.build(
             channel,

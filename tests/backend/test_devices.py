@@ -141,22 +141,28 @@ def _wait_safety(api: httpx.Client, sid: int, state: str) -> dict[str, Any]:
     return live
 
 
-def test_two_devices_run_at_once_and_each_e_stop_is_its_own(two_devices: LiveServer) -> None:
-    """Two simulated devices (two emulated CAN loops starting together starve each other's
-    heartbeats on a loaded two-core test machine, which is not what this checks)."""
+@pytest.mark.parametrize("pair", [("default", "exo-2"), ("sim-1", "sim-2")])
+def test_two_devices_run_at_once_and_each_e_stop_is_its_own(
+    two_devices: LiveServer, pair: tuple[str, str]
+) -> None:
+    """Two emulated exoskeletons (each its own loop process, emulated drives and bus), and two
+    simulated ones. (Emulated loops once starved each other's drive heartbeats on two cores:
+    a loop warmed up under SCHED_FIFO, holding a CPU for seconds; it now warms up at the
+    normal priority.)"""
     api = two_devices.client("thera")
     devices = _devices(api)
     assert {"sim-1", "sim-2"} <= set(devices) and "sim-b" not in devices, "its own site only"
-    one = int(new_session(api, new_patient(api), device="sim-1", duration_s=120.0)["id"])
-    two = int(new_session(api, new_patient(api), device="sim-2", duration_s=120.0)["id"])
+    first, second = pair
+    one = int(new_session(api, new_patient(api), device=first, duration_s=120.0)["id"])
+    two = int(new_session(api, new_patient(api), device=second, duration_s=120.0)["id"])
     try:
         start_running(api, one)
         start_running(api, two)
         listed = _devices(api)
-        assert listed["sim-1"]["session"] == one and listed["sim-2"]["session"] == two
+        assert listed[first]["session"] == one and listed[second]["session"] == two
 
         # sim-2's own e-stop: its loop acknowledges, the other walks on with torque
-        pressed = api.post(f"/api/devices/{devices['sim-2']['id']}/estop")
+        pressed = api.post(f"/api/devices/{devices[second]['id']}/estop")
         assert pressed.status_code == 200, pressed.text
         out = pressed.json()
         assert out["sessions"] == [two] and out["latched"] is False, out
@@ -166,15 +172,15 @@ def test_two_devices_run_at_once_and_each_e_stop_is_its_own(two_devices: LiveSer
         tick = _live(api, one)["tick"]
         time.sleep(0.5)
         still = _live(api, one)
-        assert still["safety_state"] in ("ok", "warning"), still
+        assert still["safety_state"] in ("ok", "warning"), str(still.get("stop"))
         assert still["run_state"] == "running" and still["tick"] > tick
         assert still["assistance_scale"] > 0.0
         acks = api.get("/api/estop").json()["acknowledged"]
         assert acks[str(two)]["estop"] and not acks[str(one)]["estop"], acks
-        health = api.get(f"/api/devices/{devices['sim-2']['id']}/health").json()
+        health = api.get(f"/api/devices/{devices[second]['id']}/health").json()
         assert health["ok"] is False and health["session"] == two, health
         assert health["safety_state"] == "estop"
-        fine = api.get(f"/api/devices/{devices['sim-1']['id']}/health").json()
+        fine = api.get(f"/api/devices/{devices[first]['id']}/health").json()
         assert fine["ok"] is True and fine["session"] == one, fine
 
         # the global e-stop still stops every device
@@ -188,5 +194,5 @@ def test_two_devices_run_at_once_and_each_e_stop_is_its_own(two_devices: LiveSer
             api.post(f"/api/sessions/{sid}/stop")
     # one audit row for the device's press, naming only its session
     boss = two_devices.client("boss")
-    rows = boss.get("/api/admin/audit", params={"subject": "device sim-2", "action": "estop"})
+    rows = boss.get("/api/admin/audit", params={"subject": f"device {second}", "action": "estop"})
     assert [r["details"]["sessions"] for r in rows.json()] == [[two]], rows.text

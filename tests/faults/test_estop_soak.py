@@ -1,7 +1,8 @@
 """The e-stop soak: presses at random moments of a session's life, from REST, the socket and
 the hardware button's datagram, each followed to the loop's torque.
 
-Against a real server (its own processes, SQLite, the standby loop on, the e-stop listener),
+Against a real server (its own processes, SQLite, the standby loop on, the e-stop listener and
+its own HTTP door),
 each press is made at one moment drawn from :data:`MOMENTS`: while a session is ``starting``
 (the standby hand-over), running, paused, in the re-arm ramp after a Resume, during a burst of
 live weight changes, during a controller replacement, right after a link-loss restore. Its
@@ -9,6 +10,10 @@ acknowledgement (the reply's, the socket ack's, or for the button ``GET /api/est
 names the tick from which the loop holds zero torque; the recorded frames from that tick
 until the reset are checked to be exactly 0 N·m at every joint. A press whose torque is not
 zero, or that is never acknowledged, is a lost press: there must be none.
+
+Where Chromium is installed, a browser's page watches the main session as a second screen:
+after every press on it the page's safety badge must read "estop" from the live stream, and
+after every reset it must leave it (a badge that stays "ok" is a lost press on the screen).
 
 The suite runs :data:`PRESSES` (30); ``make estop-soak`` runs 1000
 (``EXOTUTOR_ESTOP_PRESSES=1000``).
@@ -31,7 +36,7 @@ import httpx
 import pytest
 from websockets.sync.client import ClientConnection, connect
 
-from backend.devserver import start_server, stop_server
+from backend.devserver import PASSWORD, start_server, stop_server
 from backend.estop_listener import SOCKET_NAME, press_button
 from tests.faults.conftest import (
     LiveServer,
@@ -53,11 +58,15 @@ MOMENTS = (
     "controller_change",
     "link_restore",
 )
-CHANNELS = ("rest", "socket", "button")
+CHANNELS = ("rest", "socket", "button", "direct")
+"""The web server's REST route, the controlling screen's socket, the hardware button's
+datagram, and the e-stop listener's own HTTP door (the dashboard's first choice)."""
 ACK_TIMEOUT_S = 10.0
 START_TIMEOUT_S = 180.0
 """A loop's start on a fresh install or a loaded machine (the server's own bound)."""
 LINK_TIMEOUT_S = 0.5
+BADGE_MS = 5_000
+"""Gross bound for the watching page's badge to follow a press or a reset (a stall)."""
 
 
 @pytest.fixture(scope="module")
@@ -71,6 +80,50 @@ def soak_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer
         yield server
     finally:
         stop_server(server)
+
+
+class _Watcher:
+    """A browser's page open on a session as a second screen (observer), or nothing where
+    Chromium is missing; ``follows`` waits for its badge and says whether it followed."""
+
+    def __init__(self, server: LiveServer, sid: int) -> None:
+        from tests.frontend.pages import CHROMIUM, CHROMIUM_ARGS, MISSING, log_in, sync_api, tid
+
+        self.page: Any = None
+        self.lagged: list[str] = []
+        if MISSING is not None or os.environ.get("EXOTUTOR_SOAK_BROWSER", "1") == "0":
+            return
+        self._tid = tid
+        self._playwright = sync_api.sync_playwright().start()
+        self._browser = self._playwright.chromium.launch(
+            executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS
+        )
+        context = self._browser.new_context(viewport={"width": 1280, "height": 800})
+        context.route("**/viewer/**", lambda route: route.abort())  # WebGL in software: seconds
+        self.page = context.new_page()
+        log_in(self.page, server.base_url, "thera", PASSWORD)
+        self.page.click(tid(f"live-session-{sid}"))
+        self.badge = self.page.locator(tid("safety-state"))
+
+    def follows(self, estop: bool, what: str) -> None:
+        """Wait until the badge reads "estop" (``estop``) or anything else; a lag is kept."""
+        if self.page is None:
+            return
+        from tests.frontend.pages import expect
+
+        try:
+            if estop:
+                expect(self.badge).to_have_text("estop", timeout=BADGE_MS)
+            else:
+                expect(self.badge).not_to_have_text("estop", timeout=BADGE_MS)
+        except AssertionError:
+            shown = (self.badge.text_content() or "").strip()
+            self.lagged.append(f"{what}: badge {shown!r} after {BADGE_MS} ms")
+
+    def close(self) -> None:
+        if self.page is not None:
+            self._browser.close()
+            self._playwright.stop()
 
 
 class _Screen:
@@ -156,6 +209,14 @@ def _press(
     elif channel == "socket" and screen is not None:
         reply = screen.press()
         assert reply["type"] == "ack", reply
+    elif channel == "direct":
+        door = api.get("/api/estop").json()["direct_url"]
+        assert door, "the e-stop listener's door is not named"
+        token = str(api.headers["Authorization"]).split(" ", 1)[1]
+        r = httpx.post(door, content=token, headers={"Content-Type": "text/plain"}, timeout=10)
+        assert r.status_code == 200, r.text
+        reply = r.json()
+        assert reply["via"] == "direct", reply
     else:
         r = api.post("/api/estop")
         assert r.status_code == 200, r.text
@@ -168,6 +229,15 @@ def _press(
         return tick
     # the button's answer, a loop still starting, or one later than the reply's wait
     return _acknowledged_tick(api, sid, int(reply["generations"][str(sid)]))
+
+
+def _until_the_server_holds_it(api: httpx.Client) -> None:
+    """A press at the button or the door reaches the server from the listener: the reset is
+    the therapist's next act once her screen shows the latch."""
+    deadline = time.monotonic() + ACK_TIMEOUT_S
+    while not api.get("/api/estop").json()["latched"]:
+        assert time.monotonic() < deadline, "the server never learnt of the press"
+        time.sleep(0.01)
 
 
 def _reset(api: httpx.Client, sid: int | None) -> int | None:
@@ -223,6 +293,7 @@ def test_every_press_at_any_moment_reaches_the_torque(soak_server: LiveServer) -
     main = int(new_session(api, patient, duration_s=3600.0, link_loss=link)["id"])
     start_running(api, main)
     screen = _Screen(server, main)
+    watcher = _Watcher(server, main)
     episodes: list[_Episode] = []
     sessions = [main]
     try:
@@ -237,7 +308,9 @@ def test_every_press_at_any_moment_reaches_the_torque(soak_server: LiveServer) -
                 tick = _press(api, server, None, ch, sid)
                 episodes.append(_Episode(sid, moment, ch, tick))
                 wait_state(api, sid, {"running", "paused"}, START_TIMEOUT_S)
+                _until_the_server_holds_it(api)
                 _reset(api, None)
+                watcher.follows(False, f"reset after press {len(episodes)} (starting)")
                 assert api.post(f"/api/sessions/{sid}/stop").status_code == 200
                 continue
             state = api.get(f"/api/sessions/{main}").json()["state"]
@@ -264,12 +337,16 @@ def test_every_press_at_any_moment_reaches_the_torque(soak_server: LiveServer) -
             time.sleep(rng.uniform(0.0, 0.3))
             tick = _press(api, server, screen, channel, main)
             episodes.append(_Episode(main, moment, channel, tick))
+            watcher.follows(True, f"press {len(episodes)} ({moment}, {channel})")
             if thread is not None:
                 thread.join(30.0)
             time.sleep(rng.uniform(0.05, 0.2))
+            _until_the_server_holds_it(api)
             episodes[-1].to_tick = _reset(api, main)
+            watcher.follows(False, f"reset after press {len(episodes)}")
     finally:
         screen.close()
+        watcher.close()
         for sid in sessions:
             api.post(f"/api/sessions/{sid}/stop")
         for sid in sessions:
@@ -286,3 +363,4 @@ def test_every_press_at_any_moment_reaches_the_torque(soak_server: LiveServer) -
         if not held or max(held) != 0.0:
             lost.append((e, len(held), max(held, default=None)))
     assert not lost, f"{len(lost)} of {len(episodes)} presses not at zero torque: {lost[:5]}"
+    assert not watcher.lagged, f"{len(watcher.lagged)} on the page: {watcher.lagged[:5]}"

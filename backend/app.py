@@ -226,7 +226,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         database = open_database(settings.database_url, spool_dir=settings.spool_dir())
         app.state.database = database
         app.state.accounts = AccountCache(database)
-        app.state.manager = SessionManager(settings, database).open()
+        app.state.manager = SessionManager(settings, database, secret_key=secret_key).open()
         app.state.read_log = ReadLog(app.state.manager.audit)
         store_watch = StoreWatch(database.probe, database.health).start()
         _start_estop_listener(app.state.manager, settings, secret_key)

@@ -23,6 +23,7 @@ from backend.scope import Scope, scope_of, visible_device, visible_patient, visi
 from backend.security import Principal, current_principal, require, signed_principal
 from backend.settings import Settings
 from sessions.db import Database
+from sessions.repository import get_session
 
 
 # ``async``: a plain ``def`` dependency runs on FastAPI's worker threads, and the e-stop, which
@@ -105,6 +106,16 @@ def _visible_device(device_id: DeviceId, scope: Scoped, database: Store) -> int:
     return device_id
 
 
+def _here_session(session_id: SessionId, scope: Scoped, database: Store, request: Request) -> int:
+    with database.session() as db:
+        visible_session(db, scope, session_id)
+        request.app.state.manager.fleet.require_here(get_session(db, session_id))
+    return session_id
+
+
+HereSession = Annotated[int, Depends(_here_session)]
+"""A visible session (:data:`VisibleSession`) that runs on this server: 409 naming the
+server its device is wired to otherwise (its loop is there, not here)."""
 VisibleDevice = Annotated[int, Depends(_visible_device)]
 """A device's id in the path, of one of the caller's sites (404 otherwise, as unknown)."""
 VisibleSession = Annotated[int, Depends(_visible_session)]

@@ -125,6 +125,8 @@ def default_device_spec(settings: Settings) -> dict[str, Any]:
     if settings.plant != "sim":
         spec["interface"] = settings.can_interface
         spec["channel"] = settings.can_channel
+    if settings.server_name:  # one of several servers on one database: it is wired here
+        spec["owner_host"] = settings.server_name
     return spec
 
 

@@ -45,6 +45,7 @@ import queue
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -346,6 +347,9 @@ class EStopService:
         # no thread until the first write; one writer keeps the latch's writes in order
         self._writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="estop-latch")
         self.listener: EStopListener | None = None
+        self.on_heard: Callable[[str], None] | None = None
+        """Told the presser's name after a press from the button or the door (the manager
+        sends it on to the other servers of the database)."""
 
     @property
     def latched(self) -> bool:
@@ -620,6 +624,8 @@ class EStopService:
 
         with contextlib.suppress(RuntimeError):  # shut down: close() waited for the writes
             self._writer.submit(write)
+        if self.on_heard is not None:
+            self.on_heard(by)
 
     async def _persist(self, wait_s: float | None, by: str) -> bool:
         """Make the latch durable (fsync) on the writer's thread: neither the event loop nor

@@ -33,6 +33,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from sqlalchemy.orm import Session
 
@@ -40,6 +41,8 @@ from backend.admission import Admission, Claim
 from backend.devices import device_settings, ensure_default_device
 from backend.errors import ConflictError
 from backend.estop import AuditWriter, EStopLatch, EStopService
+from backend.estop_forward import forward_in_background
+from backend.fleet import Fleet
 from backend.limits import InstallationLimits
 from backend.live_changes import LiveChanges, active_joints, command_loop
 from backend.plans import check_request, plan_for, scenario_document
@@ -109,6 +112,8 @@ class SessionManager:
         latch: the e-stop latch (default: the one in the settings' data directory).
         audit: the audit writer (default: one on ``database``; :meth:`open` starts it).
         clock: monotonic seconds of the link-loss watch (tests inject their own).
+        secret_key: the key that signs login tokens (the e-stop sent on to the other servers
+            of the database carries a token signed with it; None: not sent on).
     """
 
     def __init__(
@@ -119,9 +124,12 @@ class SessionManager:
         latch: EStopLatch | None = None,
         audit: AuditWriter | None = None,
         clock: Callable[[], float] = time.monotonic,
+        secret_key: str | None = None,
     ) -> None:
         self.settings = settings
         self.database = database
+        self.secret_key = secret_key
+        self.fleet = Fleet(settings, database)
         ensure_default_device(database, settings)  # the first start: the device ``default``
         self._runtimes: dict[int, SessionRuntime] = {}
         self._lock = threading.RLock()
@@ -131,6 +139,7 @@ class SessionManager:
             latch = EStopLatch(Path(settings.data_dir) if settings.data_dir else data_dir())
         self.audit = audit if audit is not None else AuditWriter(database)
         self.estop = EStopService(latch, self.audit)
+        self.estop.on_heard = self.forward_press
         self.changes = LiveChanges(
             settings, database, self.limits, self.runtime, limits_of=self.limits_of
         )
@@ -144,6 +153,7 @@ class SessionManager:
         """Start the audit writer, the link-loss watchdog and (if the settings ask for one)
         the standby loop process."""
         self.audit.start()
+        self.fleet.open()
         self._watchdog.start()
         if self.settings.standby_loop:
             self._spawn_standby()
@@ -216,6 +226,19 @@ class SessionManager:
                     self._loop_state(session_id, runtime.status().run_state)
             self._paused_for_store.clear()
 
+    def forward_press(self, by: str) -> None:
+        """Send a press this server took without a reply of its own to carry the peers'
+        answers (the button, the listener's door, the socket) on to the other servers of the
+        database, from a thread; a server not reached is audited
+        (``estop_not_forwarded``)."""
+        if self.secret_key is None:
+            return
+
+        def missed(results: dict[str, dict[str, Any]]) -> None:
+            self.audit.submit(by, "estop_not_forwarded", "all sessions", {"servers": results})
+
+        forward_in_background(self.fleet, self.secret_key, by, missed)
+
     # -- reading ----------------------------------------------------------------------------
 
     def settings_of(self, session: TherapySession) -> Settings:
@@ -267,6 +290,7 @@ class SessionManager:
     def describe(self, session: TherapySession) -> SessionOut:
         stored = dict(session.scenario or {})
         params = dict(session.controller_params)
+        owner = self.fleet.session_owner(session)
         return SessionOut(
             id=session.id,
             patient_id=session.patient_id,
@@ -287,6 +311,10 @@ class SessionManager:
             recorded_frames=session.recorded_frames,
             dropped_frames=session.dropped_frames,
             live=self.live(session.id),
+            server=owner.name if owner is not None else self.fleet.name,
+            server_url=owner.url if owner is not None else self.fleet.url,
+            read_only=owner is not None,
+            figures=session.figures,
         )
 
     # -- creating ---------------------------------------------------------------------------
@@ -364,6 +392,7 @@ class SessionManager:
                 raise ConflictError(
                     f"session {session_id} is {session.state}: only a created session can start"
                 )
+            self.fleet.require_here(session)  # ConflictError naming the device's server
             device = session.device
             settings = self.settings_of(session)
             plan = plan_for(session, settings)
@@ -595,6 +624,7 @@ class SessionManager:
     def close(self) -> None:
         """Stop every loop (zero torque) and mark its session interrupted."""
         self._stop.set()
+        self.fleet.close()
         with self._lock:
             standby, self._standby = self._standby, None
         if standby is not None:

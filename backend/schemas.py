@@ -329,6 +329,15 @@ class SessionOut(BaseModel):
     recorded_frames: int
     dropped_frames: int
     live: LiveStatus | None = None
+    server: str | None = None
+    """The server the session runs on: its device's (``owner_host``), else this one."""
+    server_url: str | None = None
+    read_only: bool = False
+    """True: another server runs it (its device is wired there); this one shows it from the
+    store, and its start, pause, resume, stop and live changes answer 409 naming that server."""
+    figures: dict[str, Any] | None = None
+    """The bedside figures as the recorder last stored them (steps, walking time, cadence,
+    distance …; every server reads them, ``live.figures`` is the running server's own)."""
 
 
 class WeightsIn(_Body):
@@ -382,6 +391,17 @@ class EStopOut(BaseModel):
     via: str | None = Field(
         default=None,
         description="Who set the words: 'listener' (the e-stop listener process) or 'server'.",
+    )
+    servers: dict[str, dict[str, Any]] = Field(
+        default_factory=dict,
+        description="Per other server of the database the press was sent on to (after this "
+        "server's own loops stopped): reached (true/false), url, and its sessions, ticks and "
+        "acknowledged, or the error that kept it from being reached, and heartbeat_age_s.",
+    )
+    not_reached: list[str] = Field(
+        default_factory=list,
+        description="The servers the press was sent on to that did not take it (named, never "
+        "silently: their sessions may still be assisting).",
     )
     generations: dict[str, int] = Field(
         default_factory=dict,

@@ -157,6 +157,16 @@ class Settings(BaseSettings):
     committed when the store is back; the loop's safety never depended on the store);
     ``pause`` pauses each running session at zero torque until someone resumes it."""
 
+    server_name: str | None = Field(default=None, min_length=1, max_length=255)
+    """This server's name among the servers that share one database (what a device's
+    ``owner_host`` names; give each its own); None: the machine's host name."""
+    public_url: str | None = Field(default=None, max_length=1024)
+    """Where the other servers reach this one (e.g. ``https://ward1.hospital.example``), to
+    send it the e-stop of its devices; None: ``http(s)://host:port`` (the machine's name for
+    a wildcard host)."""
+    peer_timeout_s: float = Field(default=1.0, ge=0.05, le=10.0)
+    """Longest an e-stop waits for another server to answer the press it forwarded."""
+
     @field_validator("torque_limit_nm")
     @classmethod
     def _torque_limits(cls, value: dict[str, float]) -> dict[str, float]:
@@ -295,6 +305,23 @@ class Settings(BaseSettings):
             fh.flush()
             os.fsync(fh.fileno())
         return key
+
+    def own_name(self) -> str:
+        """This server's name among its peers: ``server_name``, else the host name."""
+        import socket
+
+        return self.server_name or socket.gethostname()
+
+    def own_url(self) -> str:
+        """Where the other servers reach this one: ``public_url``, else the address served."""
+        if self.public_url:
+            return self.public_url.rstrip("/")
+        import socket
+
+        scheme = "https" if self.tls_cert is not None else "http"
+        host = self.host if self.host not in ("0.0.0.0", "::", "") else socket.getfqdn()
+        host = f"[{host}]" if ":" in host else host
+        return f"{scheme}://{host}:{self.port}"
 
     def spool_dir(self) -> Path:
         """Where the loop processes write their spools (the data directory's ``spool``)."""

@@ -238,6 +238,7 @@ class _Connection:
     async def _press(self, sent: SentPress) -> None:
         """The rest of an e-stop sent the moment it was read, answered on a task of its own."""
         self.post(_estop_ack(await self.manager.estop.press(self.principal, sent)), "urgent")
+        self.manager.forward_press(self.principal.username)
 
     async def _work(self, work: asyncio.Queue[str]) -> None:
         """Answer the non-heartbeat messages one at a time, in the order they came."""
@@ -272,7 +273,9 @@ class _Connection:
                 others = self.manager.presence.take_control(self.client_id, self.principal)
                 return {"type": "ack", "of": "take_control", "controlling": True, "from": others}
             if kind == "estop":  # on the event loop: no thread pool, no database
-                return _estop_ack(await self.manager.estop.press(self.principal))
+                ack = _estop_ack(await self.manager.estop.press(self.principal))
+                self.manager.forward_press(self.principal.username)
+                return ack
             if kind == "set_weights":
                 alpha, beta = message.get("alpha"), message.get("beta")
                 for name, value in (("alpha", alpha), ("beta", beta)):

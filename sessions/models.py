@@ -204,6 +204,21 @@ class Device(Base):
     site: Mapped[Site] = relationship()
 
 
+class Server(Base):
+    """One exotutor server of an installation whose servers share this database: its name
+    (what ``devices.owner_host`` names), the base URL its peers reach it at, and when it last
+    said it was alive (:mod:`sessions.servers`). A server registers itself at start and keeps
+    its heartbeat; nothing is deleted when it stops, so a peer can say it was not reached."""
+
+    __tablename__ = "servers"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(255), unique=True)
+    url: Mapped[str] = mapped_column(String(1024))
+    started_at: Mapped[datetime] = mapped_column(default=utcnow)
+    heartbeat_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
 class TherapySession(Base):
     """One session of a patient in the exoskeleton (or the simulator), with what it ran with.
 

@@ -11,10 +11,11 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends
+from fastapi import APIRouter, Depends, Request
 
 from backend.deps import Manager, ReadDB, Scoped, SignedUser, Therapist, VisibleDevice
 from backend.devices import device_row
+from backend.estop_forward import FORWARDED_HEADER, forward
 from backend.schemas import DeviceHealthOut, DeviceOut, EStopOut
 from sessions.devices import list_devices
 from sessions.models import Device
@@ -22,14 +23,15 @@ from sessions.models import Device
 router = APIRouter(prefix="/api", tags=["devices"])
 
 
-def _device_name(device_id: VisibleDevice, db: ReadDB) -> str:
+def _device_name(device_id: VisibleDevice, db: ReadDB) -> tuple[int, str, str | None]:
     device = db.get(Device, device_id)
     assert device is not None  # VisibleDevice checked it
-    return device.name
+    return device.id, device.name, device.owner_host
 
 
-DeviceName = Annotated[str, Depends(_device_name)]
-"""The name of the device in the path (read in the thread pool, never on the event loop)."""
+DeviceName = Annotated[tuple[int, str, str | None], Depends(_device_name)]
+"""The id, name and owner of the device in the path (read in the thread pool, never on the
+event loop)."""
 
 
 @router.get("/devices", response_model=list[DeviceOut])
@@ -54,6 +56,14 @@ def device_health(
     assert device is not None  # VisibleDevice checked it
     session = manager.admission.holder(device.name)
     live = manager.live(session) if session is not None else None
+    owner = manager.fleet.owner(device.owner_host)
+    if live is None and owner is not None:
+        return DeviceHealthOut(
+            device=device.name,
+            plant=device.plant,
+            ok=True,
+            message=f"wired to server {owner.described()}: its health is known there",
+        )
     if live is None:
         return DeviceHealthOut(
             device=device.name,
@@ -78,13 +88,27 @@ def device_health(
 
 
 @router.post("/devices/{device_id}/estop", response_model=EStopOut)
-async def device_estop(name: DeviceName, principal: SignedUser, manager: Manager) -> EStopOut:
+async def device_estop(
+    device: DeviceName, principal: SignedUser, manager: Manager, request: Request
+) -> EStopOut:
     """Zero torque on this device's live session (every one, on a shared simulator) from its
     next tick, every other device running on; it holds until ``POST /api/estop/reset`` and
-    the session's Resume. One audit row."""
+    the session's Resume. One audit row.
+
+    A device wired to another server of the database: what runs of it here stops first (as
+    a rule nothing), then the press is sent on to that server (``servers``, ``not_reached``)."""
+    device_id, name, owner_host = device
     ids = manager.admission.sessions_on(name)
     pressed = await manager.estop.press_sessions(principal, ids, f"device {name}")
+    owner = manager.fleet.owner(owner_host)
+    servers = {}
+    if owner is not None and FORWARDED_HEADER.lower() not in request.headers:
+        path = f"/api/devices/{device_id}/estop"
+        key = str(request.app.state.secret_key)
+        servers = await forward(manager.fleet, [owner], path, key, principal)
     return EStopOut(
+        servers=servers,
+        not_reached=sorted(n for n, r in servers.items() if not r["reached"]),
         latched=pressed.latch.latched,
         sessions=pressed.sessions,
         ticks=pressed.ticks,

@@ -18,6 +18,7 @@ from fastapi import APIRouter, Body, Request, Response
 
 from backend.deps import (
     AppSettings,
+    HereSession,
     Manager,
     ReadDB,
     Researcher,
@@ -27,6 +28,7 @@ from backend.deps import (
 )
 from backend.errors import ConflictError
 from backend.estop import SENT_KEY
+from backend.estop_forward import FORWARDED_HEADER, forward
 from backend.estop_http import DIRECT_PATH
 from backend.manager import SessionManager
 from backend.routes.sessions import session_out
@@ -52,7 +54,7 @@ router = APIRouter(prefix="/api", tags=["live"])
 def _lifecycle_route(action: str, doc: str) -> None:
     """``POST /api/sessions/{id}/<action>``: one manager call, then the session as it is now."""
 
-    def handler(session_id: VisibleSession, principal: Therapist, manager: Manager) -> SessionOut:
+    def handler(session_id: HereSession, principal: Therapist, manager: Manager) -> SessionOut:
         getattr(manager, action)(session_id, principal)
         return session_out(manager, session_id)
 
@@ -81,7 +83,7 @@ for _action, _doc in (
 
 @router.patch("/sessions/{session_id}/weights", response_model=WeightsOut)
 def patch_weights(
-    session_id: VisibleSession, body: WeightsIn, principal: Therapist, manager: Manager
+    session_id: HereSession, body: WeightsIn, principal: Therapist, manager: Manager
 ) -> WeightsOut:
     """New α (tracking) and β (robot torque) weights, applied at the next tick boundary."""
     return WeightsOut(**manager.changes.set_weights(session_id, body.alpha, body.beta, principal))
@@ -89,7 +91,7 @@ def patch_weights(
 
 @router.patch("/sessions/{session_id}/controller", response_model=ControllerOut)
 def patch_controller(
-    session_id: VisibleSession,
+    session_id: HereSession,
     principal: Researcher,
     manager: Manager,
     body: Annotated[
@@ -214,10 +216,17 @@ async def estop(
     listener process, which sets every loop's word; then it waits, asynchronously, for the
     loops' acknowledgements (no database, no worker thread; the audit entry is written
     afterwards). The reply's ``Server-Timing`` (``estop``,
-    ms) is the handler's own time, so a slow reply can be told from a slow queue before it."""
+    ms) is the handler's own time, so a slow reply can be told from a slow queue before it.
+
+    Then the press is sent on to every other server of the database (``servers``: what each
+    answered; ``not_reached``: the ones that did not take it), unless it came from one."""
     started = time.perf_counter()
     pressed = await manager.estop.press(principal, request.scope.get(SENT_KEY))
     response.headers["Server-Timing"] = f"estop;dur={1e3 * (time.perf_counter() - started):.1f}"
+    servers = {}
+    if FORWARDED_HEADER.lower() not in request.headers:
+        peers = manager.fleet.peers()
+        servers = await forward(manager.fleet, peers, "/api/estop", secret(request), principal)
     return EStopOut(
         latched=True,
         sessions=pressed.sessions,
@@ -231,7 +240,14 @@ async def estop(
         via=pressed.via,
         generations=pressed.generations,
         direct_url=direct_url(request, manager, settings),
+        servers=servers,
+        not_reached=sorted(name for name, r in servers.items() if not r["reached"]),
     )
+
+
+def secret(request: Request) -> str:
+    """The key the servers of one database share (signs a forwarded press's token)."""
+    return str(request.app.state.secret_key)
 
 
 @router.get("/estop", response_model=EStopOut)
@@ -262,7 +278,7 @@ async def estop_reset(principal: Therapist, manager: Manager) -> EStopOut:
 
 @router.post("/sessions/{session_id}/safety/reset", response_model=SafetyResetOut)
 def safety_reset(
-    session_id: VisibleSession, body: SafetyResetIn, principal: Therapist, manager: Manager
+    session_id: HereSession, body: SafetyResetIn, principal: Therapist, manager: Manager
 ) -> SafetyResetOut:
     """Clear this session's own safety stops (range of motion, velocity, drive fault …), with
     the reason on record; never the e-stop."""

@@ -1,0 +1,137 @@
+"""Two servers on one PostgreSQL, each owning its devices: a session runs on its device's
+server, the other shows it read-only, refuses to drive it (409 naming the owner) and sends
+its e-stop on to the owner; with the owner down, the e-stop's reply names it as not reached.
+
+Both are real ``exotutor serve`` processes on one real PostgreSQL, sharing the signing key."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+from tests.backend.conftest import (
+    LiveServer,
+    new_patient,
+    new_session,
+    run_cli,
+    start_running,
+    start_server,
+    stop_server,
+)
+from tests.postgres import PostgresServer
+
+KEY = "a-key-both-servers-share-0123456789"
+
+
+@pytest.fixture(scope="module")
+def wards(
+    postgres_server: PostgresServer, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[tuple[LiveServer, LiveServer]]:
+    """``ward-1`` (owns ``exo-a``) and ``ward-2`` (owns ``exo-b``), one database."""
+    common = {
+        "EXOTUTOR_DATABASE_URL": postgres_server.new_database(),
+        "EXOTUTOR_SECRET_KEY": KEY,
+        "EXOTUTOR_VISER_ENABLED": "false",
+        "EXOTUTOR_STANDBY_LOOP": "false",
+        "EXOTUTOR_PEER_TIMEOUT_S": "2.0",
+    }
+    one = start_server(
+        Path(tmp_path_factory.mktemp("ward1")), {**common, "EXOTUTOR_SERVER_NAME": "ward-1"}
+    )
+    servers = [one]
+    try:
+        run_cli(one, "devices", "add", "exo-a", "--site", "default", "--plant", "sim",
+                "--owner-host", "ward-1")  # fmt: skip
+        run_cli(one, "devices", "add", "exo-b", "--site", "default", "--plant", "sim",
+                "--owner-host", "ward-2")  # fmt: skip
+        one.add_user("fleet-thera", "therapist")
+        two = start_server(
+            Path(tmp_path_factory.mktemp("ward2")), {**common, "EXOTUTOR_SERVER_NAME": "ward-2"}
+        )
+        servers.append(two)
+        yield one, two
+    finally:
+        for server in servers:
+            if server.process.poll() is None:
+                stop_server(server)
+
+
+def _wait(predicate: object, timeout_s: float = 5.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():  # type: ignore[operator]
+            return
+        time.sleep(0.05)
+    raise AssertionError("condition not met in time")
+
+
+def test_two_servers_share_one_postgresql(wards: tuple[LiveServer, LiveServer]) -> None:
+    one, two = wards
+    api1, api2 = one.client("fleet-thera"), two.client("fleet-thera")
+    walker = new_patient(api1)
+    sid = int(new_session(api1, walker, device="exo-a", duration_s=120.0)["id"])
+    start_running(api1, sid)
+
+    # ward-2 shows ward-1's session from the store, read-only
+    seen = api2.get(f"/api/sessions/{sid}").json()
+    assert seen["state"] == "running"
+    assert (seen["read_only"], seen["server"], seen["server_url"]) == (True, "ward-1", one.base_url)
+    assert seen["live"] is None
+    assert sid in [s["id"] for s in api2.get("/api/sessions", params={"state": "live"}).json()]
+    here = api1.get(f"/api/sessions/{sid}").json()
+    assert (here["read_only"], here["server"]) == (False, "ward-1")
+    # and refuses what needs the loop, naming the server that has it
+    for action in ("pause", "stop"):
+        refused = api2.post(f"/api/sessions/{sid}/{action}")
+        assert refused.status_code == 409, refused.text
+        assert "ward-1" in refused.json()["detail"] and one.base_url in refused.json()["detail"]
+    weights = api2.patch(f"/api/sessions/{sid}/weights", json={"alpha": 2e4, "beta": 1.0})
+    assert weights.status_code == 409 and "ward-1" in weights.json()["detail"]
+    # a start on the wrong server: 409 naming the device's; the right one starts it
+    other = int(new_session(api2, new_patient(api2), device="exo-a")["id"])
+    refused = api2.post(f"/api/sessions/{other}/start")
+    assert refused.status_code == 409, refused.text
+    assert "ward-1" in refused.json()["detail"] and "exo-a" in refused.json()["detail"]
+    assert api2.get(f"/api/sessions/{other}").json()["state"] == "created"
+    on_b = int(new_session(api1, new_patient(api1), device="exo-b")["id"])
+    refused = api1.post(f"/api/sessions/{on_b}/start")
+    assert refused.status_code == 409 and "ward-2" in refused.json()["detail"]
+
+    # the device's e-stop pressed on ward-2 stops the loop on ward-1 (not latched)
+    devices = {d["name"]: d for d in api2.get("/api/devices").json()}
+    pressed = api2.post(f"/api/devices/{devices['exo-a']['id']}/estop")
+    assert pressed.status_code == 200, pressed.text
+    reply = pressed.json()
+    assert reply["not_reached"] == []
+    assert reply["servers"]["ward-1"]["reached"] is True
+    assert reply["servers"]["ward-1"]["sessions"] == [sid]
+    live = api1.get(f"/api/sessions/{sid}").json()["live"]
+    assert live["safety_state"] == "estop" and live["assistance_scale"] == 0.0
+    assert api1.get("/api/estop").json()["latched"] is False
+
+    # the global e-stop pressed on ward-2 latches ward-1 too, its loop acknowledging
+    reply = api2.post("/api/estop").json()
+    assert reply["latched"] is True and reply["not_reached"] == []
+    forwarded = reply["servers"]["ward-1"]
+    assert forwarded["reached"] is True and forwarded["sessions"] == [sid]
+    state = api1.get("/api/estop").json()
+    assert state["latched"] is True
+    _wait(lambda: str(sid) in api1.get("/api/estop").json()["acknowledged"])
+    live = api1.get(f"/api/sessions/{sid}").json()["live"]
+    assert live["safety_state"] == "estop" and live["assistance_scale"] == 0.0
+
+    # ward-1 down: ward-2's e-stop still acts here and names ward-1 as not reached
+    stop_server(one)
+    with pytest.raises(httpx.HTTPError):
+        httpx.get(f"{one.base_url}/api/health", timeout=1)
+    started = time.monotonic()
+    reply = api2.post("/api/estop").json()
+    assert time.monotonic() - started < 5.0
+    assert reply["latched"] is True
+    assert reply["not_reached"] == ["ward-1"]
+    assert reply["servers"]["ward-1"]["reached"] is False
+    assert "not reached" in reply["servers"]["ward-1"]["error"]

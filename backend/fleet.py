@@ -4,7 +4,8 @@ each owns, and the refusal of what only a device's own server may do.
 A hospital that outgrows one server runs several on one PostgreSQL, each wired to some of
 the exoskeletons. A device's ``owner_host`` names the server it is wired to (None: any
 server, as on a single server). Every server registers itself in the ``servers`` table at
-start (:mod:`sessions.servers`) and beats every :data:`HEARTBEAT_S`; the peers' names and
+start (:mod:`sessions.servers`) and, on a shared database server (not SQLite, which one
+server uses alone), beats every :data:`HEARTBEAT_S`; the peers' names and
 URLs are cached here, refreshed with each beat, so the e-stop's forwarding
 (:mod:`backend.estop_forward`) reads no database.
 
@@ -71,7 +72,8 @@ class Fleet:
             self.refresh()
         except Exception as err:  # the store is down: the heartbeat registers it later
             LOG.warning("server %r not registered yet: %s", self.name, err)
-        self._thread.start()
+        if self.database.engine.dialect.name != "sqlite":  # SQLite: one server, no peers
+            self._thread.start()
         return self
 
     def close(self) -> None:
@@ -94,7 +96,7 @@ class Fleet:
             peers = {
                 s.name: Peer(s.name, s.url, s.heartbeat_at)
                 for s in list_servers(db)
-                if s.name != self.name
+                if s.name != self.name and s.url != self.url  # this one under an old name
             }
         with self._lock:
             self._peers = peers

@@ -13,6 +13,9 @@ from pathlib import Path
 import httpx
 import pytest
 
+from backend.fleet import Fleet
+from backend.settings import Settings
+from sessions.db import Database
 from tests.backend.conftest import (
     LiveServer,
     new_patient,
@@ -135,3 +138,25 @@ def test_two_servers_share_one_postgresql(wards: tuple[LiveServer, LiveServer]) 
     assert reply["not_reached"] == ["ward-1"]
     assert reply["servers"]["ward-1"]["reached"] is False
     assert "not reached" in reply["servers"]["ward-1"]["error"]
+
+
+def test_each_server_knows_its_peers_and_their_devices(store: Database) -> None:
+    """On one store (SQLite here: registration only), a device's owner is this server, any
+    server, or a peer with its URL; a server named by a device but never started has none."""
+    one = Fleet(Settings(server_name="ward-1", port=8001), store).open()
+    two = Fleet(Settings(server_name="ward-2", port=8002), store).open()
+    renamed = Fleet(Settings(server_name="old-name", port=8001), store).open()
+    try:
+        one.refresh()
+        two.refresh()
+        assert one.owner(None) is None and one.owner("ward-1") is None
+        peer = one.owner("ward-2")
+        assert peer is not None and peer.url == "http://127.0.0.1:8002"
+        assert [p.name for p in one.peers()] == ["ward-2"]  # not itself under an old name
+        assert [p.name for p in two.peers()] == ["old-name", "ward-1"]
+        missing = one.owner("ward-9")
+        assert missing is not None and missing.url is None
+        assert "never started" in missing.described()
+    finally:
+        for fleet in (one, two, renamed):
+            fleet.close()

@@ -43,6 +43,7 @@ from controller.runtime.loop_process import (
     LoopProcessError,
     StandbyLoop,
 )
+from controller.runtime.plant import PlantHealth
 from controller.runtime.safety import SafetyLimits
 from controller.runtime.safety_block import SafetyBlock
 from controller.runtime.spool import spool_path
@@ -308,6 +309,11 @@ class SessionRuntime:
 
     def latest_frame(self) -> TelemetryFrame | None:
         return self.process.channel.latest_frame()
+
+    def plant_health(self) -> PlantHealth | None:
+        """The drives' state, heartbeat age and bus load as the loop last published them
+        (None: a simulated plant, or a loop that has not published yet)."""
+        return self.process.channel.plant_health()
 
     def end(self) -> None:
         """Stop the loop (zero torque), store what is left, release everything (idempotent)."""

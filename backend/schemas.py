@@ -156,9 +156,10 @@ class DeviceOut(BaseModel):
 class DeviceHealthOut(BaseModel):
     """What the server knows of a device now: its live session's loop and the last stop.
 
-    ``drive_state``, ``heartbeat_age_ms`` and ``bus_load_pct`` are None where the plant does
-    not report them to the server (the simulator has no drive; the CAN loop keeps them in
-    its own process)."""
+    ``drive_state`` (CiA 402 power state), ``heartbeat_age_ms`` (the oldest drive's last
+    heartbeat) and ``bus_load_pct`` (the loop's traffic at its measured tick rate) come from
+    the loop process of the device's live CAN session, published five times a second; None
+    for a simulated device or one with no live session."""
 
     device: str
     plant: str

@@ -73,6 +73,9 @@ def device_health(
             + ("" if device.plant == "sim" else " (exotutor devices check NAME tests its drives)"),
         )
     stopped = live.safety_state in ("stopped", "estop")
+    assert session is not None  # live is None without one
+    runtime = manager.runtime(session)
+    plant = runtime.plant_health() if runtime is not None else None
     return DeviceHealthOut(
         device=device.name,
         plant=device.plant,
@@ -80,6 +83,13 @@ def device_health(
         session=session,
         run_state=live.run_state,
         safety_state=live.safety_state,
+        drive_state=plant.drive_state if plant is not None else None,
+        heartbeat_age_ms=None
+        if plant is None or plant.heartbeat_age_ms is None
+        else round(plant.heartbeat_age_ms, 1),
+        bus_load_pct=None
+        if plant is None or plant.bus_load_pct is None
+        else round(plant.bus_load_pct, 2),
         last_fault=live.stop,
         message=(live.stop or {}).get("message", "stopped")
         if stopped

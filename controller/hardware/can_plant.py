@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.errors import ConfigError
+from controller.hardware.busload import heartbeat_load, tick_traffic
 from controller.hardware.cia301 import NMT_STATE_OPERATIONAL, SYNC_COB_ID
 from controller.hardware.drive import CanDrive, DriveInfo
 from controller.hardware.encoders import JointEncoder
@@ -28,7 +29,13 @@ from controller.hardware.network import CanNetwork
 from controller.hardware.profiles import drive_profile
 from controller.hardware.settings import CanSettings
 from controller.model.conventions import JOINTS
-from controller.runtime.plant import Plant, PlantError, PlantMeasurement, PlantTimeoutError
+from controller.runtime.plant import (
+    Plant,
+    PlantError,
+    PlantHealth,
+    PlantMeasurement,
+    PlantTimeoutError,
+)
 from controller.system.setup import SimulationSetup
 from controller.types import JointState
 
@@ -115,6 +122,9 @@ class CanPlant(Plant):
         self._heartbeat_payload = bytes([NMT_STATE_OPERATIONAL])
         self._t0 = 0.0
         self._timeout_s = self.settings.tpdo_timeout_for(self.setup.dt_s)
+        self._reads = 0
+        self._load_mark = (0, 0.0)
+        """Reads and clock at the last :meth:`health` (the tick rate is measured between)."""
 
     @property
     def drive_info(self) -> list[DriveInfo]:
@@ -146,6 +156,7 @@ class CanPlant(Plant):
         for drive in self.drives:
             drive.bring_up(reset=self._reset_on_start)
         self._t0 = self._clock()
+        self._load_mark = (0, self._t0)
         self._send_heartbeat(self._t0)
         return self._sample(max(self._timeout_s, FIRST_SAMPLE_TIMEOUT_S))
 
@@ -161,6 +172,7 @@ class CanPlant(Plant):
         # The SYNC goes out even when a drive's heartbeat is lost: the zero torque the loop
         # wrote after the trip takes effect only at a SYNC (synchronous RxPDO).
         now = self._clock()
+        self._reads += 1
         before: list[tuple[int, bytes]] = []  # sent in one batch with the SYNC
         if now - self._heartbeat_t >= self._heartbeat_period_s:
             before.append(self._heartbeat_frame(now))
@@ -210,6 +222,36 @@ class CanPlant(Plant):
         for index, encoder in self._encoder_items:
             q[index], qd[index] = encoder.read()
         return PlantMeasurement(JointState(t_s, q, qd), tau)
+
+    def health(self) -> PlantHealth | None:
+        """The drives' power state and heartbeat age, and the bus load of the loop's traffic
+        at the tick rate measured since the last call (from the loop's thread)."""
+        drives = self.drives
+        if not drives:
+            return None
+        now = self._clock()
+        states = {d.joint: d.power_state().value for d in drives}
+        distinct = set(states.values())
+        drive_state = (
+            distinct.pop()
+            if len(distinct) == 1
+            else ", ".join(f"{joint}: {state}" for joint, state in states.items())
+        )
+        ages = [d.heartbeat_age_s(now) for d in drives]
+        age_ms = None if any(a is None for a in ages) else 1e3 * max(a or 0.0 for a in ages)
+        reads, since = self._load_mark
+        elapsed = now - since
+        load_pct = None
+        if elapsed > 0.0 and self._reads > reads:
+            s = self.settings
+            rate_hz = (self._reads - reads) / elapsed
+            fraction = tick_traffic(len(drives), self.profile).load(s.bitrate, rate_hz)
+            fraction += heartbeat_load(
+                s.bitrate, len(drives), s.host_heartbeat_ms, s.drive_heartbeat_ms
+            )
+            load_pct = 100.0 * fraction
+            self._load_mark = (self._reads, now)
+        return PlantHealth(drive_state, age_ms, load_pct)
 
     def _all_received(self) -> bool:
         return all(d.got == 3 for d in self.drives)

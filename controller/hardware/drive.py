@@ -503,6 +503,14 @@ class CanDrive:
             mode=self._mode,
         )
 
+    def power_state(self) -> State402:
+        """The CiA 402 power state of the last statusword the drive sent."""
+        return decode_statusword(self._statusword)
+
+    def heartbeat_age_s(self, now: float) -> float | None:
+        """Seconds since the drive's last heartbeat (None: none came)."""
+        return None if self._heartbeat_t is None else max(0.0, now - self._heartbeat_t)
+
     @property
     def emcy_log(self) -> list[EmcyError]:
         return list(self._emcy)

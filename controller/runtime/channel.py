@@ -26,6 +26,7 @@ from controller.runtime.commands import (
     LoopStatus,
     RunState,
 )
+from controller.runtime.plant import PlantHealth
 from controller.runtime.safety import SafetyEvent
 from controller.runtime.telemetry import PACKED_COLUMNS, SCALAR_FIELDS, TelemetryFrame
 
@@ -48,6 +49,16 @@ STATUS_FIELDS: tuple[str, ...] = (
 
 
 EVENT_FIELDS: tuple[str, ...] = ("t_s", "tick", "kind", "joint", "value", "limit")
+PLANT_FIELDS: tuple[str, ...] = (
+    "sequence",
+    "written_monotonic_s",
+    "heartbeat_age_ms",
+    "bus_load_pct",
+    "drive_state_bytes",
+)
+"""The plant's health block (:class:`~controller.runtime.plant.PlantHealth`): a sequence
+number, odd while the loop writes it (a reader retries), NaN for None."""
+DRIVE_STATE_BYTES = 160
 
 
 class StateChannel:
@@ -78,6 +89,8 @@ class StateChannel:
         self._status_raw = ctx.RawArray("d", len(STATUS_FIELDS))
         self._events_raw = ctx.RawArray("d", event_capacity * len(EVENT_FIELDS))
         self._event_count_raw = ctx.RawArray("q", 1)
+        self._plant_raw = ctx.RawArray("d", len(PLANT_FIELDS))
+        self._drive_state_raw = ctx.RawArray("c", DRIVE_STATE_BYTES)
         self._views()
 
     def _views(self) -> None:
@@ -90,6 +103,7 @@ class StateChannel:
             self.event_capacity, len(EVENT_FIELDS)
         )
         self.event_count = np.frombuffer(self._event_count_raw, dtype=np.int64)
+        self.plant_block = np.frombuffer(self._plant_raw, dtype=np.float64)
 
     def __getstate__(self) -> dict[str, Any]:
         return {
@@ -134,6 +148,18 @@ class StateChannel:
         b[9] = time.time()
         b[10] = status.assistance_scale
 
+    def write_plant(self, health: PlantHealth) -> None:
+        """Publish what the plant says of its drives (a few times a second)."""
+        b = self.plant_block
+        text = (health.drive_state or "").encode("utf-8")[:DRIVE_STATE_BYTES]
+        b[0] += 1  # odd: being written
+        self._drive_state_raw[: len(text)] = text
+        b[1] = time.monotonic()
+        b[2] = math.nan if health.heartbeat_age_ms is None else health.heartbeat_age_ms
+        b[3] = math.nan if health.bus_load_pct is None else health.bus_load_pct
+        b[4] = len(text) if health.drive_state is not None else -1
+        b[0] += 1
+
     # -- readers -----------------------------------------------------------------------------
 
     def status(self, controller: str = "", params: Mapping[str, Any] | None = None) -> LoopStatus:
@@ -153,6 +179,26 @@ class StateChannel:
             controller_params=dict(params or {}),
             assistance_scale=float(b[10]),
         )
+
+    def plant_health(self) -> PlantHealth | None:
+        """What the plant last said of its drives, its heartbeat age brought up to now
+        (None: the plant reports nothing, e.g. the simulator)."""
+        for _ in range(8):
+            b = self.plant_block.copy()
+            if int(b[0]) % 2:
+                continue
+            text = bytes(self._drive_state_raw[: max(0, int(b[4]))])
+            if self.plant_block[0] != b[0]:
+                continue
+            if b[0] == 0:
+                return None
+            age = None if math.isnan(b[2]) else float(b[2]) + 1e3 * (time.monotonic() - b[1])
+            return PlantHealth(
+                text.decode("utf-8", "replace") if b[4] >= 0 else None,
+                age,
+                None if math.isnan(b[3]) else float(b[3]),
+            )
+        return None
 
     def latest_swing_frame(self) -> TelemetryFrame | None:
         """The newest frame of a swing (sub-phase above 0) still in the ring, or None: in

@@ -61,6 +61,9 @@ from controller.types import StepRecord
 LOG = logging.getLogger(__name__)
 
 PERCENTILE_EVERY_TICKS = 200
+PLANT_HEALTH_EVERY_TICKS = 40
+"""How often the loop publishes its plant's health (drive state, heartbeat age, bus load):
+five times a second at 200 Hz."""
 
 
 class LoopProcessError(ExotutorError):
@@ -251,6 +254,10 @@ class _Server:
             RunState.PAUSED,
         )
         self.channel.write_status(loop.status(percentiles=fresh), keep_percentiles=not fresh)
+        if ticking and loop.tick_index % PLANT_HEALTH_EVERY_TICKS == 0:
+            health = loop.plant.health()
+            if health is not None:
+                self.channel.write_plant(health)
 
 
 def warm_estimators(config: LoopConfig) -> None:

@@ -89,6 +89,24 @@ class PlantMeasurement:
     tau_nm: NDArray[np.float64]
 
 
+@dataclass(frozen=True, slots=True)
+class PlantHealth:
+    """What a plant with drives says of them now (for the device's health on the server).
+
+    Attributes:
+        drive_state: the drives' power state (CiA 402's name, e.g. ``OPERATION ENABLED``;
+            ``JOINT: STATE`` per drive where they differ).
+        heartbeat_age_ms: age of the oldest of the drives' last heartbeats (None: one never
+            came).
+        bus_load_pct: the share of the bus the loop's traffic takes (per tick SYNC, commands
+            and measurements at the measured tick rate, plus the heartbeats), %.
+    """
+
+    drive_state: str | None
+    heartbeat_age_ms: float | None
+    bus_load_pct: float | None
+
+
 def as_command(command_nm: ArrayLike) -> NDArray[np.float64]:
     """A torque command as three finite floats.
 
@@ -132,6 +150,10 @@ class Plant(ABC):
     @property
     def running(self) -> bool:
         return self._started and not self._stopped
+
+    def health(self) -> PlantHealth | None:
+        """The drives' state now, from the loop's thread (None: a plant without drives)."""
+        return None
 
     def start(self) -> PlantMeasurement:
         """Bring the plant up at zero torque and return its first measurement.

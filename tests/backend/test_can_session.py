@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from controller.hardware.busload import heartbeat_load, tick_traffic
 from tests.backend.conftest import (
     LiveServer,
     new_patient,
@@ -60,3 +61,31 @@ def test_a_session_runs_over_canopen(can_server: LiveServer) -> None:
     summary = api.get(f"/api/sessions/{sid}/report.json").json()
     assert summary["session"]["recorded_frames"] > 0 and summary["session"]["plant"] == "can"
     assert summary["metrics"]["knee"], "per-step metrics stored from the live frames"
+
+
+def test_the_device_health_has_the_drive_from_the_loop(can_server: LiveServer) -> None:
+    """The loop process publishes its drives' power state, the age of their last heartbeat and
+    the bus load of its traffic; the device's health shows them while the session runs."""
+    api = can_server.client("thera")
+    (device,) = [d for d in api.get("/api/devices").json() if d["name"] == "default"]
+    idle = api.get(f"/api/devices/{device['id']}/health").json()
+    assert idle["drive_state"] is None and idle["bus_load_pct"] is None
+    sid = new_session(api, new_patient(api), duration_s=60.0)["id"]
+    start_running(api, sid)
+    try:
+        deadline = time.monotonic() + 10.0
+        health = api.get(f"/api/devices/{device['id']}/health").json()
+        while health["bus_load_pct"] is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+            health = api.get(f"/api/devices/{device['id']}/health").json()
+    finally:
+        api.post(f"/api/sessions/{sid}/stop")
+    assert health["session"] == sid
+    assert health["drive_state"] == "OPERATION ENABLED", health
+    # the emulated knee drive beats every 50 ms; a loaded test machine may add some
+    assert health["heartbeat_age_ms"] is not None and 0.0 <= health["heartbeat_age_ms"] < 500.0
+    # one drive at up to 200 ticks/s on 500 kbit/s: SYNC, RxPDO and two TxPDOs per tick
+    expected = 100.0 * (
+        tick_traffic(1).load(500_000, 200.0) + heartbeat_load(500_000, 1, 50, 50)
+    )
+    assert 0.3 * expected < health["bus_load_pct"] <= 1.05 * expected, (health, expected)

@@ -3,7 +3,9 @@
 It reads the same ``EXOTUTOR_*`` settings the server would start with and checks, one line
 each, OK, WARN or FAIL with what to do: the settings parse, the signing key, the trusted host
 names, TLS, the database (reachable, migrated, writable), the e-stop latch file (writable),
-the CAN interface where the plant is real drives (exists, up), real-time priority (can a
+the CAN interface where the plant is real drives (exists, up), the CAN interface of each
+device of the store that has drives, real or emulated (``CAN NAME``: it can be opened with
+python-can; a device wired to another server is checked there), real-time priority (can a
 loop get ``SCHED_FIFO``), and the numba cache (writable). It changes nothing: no database is
 created or migrated, no key generated, no latch written (a probe file is made and removed).
 
@@ -20,9 +22,12 @@ import sys
 import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from backend.settings import Settings, is_loopback
+
+if TYPE_CHECKING:
+    from sessions.models import Device
 
 Status = Literal["OK", "WARN", "FAIL"]
 
@@ -214,6 +219,25 @@ def check_latch(settings: Settings) -> Check:
     return Check("latch file", "OK", f"{path}: writable")
 
 
+def _socketcan_problem(channel: str, bitrate: int, named: str) -> str | None:
+    """Why the SocketCAN network interface ``channel`` cannot carry the bus (None: it is
+    there and up); ``named`` says where the channel was given."""
+    net = Path("/sys/class/net") / channel
+    if not net.exists():
+        return (
+            f"{named} = {channel}: no such network interface; check the CAN adapter and its "
+            "driver (`ip link show`)"
+        )
+    state = (net / "operstate").read_text().strip() if (net / "operstate").exists() else "?"
+    flags = int((net / "flags").read_text(), 16) if (net / "flags").exists() else 0
+    if state not in ("up", "unknown") and not flags & 0x1:
+        return (
+            f"{channel} is {state}: bring it up at the bus's bitrate, e.g. `ip link set "
+            f"{channel} up type can bitrate {bitrate}`"
+        )
+    return None
+
+
 def check_can(settings: Settings) -> Check:
     if settings.plant != "can":
         return Check("CAN", "OK", f"plant = {settings.plant}: no CAN interface used")
@@ -225,24 +249,85 @@ def check_can(settings: Settings) -> Check:
             f"plant = can over python-can interface {interface!r} (channel {channel}): not "
             "checked here; `exotutor can-check` runs the commissioning dry run",
         )
-    net = Path("/sys/class/net") / channel
-    if not net.exists():
-        return Check(
-            "CAN",
-            "FAIL",
-            f"EXOTUTOR_CAN_CHANNEL = {channel}: no such network interface; check the CAN "
-            "adapter and its driver (`ip link show`)",
-        )
-    state = (net / "operstate").read_text().strip() if (net / "operstate").exists() else "?"
-    flags = int((net / "flags").read_text(), 16) if (net / "flags").exists() else 0
-    if state not in ("up", "unknown") and not flags & 0x1:
-        return Check(
-            "CAN",
-            "FAIL",
-            f"{channel} is {state}: bring it up at the bus's bitrate, e.g. `ip link set "
-            f"{channel} up type can bitrate {settings.can_bitrate}`",
-        )
+    problem = _socketcan_problem(channel, settings.can_bitrate, "EXOTUTOR_CAN_CHANNEL")
+    if problem:
+        return Check("CAN", "FAIL", problem)
     return Check("CAN", "OK", f"{channel} exists and is up")
+
+
+def _devices_with_drives(settings: Settings) -> list[Device]:
+    """The store's devices with drives (``can``, ``can-emulator``); none where the store
+    cannot be read (the database check says why)."""
+    from sqlalchemy import select
+    from sqlalchemy.orm import Session
+
+    from sessions.db import make_engine
+    from sessions.models import Device
+
+    try:
+        engine = make_engine(settings.database_url)
+    except Exception:
+        return []
+    try:
+        with Session(engine) as db:  # read only: nothing is committed
+            stmt = select(Device).where(Device.plant.in_(("can", "can-emulator")))
+            return list(db.scalars(stmt.order_by(Device.name)))
+    except Exception:  # unreachable, not migrated: the database check reports it
+        return []
+    finally:
+        engine.dispose()
+
+
+def check_device(settings: Settings, device: Device) -> Check:
+    """Whether ``device``'s CAN interface can be opened from this machine."""
+    from backend.devices import device_settings
+    from controller.errors import ExotutorError
+    from controller.hardware.network import open_bus
+    from controller.hardware.settings import CanSettings
+
+    name = f"CAN {device.name}"
+    try:
+        s = device_settings(settings, device)
+    except ExotutorError as err:
+        return Check(name, "FAIL", f"device {device.name}: its settings are refused ({err})")
+    where = (
+        f"device {device.name} ({'emulated drives' if s.plant == 'can-emulator' else 'drives'}"
+        f"): interface {s.can_interface}, channel {s.can_channel}"
+    )
+    if device.owner_host is not None and device.owner_host != settings.own_name():
+        return Check(
+            name,
+            "OK",
+            f"{where}: wired to server {device.owner_host!r}, checked there "
+            f"(this is {settings.own_name()!r})",
+        )
+    if s.can_interface == "socketcan":
+        problem = _socketcan_problem(s.can_channel, s.can_bitrate, f"device {device.name} channel")
+        if problem:
+            return Check(name, "FAIL", problem)
+    try:
+        bus = open_bus(
+            CanSettings(interface=s.can_interface, channel=s.can_channel, bitrate=s.can_bitrate)
+        )
+    except ExotutorError as err:
+        return Check(
+            name,
+            "FAIL",
+            f"{where}: cannot be opened ({err}); check that the CAN adapter is plugged in, "
+            "its driver is installed and the server's user may use it, or correct the "
+            f"device (`exotutor devices list`)",
+        )
+    bus.shutdown()
+    return Check(
+        name,
+        "OK",
+        f"{where}: opens (`exotutor devices check {device.name}` tests its drives)",
+    )
+
+
+def check_devices(settings: Settings) -> list[Check]:
+    """One check per device with drives (none: none in the store, or no store)."""
+    return [check_device(settings, d) for d in _devices_with_drives(settings)]
 
 
 def check_realtime(settings: Settings) -> Check:
@@ -339,6 +424,11 @@ def run_checks() -> list[Check]:
             out.append(check(settings))
         except Exception as err:  # a check that cannot run is itself a finding
             out.append(Check(check.__name__.removeprefix("check_"), "FAIL", f"check failed: {err}"))
+        if check is check_can:  # each device's own CAN after the installation's
+            try:
+                out += check_devices(settings)
+            except Exception as err:
+                out.append(Check("CAN devices", "FAIL", f"check failed: {err}"))
     return out
 
 

@@ -97,3 +97,55 @@ def test_settings_that_do_not_parse_are_one_failure(tmp_path: Path) -> None:
     done = doctor(EXOTUTOR_VISER_HOST="0.0.0.0", EXOTUTOR_DATA_DIR=str(tmp_path))
     assert done.returncode == 1
     assert done.stdout.startswith("FAIL") and "EXOTUTOR_VISER_HOST = 0.0.0.0" in done.stdout
+
+
+def test_each_device_with_drives_has_its_can_checked(tmp_path: Path) -> None:
+    """One line per device with drives (real or emulated), after the installation's CAN: its
+    interface opened with python-can, in words an IT department acts on; a simulated device
+    has none, a device wired to another server is checked there."""
+    url = f"sqlite:///{tmp_path / 'store.sqlite'}"
+    open_database(url).close()
+    env = {
+        "EXOTUTOR_DATA_DIR": str(tmp_path / "data"),
+        "EXOTUTOR_DATABASE_URL": url,
+        "EXOTUTOR_LOOP_REALTIME_PRIORITY": "0",
+        "EXOTUTOR_SERVER_NAME": "ward-1",
+        "NUMBA_CACHE_DIR": str(tmp_path / "numba"),
+    }
+    clean = {k: v for k, v in os.environ.items() if not k.startswith(("EXOTUTOR_", "NUMBA_"))}
+    for device in (
+        ("exo-emulated", "--plant", "can-emulator", "--interface", "virtual", "--channel", "d1"),
+        ("exo-unplugged", "--plant", "can", "--interface", "socketcan", "--channel", "nocan8"),
+        ("exo-nodriver", "--plant", "can", "--interface", "nosuchdriver", "--channel", "x"),
+        ("exo-ward2", "--plant", "can", "--interface", "socketcan", "--channel", "can0",
+         "--owner-host", "ward-2"),
+        ("sim-1", "--plant", "sim"),
+    ):  # fmt: skip
+        added = subprocess.run(
+            [EXOTUTOR, "devices", "add", device[0], "--site", "default", *device[1:]],
+            env={**clean, **env},
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert added.returncode == 0, added.stderr
+    done = doctor("--json", **env)
+    assert done.returncode == 1, done.stdout + done.stderr
+    checks = {c["name"]: c for c in json.loads(done.stdout)}
+    names = list(checks)
+    assert names[names.index("CAN") + 1 : names.index("real-time")] == [
+        "CAN exo-emulated",
+        "CAN exo-nodriver",
+        "CAN exo-unplugged",
+        "CAN exo-ward2",
+    ]
+    said = {name: (c["status"], c["message"]) for name, c in checks.items()}
+    assert said["CAN exo-emulated"][0] == "OK" and "opens" in said["CAN exo-emulated"][1]
+    assert said["CAN exo-unplugged"][0] == "FAIL"
+    assert "no such network interface" in said["CAN exo-unplugged"][1]
+    assert "nocan8" in said["CAN exo-unplugged"][1]
+    assert said["CAN exo-nodriver"][0] == "FAIL"
+    assert "cannot be opened" in said["CAN exo-nodriver"][1]
+    assert "driver is installed" in said["CAN exo-nodriver"][1]
+    assert said["CAN exo-ward2"][0] == "OK" and "checked there" in said["CAN exo-ward2"][1]
+    assert {s for n, (s, _m) in said.items() if not n.startswith("CAN ")} == {"OK"}

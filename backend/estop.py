@@ -466,14 +466,17 @@ class EStopService:
                 LOG.error("e-stop listener: press not sent (%s): the server acts itself", err)
         return SentPress(by, received_ns, future)
 
-    async def press(self, principal: Principal, sent: SentPress | None = None) -> EStopPress:
+    async def press(
+        self, principal: Principal, sent: SentPress | None = None, origin: str | None = None
+    ) -> EStopPress:
         """Latch the e-stop: every attached loop's word is set (zero torque from its next
         tick), then the latch is made durable, waiting at most ``reply_wait_s``.
 
         With the listener, the first thing done is one message to it (it sets the words),
         or it was done already (``sent``: :meth:`send_press`, by :class:`EStopFirst` or the
         socket); without, the words are set here, on the event loop. Either way no database
-        and no worker thread stand between the press and the loops.
+        and no worker thread stand between the press and the loops. ``origin``: the server
+        that sent the press on (:mod:`backend.estop_forward`), recorded in its audit row.
         """
         if sent is None or sent.by != principal.username:
             sent = self.send_press(principal.username)
@@ -491,9 +494,10 @@ class EStopService:
             received_ns, set_ns = int(reply["received_ns"]), int(reply["set_ns"])
             self.latch.mark(True, principal.username)
         sessions = sorted(generations)
-        self.audit.submit(
-            principal.username, "estop", "all sessions", {"sessions": sessions, "via": via}
-        )
+        details: dict[str, Any] = {"sessions": sessions, "via": via}
+        if origin is not None:
+            details["forwarded_by"] = origin
+        self.audit.submit(principal.username, "estop", "all sessions", details)
         (ticks, acknowledged), durable = await asyncio.gather(
             self._acknowledged(generations), self._persist(self.reply_wait_s, principal.username)
         )
@@ -510,7 +514,11 @@ class EStopService:
         )
 
     async def press_sessions(
-        self, principal: Principal, session_ids: list[int], subject: str
+        self,
+        principal: Principal,
+        session_ids: list[int],
+        subject: str,
+        origin: str | None = None,
     ) -> EStopPress:
         """One device's e-stop: only ``session_ids``' words are set (zero torque from their
         next tick), through the listener as a global press is; the latch is not touched, so
@@ -535,7 +543,10 @@ class EStopService:
             generations = {int(k): int(v) for k, v in reply["generations"].items()}
             received_ns, set_ns = int(reply["received_ns"]), int(reply["set_ns"])
         sessions = sorted(generations)
-        self.audit.submit(principal.username, "estop", subject, {"sessions": sessions, "via": via})
+        details: dict[str, Any] = {"sessions": sessions, "via": via}
+        if origin is not None:
+            details["forwarded_by"] = origin
+        self.audit.submit(principal.username, "estop", subject, details)
         ticks, acknowledged = await self._acknowledged(generations)
         return EStopPress(
             sessions,

@@ -106,14 +106,15 @@ class Fleet:
         with self._lock:
             return sorted(self._peers.values(), key=lambda p: p.name)
 
-    def owner(self, owner_host: str | None) -> Peer | None:
+    def owner(self, owner_host: str | None, *, read: bool = True) -> Peer | None:
         """The other server a device with this ``owner_host`` is wired to; None where it is
-        this one's (or any server's)."""
+        this one's (or any server's). A name not among the cached peers is looked up in the
+        store where ``read`` (never on the event loop: the e-stop passes False)."""
         if owner_host is None or owner_host == self.name:
             return None
         with self._lock:
             peer = self._peers.get(owner_host)
-        if peer is None:
+        if peer is None and read:
             try:  # a server that registered since the last beat
                 self.refresh()
             except Exception as err:

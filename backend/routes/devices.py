@@ -109,10 +109,11 @@ async def device_estop(
     a rule nothing), then the press is sent on to that server (``servers``, ``not_reached``)."""
     device_id, name, owner_host = device
     ids = manager.admission.sessions_on(name)
-    pressed = await manager.estop.press_sessions(principal, ids, f"device {name}")
-    owner = manager.fleet.owner(owner_host)
+    origin = request.headers.get(FORWARDED_HEADER)
+    pressed = await manager.estop.press_sessions(principal, ids, f"device {name}", origin)
+    owner = manager.fleet.owner(owner_host, read=False)  # the event loop: no database
     servers = {}
-    if owner is not None and FORWARDED_HEADER.lower() not in request.headers:
+    if owner is not None and origin is None:
         path = f"/api/devices/{device_id}/estop"
         key = str(request.app.state.secret_key)
         servers = await forward(manager.fleet, [owner], path, key, principal)

@@ -16,7 +16,8 @@ router = APIRouter(prefix="/api", tags=["health"])
 
 @router.get("/health")
 async def health(manager: Manager, settings: AppSettings, store: Store) -> dict[str, Any]:
-    """Whether the server is up (no token needed): plant, running sessions, e-stop latch
+    """Whether the server is up (no token needed): plant, this server's name among those
+    of its database (``server``), running sessions, e-stop latch
     (``estop_latch_on_disk``: false while the latch in force is not yet on disk, so a restart
     now would not come back so), whether the e-stop listener runs, and whether the store takes
     writes (``store``: available, since, reason, faults; read from memory, never from the store
@@ -24,6 +25,7 @@ async def health(manager: Manager, settings: AppSettings, store: Store) -> dict[
     body: dict[str, Any] = {
         "status": "ok",
         "plant": settings.plant,
+        "server": manager.fleet.name,
         "running_sessions": len(manager.running_ids()),
         "estop_latched": manager.estop.latched,
         "estop_latch_on_disk": manager.estop.on_disk,

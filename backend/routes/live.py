@@ -221,10 +221,11 @@ async def estop(
     Then the press is sent on to every other server of the database (``servers``: what each
     answered; ``not_reached``: the ones that did not take it), unless it came from one."""
     started = time.perf_counter()
-    pressed = await manager.estop.press(principal, request.scope.get(SENT_KEY))
+    origin = request.headers.get(FORWARDED_HEADER)
+    pressed = await manager.estop.press(principal, request.scope.get(SENT_KEY), origin)
     response.headers["Server-Timing"] = f"estop;dur={1e3 * (time.perf_counter() - started):.1f}"
     servers = {}
-    if FORWARDED_HEADER.lower() not in request.headers:
+    if origin is None:
         peers = manager.fleet.peers()
         servers = await forward(manager.fleet, peers, "/api/estop", secret(request), principal)
     return EStopOut(

@@ -85,7 +85,5 @@ def test_the_device_health_has_the_drive_from_the_loop(can_server: LiveServer) -
     # the emulated knee drive beats every 50 ms; a loaded test machine may add some
     assert health["heartbeat_age_ms"] is not None and 0.0 <= health["heartbeat_age_ms"] < 500.0
     # one drive at up to 200 ticks/s on 500 kbit/s: SYNC, RxPDO and two TxPDOs per tick
-    expected = 100.0 * (
-        tick_traffic(1).load(500_000, 200.0) + heartbeat_load(500_000, 1, 50, 50)
-    )
+    expected = 100.0 * (tick_traffic(1).load(500_000, 200.0) + heartbeat_load(500_000, 1, 50, 50))
     assert 0.3 * expected < health["bus_load_pct"] <= 1.05 * expected, (health, expected)

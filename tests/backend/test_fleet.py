@@ -15,7 +15,8 @@ import pytest
 
 from backend.fleet import Fleet
 from backend.settings import Settings
-from sessions.db import Database
+from sessions.db import Database, open_database
+from sessions.repository import audit_log
 from tests.backend.conftest import (
     LiveServer,
     new_patient,
@@ -126,6 +127,23 @@ def test_two_servers_share_one_postgresql(wards: tuple[LiveServer, LiveServer]) 
     _wait(lambda: str(sid) in api1.get("/api/estop").json()["acknowledged"])
     live = api1.get(f"/api/sessions/{sid}").json()["live"]
     assert live["safety_state"] == "estop" and live["assistance_scale"] == 0.0
+
+    # one audit row per press and server, the forwarded one saying who sent it on
+    database = open_database(one.env["EXOTUTOR_DATABASE_URL"], migrate=False, recover=False)
+
+    def estop_rows() -> list[tuple[str, dict[str, object]]]:
+        with database.session() as db:
+            return [(r.subject, r.details) for r in audit_log(db) if r.action == "estop"]
+
+    try:  # the audit is written after the reply
+        _wait(lambda: len(estop_rows()) >= 4)
+        time.sleep(0.3)  # no fifth
+        rows = estop_rows()
+    finally:
+        database.close()
+    forwarded = [d for _s, d in rows if d.get("forwarded_by") == "ward-2"]
+    assert sorted(d["sessions"] for d in forwarded) == [[sid], [sid]]
+    assert len(rows) == 4  # two presses on ward-2, each sent on to ward-1
 
     # ward-1 down: ward-2's e-stop still acts here and names ward-1 as not reached
     stop_server(one)

@@ -134,19 +134,23 @@ def ensure_default_device(database: Database, settings: Settings) -> bool:
     """Create the device ``default`` (in the site ``default``, else the first site) from the
     installation's settings if the store has no device yet; whether it did."""
     from sqlalchemy import func, select
+    from sqlalchemy.exc import IntegrityError
 
     from sessions.devices import create_device
 
-    with database.transaction() as db:
-        if db.scalar(select(func.count()).select_from(Device)):
-            return False
-        sites = list_sites(db)
-        site = next((s for s in sites if s.name == DEFAULT_SITE), sites[0] if sites else None)
-        if site is None:
-            site = Site(name=DEFAULT_SITE)
-            db.add(site)
-            db.flush()
-        create_device(db, DEFAULT_DEVICE, site, **default_device_spec(settings))
+    try:
+        with database.transaction() as db:
+            if db.scalar(select(func.count()).select_from(Device)):
+                return False
+            sites = list_sites(db)
+            site = next((s for s in sites if s.name == DEFAULT_SITE), sites[0] if sites else None)
+            if site is None:
+                site = Site(name=DEFAULT_SITE)
+                db.add(site)
+                db.flush()
+            create_device(db, DEFAULT_DEVICE, site, **default_device_spec(settings))
+    except IntegrityError:  # another server of the database made it at the same moment
+        return False
     return True
 
 

@@ -16,7 +16,8 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from sessions.errors import NotFoundError, StoreConfigError
-from sessions.models import DEVICE_PLANTS, Device, Site
+from sessions.models import DEVICE_PLANTS, Device, Site, TherapySession
+from sessions.state import ACTIVE_STATES
 
 DEVICE_NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
@@ -65,6 +66,20 @@ def list_devices(db: Session, site_ids: Iterable[int] | None = None) -> list[Dev
     if site_ids is not None:
         stmt = stmt.where(Device.site_id.in_(list(site_ids)))
     return list(db.scalars(stmt))
+
+
+def live_session_on(db: Session, device_id: int) -> int | None:
+    """The newest session on the device that is starting, running or paused, as stored
+    (what another server of the database shows of a device it does not run)."""
+    return db.scalar(
+        select(TherapySession.id)
+        .where(
+            TherapySession.device_id == device_id,
+            TherapySession.state.in_([s.value for s in ACTIVE_STATES]),
+        )
+        .order_by(TherapySession.id.desc())
+        .limit(1)
+    )
 
 
 def get_device(db: Session, name: str, field: str = "device") -> Device:

@@ -17,7 +17,7 @@ from backend.deps import Manager, ReadDB, Scoped, SignedUser, Therapist, Visible
 from backend.devices import device_row
 from backend.estop_forward import FORWARDED_HEADER, forward
 from backend.schemas import DeviceHealthOut, DeviceOut, EStopOut
-from sessions.devices import list_devices
+from sessions.devices import list_devices, live_session_on
 from sessions.models import Device
 
 router = APIRouter(prefix="/api", tags=["devices"])
@@ -37,12 +37,15 @@ event loop)."""
 @router.get("/devices", response_model=list[DeviceOut])
 def get_devices(_: Therapist, scope: Scoped, db: ReadDB, manager: Manager) -> list[DeviceOut]:
     """The devices of the caller's sites (every one for the global admin), each with its live
-    session."""
+    session (a device another server of the database runs: as that server stored it)."""
     sites = None if scope.sites is None else sorted(scope.sites)
-    return [
-        DeviceOut(**device_row(d), session=manager.admission.holder(d.name))
-        for d in list_devices(db, sites)
-    ]
+    out = []
+    for d in list_devices(db, sites):
+        session = manager.admission.holder(d.name)
+        if session is None and manager.fleet.owner(d.owner_host) is not None:
+            session = live_session_on(db, d.id)
+        out.append(DeviceOut(**device_row(d), session=session))
+    return out
 
 
 @router.get("/devices/{device_id}/health", response_model=DeviceHealthOut)

@@ -107,6 +107,7 @@ def test_two_servers_share_one_postgresql(wards: tuple[LiveServer, LiveServer]) 
 
     # the device's e-stop pressed on ward-2 stops the loop on ward-1 (not latched)
     devices = {d["name"]: d for d in api2.get("/api/devices").json()}
+    assert devices["exo-a"]["session"] == sid and devices["exo-a"]["owner_host"] == "ward-1"
     pressed = api2.post(f"/api/devices/{devices['exo-a']['id']}/estop")
     assert pressed.status_code == 200, pressed.text
     reply = pressed.json()

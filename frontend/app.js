@@ -582,6 +582,8 @@ function renderSession() {
   const safety = s?.live?.safety_state ?? null;
   const held = safety === "stopped" || safety === "estop";
   const watching = state.observing && LIVE.has(st);
+  const remote = Boolean(s?.read_only); // another server of the database runs it
+  const locked = watching || remote;
   $("session-id").textContent = s ? String(s.id) : MISSING;
   $("session-state").textContent = s ? robotState(s) : "no session selected";
   $("session-state").dataset.state = held ? safety : (st ?? "");
@@ -594,15 +596,16 @@ function renderSession() {
     ? `${s.controller?.kind ?? "?"} controller · preset ${s.preset} · ${s.exoskeleton} exoskeleton · ` +
       `${formatNumber(s.speed_kmh)} km/h · ${formatNumber(s.duration_s)} s planned` +
       (s.end_reason ? ` · ended: ${s.end_reason}` : "") +
+      (remote ? ` · runs on server ${s.server} (${s.server_url}): shown read-only here` : "") +
       (s.live?.link_loss === "lost" ? ` · ${linkLossWords(linkLossMode(s.live.assistance_scale))}` : "")
     : "";
-  $("session-start").disabled = st !== "created";
-  $("session-pause").disabled = st !== "running" || held || watching;
-  $("session-resume").disabled = st !== "paused" || held || state.latched || watching;
+  $("session-start").disabled = st !== "created" || remote;
+  $("session-pause").disabled = st !== "running" || held || locked;
+  $("session-resume").disabled = st !== "paused" || held || state.latched || locked;
   $("session-resume").title = held
     ? "A safety stop or the e-stop holds: reset it first"
     : `Assistance ramps back in from zero ${rampWords()}`;
-  $("session-stop").disabled = !LIVE.has(st) || watching;
+  $("session-stop").disabled = !LIVE.has(st) || locked;
   $("session-discard").disabled = st !== "created";
   $("reports").hidden = !TERMINAL.has(st);
   $("summary-panel").hidden = !TERMINAL.has(st);
@@ -610,13 +613,13 @@ function renderSession() {
     state.summaryOf = s.id;
     guarded($("summary-error"), loadSummary);
   }
-  $("controller-apply").disabled = !s || TERMINAL.has(st);
+  $("controller-apply").disabled = !s || TERMINAL.has(st) || remote;
   const weighted = Boolean(s) && takesWeights(s.controller?.kind);
   $("weights-panel").disabled = !weighted;
   for (const name of ["alpha", "beta"]) {
     const slider = $(`${name}-slider`);
     const scale = state.scales[name];
-    slider.disabled = !LIVE.has(st) || st === "starting" || !weighted || !scale || watching;
+    slider.disabled = !LIVE.has(st) || st === "starting" || !weighted || !scale || locked;
     const value = s ? (s[name] ?? state.presets?.defaults?.[name]) : null;
     if (scale && typeof value === "number" && !slider.matches(":active, :focus")) {
       slider.value = String(scale.toSlider(value));

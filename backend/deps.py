@@ -106,20 +106,21 @@ def _visible_device(device_id: DeviceId, scope: Scoped, database: Store) -> int:
     return device_id
 
 
-def _here_session(session_id: SessionId, scope: Scoped, database: Store, request: Request) -> int:
+VisibleDevice = Annotated[int, Depends(_visible_device)]
+"""A device's id in the path, of one of the caller's sites (404 otherwise, as unknown)."""
+VisibleSession = Annotated[int, Depends(_visible_session)]
+"""A session's id in the path, of a patient the caller may see (404 otherwise, as unknown)."""
+
+
+def _here_session(session_id: VisibleSession, database: Store, manager: Manager) -> int:
     with database.session() as db:
-        visible_session(db, scope, session_id)
-        request.app.state.manager.fleet.require_here(get_session(db, session_id))
+        manager.fleet.require_here(get_session(db, session_id))
     return session_id
 
 
 HereSession = Annotated[int, Depends(_here_session)]
 """A visible session (:data:`VisibleSession`) that runs on this server: 409 naming the
 server its device is wired to otherwise (its loop is there, not here)."""
-VisibleDevice = Annotated[int, Depends(_visible_device)]
-"""A device's id in the path, of one of the caller's sites (404 otherwise, as unknown)."""
-VisibleSession = Annotated[int, Depends(_visible_session)]
-"""A session's id in the path, of a patient the caller may see (404 otherwise, as unknown)."""
 VisiblePatient = Annotated[int, Depends(_visible_patient)]
 """A patient's id in the path, of one of the caller's sites (404 otherwise, as unknown)."""
 

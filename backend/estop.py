@@ -320,6 +320,15 @@ class EStopFirst:
         await self.app(scope, receive, send)
 
 
+def _press_details(sessions: list[int], via: str, origin: str | None) -> dict[str, Any]:
+    """A press's audit details: the sessions reached, who set the words, and the server
+    that sent it on (``forwarded_by``), if one did."""
+    details: dict[str, Any] = {"sessions": sessions, "via": via}
+    if origin is not None:
+        details["forwarded_by"] = origin
+    return details
+
+
 class EStopService:
     """The global e-stop: press it, reset it, and the loops it reaches.
 
@@ -494,10 +503,9 @@ class EStopService:
             received_ns, set_ns = int(reply["received_ns"]), int(reply["set_ns"])
             self.latch.mark(True, principal.username)
         sessions = sorted(generations)
-        details: dict[str, Any] = {"sessions": sessions, "via": via}
-        if origin is not None:
-            details["forwarded_by"] = origin
-        self.audit.submit(principal.username, "estop", "all sessions", details)
+        self.audit.submit(
+            principal.username, "estop", "all sessions", _press_details(sessions, via, origin)
+        )
         (ticks, acknowledged), durable = await asyncio.gather(
             self._acknowledged(generations), self._persist(self.reply_wait_s, principal.username)
         )
@@ -543,10 +551,9 @@ class EStopService:
             generations = {int(k): int(v) for k, v in reply["generations"].items()}
             received_ns, set_ns = int(reply["received_ns"]), int(reply["set_ns"])
         sessions = sorted(generations)
-        details: dict[str, Any] = {"sessions": sessions, "via": via}
-        if origin is not None:
-            details["forwarded_by"] = origin
-        self.audit.submit(principal.username, "estop", subject, details)
+        self.audit.submit(
+            principal.username, "estop", subject, _press_details(sessions, via, origin)
+        )
         ticks, acknowledged = await self._acknowledged(generations)
         return EStopPress(
             sessions,

@@ -105,6 +105,11 @@ async def forward(
     return out
 
 
+def not_reached(results: dict[str, dict[str, Any]]) -> list[str]:
+    """The servers of ``results`` that did not take the press, by name."""
+    return sorted(name for name, reply in results.items() if not reply["reached"])
+
+
 def forward_in_background(
     fleet: Fleet, secret: str, by: str, on_missed: Callable[[dict[str, dict[str, Any]]], None]
 ) -> None:

@@ -15,7 +15,7 @@ from fastapi import APIRouter, Depends, Request
 
 from backend.deps import Manager, ReadDB, Scoped, SignedUser, Therapist, VisibleDevice
 from backend.devices import device_row
-from backend.estop_forward import FORWARDED_HEADER, forward
+from backend.estop_forward import FORWARDED_HEADER, forward, not_reached
 from backend.schemas import DeviceHealthOut, DeviceOut, EStopOut
 from sessions.devices import list_devices, live_session_on
 from sessions.models import Device
@@ -122,7 +122,7 @@ async def device_estop(
         servers = await forward(manager.fleet, [owner], path, key, principal)
     return EStopOut(
         servers=servers,
-        not_reached=sorted(n for n, r in servers.items() if not r["reached"]),
+        not_reached=not_reached(servers),
         latched=pressed.latch.latched,
         sessions=pressed.sessions,
         ticks=pressed.ticks,

@@ -28,7 +28,7 @@ from backend.deps import (
 )
 from backend.errors import ConflictError
 from backend.estop import SENT_KEY
-from backend.estop_forward import FORWARDED_HEADER, forward
+from backend.estop_forward import FORWARDED_HEADER, forward, not_reached
 from backend.estop_http import DIRECT_PATH
 from backend.manager import SessionManager
 from backend.routes.sessions import session_out
@@ -227,7 +227,8 @@ async def estop(
     servers = {}
     if origin is None:
         peers = manager.fleet.peers()
-        servers = await forward(manager.fleet, peers, "/api/estop", secret(request), principal)
+        key = str(request.app.state.secret_key)  # the servers of one database share it
+        servers = await forward(manager.fleet, peers, "/api/estop", key, principal)
     return EStopOut(
         latched=True,
         sessions=pressed.sessions,
@@ -242,13 +243,8 @@ async def estop(
         generations=pressed.generations,
         direct_url=direct_url(request, manager, settings),
         servers=servers,
-        not_reached=sorted(name for name, r in servers.items() if not r["reached"]),
+        not_reached=not_reached(servers),
     )
-
-
-def secret(request: Request) -> str:
-    """The key the servers of one database share (signs a forwarded press's token)."""
-    return str(request.app.state.secret_key)
 
 
 @router.get("/estop", response_model=EStopOut)

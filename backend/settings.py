@@ -319,7 +319,7 @@ class Settings(BaseSettings):
         import socket
 
         scheme = "https" if self.tls_cert is not None else "http"
-        host = self.host if self.host not in ("0.0.0.0", "::", "") else socket.getfqdn()
+        host = self.host if self.host not in ("0.0.0.0", "::", "") else socket.gethostname()
         host = f"[{host}]" if ":" in host else host
         return f"{scheme}://{host}:{self.port}"
 

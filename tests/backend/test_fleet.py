@@ -13,7 +13,8 @@ from pathlib import Path
 import httpx
 import pytest
 
-from backend.fleet import Fleet
+from backend.estop_forward import send
+from backend.fleet import Fleet, Peer
 from backend.settings import Settings
 from sessions.db import Database, open_database
 from sessions.repository import audit_log
@@ -145,6 +146,11 @@ def test_two_servers_share_one_postgresql(wards: tuple[LiveServer, LiveServer]) 
     forwarded = [d for _s, d in rows if d.get("forwarded_by") == "ward-2"]
     assert sorted(d["sessions"] for d in forwarded) == [[sid], [sid]]
     assert len(rows) == 4  # two presses on ward-2, each sent on to ward-1
+
+    # a peer that does not take the sender's key says so, and the message says what to fix
+    refused = send(Peer("ward-1", one.base_url), "/api/estop", "not-a-token", "ward-2", 2.0)
+    assert refused["reached"] is False
+    assert "401" in refused["error"] and "EXOTUTOR_SECRET_KEY" in refused["error"]
 
     # ward-1 down: ward-2's e-stop still acts here and names ward-1 as not reached
     stop_server(one)

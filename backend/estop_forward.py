@@ -31,6 +31,9 @@ FORWARDED_HEADER = "X-Exotutor-Forwarded-By"
 TOKEN_S = 60.0
 """Lifetime of the token a forwarded press carries."""
 _SENDERS = ThreadPoolExecutor(max_workers=8, thread_name_prefix="estop-forward")
+_OPENER = urllib.request.build_opener(urllib.request.ProxyHandler({}))
+"""Straight to the peer: a machine's ``HTTP(S)_PROXY`` is for the outside world, and an
+e-stop must not wait on (or be refused by) a web proxy between two wards."""
 
 
 def press_token(secret: str, principal: Principal) -> str:
@@ -58,7 +61,7 @@ def send(peer: Peer, path: str, token: str, origin: str, timeout_s: float) -> di
         headers={"Authorization": f"Bearer {token}", FORWARDED_HEADER: origin},
     )
     try:
-        with urllib.request.urlopen(request, timeout=timeout_s) as response:
+        with _OPENER.open(request, timeout=timeout_s) as response:
             reply = json.loads(response.read() or b"{}")
     except urllib.error.HTTPError as err:
         detail = err.read()[:300].decode("utf-8", "replace")

@@ -130,6 +130,17 @@ def test_two_servers_share_one_postgresql(wards: tuple[LiveServer, LiveServer]) 
     live = api1.get(f"/api/sessions/{sid}").json()["live"]
     assert live["safety_state"] == "estop" and live["assistance_scale"] == 0.0
 
+    # a press at ward-2's own e-stop door (the dashboard's) is sent on from a thread
+    assert api1.post("/api/estop/reset").status_code == 200
+    assert api1.get("/api/estop").json()["latched"] is False
+    door = api2.get("/api/estop").json()["direct_url"]
+    assert door, "ward-2 serves the e-stop door"
+    token = two.token("fleet-thera")
+    assert (
+        httpx.post(door, content=token, headers={"Content-Type": "text/plain"}).status_code == 200
+    )
+    _wait(lambda: api1.get("/api/estop").json()["latched"])
+
     # one audit row per press and server, the forwarded one saying who sent it on
     database = open_database(one.env["EXOTUTOR_DATABASE_URL"], migrate=False, recover=False)
 
@@ -138,14 +149,14 @@ def test_two_servers_share_one_postgresql(wards: tuple[LiveServer, LiveServer]) 
             return [(r.subject, r.details) for r in audit_log(db) if r.action == "estop"]
 
     try:  # the audit is written after the reply
-        _wait(lambda: len(estop_rows()) >= 4)
-        time.sleep(0.3)  # no fifth
+        _wait(lambda: len(estop_rows()) >= 6)
+        time.sleep(0.3)  # no seventh
         rows = estop_rows()
     finally:
         database.close()
     forwarded = [d for _s, d in rows if d.get("forwarded_by") == "ward-2"]
-    assert sorted(d["sessions"] for d in forwarded) == [[sid], [sid]]
-    assert len(rows) == 4  # two presses on ward-2, each sent on to ward-1
+    assert sorted(d["sessions"] for d in forwarded) == [[sid], [sid], [sid]]
+    assert len(rows) == 6  # three presses on ward-2, each sent on to ward-1
 
     # a peer that does not take the sender's key says so, and the message says what to fix
     refused = send(Peer("ward-1", one.base_url), "/api/estop", "not-a-token", "ward-2", 2.0)

@@ -1,5 +1,5 @@
 """The admin's views of the server: the audit log (filtered), the user names under login
-attack now, and the sessions running now.
+attack now, the sessions running now, and the servers sharing the database.
 
 A site's admin reads the audit log of her sites only (:func:`site_subjects`): rows about
 their sessions, patients, members and the site itself; the rest is the global admin's.
@@ -18,7 +18,17 @@ from sqlalchemy import ColumnElement, String, cast, literal, or_, select
 
 from backend.deps import Admin, Manager, ReadDB, UserManager
 from backend.scope import Scope
-from sessions.models import AuditRecord, Patient, Site, SiteMember, TherapySession, User
+from sessions.devices import list_devices
+from sessions.models import (
+    AuditRecord,
+    Patient,
+    Site,
+    SiteMember,
+    TherapySession,
+    User,
+    utcnow,
+)
+from sessions.servers import list_servers
 
 router = APIRouter(prefix="/api/admin", tags=["admin"])
 
@@ -140,3 +150,25 @@ def running_sessions(_: Admin, db: ReadDB, manager: Manager) -> list[dict[str, A
         described["therapist"] = session.therapist.username if session.therapist else None
         out.append(described)
     return out
+
+
+@router.get("/servers")
+def servers(_: Admin, db: ReadDB, manager: Manager) -> list[dict[str, Any]]:
+    """The servers sharing this database (docs/server.md, "Several servers, one database"):
+    name, URL, when each started and how long ago it last beat (``this``: the one answering),
+    and the devices wired to each."""
+    now = utcnow()
+    owners: dict[str | None, list[str]] = {}
+    for device in list_devices(db):
+        owners.setdefault(device.owner_host, []).append(device.name)
+    return [
+        {
+            "name": s.name,
+            "url": s.url,
+            "this": s.name == manager.fleet.name,
+            "started_at": s.started_at,
+            "heartbeat_age_s": round((now - s.heartbeat_at).total_seconds(), 1),
+            "devices": owners.get(s.name, []),
+        }
+        for s in list_servers(db)
+    ]

@@ -163,6 +163,16 @@ def test_two_servers_share_one_postgresql(wards: tuple[LiveServer, LiveServer]) 
     assert refused["reached"] is False
     assert "401" in refused["error"] and "EXOTUTOR_SECRET_KEY" in refused["error"]
 
+    # the admin sees both servers, their devices and heartbeats
+    two.add_user("fleet-admin", "admin")
+    listed = {s["name"]: s for s in two.client("fleet-admin").get("/api/admin/servers").json()}
+    assert listed["ward-1"]["url"] == one.base_url and listed["ward-2"]["this"] is True
+    # ward-1 started first on the empty database: its device `default` is its own
+    assert listed["ward-1"]["devices"] == ["default", "exo-a"]
+    assert listed["ward-2"]["devices"] == ["exo-b"]
+    assert listed["ward-1"]["heartbeat_age_s"] < 30.0
+    assert api2.get("/api/admin/servers").status_code == 403
+
     # ward-1 down: ward-2's e-stop still acts here and names ward-1 as not reached
     stop_server(one)
     with pytest.raises(httpx.HTTPError):

@@ -18,6 +18,7 @@ from controller.runtime.commands import (
     Start,
 )
 from controller.runtime.loop_process import LoopConfig, LoopProcess, LoopProcessError, StandbyLoop
+from controller.runtime.plant import PlantHealth
 from controller.runtime.safety import SafetyEvent
 from controller.runtime.telemetry import PACKED_COLUMNS, TelemetryFrame
 from controller.system.setup import SimulationSetup
@@ -44,6 +45,22 @@ def test_state_channel_readers_lose_old_frames_not_the_loop() -> None:
     channel.write_event(SafetyEvent(1.0, 200, "rom_stop", "knee", 76.0, 60.0, "x"))
     (event,) = fast.events()
     assert (event.kind, event.joint, event.value, event.limit) == ("rom_stop", "knee", 76.0, 60.0)
+
+
+def test_the_plant_health_crosses_the_channel_and_ages() -> None:
+    """A simulated plant says nothing (None); a plant with drives publishes its state, the
+    heartbeat age (grown by the time since it was written when read) and the bus load."""
+    channel = StateChannel(frame_capacity=16)
+    assert channel.plant_health() is None
+    channel.write_plant(PlantHealth("hip: FAULT, knee: OPERATION ENABLED", 12.0, 16.1))
+    time.sleep(0.05)
+    read = channel.plant_health()
+    assert read is not None
+    assert read.drive_state == "hip: FAULT, knee: OPERATION ENABLED"
+    assert read.bus_load_pct == pytest.approx(16.1)
+    assert read.heartbeat_age_ms is not None and 12.0 + 40.0 < read.heartbeat_age_ms < 2000.0
+    channel.write_plant(PlantHealth(None, None, None))
+    assert channel.plant_health() == PlantHealth(None, None, None)
 
 
 def test_the_latest_swing_frame_is_found_behind_a_stance() -> None:

@@ -7,8 +7,8 @@ device is wired to (:mod:`backend.fleet`). The press goes to the peer's own e-st
 signed with the key the servers share and valid for :data:`TOKEN_S` (a button's press has no
 token of its own; the e-stop routes check the signature only). The request carries
 :data:`FORWARDED_HEADER`, naming the sender, and a server does not forward a press that
-came so (no echo between peers). Each peer gets at most ``Settings.peer_timeout_s``; the
-requests run on threads of their own, never the web server's.
+came so (no echo between peers). Each peer gets at most ``Settings.peer_timeout_s`` (and
+:data:`GRACE_S`); the requests run on threads of their own, never the web server's.
 """
 
 from __future__ import annotations
@@ -28,6 +28,8 @@ from backend.security import Principal, issue_token
 
 LOG = logging.getLogger(__name__)
 FORWARDED_HEADER = "X-Exotutor-Forwarded-By"
+GRACE_S = 0.25
+"""Beyond the peer timeout, how long a reply waits for a peer's answer that is on its way."""
 TOKEN_S = 60.0
 """Lifetime of the token a forwarded press carries."""
 _SENDERS = ThreadPoolExecutor(max_workers=8, thread_name_prefix="estop-forward")
@@ -92,12 +94,16 @@ async def forward(
         return {}
     token = press_token(secret, principal)
     loop = asyncio.get_running_loop()
-    replies = await asyncio.gather(
-        *(
-            loop.run_in_executor(_SENDERS, send, p, path, token, fleet.name, fleet.timeout_s)
-            for p in peers
-        )
-    )
+
+    async def one(peer: Peer) -> dict[str, Any]:
+        sent = loop.run_in_executor(_SENDERS, send, peer, path, token, fleet.name, fleet.timeout_s)
+        try:  # a peer answering byte by byte holds its thread, never the reply
+            return await asyncio.wait_for(sent, fleet.timeout_s + GRACE_S)
+        except TimeoutError:
+            limit = fleet.timeout_s + GRACE_S
+            return {"reached": False, "url": peer.url, "error": f"no answer within {limit:g} s"}
+
+    replies = await asyncio.gather(*(one(p) for p in peers))
     out = {}
     for peer, reply in zip(peers, replies, strict=True):
         age = fleet.age_s(peer)

@@ -6,6 +6,8 @@ Both are real ``exotutor serve`` processes on one real PostgreSQL, sharing the s
 
 from __future__ import annotations
 
+import asyncio
+import socket
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -13,8 +15,9 @@ from pathlib import Path
 import httpx
 import pytest
 
-from backend.estop_forward import send
+from backend.estop_forward import forward, not_reached, send
 from backend.fleet import Fleet, Peer
+from backend.security import Principal
 from backend.settings import Settings
 from sessions.db import Database, open_database
 from sessions.repository import audit_log
@@ -206,3 +209,22 @@ def test_each_server_knows_its_peers_and_their_devices(store: Database) -> None:
     finally:
         for fleet in (one, two, renamed):
             fleet.close()
+
+
+def test_a_peer_that_never_answers_is_named_within_the_timeout(store: Database) -> None:
+    """A peer whose port accepts and then says nothing (a hung server) holds the reply no
+    longer than the peer timeout: it is named as not reached."""
+    fleet = Fleet(Settings(server_name="ward-2", port=8002, peer_timeout_s=0.3), store)
+    with socket.socket() as silent:
+        silent.bind(("127.0.0.1", 0))
+        silent.listen()
+        peer = Peer("ward-9", f"http://127.0.0.1:{silent.getsockname()[1]}")
+        started = time.monotonic()
+        out = asyncio.run(
+            forward(fleet, [peer], "/api/estop", KEY, Principal(1, "fleet-thera", "therapist"))
+        )
+        took = time.monotonic() - started
+    assert took < 0.3 + 0.25 + 0.3
+    assert not_reached(out) == ["ward-9"]
+    assert out["ward-9"]["reached"] is False and out["ward-9"]["heartbeat_age_s"] is None
+    assert "0.3" in out["ward-9"]["error"] or "0.55" in out["ward-9"]["error"]

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from dataclasses import dataclass
 from datetime import datetime
 
@@ -30,6 +31,9 @@ from sessions.servers import beat, list_servers, register_server
 LOG = logging.getLogger(__name__)
 HEARTBEAT_S = 5.0
 """How often a server writes its heartbeat and re-reads its peers."""
+REREAD_S = 1.0
+"""A device naming a server not among the peers re-reads them at most this often (a list
+of many sessions reads them once)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,6 +64,7 @@ class Fleet:
         self.timeout_s = settings.peer_timeout_s
         self.database = database
         self._peers: dict[str, Peer] = {}
+        self._read_at = -REREAD_S  # time.monotonic() of the last read of the peers
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="fleet-heartbeat", daemon=True)
@@ -100,21 +105,22 @@ class Fleet:
             }
         with self._lock:
             self._peers = peers
+            self._read_at = time.monotonic()
 
     def peers(self) -> list[Peer]:
         """The other servers, as last read (no database)."""
         with self._lock:
             return sorted(self._peers.values(), key=lambda p: p.name)
 
-    def owner(self, owner_host: str | None, *, read: bool = True) -> Peer | None:
+    def owner(self, owner_host: str | None) -> Peer | None:
         """The other server a device with this ``owner_host`` is wired to; None where it is
         this one's (or any server's). A name not among the cached peers is looked up in the
-        store where ``read`` (never on the event loop: the e-stop passes False)."""
+        store (so never call this on the event loop)."""
         if owner_host is None or owner_host == self.name:
             return None
         with self._lock:
             peer = self._peers.get(owner_host)
-        if peer is None and read:
+        if peer is None and time.monotonic() - self._read_at >= REREAD_S:
             try:  # a server that registered since the last beat
                 self.refresh()
             except Exception as err:

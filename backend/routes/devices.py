@@ -16,6 +16,7 @@ from fastapi import APIRouter, Depends, Request
 from backend.deps import Manager, ReadDB, Scoped, SignedUser, Therapist, VisibleDevice
 from backend.devices import device_row
 from backend.estop_forward import FORWARDED_HEADER, forward, not_reached
+from backend.fleet import Peer
 from backend.schemas import DeviceHealthOut, DeviceOut, EStopOut
 from sessions.devices import list_devices, live_session_on
 from sessions.models import Device
@@ -23,15 +24,17 @@ from sessions.models import Device
 router = APIRouter(prefix="/api", tags=["devices"])
 
 
-def _device_name(device_id: VisibleDevice, db: ReadDB) -> tuple[int, str, str | None]:
+def _device_name(
+    device_id: VisibleDevice, db: ReadDB, manager: Manager
+) -> tuple[int, str, Peer | None]:
     device = db.get(Device, device_id)
     assert device is not None  # VisibleDevice checked it
-    return device.id, device.name, device.owner_host
+    return device.id, device.name, manager.fleet.owner(device.owner_host)
 
 
-DeviceName = Annotated[tuple[int, str, str | None], Depends(_device_name)]
-"""The id, name and owner of the device in the path (read in the thread pool, never on the
-event loop)."""
+DeviceName = Annotated[tuple[int, str, Peer | None], Depends(_device_name)]
+"""The id and name of the device in the path and the other server it is wired to, if any
+(read in the thread pool, never on the event loop)."""
 
 
 @router.get("/devices", response_model=list[DeviceOut])
@@ -110,11 +113,10 @@ async def device_estop(
 
     A device wired to another server of the database: what runs of it here stops first (as
     a rule nothing), then the press is sent on to that server (``servers``, ``not_reached``)."""
-    device_id, name, owner_host = device
+    device_id, name, owner = device
     ids = manager.admission.sessions_on(name)
     origin = request.headers.get(FORWARDED_HEADER)
     pressed = await manager.estop.press_sessions(principal, ids, f"device {name}", origin)
-    owner = manager.fleet.owner(owner_host, read=False)  # the event loop: no database
     servers = {}
     if owner is not None and origin is None:
         path = f"/api/devices/{device_id}/estop"

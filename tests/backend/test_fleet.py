@@ -10,6 +10,7 @@ import asyncio
 import socket
 import time
 from collections.abc import Iterator
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import httpx
@@ -21,6 +22,7 @@ from backend.security import Principal
 from backend.settings import Settings
 from sessions.db import Database, open_database
 from sessions.repository import audit_log
+from sessions.servers import beat, list_servers, register_server
 from tests.backend.conftest import (
     LiveServer,
     new_patient,
@@ -228,3 +230,31 @@ def test_a_peer_that_never_answers_is_named_within_the_timeout(store: Database) 
     assert not_reached(out) == ["ward-9"]
     assert out["ward-9"]["reached"] is False and out["ward-9"]["heartbeat_age_s"] is None
     assert "0.3" in out["ward-9"]["error"] or "0.55" in out["ward-9"]["error"]
+
+
+def test_a_heartbeat_moves_and_a_lost_row_comes_back(store: Database) -> None:
+    """``beat`` moves the server's heartbeat on, and registers it again if its row went
+    missing (an admin's clean-up); a restart takes its row over with the new URL."""
+    early = datetime(2026, 12, 24, 1, 0, tzinfo=UTC)
+    with store.transaction() as db:
+        register_server(db, "ward-1", "http://a:1", early)
+    with store.transaction() as db:
+        beat(db, "ward-1", "http://a:1", early + timedelta(seconds=5))
+        beat(db, "ward-3", "http://c:3", early + timedelta(seconds=5))
+    with store.session() as db:
+        (one,) = [s for s in list_servers(db) if s.name == "ward-1"]
+        assert (one.started_at, one.heartbeat_at) == (early, early + timedelta(seconds=5))
+    with store.transaction() as db:
+        register_server(db, "ward-1", "http://a:2", early + timedelta(seconds=9))
+    with store.session() as db:
+        rows = {s.name: (s.url, s.started_at, s.heartbeat_at) for s in list_servers(db)}
+    assert rows["ward-1"] == (
+        "http://a:2",
+        early + timedelta(seconds=9),
+        early + timedelta(seconds=9),
+    )
+    assert rows["ward-3"] == (
+        "http://c:3",
+        early + timedelta(seconds=5),
+        early + timedelta(seconds=5),
+    )

@@ -42,7 +42,7 @@ from backend.devices import device_settings, ensure_default_device
 from backend.errors import ConflictError
 from backend.estop import AuditWriter, EStopLatch, EStopService
 from backend.estop_forward import forward_in_background
-from backend.fleet import Fleet
+from backend.fleet import Fleet, Peer
 from backend.limits import InstallationLimits
 from backend.live_changes import LiveChanges, active_joints, command_loop
 from backend.plans import check_request, plan_for, scenario_document
@@ -258,10 +258,14 @@ class SessionManager:
         with self._lock:
             return sorted(self._runtimes)
 
-    def require_session(self, session_id: int) -> None:
-        """Raises NotFoundError for an unknown session id."""
-        with self.database.transaction() as db:
-            get_session(db, session_id)
+    def require_session(self, session_id: int) -> Peer | None:
+        """The other server the session runs on (None: this one).
+
+        Raises:
+            NotFoundError: an unknown session id.
+        """
+        with self.database.session() as db:
+            return self.fleet.session_owner(get_session(db, session_id))
 
     def viewed_session(self) -> int | None:
         """The session the 3D view shows: the most recently started one still running."""

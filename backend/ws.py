@@ -413,11 +413,12 @@ async def telemetry(ws: WebSocket, session_id: int) -> None:
     runtime = manager.runtime(session_id)
     if runtime is None:
         try:
-            await asyncio.to_thread(manager.require_session, session_id)
+            owner = await asyncio.to_thread(manager.require_session, session_id)
         except ExotutorError:
             await ws.close(code=4404, reason=f"session {session_id} does not exist")
             return
-        await ws.close(code=4409, reason=f"session {session_id} is not running")
+        where = "is not running" if owner is None else f"runs on server {owner.name} {owner.url}"
+        await ws.close(code=4409, reason=f"session {session_id} {where}"[:120])
         return
     app.state.read_log.read(principal.username, "telemetry socket", session_id)
     conn = _Connection(ws, manager, runtime, principal, rate_hz, batch, fmt == "msgpack")

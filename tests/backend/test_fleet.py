@@ -15,6 +15,7 @@ from pathlib import Path
 
 import httpx
 import pytest
+from websockets.exceptions import ConnectionClosed
 
 from backend.estop_forward import forward, not_reached, send
 from backend.fleet import Fleet, Peer
@@ -32,6 +33,7 @@ from tests.backend.conftest import (
     start_server,
     stop_server,
 )
+from tests.backend.wsclient import open_socket, telemetry_url
 from tests.postgres import PostgresServer
 
 KEY = "a-key-both-servers-share-0123456789"
@@ -92,6 +94,11 @@ def test_two_servers_share_one_postgresql(wards: tuple[LiveServer, LiveServer]) 
     assert (seen["read_only"], seen["server"], seen["server_url"]) == (True, "ward-1", one.base_url)
     assert seen["live"] is None
     assert sid in [s["id"] for s in api2.get("/api/sessions", params={"state": "live"}).json()]
+    url = telemetry_url(two, sid, two.token("fleet-thera"))
+    with open_socket(url) as ws, pytest.raises(ConnectionClosed) as closed:
+        ws.recv(timeout=10)
+    assert closed.value.rcvd is not None and closed.value.rcvd.code == 4409
+    assert f"runs on server ward-1 {one.base_url}" in closed.value.rcvd.reason
     here = api1.get(f"/api/sessions/{sid}").json()
     assert (here["read_only"], here["server"]) == (False, "ward-1")
     # and refuses what needs the loop, naming the server that has it

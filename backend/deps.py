@@ -23,6 +23,7 @@ from backend.scope import Scope, scope_of, visible_device, visible_patient, visi
 from backend.security import Principal, current_principal, require, signed_principal
 from backend.settings import Settings
 from sessions.db import Database
+from sessions.repository import get_session
 
 
 # ``async``: a plain ``def`` dependency runs on FastAPI's worker threads, and the e-stop, which
@@ -109,6 +110,17 @@ VisibleDevice = Annotated[int, Depends(_visible_device)]
 """A device's id in the path, of one of the caller's sites (404 otherwise, as unknown)."""
 VisibleSession = Annotated[int, Depends(_visible_session)]
 """A session's id in the path, of a patient the caller may see (404 otherwise, as unknown)."""
+
+
+def _here_session(session_id: VisibleSession, database: Store, manager: Manager) -> int:
+    with database.session() as db:
+        manager.fleet.require_here(get_session(db, session_id))
+    return session_id
+
+
+HereSession = Annotated[int, Depends(_here_session)]
+"""A visible session (:data:`VisibleSession`) that runs on this server: 409 naming the
+server its device is wired to otherwise (its loop is there, not here)."""
 VisiblePatient = Annotated[int, Depends(_visible_patient)]
 """A patient's id in the path, of one of the caller's sites (404 otherwise, as unknown)."""
 

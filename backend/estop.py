@@ -45,6 +45,7 @@ import queue
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -319,6 +320,15 @@ class EStopFirst:
         await self.app(scope, receive, send)
 
 
+def _press_details(sessions: list[int], via: str, origin: str | None) -> dict[str, Any]:
+    """A press's audit details: the sessions reached, who set the words, and the server
+    that sent it on (``forwarded_by``), if one did."""
+    details: dict[str, Any] = {"sessions": sessions, "via": via}
+    if origin is not None:
+        details["forwarded_by"] = origin
+    return details
+
+
 class EStopService:
     """The global e-stop: press it, reset it, and the loops it reaches.
 
@@ -346,6 +356,9 @@ class EStopService:
         # no thread until the first write; one writer keeps the latch's writes in order
         self._writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="estop-latch")
         self.listener: EStopListener | None = None
+        self.on_heard: Callable[[str], None] | None = None
+        """Told the presser's name after a press from the button or the door (the manager
+        sends it on to the other servers of the database)."""
 
     @property
     def latched(self) -> bool:
@@ -462,14 +475,17 @@ class EStopService:
                 LOG.error("e-stop listener: press not sent (%s): the server acts itself", err)
         return SentPress(by, received_ns, future)
 
-    async def press(self, principal: Principal, sent: SentPress | None = None) -> EStopPress:
+    async def press(
+        self, principal: Principal, sent: SentPress | None = None, origin: str | None = None
+    ) -> EStopPress:
         """Latch the e-stop: every attached loop's word is set (zero torque from its next
         tick), then the latch is made durable, waiting at most ``reply_wait_s``.
 
         With the listener, the first thing done is one message to it (it sets the words),
         or it was done already (``sent``: :meth:`send_press`, by :class:`EStopFirst` or the
         socket); without, the words are set here, on the event loop. Either way no database
-        and no worker thread stand between the press and the loops.
+        and no worker thread stand between the press and the loops. ``origin``: the server
+        that sent the press on (:mod:`backend.estop_forward`), recorded in its audit row.
         """
         if sent is None or sent.by != principal.username:
             sent = self.send_press(principal.username)
@@ -488,7 +504,7 @@ class EStopService:
             self.latch.mark(True, principal.username)
         sessions = sorted(generations)
         self.audit.submit(
-            principal.username, "estop", "all sessions", {"sessions": sessions, "via": via}
+            principal.username, "estop", "all sessions", _press_details(sessions, via, origin)
         )
         (ticks, acknowledged), durable = await asyncio.gather(
             self._acknowledged(generations), self._persist(self.reply_wait_s, principal.username)
@@ -506,7 +522,11 @@ class EStopService:
         )
 
     async def press_sessions(
-        self, principal: Principal, session_ids: list[int], subject: str
+        self,
+        principal: Principal,
+        session_ids: list[int],
+        subject: str,
+        origin: str | None = None,
     ) -> EStopPress:
         """One device's e-stop: only ``session_ids``' words are set (zero torque from their
         next tick), through the listener as a global press is; the latch is not touched, so
@@ -531,7 +551,9 @@ class EStopService:
             generations = {int(k): int(v) for k, v in reply["generations"].items()}
             received_ns, set_ns = int(reply["received_ns"]), int(reply["set_ns"])
         sessions = sorted(generations)
-        self.audit.submit(principal.username, "estop", subject, {"sessions": sessions, "via": via})
+        self.audit.submit(
+            principal.username, "estop", subject, _press_details(sessions, via, origin)
+        )
         ticks, acknowledged = await self._acknowledged(generations)
         return EStopPress(
             sessions,
@@ -620,6 +642,8 @@ class EStopService:
 
         with contextlib.suppress(RuntimeError):  # shut down: close() waited for the writes
             self._writer.submit(write)
+        if self.on_heard is not None:
+            self.on_heard(by)
 
     async def _persist(self, wait_s: float | None, by: str) -> bool:
         """Make the latch durable (fsync) on the writer's thread: neither the event loop nor

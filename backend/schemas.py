@@ -156,9 +156,10 @@ class DeviceOut(BaseModel):
 class DeviceHealthOut(BaseModel):
     """What the server knows of a device now: its live session's loop and the last stop.
 
-    ``drive_state``, ``heartbeat_age_ms`` and ``bus_load_pct`` are None where the plant does
-    not report them to the server (the simulator has no drive; the CAN loop keeps them in
-    its own process)."""
+    ``drive_state`` (CiA 402 power state), ``heartbeat_age_ms`` (the oldest drive's last
+    heartbeat) and ``bus_load_pct`` (the loop's traffic at its measured tick rate) come from
+    the loop process of the device's live CAN session, published five times a second; None
+    for a simulated device or one with no live session."""
 
     device: str
     plant: str
@@ -329,6 +330,15 @@ class SessionOut(BaseModel):
     recorded_frames: int
     dropped_frames: int
     live: LiveStatus | None = None
+    server: str | None = None
+    """The server the session runs on: its device's (``owner_host``), else this one."""
+    server_url: str | None = None
+    read_only: bool = False
+    """True: another server runs it (its device is wired there); this one shows it from the
+    store, and its start, pause, resume, stop and live changes answer 409 naming that server."""
+    figures: dict[str, Any] | None = None
+    """The bedside figures as the recorder last stored them (steps, walking time, cadence,
+    distance …; every server reads them, ``live.figures`` is the running server's own)."""
 
 
 class WeightsIn(_Body):
@@ -382,6 +392,17 @@ class EStopOut(BaseModel):
     via: str | None = Field(
         default=None,
         description="Who set the words: 'listener' (the e-stop listener process) or 'server'.",
+    )
+    servers: dict[str, dict[str, Any]] = Field(
+        default_factory=dict,
+        description="Per other server of the database the press was sent on to (after this "
+        "server's own loops stopped): reached (true/false), url, and its sessions, ticks and "
+        "acknowledged, or the error that kept it from being reached, and heartbeat_age_s.",
+    )
+    not_reached: list[str] = Field(
+        default_factory=list,
+        description="The servers the press was sent on to that did not take it (named, never "
+        "silently: their sessions may still be assisting).",
     )
     generations: dict[str, int] = Field(
         default_factory=dict,

@@ -11,36 +11,44 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends
+from fastapi import APIRouter, Depends, Request
 
 from backend.deps import Manager, ReadDB, Scoped, SignedUser, Therapist, VisibleDevice
 from backend.devices import device_row
+from backend.estop_forward import FORWARDED_HEADER, forward, not_reached
+from backend.fleet import Peer
 from backend.schemas import DeviceHealthOut, DeviceOut, EStopOut
-from sessions.devices import list_devices
+from sessions.devices import list_devices, live_session_on
 from sessions.models import Device
 
 router = APIRouter(prefix="/api", tags=["devices"])
 
 
-def _device_name(device_id: VisibleDevice, db: ReadDB) -> str:
+def _device_name(
+    device_id: VisibleDevice, db: ReadDB, manager: Manager
+) -> tuple[int, str, Peer | None]:
     device = db.get(Device, device_id)
     assert device is not None  # VisibleDevice checked it
-    return device.name
+    return device.id, device.name, manager.fleet.owner(device.owner_host)
 
 
-DeviceName = Annotated[str, Depends(_device_name)]
-"""The name of the device in the path (read in the thread pool, never on the event loop)."""
+DeviceName = Annotated[tuple[int, str, Peer | None], Depends(_device_name)]
+"""The id and name of the device in the path and the other server it is wired to, if any
+(read in the thread pool, never on the event loop)."""
 
 
 @router.get("/devices", response_model=list[DeviceOut])
 def get_devices(_: Therapist, scope: Scoped, db: ReadDB, manager: Manager) -> list[DeviceOut]:
     """The devices of the caller's sites (every one for the global admin), each with its live
-    session."""
+    session (a device another server of the database runs: as that server stored it)."""
     sites = None if scope.sites is None else sorted(scope.sites)
-    return [
-        DeviceOut(**device_row(d), session=manager.admission.holder(d.name))
-        for d in list_devices(db, sites)
-    ]
+    out = []
+    for d in list_devices(db, sites):
+        session = manager.admission.holder(d.name)
+        if session is None and manager.fleet.owner(d.owner_host) is not None:
+            session = live_session_on(db, d.id)
+        out.append(DeviceOut(**device_row(d), session=session))
+    return out
 
 
 @router.get("/devices/{device_id}/health", response_model=DeviceHealthOut)
@@ -54,6 +62,14 @@ def device_health(
     assert device is not None  # VisibleDevice checked it
     session = manager.admission.holder(device.name)
     live = manager.live(session) if session is not None else None
+    owner = manager.fleet.owner(device.owner_host)
+    if live is None and owner is not None:
+        return DeviceHealthOut(
+            device=device.name,
+            plant=device.plant,
+            ok=True,
+            message=f"wired to server {owner.described()}: its health is known there",
+        )
     if live is None:
         return DeviceHealthOut(
             device=device.name,
@@ -63,6 +79,9 @@ def device_health(
             + ("" if device.plant == "sim" else " (exotutor devices check NAME tests its drives)"),
         )
     stopped = live.safety_state in ("stopped", "estop")
+    assert session is not None  # live is None without one
+    runtime = manager.runtime(session)
+    plant = runtime.plant_health() if runtime is not None else None
     return DeviceHealthOut(
         device=device.name,
         plant=device.plant,
@@ -70,6 +89,13 @@ def device_health(
         session=session,
         run_state=live.run_state,
         safety_state=live.safety_state,
+        drive_state=plant.drive_state if plant is not None else None,
+        heartbeat_age_ms=None
+        if plant is None or plant.heartbeat_age_ms is None
+        else round(plant.heartbeat_age_ms, 1),
+        bus_load_pct=None
+        if plant is None or plant.bus_load_pct is None
+        else round(plant.bus_load_pct, 2),
         last_fault=live.stop,
         message=(live.stop or {}).get("message", "stopped")
         if stopped
@@ -78,13 +104,27 @@ def device_health(
 
 
 @router.post("/devices/{device_id}/estop", response_model=EStopOut)
-async def device_estop(name: DeviceName, principal: SignedUser, manager: Manager) -> EStopOut:
+async def device_estop(
+    device: DeviceName, principal: SignedUser, manager: Manager, request: Request
+) -> EStopOut:
     """Zero torque on this device's live session (every one, on a shared simulator) from its
     next tick, every other device running on; it holds until ``POST /api/estop/reset`` and
-    the session's Resume. One audit row."""
+    the session's Resume. One audit row.
+
+    A device wired to another server of the database: what runs of it here stops first (as
+    a rule nothing), then the press is sent on to that server (``servers``, ``not_reached``)."""
+    device_id, name, owner = device
     ids = manager.admission.sessions_on(name)
-    pressed = await manager.estop.press_sessions(principal, ids, f"device {name}")
+    origin = request.headers.get(FORWARDED_HEADER)
+    pressed = await manager.estop.press_sessions(principal, ids, f"device {name}", origin)
+    servers = {}
+    if owner is not None and origin is None:
+        path = f"/api/devices/{device_id}/estop"
+        key = str(request.app.state.secret_key)
+        servers = await forward(manager.fleet, [owner], path, key, principal)
     return EStopOut(
+        servers=servers,
+        not_reached=not_reached(servers),
         latched=pressed.latch.latched,
         sessions=pressed.sessions,
         ticks=pressed.ticks,

@@ -49,7 +49,7 @@ from controller.runtime.commands import (
 from controller.runtime.loop import RealTimeLoop, make_estimator_stage
 from controller.runtime.orphan import SPAWN
 from controller.runtime.plant import make_plant
-from controller.runtime.realtime import lock_memory, pin_to_cpu
+from controller.runtime.realtime import PLANNER_RT_PRIORITY, lock_memory, pin_to_cpu
 from controller.runtime.safety import SafetyLimits
 from controller.runtime.safety_block import SafetyBlock
 from controller.runtime.spool import SpoolWriter
@@ -209,7 +209,10 @@ def _open_spool(config: LoopConfig) -> SpoolWriter | None:
 
 
 def set_realtime_priority(priority: int) -> bool:
-    """Put this process's thread (and the threads it starts later) under SCHED_FIFO.
+    """Put the calling thread (and the threads it starts later) under SCHED_FIFO at
+    ``priority``, and the process's other threads, already started (the step planner, the
+    spool's sync, the parent watch), at :data:`PLANNER_RT_PRIORITY`: below the loop and the
+    drive emulator, above the rest of the machine (:func:`lower_this_thread`).
 
     Returns False (and logs why) where the system does not allow it.
     """
@@ -218,6 +221,12 @@ def set_realtime_priority(priority: int) -> bool:
     except (AttributeError, PermissionError, OSError) as err:
         LOG.warning("SCHED_FIFO priority %d not available: %s", priority, err)
         return False
+    me = threading.get_native_id()
+    with contextlib.suppress(OSError):
+        for tid in (int(t) for t in os.listdir("/proc/self/task")):
+            if tid != me:
+                with contextlib.suppress(OSError):
+                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(PLANNER_RT_PRIORITY))
     return True
 
 
@@ -493,15 +502,14 @@ def _serve(
         pin_to_cpu(config.loop_cpu)
     spool: SpoolWriter | None = None
     try:
-        # The warm-up (seconds of imports and compiled kernels) runs at the normal priority:
-        # under SCHED_FIFO it would hold a CPU that another device's running loop and drive
-        # need, and on two cores starve their heartbeats. The priority comes before the build,
-        # so the threads the loop starts inherit it.
+        # Everything before the first tick (seconds of imports and compiled kernels, the
+        # spool, the bus bring-up, a full collection) runs at the normal priority: under
+        # SCHED_FIFO it held a CPU for 100+ ms, and on two cores another device's drive
+        # emulator (FIFO 40, below every loop) then had no CPU to answer its own loop, whose
+        # measurements went stale and whose drive lost the host's heartbeat.
         LOG.info("loop warm-up took %.2f s", warm_up(config))
         if config.warm_live_changes:
             LOG.info("live-change warm-up took %.2f s", warm_up_live_changes(config))
-        if config.realtime_priority is not None:
-            set_realtime_priority(config.realtime_priority)
         spool = _open_spool(config)
         loop = config.build(
             channel,
@@ -517,6 +525,8 @@ def _serve(
     if config.lock_memory:
         lock_memory()
     gc.collect()  # the warm-up's garbage, before the session's heap is frozen
+    if config.realtime_priority is not None:
+        set_realtime_priority(config.realtime_priority)
     server = _Server(loop, conn, channel, config.max_ticks)
     channel.write_status(loop.status())
     conn.send(CommandReply(True, "ready", loop.status()))

@@ -146,9 +146,10 @@ def test_two_devices_run_at_once_and_each_e_stop_is_its_own(
     two_devices: LiveServer, pair: tuple[str, str]
 ) -> None:
     """Two emulated exoskeletons (each its own loop process, emulated drives and bus), and two
-    simulated ones. (Emulated loops once starved each other's drive heartbeats on two cores:
-    a loop warmed up under SCHED_FIFO, holding a CPU for seconds; it now warms up at the
-    normal priority.)"""
+    simulated ones. (Emulated loops once stopped each other on two cores: a loop's start,
+    under SCHED_FIFO, held a CPU for 100+ ms, and the running device's drive emulator, below
+    every loop, had none left to answer its own loop; a loop now starts at the normal
+    priority and takes SCHED_FIFO just before its first tick.)"""
     api = two_devices.client("thera")
     devices = _devices(api)
     assert {"sim-1", "sim-2"} <= set(devices) and "sim-b" not in devices, "its own site only"
@@ -172,7 +173,7 @@ def test_two_devices_run_at_once_and_each_e_stop_is_its_own(
         tick = _live(api, one)["tick"]
         time.sleep(0.5)
         still = _live(api, one)
-        assert still["safety_state"] in ("ok", "warning"), str(still.get("stop"))
+        assert still["safety_state"] in ("ok", "warning"), still.get("stop")
         assert still["run_state"] == "running" and still["tick"] > tick
         assert still["assistance_scale"] > 0.0
         acks = api.get("/api/estop").json()["acknowledged"]

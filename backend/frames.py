@@ -2,7 +2,7 @@
 
 A frame (JSON form)::
 
-    {"t": s, "sent_at": unix s, "tick": n, "step": n, "phase_pct": float,
+    {"t": s, "sent_at": unix s, "tick": n, "loop_tick": n, "step": n, "phase_pct": float,
      "gait_phase": "stance"|"swing", "run_state": str,
      "safety": {"state": "ok"|"warning"|"stopped"|"estop", "events": [str, ...],
                 "event_details": [{"kind", "priority", "joint", "value", "limit", "t_s",
@@ -16,6 +16,11 @@ A frame (JSON form)::
                  "assistance_pct", "t_s"},
      "joints": {"knee": {"q_deg", "q_ref_deg", "tau_robot_nm", "tau_user_est_nm",
                          "k_robot_nm_per_rad", "k_user_est_nm_per_rad", "k_driver"}, ...}}
+
+``tick`` is the row's tick within its step; ``loop_tick`` is the loop's tick count of the status
+the frame's ``run_state``, ``safety`` and ``assistance_scale`` were read from (the same counter
+as ``live.tick`` in ``GET /api/sessions/{id}`` and the e-stop reply's acknowledged ``tick``): a
+screen orders its safety badge by it, so an older message never overwrites a newer state.
 
 ``k_driver`` is the cost term that moved the joint's stiffness at this tick and which way
 (:data:`controller.runtime.telemetry.DRIVER_CODES`: the sign is the direction, 1 the tracking
@@ -87,6 +92,8 @@ class FrameContext:
     """Latest per-step estimate of the patient's stiffness, (3, 2): joint x sub-phase."""
     run_state: str = "running"
     safety_state: str = "ok"
+    loop_tick: int = 0
+    """The loop's tick count of the status ``run_state`` and ``safety_state`` come from."""
     assistance_scale: float = 1.0
     events: list[str] = field(default_factory=list)
     event_details: list[dict[str, Any]] = field(default_factory=list)
@@ -206,6 +213,7 @@ def frame_json(row: NDArray[np.floating], ctx: FrameContext, sent_at: float) -> 
         "t": _number(row[_T], 4),
         "sent_at": sent_at,
         "tick": int(row[_TICK]),
+        "loop_tick": ctx.loop_tick,
         "step": int(row[_STEP]),
         "phase_pct": _number(100.0 * row[_PHASE], 2),
         "gait_phase": "stance" if stance else "swing",

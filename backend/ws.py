@@ -148,6 +148,7 @@ class _Connection:
         ctx.error_tolerance_rad = math.radians(float(params.get("error_tolerance_deg", 5.0) or 0.0))
         ctx.run_state = status.run_state
         ctx.safety_state = status.safety_state
+        ctx.loop_tick = status.tick
         ctx.assistance_scale = status.assistance_scale
         ctx.k_user_est_nm_per_rad = rt.k_user_est_nm_per_rad
         ctx.events = [m for n, m in list(rt.recent_events) if n > self.event_seen]

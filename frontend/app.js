@@ -857,6 +857,7 @@ function onSocketReply(reply, request) {
   if (request?.type === "set_weights") {
     showWeightsReply(reply.type === "ack", reply.type === "ack" ? reply : reply.detail);
   } else if (request?.type === "estop") {
+    if (reply.type === "ack") noteEstopAck(reply);
     if (reply.type === "error") message(`E-stop on the live socket refused: ${formatDetailShort(reply.detail)}`, { sticky: true });
   } else if (reply.type === "error") {
     message(`Server: ${formatDetailShort(reply.detail)}`, { sticky: true });
@@ -983,6 +984,7 @@ async function estop() {
   try {
     const reply = (await pressAtTheDoor()) ?? (await api.post("/estop"));
     setLatched(reply.latched, reply.durable);
+    noteEstopAck(reply);
     if (reply.via === "direct") setTimeout(() => refreshEstop().catch(() => {}), 500);
     const ids = Array.isArray(reply.sessions) && reply.sessions.length ? ` (sessions ${reply.sessions.join(", ")})` : "";
     message(`E-STOP latched${ids}. Reset it before starting again.`, { sticky: true });
@@ -1016,6 +1018,16 @@ async function pressAtTheDoor() {
   } catch {
     return null;
   }
+}
+
+/**
+ * An e-stop reply (the door's, REST's or the socket's ack) names the tick at which the shown
+ * session's loop acted on the press: the badge says "estop" from it, and nothing older may
+ * undo that (js/safetyclock.js).
+ */
+function noteEstopAck(reply) {
+  const id = state.session?.id;
+  if (id != null) live.noteEstop(reply?.acknowledged?.[String(id)]);
 }
 
 function noteEstop(reply) {

@@ -7,13 +7,17 @@
 // `STALE_MS` the badge is greyed out and falls back to the state the REST poll reports, so a
 // frozen stream never shows a reassuring "ok". The safety supervisor reports "warning" for
 // the ticks a limit acted, often one frame at a time: the badge holds a state for `HOLD_MS`
-// unless a worse one comes, so a warning is seen instead of flickering by in 20 ms.
+// unless a worse one comes, so a warning is seen instead of flickering by in 20 ms. Every
+// badge change is ordered by the loop's tick count (safetyclock.js): a frame, a poll reply or
+// the e-stop's reply older than the state shown is not allowed to change it, so a late "ok"
+// never undoes a stop.
 
 import { byTestId, fillSelect, el } from "./dom.js";
 import { MISSING, formatNumber } from "./format.js";
 import { eventSentence, linkLossMode, linkLossWords, vocabulary } from "./vocabulary.js";
 import { Bedside } from "./bedside.js";
 import { ChartGroup, LiveChart, WINDOW_S } from "./livechart.js";
+import { SafetyClock } from "./safetyclock.js";
 
 export const STALE_MS = 1500;
 export const HOLD_MS = 1000;
@@ -147,6 +151,8 @@ export class LivePanel {
     this.lastSafety = null;
     this.runState = null;
     this.held = { state: null, until: 0 };
+    /** the loop tick of the newest safety state shown: nothing older may change the badge */
+    this.clock = new SafetyClock();
     this.changed = true;
     this.modeChanged = true;
     this.setBadge(null, true);
@@ -184,13 +190,10 @@ export class LivePanel {
     this.lastFrame = frame;
     this.lastFrameAt = performance.now();
     this.changed = true;
-    const state = frame.safety?.state ?? null;
+    // a frame of a status older than the state shown keeps the badge (its samples still count)
+    const state = this.clock.take(frame.loop_tick) ? (frame.safety?.state ?? null) : this.safety;
     this.safety = state;
-    const now = this.lastFrameAt;
-    const rank = (s) => vocabulary.safetyStates.indexOf(s);
-    if (now >= this.held.until || rank(state) >= rank(this.held.state)) {
-      this.held = { state, until: now + HOLD_MS };
-    }
+    this.hold(state, this.lastFrameAt);
     this.setBadge(this.held.state, false);
     this.logEvents(frame.t, frame.safety?.events);
     this.listDetails(frame.safety?.event_details, frame.sent_at);
@@ -236,6 +239,28 @@ export class LivePanel {
       }
       if (joint === this.jointSelect.value) for (const chart of this.group.charts) chart.push(frame.t, values);
     }
+  }
+
+  /** Hold `state` for HOLD_MS, unless a worse one comes or the hold is over. */
+  hold(state, now) {
+    const rank = (s) => vocabulary.safetyStates.indexOf(s);
+    if (now >= this.held.until || rank(state) >= rank(this.held.state)) {
+      this.held = { state, until: now + HOLD_MS };
+    }
+  }
+
+  /**
+   * The e-stop's reply for this session (`acknowledged[id]`: the tick its loop acted on the
+   * press at, and the value it acted on): "estop" at once, and no message of a status read
+   * before that tick (a poll sent before the press, a frame already on its way) may change
+   * the badge any more.
+   * @param {{tick?: number, estop?: boolean} | null | undefined} ack
+   */
+  noteEstop(ack) {
+    if (!ack || ack.estop !== true || !this.clock.stoppedAt(ack.tick)) return;
+    this.safety = "estop";
+    this.hold("estop", performance.now());
+    this.setBadge(this.held.state, this.stale);
   }
 
   /**
@@ -405,8 +430,10 @@ export class LivePanel {
       this.setText("run-state", "ended");
       this.setBadge(this.badgeState, true);
     } else if (this.stale) {
-      const state = this.fallback?.safety_state ?? this.safety;
-      if (state !== null && state !== undefined) this.setBadge(state, true);
+      // the poll's state, unless it was read before the state shown (a reply overtaken)
+      const live = this.fallback;
+      if (live?.safety_state != null && this.clock.take(live.tick)) this.safety = live.safety_state;
+      if (this.safety !== null && this.safety !== undefined) this.setBadge(this.safety, true);
       if (this.fallback) {
         this.setText("run-state", String(this.fallback.run_state ?? MISSING));
         this.setText("misses", String(this.fallback.misses ?? MISSING));

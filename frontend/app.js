@@ -984,10 +984,10 @@ async function estop() {
   try {
     const reply = (await pressAtTheDoor()) ?? (await api.post("/estop"));
     setLatched(reply.latched, reply.durable);
-    noteEstopAck(reply);
     if (reply.via === "direct") setTimeout(() => refreshEstop().catch(() => {}), 500);
     const ids = Array.isArray(reply.sessions) && reply.sessions.length ? ` (sessions ${reply.sessions.join(", ")})` : "";
     message(`E-STOP latched${ids}. Reset it before starting again.`, { sticky: true });
+    noteEstopAck(reply);
   } catch (err) {
     message(
       `E-STOP NOT CONFIRMED by the server: ${err.message}.` +
@@ -1027,7 +1027,13 @@ async function pressAtTheDoor() {
  */
 function noteEstopAck(reply) {
   const id = state.session?.id;
-  if (id != null) live.noteEstop(reply?.acknowledged?.[String(id)]);
+  if (id == null) return;
+  const ack = reply?.acknowledged?.[String(id)];
+  live.noteEstop(ack);
+  // a loop that acknowledged the press with the word released did not stop: never "latched"
+  if (ack && ack.estop === false) {
+    message(`E-STOP NOT CONFIRMED by session ${id}'s loop (it acted on a released e-stop word at tick ${ack.tick}). Use the hardware emergency stop.`, { sticky: true });
+  }
 }
 
 function noteEstop(reply) {

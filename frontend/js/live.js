@@ -405,14 +405,22 @@ export class LivePanel {
   }
 
   /**
-   * The session's `live` block from the REST poll (used while the stream is stale), and
-   * whether the session has ended: then the readouts say so instead of the last loop state.
+   * The session's `live` block from the REST poll (its readouts are used while the stream is
+   * stale; its safety state whenever its `tick` is newer than the state shown), and whether
+   * the session has ended: then the readouts say so instead of the last loop state.
    */
   setFallback(live, ended = false) {
     this.fallback = live ?? null;
     this.ended = ended;
     this.changed = true;
-    if (!this.stale) this.setBadge(this.held.state, false);
+    // a status newer than the frames shown (a stream that lags behind a backlog, a stop
+    // from another screen or the hardware button) sets the badge; an older one never does
+    const ordered = typeof live?.tick === "number";
+    if (live?.safety_state != null && (ordered ? this.clock.take(live.tick) : this.stale)) {
+      this.safety = live.safety_state;
+      this.hold(this.safety, performance.now());
+    }
+    this.setBadge(this.stale ? this.safety : this.held.state, this.stale);
   }
 
   get stale() {
@@ -430,9 +438,7 @@ export class LivePanel {
       this.setText("run-state", "ended");
       this.setBadge(this.badgeState, true);
     } else if (this.stale) {
-      // the poll's state, unless it was read before the state shown (a reply overtaken)
-      const live = this.fallback;
-      if (live?.safety_state != null && this.clock.take(live.tick)) this.safety = live.safety_state;
+      // the newest state heard (setFallback took the poll's unless it was read before)
       if (this.safety !== null && this.safety !== undefined) this.setBadge(this.safety, true);
       if (this.fallback) {
         this.setText("run-state", String(this.fallback.run_state ?? MISSING));

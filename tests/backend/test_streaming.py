@@ -78,3 +78,41 @@ def test_msgpack_and_a_chosen_rate(live_server: LiveServer) -> None:
     assert min(spacing) >= 0.045, "frames closer than the 20 Hz grid"
     assert abs(sum(spacing) / len(spacing) - 0.05) < 0.01
     assert json.dumps(frames[-1])  # the same frame as the JSON form
+
+
+def test_frames_name_the_loop_tick_of_their_safety_state(live_server: LiveServer) -> None:
+    """A screen orders its badge by ``loop_tick`` (the status's tick count, the counter of
+    ``live.tick`` and of the e-stop's acknowledged tick): on one socket it never goes back,
+    and every frame stamped after the tick at which the loop acknowledged the press says
+    "estop", so a screen may drop anything stamped at or before it."""
+    api = live_server.client("thera")
+    sid = new_session(api, new_patient(api), duration_s=120.0)["id"]
+    start_running(api, sid)
+    frames: list[dict] = []
+
+    def receive(ws, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            frames.extend(frames_of(ws.recv(timeout=5)))
+
+    try:
+        with open_socket(telemetry_url(live_server, sid, live_server.token("thera"))) as ws:
+            receive(ws, 1.0)
+            before = _live(api, sid)
+            pressed = api.post("/api/estop").json()
+            receive(ws, 1.5)
+            after = _live(api, sid)
+    finally:
+        api.post("/api/estop/reset")
+        api.post(f"/api/sessions/{sid}/stop")
+    ack = pressed["acknowledged"][str(sid)]
+    assert ack["estop"] is True, pressed
+    ticks = [f["loop_tick"] for f in frames]
+    assert all(isinstance(t, int) and t > 0 for t in ticks), ticks[:5]
+    assert ticks == sorted(ticks), "loop_tick went back on one socket"
+    assert before["tick"] <= ack["tick"] < after["tick"], (before["tick"], ack, after["tick"])
+    assert after["safety_state"] == "estop"
+    earlier = [f for f in frames if f["loop_tick"] <= ack["tick"]]
+    later = [f for f in frames if f["loop_tick"] > ack["tick"]]
+    assert earlier and {f["safety"]["state"] for f in earlier} <= {"ok", "warning"}, earlier[-1:]
+    assert later and all(f["safety"]["state"] == "estop" for f in later), later[:1]

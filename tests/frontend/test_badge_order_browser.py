@@ -6,7 +6,8 @@ each other's order. The page's own :class:`LivePanel` (``frontend/js/live.js``) 
 hand and in a fixed order, the messages that arrive late in a real run: a frame of an older
 status once its hold is over, a poll reply sent before the stop and answered after a newer
 one while the stream is quiet, a poll and a frame read before the tick at which the loop
-acknowledged the press. Each must leave "estop"; a newer "ok" (after a reset) must still be
+acknowledged the press, a backlog of frames behind a newer poll that says "estop" (a stop
+from the hardware button while the stream lags). Each must leave "estop"; a newer "ok" (after a reset) must still be
 shown, so the panel is not simply frozen. Taken in arrival order (the dashboard before the
 tick ordering), each of the late messages put "ok" back on the badge.
 
@@ -74,6 +75,14 @@ def test_an_older_message_never_brings_ok_back(
             out.newer_ok = badge();
             panel.noteEstop?.({tick: 2004, estop: true, generation: 3});  // that reply, late
             out.late_reply = badge();
+
+            // the stream alive but behind a backlog of frames, a stop from elsewhere (the
+            // hardware button): the poll's newer status sets the badge, the backlog cannot undo it
+            panel.setFallback(poll(2600, "estop"));
+            out.newer_poll = [badge(), panel.badge.classList.contains("badge-stale")];
+            panel.held.until = 0;
+            for (let tick = 2410; tick < 2600; tick += 10) panel.onFrame(frame(tick, "ok"));
+            out.backlog = badge();
             root.remove();
             return out;
         }"""
@@ -85,6 +94,8 @@ def test_an_older_message_never_brings_ok_back(
     assert seen["poll_before_ack"] == "estop", seen
     assert seen["newer_ok"] == "ok", seen
     assert seen["late_reply"] == "ok", seen
+    assert seen["newer_poll"] == ["estop", False], seen
+    assert seen["backlog"] == "estop", seen
 
 
 def test_frames_name_the_loop_tick_of_their_status(

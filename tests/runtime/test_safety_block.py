@@ -170,6 +170,10 @@ def test_a_press_latches_even_when_the_loop_reads_between_the_two_stores(
     assert block.acknowledged_estop is True
     assert all(np.all(f.tau_command_nm == 0.0) for f in frames[acted:])
     assert [e.kind for e in loop.events].count("estop") == 1  # one episode, not two
+    # the state every frame and every poll carry, so the dashboard's badge: a loop that once
+    # acknowledged such a press without latching kept saying "ok" for as long as one waited
+    loop.run(int(2.0 / loop.dt_s))
+    assert loop.status().safety_state == "estop"
     loop.stop()
 
 

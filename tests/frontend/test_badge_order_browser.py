@@ -60,7 +60,7 @@ def test_an_older_message_never_brings_ok_back(
 
             panel.reset();                             // another session: its own ticks
             panel.onFrame(frame(2000, "ok"));
-            panel.noteEstop?.({tick: 2004, estop: true, generation: 3});  // the e-stop's reply
+            panel.noteEstop({tick: 2004, estop: true, generation: 3});  // the e-stop's reply
             out.reply = badge();
             panel.held.until = 0;
             panel.onFrame(frame(2003, "ok"));          // read before the acknowledging tick
@@ -73,7 +73,7 @@ def test_an_older_message_never_brings_ok_back(
             panel.held.until = 0;
             panel.onFrame(frame(2400, "ok"));          // after a reset: newer, shown
             out.newer_ok = badge();
-            panel.noteEstop?.({tick: 2004, estop: true, generation: 3});  // that reply, late
+            panel.noteEstop({tick: 2004, estop: true, generation: 3});  // that reply, late
             out.late_reply = badge();
 
             // the stream alive but behind a backlog of frames, a stop from elsewhere (the

@@ -860,6 +860,7 @@ function onSocketReply(reply, request) {
   if (request?.type === "set_weights") {
     showWeightsReply(reply.type === "ack", reply.type === "ack" ? reply : reply.detail);
   } else if (request?.type === "estop") {
+    if (reply.type === "ack") noteEstopAck(reply);
     if (reply.type === "error") message(`E-stop on the live socket refused: ${formatDetailShort(reply.detail)}`, { sticky: true });
   } else if (reply.type === "error") {
     message(`Server: ${formatDetailShort(reply.detail)}`, { sticky: true });
@@ -989,6 +990,7 @@ async function estop() {
     if (reply.via === "direct") setTimeout(() => refreshEstop().catch(() => {}), 500);
     const ids = Array.isArray(reply.sessions) && reply.sessions.length ? ` (sessions ${reply.sessions.join(", ")})` : "";
     message(`E-STOP latched${ids}. Reset it before starting again.`, { sticky: true });
+    noteEstopAck(reply);
   } catch (err) {
     message(
       `E-STOP NOT CONFIRMED by the server: ${err.message}.` +
@@ -1018,6 +1020,22 @@ async function pressAtTheDoor() {
     return r.ok ? await r.json() : null;
   } catch {
     return null;
+  }
+}
+
+/**
+ * An e-stop reply (the door's, REST's or the socket's ack) names the tick at which the shown
+ * session's loop acted on the press: the badge says "estop" from it, and nothing older may
+ * undo that (js/safetyclock.js).
+ */
+function noteEstopAck(reply) {
+  const id = state.session?.id;
+  if (id == null) return;
+  const ack = reply?.acknowledged?.[String(id)];
+  live.noteEstop(ack);
+  // a loop that acknowledged the press with the word released did not stop: never "latched"
+  if (ack && ack.estop === false) {
+    message(`E-STOP NOT CONFIRMED by session ${id}'s loop (it acted on a released e-stop word at tick ${ack.tick}). Use the hardware emergency stop.`, { sticky: true });
   }
 }
 

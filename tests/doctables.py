@@ -428,12 +428,19 @@ def grid_tables(full: bool) -> str:
         "P4": "P4 β × 4 never stiffer",
     }
     results, report = _grid() if full else (None, None)
-    lines = ["| property | checked | failed |", "| --- | --- | --- |"]
+    lines = [
+        "| property | checked | failed | explained | unexplained |",
+        "| --- | --- | --- | --- | --- |",
+    ]
     for prop, label in names.items():
         if report is None:
-            lines.append(f"| {label} | {SKIP} | {SKIP} |")
+            lines.append(f"| {label} | {SKIP} | {SKIP} | {SKIP} | {SKIP} |")
         else:
-            lines.append(f"| {label} | {report.checked[prop]} | {report.failed(prop)} |")
+            failed, explained = report.failed(prop), report.explained(prop)
+            lines.append(
+                f"| {label} | {report.checked[prop]} | {failed} | {explained} | "
+                f"{failed - explained} |"
+            )
     lines += [
         "",
         "Means over speeds and seeds (N·m/rad; E_RMS in deg):",

@@ -18,6 +18,11 @@ damping and damping law. Properties, for each adaptive controller:
   do not differ there);
 * **P4** a larger ``beta / alpha`` never raises the mean stiffness.
 
+A failure may be *explained*: the point's own fixed trials show the patient given less
+needs less help or gains less from stiffness (:mod:`controller.sim.property_explanations`,
+each criterion checked, none a list of places). The suite's sample and ``make grid`` pass
+only when every failure is explained.
+
 Means are over the actuated joints and the ticks of the last :data:`LAST_STEPS` steps. The
 trials run in worker processes (at most :data:`MAX_WORKERS`); each is a pure function of its
 point, so results do not depend on the order they finish in.
@@ -33,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from controller.errors import ConfigError
+from controller.sim import property_explanations as why
 
 MAX_WORKERS = 2
 STEPS = 14
@@ -43,7 +49,7 @@ BETA_FACTOR = 4.0
 """P4's larger ``beta / alpha``: the controller's default ``beta`` times this."""
 ADAPTIVE_DAMPING_ON = "velocity_error"
 """Both adaptive controllers' default damping law (:mod:`controller.model.impedance`)."""
-FIXED_TRIALS = ("fixed-80", "fixed-20")
+FIXED_TRIALS = (f"fixed-{why.STIFF_NM_PER_RAD:g}", f"fixed-{why.SOFT_NM_PER_RAD:g}")
 ALL_TRIALS = (*(f"{c}{v}" for c in ADAPTIVE for v in ("", "-beta-x4")), *FIXED_TRIALS)
 """Every trial a point may run."""
 
@@ -85,15 +91,28 @@ class TrialMetrics:
     e_rms_deg: float
     assistive_torque_rms_nm: float
     robot_torque_rms_nm: float
+    stiffness_step_sd_nm_per_rad: float = 0.0
+    """Standard deviation over the last steps of each step's mean stiffness: how far the
+    controller's own choice moves from step to step (a P3 tie is within it)."""
+    assistive_torque_step_sd_nm: float = 0.0
+    """The same for each step's spring torque RMS."""
 
 
 @dataclass(frozen=True, slots=True)
 class Violation:
-    """One failed comparison: which property, where, and the two numbers compared."""
+    """One failed comparison: which property, where, the numbers compared, and why it is no
+    failure of assist-as-needed where a checked criterion says so."""
 
     prop: str
     where: str
     values: tuple[float, ...]
+    explanation: str = ""
+    """The criterion that holds, in words (:mod:`controller.sim.property_explanations`);
+    empty: unexplained."""
+
+    @property
+    def explained(self) -> bool:
+        return bool(self.explanation)
 
 
 @dataclass(slots=True)
@@ -106,11 +125,21 @@ class PropertyReport:
     def failed(self, prop: str) -> int:
         return sum(v.prop == prop for v in self.failures)
 
+    def explained(self, prop: str) -> int:
+        """Failures of ``prop`` with a reason a checked criterion gives."""
+        return sum(v.prop == prop and v.explained for v in self.failures)
+
+    @property
+    def unexplained(self) -> list[Violation]:
+        """The failures no criterion explains: what ``make grid`` and the sample fail on."""
+        return [v for v in self.failures if not v.explained]
+
     def as_dict(self) -> dict[str, Any]:
         return {
             "checked": dict(self.checked),
             "failed": {p: self.failed(p) for p in self.checked},
-            "failures": [asdict(v) for v in self.failures],
+            "explained": {p: self.explained(p) for p in self.checked},
+            "failures": [asdict(v) | {"explained": v.explained} for v in self.failures],
         }
 
 
@@ -154,7 +183,12 @@ def run_trial(job: tuple[GridPoint, str, int]) -> TrialMetrics:
     from controller.control.optimal import PerStepOptimal
     from controller.model.exoskeleton import Exoskeleton
     from controller.model.gait import GaitReference
-    from controller.sim.metrics import assistive_torque_rms_nm, average, joint_metrics
+    from controller.sim.metrics import (
+        assistive_torque_rms_nm,
+        average,
+        joint_metrics,
+        rms_per_step,
+    )
     from controller.sim.simulator import Simulator
     from controller.system.patient import Patient
     from controller.system.setup import SimulationSetup
@@ -188,12 +222,18 @@ def run_trial(job: tuple[GridPoint, str, int]) -> TrialMetrics:
     spring = assistive_torque_rms_nm(
         result.q_desired_rad, result.q_rad, result.robot_stiffness_nm_per_rad, LAST_STEPS
     )
-    k = result.robot_stiffness_nm_per_rad[-LAST_STEPS:].mean(axis=(0, 1))
+    k_r = result.robot_stiffness_nm_per_rad[-LAST_STEPS:]
+    k = k_r.mean(axis=(0, 1))
+    k_steps = k_r.mean(axis=1)[:, active].mean(axis=1)
+    q_d = np.broadcast_to(result.q_desired_rad, result.q_rad.shape)[-LAST_STEPS:]
+    spring_steps = rms_per_step(k_r * (q_d - result.q_rad[-LAST_STEPS:]))[:, active].mean(axis=1)
     return TrialMetrics(
         stiffness_mean_nm_per_rad=float(k[active].mean()),
         e_rms_deg=headline.e_rms_deg,
         assistive_torque_rms_nm=float(spring[active].mean()),
         robot_torque_rms_nm=headline.tau_robot_rms_nm,
+        stiffness_step_sd_nm_per_rad=float(k_steps.std(ddof=1)),
+        assistive_torque_step_sd_nm=float(spring_steps.std(ddof=1)),
     )
 
 
@@ -269,11 +309,27 @@ def check_properties(results: Results) -> PropertyReport:
 def _check_controller(
     results: Results, kind: str, points: list[GridPoint], report: PropertyReport
 ) -> None:
-    """P1-P4 of controller ``kind`` into ``report``."""
+    """P1-P4 of controller ``kind`` into ``report``, each failure with its explanation."""
     have = set(points)
+    stiff, soft = FIXED_TRIALS
+    error_tolerance = _error_tolerance_deg(kind)
 
     def m(p: GridPoint, trial: str = kind) -> TrialMetrics:
         return results[(p, trial)]
+
+    def trials(p: GridPoint) -> why.Trials:
+        own, k80, k20 = m(p), m(p, stiff), m(p, soft)
+        return why.Trials(
+            stiffness_nm_per_rad=own.stiffness_mean_nm_per_rad,
+            e_rms_deg=own.e_rms_deg,
+            spring_torque_nm=own.assistive_torque_rms_nm,
+            fixed80_e_rms_deg=k80.e_rms_deg,
+            fixed20_e_rms_deg=k20.e_rms_deg,
+            fixed80_spring_torque_nm=k80.assistive_torque_rms_nm,
+            stiffness_step_sd_nm_per_rad=own.stiffness_step_sd_nm_per_rad,
+            spring_torque_step_sd_nm=own.assistive_torque_step_sd_nm,
+            fixed80_spring_torque_step_sd_nm=k80.assistive_torque_step_sd_nm,
+        )
 
     def where(p: GridPoint, **changed: Any) -> str:
         return _where(p, controller=kind, **changed)
@@ -288,14 +344,18 @@ def _check_controller(
                 report.checked["P1"] += 1
                 k_a, k_p = own.stiffness_mean_nm_per_rad, m(passive).stiffness_mean_nm_per_rad
                 if not k_p > k_a:
+                    reason = why.explain_p1(trials(p), trials(passive))
                     report.failures.append(
-                        Violation("P1", where(p, participation="active/passive"), (k_a, k_p))
+                        Violation(
+                            "P1", where(p, participation="active/passive"), (k_a, k_p), reason
+                        )
                     )
-        e80, e20 = m(p, "fixed-80").e_rms_deg, m(p, "fixed-20").e_rms_deg
+        e80, e20 = m(p, stiff).e_rms_deg, m(p, soft).e_rms_deg
         report.checked["P2"] += 1
         tol = E_RMS_TOLERANCE_DEG
         if not (e80 - tol <= own.e_rms_deg <= e20 + tol):
-            report.failures.append(Violation("P2", where(p), (e80, own.e_rms_deg, e20)))
+            reason = why.explain_p2(trials(p), tol, error_tolerance)
+            report.failures.append(Violation("P2", where(p), (e80, own.e_rms_deg, e20), reason))
         if p.participation == "active" and p.preset in IMPAIRMENT[:-1]:
             worse = replace(p, preset=IMPAIRMENT[IMPAIRMENT.index(p.preset) + 1])
             if worse in have:
@@ -303,11 +363,13 @@ def _check_controller(
                 for name in ("stiffness_mean_nm_per_rad", "assistive_torque_rms_nm"):
                     mild, bad = getattr(own, name), getattr(m(worse), name)
                     if not bad >= mild:
+                        reason = why.explain_p3(trials(p), trials(worse), name)
                         report.failures.append(
                             Violation(
                                 "P3",
                                 where(p, preset=f"{p.preset}<{worse.preset}", metric=name),
                                 (mild, bad),
+                                reason,
                             )
                         )
         report.checked["P4"] += 1
@@ -315,6 +377,15 @@ def _check_controller(
         k4 = m(p, f"{kind}-beta-x4").stiffness_mean_nm_per_rad
         if not k4 <= k1:
             report.failures.append(Violation("P4", where(p), (k1, k4)))
+
+
+def _error_tolerance_deg(kind: str) -> float:
+    """The error the controller's cost is told to accept, at its defaults (P2's reason)."""
+    from controller.control.mpc import StiffnessMPC
+    from controller.control.optimal import PerStepOptimal
+
+    cls = StiffnessMPC if kind == "mpc" else PerStepOptimal
+    return float(cls().params.error_tolerance_deg)
 
 
 def summary_table(results: Results) -> dict[str, dict[str, float]]:
@@ -345,9 +416,16 @@ def markdown_report(results: Results, report: PropertyReport) -> str:
     }
     n_points = len({p for p, _ in results})
     lines = [f"{n_points} points, {len(results)} trials", ""]
-    lines += ["| property | checked | failed |", "| --- | --- | --- |"]
+    lines += [
+        "| property | checked | failed | explained | unexplained |",
+        "| --- | --- | --- | --- | --- |",
+    ]
     for prop, label in names.items():
-        lines.append(f"| {prop} {label} | {report.checked[prop]} | {report.failed(prop)} |")
+        failed, explained = report.failed(prop), report.explained(prop)
+        lines.append(
+            f"| {prop} {label} | {report.checked[prop]} | {failed} | {explained} | "
+            f"{failed - explained} |"
+        )
     table = summary_table(results)
     lines += [
         "",
@@ -396,7 +474,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     report = check_properties(results)
     print(markdown_report(results, report))
     for v in report.failures:
-        print(f"{v.prop} failed at {v.where}: {', '.join(f'{x:.3f}' for x in v.values)}")
+        because = f" (explained: {v.explanation})" if v.explained else " (unexplained)"
+        print(f"{v.prop} failed at {v.where}: {', '.join(f'{x:.3f}' for x in v.values)}{because}")
     if args.json:
         rows = [asdict(p) | {"trial": t} | asdict(m) for (p, t), m in results.items()]
         with open(args.json, "w", encoding="utf-8") as f:

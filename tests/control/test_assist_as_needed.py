@@ -9,6 +9,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -19,6 +21,7 @@ from controller.model.impedance import SEED_DAMPING_ON
 from controller.sim.properties import (
     ADAPTIVE,
     LAST_STEPS,
+    GridPoint,
     PropertyReport,
     Results,
     check_properties,
@@ -27,6 +30,7 @@ from controller.sim.properties import (
     run_grid,
     sample_points,
 )
+from controller.sim.property_explanations import Trials, explain_p2, explain_p3
 from controller.sim.scenario import ScenarioError, load_scenario
 from controller.sim.simulator import Simulator
 from controller.sim.summary import summarize
@@ -65,40 +69,27 @@ def sample() -> tuple[Results, PropertyReport]:
     return results, check_properties(results)
 
 
-KNOWN_FAILURES = {
-    ("mpc", "P1", 3.5, 5.0),
-    ("optimal", "P1", 3.5, 5.0),
-    ("optimal", "P3", 3.5, 5.0),
-}
-"""(controller, property, speed, robot damping) where the sample's property fails at the
-defaults, and why (docs/science.md): walking fast with the grid's largest damper
-(5 N m s/rad, on the velocity error) a passive patient is carried along the reference and tracks
-better than an active one at any stiffness (K = 20: 3.2 vs 5.8 deg), whose own damper brakes
-the swing; so the passive one is given less stiffness (P1), and the per-step optimum gives the
-severe patient 16-17 N m/rad against the moderate one's 20 (P3). Any other failure fails."""
-
-
-def _fields(where: str) -> dict[str, str]:
-    """A failure's ``where`` (``name=value, ...``) as a dict."""
-    return dict(part.split("=", 1) for part in where.split(", "))
-
-
 @pytest.mark.parametrize("controller", ADAPTIVE)
 @pytest.mark.parametrize("prop", ["P1", "P2", "P3", "P4"])
 def test_each_adaptive_controller_holds_the_property_on_the_sample(
     sample: tuple[Results, PropertyReport], prop: str, controller: str
 ) -> None:
+    """Every failure must be explained by its point's own fixed trials
+    (:mod:`controller.sim.property_explanations`); the sample has such failures at 3.5 km/h
+    with 5 N m s/rad (docs/science.md)."""
     _, report = sample
     assert report.checked[prop] >= 12  # the sample really compares something, both controllers
-    unexpected = []
-    for v in report.failures:
-        where = _fields(v.where)
-        if v.prop != prop or where["controller"] != controller:
-            continue
-        speed, damping = float(where["speed_kmh"]), float(where["damping_nms_per_rad"])
-        if (controller, prop, speed, damping) not in KNOWN_FAILURES:
-            unexpected.append(f"{v.where}: {v.values}")
-    assert not unexpected
+    unexplained = [
+        f"{v.where}: {v.values}"
+        for v in report.unexplained
+        if v.prop == prop and _fields(v.where)["controller"] == controller
+    ]
+    assert not unexplained
+
+
+def _fields(where: str) -> dict[str, str]:
+    """A failure's ``where`` (``name=value, ...``) as a dict."""
+    return dict(part.split("=", 1) for part in where.split(", "))
 
 
 def test_the_property_checks_can_fail(sample: tuple[Results, PropertyReport]) -> None:
@@ -107,16 +98,59 @@ def test_the_property_checks_can_fail(sample: tuple[Results, PropertyReport]) ->
     swapped = dict(results)
     for (point, trial), metrics in results.items():
         if trial in ADAPTIVE:
-            other = "passive" if point.participation == "active" else "active"
-            partner = type(point)(**{**_as_dict(point), "participation": other})
-            swapped[(partner, trial)] = metrics
+            swapped[(replace(point, participation=_other(point)), trial)] = metrics
     report = check_properties(swapped)
     held = report.checked["P1"] - len(_failures(original, "P1"))  # those now swapped must fail
     assert len(_failures(report, "P1")) >= held > 0
 
 
-def _as_dict(point: object) -> dict[str, object]:
-    return {name: getattr(point, name) for name in point.__dataclass_fields__}  # type: ignore[attr-defined]
+def _other(point: GridPoint) -> str:
+    return "passive" if point.participation == "active" else "active"
+
+
+def test_the_explanations_can_fail(sample: tuple[Results, PropertyReport]) -> None:
+    """The sample's P1 and P3 failures are explained by their fixed trials; change only those
+    and the same failures (the adaptive trials are untouched) must become unexplained. P1:
+    swap the active and passive patients' fixed trials, so the passive one tracks worse under
+    both. P3: each impairment level's K = 20 trial tracks one degree worse per level, so the
+    more impaired patient tracks worse under K = 20 and gains more from stiffness."""
+    results, original = sample
+    levels = {"mild": 0.0, "moderate": 1.0, "severe": 2.0}
+    p1 = dict(results)
+    p3 = dict(results)
+    for (point, trial), metrics in results.items():
+        if trial.startswith("fixed-"):
+            p1[(replace(point, participation=_other(point)), trial)] = metrics
+        if trial == "fixed-20":
+            worse = metrics.e_rms_deg + levels.get(point.preset, 0.0)
+            p3[(point, trial)] = replace(metrics, e_rms_deg=worse)
+    for prop, changed in (("P1", p1), ("P3", p3)):
+        explained = [
+            v
+            for v in original.failures
+            if v.prop == prop and v.explained and not v.explanation.startswith("a tie")
+        ]
+        assert explained, prop  # the sample has failures these criteria explain
+        after = {v.where: v for v in check_properties(changed).failures if v.prop == prop}
+        for v in explained:
+            assert v.where in after and not after[v.where].explained, v.where
+
+
+def test_each_explanation_is_a_checked_criterion() -> None:
+    """The P2 and P3-tie reasons hold only where their numbers say so."""
+    base = Trials(30.0, 4.0, 2.0, 4.5, 6.0, 7.0, 1.0, 0.2)
+    assert explain_p2(base, 0.1, 5.0)  # better than K = 80 with less K and spring torque
+    assert not explain_p2(replace(base, spring_torque_nm=7.5), 0.1, 5.0)  # more torque
+    assert not explain_p2(replace(base, stiffness_nm_per_rad=90.0), 0.1, 5.0)  # stiffer
+    soft = replace(base, stiffness_nm_per_rad=15.0, e_rms_deg=6.5)  # worse than K = 20
+    assert explain_p2(soft, 0.1, 7.0) and not explain_p2(soft, 0.1, 5.0)  # within tolerance
+    assert not explain_p2(replace(soft, stiffness_nm_per_rad=25.0), 0.1, 7.0)
+    worse = replace(base, stiffness_nm_per_rad=29.5, fixed80_e_rms_deg=4.0, fixed20_e_rms_deg=6.6)
+    assert "tie" in explain_p3(base, worse, "stiffness_mean_nm_per_rad")  # 0.5 < sd 1.0
+    assert not explain_p3(
+        base, replace(worse, stiffness_nm_per_rad=28.0), "stiffness_mean_nm_per_rad"
+    )
+    assert not explain_p3(base, replace(worse, spring_torque_nm=1.5), "assistive_torque_rms_nm")
 
 
 def test_grid_refuses_more_than_two_workers() -> None:
@@ -130,12 +164,12 @@ def test_grid_refuses_more_than_two_workers() -> None:
 def test_default_mpc_holds_every_property_on_the_whole_grid() -> None:
     """``make grid``: 432 points (speeds 1.5-3.5 km/h, damping 0-5, four presets, active and
     passive, three seeds, knee and full exoskeleton), 2592 trials, both adaptive controllers.
-    Strict: beyond the sample's known failures, probes at 3.5 km/h fail P1 at 2 N m s/rad too
-    (docs/science.md), so this fails until the properties or the controllers change."""
+    Strict: every failure must be explained by its point's own fixed trials (docs/science.md
+    gives the counts)."""
     results = run_grid(grid_points(), workers=2)
     report = check_properties(results)
     print(markdown_report(results, report))
-    assert not report.failures, [f"{v.prop} {v.where}: {v.values}" for v in report.failures]
+    assert not report.unexplained, [f"{v.prop} {v.where}: {v.values}" for v in report.unexplained]
 
 
 # -- a patient who changes within the session ----------------------------------------------

@@ -78,7 +78,7 @@ bedside: $(STAMP) $(CHROMIUM)
 	EXOTUTOR_BROWSER_WALK_S=60 $(BIN)/python -m pytest tests/frontend/test_bedside_browser.py -q -s
 
 # Every table of numbers in docs/ that comes from running the code, regenerated from a fresh run
-# (tests/test_doc_tables.py checks them; the grid's table alone takes about 35 min on 2 cores).
+# (tests/test_doc_tables.py checks them; the grid's table alone takes about 4 min on 2 cores).
 docs-tables: $(STAMP)
 	$(BIN)/python -m tests.doctables --write
 

@@ -10,7 +10,7 @@ Every computation is seeded, so a fresh run on the same code gives the same numb
 tolerance covers what may differ between machines (floating-point summation order, library
 versions) and the rounding of the last digit shown. Every table but the grid's computes in
 seconds and the normal suite checks it whole (all of them together take about 30 s on a 2-core
-machine). The grid takes about 35 min: the normal suite checks its labels, ``-m study`` its
+machine). The grid takes about 4 min: the normal suite checks its labels, ``-m study`` its
 numbers; in the quick run the cells it does not compute are :data:`SKIP` and match anything.
 
 Each table is one function ``(full: bool) -> str`` in :data:`TABLES`; the studies they share
@@ -417,7 +417,7 @@ def _grid() -> tuple[Any, Any]:
 
 
 def grid_tables(full: bool) -> str:
-    """The properties' counts and the grid's means (``make grid``'s 432 points, about 35 min:
+    """The properties' counts and the grid's means (``make grid``'s 432 points, about 4 min:
     only under ``-m study``; the quick run checks the tables' labels)."""
     from controller.sim.properties import summary_table
 
@@ -587,7 +587,7 @@ TABLES: tuple[Table, ...] = (
         "docs/reproducing-the-seed.md",
         grid_tables,
         0.01,
-        "only the labels (the grid takes about 35 min)",
+        "only the labels (the grid takes about 4 min on 2 cores)",
     ),
     Table("seed-table-10-fixed", "docs/model.md", table_10_fixed, 0.005, "all"),
     Table("bus-load", "docs/hardware.md", bus_load_table, 0.001, "all"),
@@ -673,7 +673,7 @@ def write(names: Sequence[str] | None = None) -> None:
 
 def main(argv: Sequence[str] | None = None) -> None:
     """``python -m tests.doctables --write [NAME ...]``: regenerate the docs' tables (all of
-    them by default; the grid alone takes about 35 min on 2 cores)."""
+    them by default; the grid alone takes about 4 min on 2 cores)."""
     parser = argparse.ArgumentParser(description=main.__doc__)
     parser.add_argument("--write", action="store_true", help="rewrite the tables in docs/")
     parser.add_argument("names", nargs="*", help="only these tables")

@@ -67,8 +67,8 @@ FULL = {
     "seed": (1, 2, 3),
     "exoskeleton": ("knee", "full"),
 }
-"""The whole grid (``make grid``): 432 points, 2592 trials (the MPC's 1728 took 33 min with two
-worker processes on a 2-core machine; the per-step optimum's are slower)."""
+"""The whole grid (``make grid``): 432 points, 2592 trials (about 4 min with two worker
+processes on a 2-core machine, 1-1.5 min per speed)."""
 
 
 @dataclass(frozen=True, slots=True, order=True)

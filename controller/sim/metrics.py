@@ -95,9 +95,26 @@ def assistive_torque_rms_nm(
     Raises:
         ConfigError: ``last`` below 1.
     """
+    return assistive_torque_per_step_nm(
+        q_desired_rad, q_rad, robot_stiffness_nm_per_rad, last
+    ).mean(axis=0)
+
+
+def assistive_torque_per_step_nm(
+    q_desired_rad: NDArray[np.float64],
+    q_rad: NDArray[np.float64],
+    robot_stiffness_nm_per_rad: NDArray[np.float64],
+    last: int = LAST_STEPS,
+) -> NDArray[np.float64]:
+    """(steps, 3): each of the last ``last`` steps' RMS spring torque ``K_r (q_d - q)``, whose
+    mean is :func:`assistive_torque_rms_nm` (its spread, how much it moves from step to step).
+
+    Raises:
+        ConfigError: ``last`` below 1.
+    """
     if last < 1:
         raise ConfigError(f"metrics.last_steps = {last}: must be at least 1")
     window = slice(-min(last, q_rad.shape[0]), None)
     q_d = np.broadcast_to(q_desired_rad, q_rad.shape)[window]
     spring = robot_stiffness_nm_per_rad[window] * (q_d - q_rad[window])
-    return rms_per_step(spring).mean(axis=0)
+    return rms_per_step(spring)

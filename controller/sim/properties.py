@@ -183,12 +183,7 @@ def run_trial(job: tuple[GridPoint, str, int]) -> TrialMetrics:
     from controller.control.optimal import PerStepOptimal
     from controller.model.exoskeleton import Exoskeleton
     from controller.model.gait import GaitReference
-    from controller.sim.metrics import (
-        assistive_torque_rms_nm,
-        average,
-        joint_metrics,
-        rms_per_step,
-    )
+    from controller.sim.metrics import assistive_torque_per_step_nm, average, joint_metrics
     from controller.sim.simulator import Simulator
     from controller.system.patient import Patient
     from controller.system.setup import SimulationSetup
@@ -219,18 +214,16 @@ def run_trial(job: tuple[GridPoint, str, int]) -> TrialMetrics:
         result.q_desired_rad, result.q_rad, result.tau_user_nm, result.tau_robot_nm, LAST_STEPS
     )
     headline = average(per_joint, exo.active_joints)
-    spring = assistive_torque_rms_nm(
+    spring_steps = assistive_torque_per_step_nm(
         result.q_desired_rad, result.q_rad, result.robot_stiffness_nm_per_rad, LAST_STEPS
-    )
+    )[:, active].mean(axis=1)
     k_r = result.robot_stiffness_nm_per_rad[-LAST_STEPS:]
     k = k_r.mean(axis=(0, 1))
     k_steps = k_r.mean(axis=1)[:, active].mean(axis=1)
-    q_d = np.broadcast_to(result.q_desired_rad, result.q_rad.shape)[-LAST_STEPS:]
-    spring_steps = rms_per_step(k_r * (q_d - result.q_rad[-LAST_STEPS:]))[:, active].mean(axis=1)
     return TrialMetrics(
         stiffness_mean_nm_per_rad=float(k[active].mean()),
         e_rms_deg=headline.e_rms_deg,
-        assistive_torque_rms_nm=float(spring[active].mean()),
+        assistive_torque_rms_nm=float(spring_steps.mean()),
         robot_torque_rms_nm=headline.tau_robot_rms_nm,
         stiffness_step_sd_nm_per_rad=float(k_steps.std(ddof=1)),
         assistive_torque_step_sd_nm=float(spring_steps.std(ddof=1)),

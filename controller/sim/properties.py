@@ -310,8 +310,16 @@ def _check_controller(
     def m(p: GridPoint, trial: str = kind) -> TrialMetrics:
         return results[(p, trial)]
 
+    seeds = sorted({q.seed for q in points})
+
+    def over_seeds(p: GridPoint) -> list[TrialMetrics]:
+        """The controller's trials at ``p`` for every seed that ran (a P3 tie's spread)."""
+        same = (replace(p, seed=s) for s in seeds)
+        return [results[(q, kind)] for q in same if (q, kind) in results]
+
     def trials(p: GridPoint) -> why.Trials:
         own, k80, k20 = m(p), m(p, stiff), m(p, soft)
+        others = over_seeds(p)
         return why.Trials(
             stiffness_nm_per_rad=own.stiffness_mean_nm_per_rad,
             e_rms_deg=own.e_rms_deg,
@@ -322,6 +330,8 @@ def _check_controller(
             stiffness_step_sd_nm_per_rad=own.stiffness_step_sd_nm_per_rad,
             spring_torque_step_sd_nm=own.assistive_torque_step_sd_nm,
             fixed80_spring_torque_step_sd_nm=k80.assistive_torque_step_sd_nm,
+            seed_stiffness_nm_per_rad=tuple(o.stiffness_mean_nm_per_rad for o in others),
+            seed_spring_torque_nm=tuple(o.assistive_torque_rms_nm for o in others),
         )
 
     def where(p: GridPoint, **changed: Any) -> str:

@@ -15,6 +15,11 @@ for each patient, so a failure is *explained* only where they show it:
 * **P3, a tie**: the two patients' means differ by less than the controller's own
   step-to-step spread of that mean over the last steps (the larger of the two patients'
   standard deviations): the order is not resolved by the trial.
+* **P3, a tie between seeds**: over the seeds the grid ran at the same point (the same speed,
+  damping, participation and exoskeleton; other draws of the same presets), the two presets'
+  seed-averaged means differ by less than the larger of their seed-to-seed standard
+  deviations: the grid does not resolve the order beyond how much one draw of a preset
+  differs from another. It needs at least two seeds of each (a single-seed run never has it).
 * **P2 below K = 80's E_RMS**: the controller tracks better than the stiff bound with less
   mean stiffness and no more spring torque than it (beyond the two trials' step-to-step
   spread), so K = 80 is no lower bound there (a stiffness per sub-phase beats a constant
@@ -29,6 +34,8 @@ P4 has none. Each returns the reason in words, or ``""`` where the criterion doe
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+import numpy as np
 
 STIFF_NM_PER_RAD = 80.0
 SOFT_NM_PER_RAD = 20.0
@@ -48,6 +55,11 @@ class Trials:
     stiffness_step_sd_nm_per_rad: float = 0.0
     spring_torque_step_sd_nm: float = 0.0
     fixed80_spring_torque_step_sd_nm: float = 0.0
+    seed_stiffness_nm_per_rad: tuple[float, ...] = ()
+    """The controller's mean stiffness at the same point for every seed the grid ran (this
+    one included): the seed-to-seed spread of a P3 tie."""
+    seed_spring_torque_nm: tuple[float, ...] = ()
+    """The same for the spring torque RMS."""
 
     @property
     def stiffness_gain_deg(self) -> float:
@@ -100,6 +112,25 @@ def within_step_spread(milder: Trials, worse: Trials, metric: str) -> str:
     return ""
 
 
+def within_seed_spread(milder: Trials, worse: Trials, metric: str) -> str:
+    """The two presets' means over the point's seeds differ by less than the larger of their
+    seed-to-seed standard deviations (at least two seeds each)."""
+    if metric == "stiffness_mean_nm_per_rad":
+        a, b, unit = milder.seed_stiffness_nm_per_rad, worse.seed_stiffness_nm_per_rad, "N m/rad"
+    else:
+        a, b, unit = milder.seed_spring_torque_nm, worse.seed_spring_torque_nm, "N m"
+    if min(len(a), len(b)) < 2:
+        return ""
+    mean_a, mean_b = float(np.mean(a)), float(np.mean(b))
+    sd = max(float(np.std(a, ddof=1)), float(np.std(b, ddof=1)))
+    if abs(mean_a - mean_b) < sd:
+        return (
+            f"a tie between seeds: over {min(len(a), len(b))} seeds {mean_a:.2f} vs "
+            f"{mean_b:.2f} {unit} differ by less than the seed-to-seed spread {sd:.2f}"
+        )
+    return ""
+
+
 def explain_p3(milder: Trials, worse: Trials, metric: str) -> str:
     """P3 failed for ``metric`` (the more impaired patient got less stiffness or spring
     torque, ``stiffness_mean_nm_per_rad`` or ``assistive_torque_rms_nm``)."""
@@ -107,6 +138,7 @@ def explain_p3(milder: Trials, worse: Trials, metric: str) -> str:
         needs_less_help(worse, milder, "more impaired")
         or stiffness_buys_no_more(worse, milder)
         or within_step_spread(milder, worse, metric)
+        or within_seed_spread(milder, worse, metric)
     )
 
 

@@ -153,6 +153,50 @@ def test_each_explanation_is_a_checked_criterion() -> None:
     assert not explain_p3(base, replace(worse, spring_torque_nm=1.5), "assistive_torque_rms_nm")
 
 
+def _three_presets_over_seeds(
+    moderate_k: float, severe_k: float, seeds: tuple[int, ...] = (1, 2, 3)
+) -> Results:
+    """Grid results of the per-step optimum at one setting, active patients, where the severe
+    patient tracks worse under both fixed stiffnesses and gains more from stiffness (neither
+    need criterion holds), no step-to-step spread (no step tie), its spring torque in order,
+    and each seed's stiffness ``moderate_k`` / ``severe_k`` moved by the same draw offset
+    (seed-to-seed standard deviation 0.4 N m/rad)."""
+    from controller.sim.properties import TrialMetrics
+
+    offsets = {1: -0.4, 2: 0.0, 3: 0.4}
+    stiffness = {"mild": 18.0, "moderate": moderate_k, "severe": severe_k}
+    level = {"mild": 0.0, "moderate": 1.0, "severe": 2.0}
+    results: Results = {}
+    for preset in ("mild", "moderate", "severe"):
+        for seed in seeds:
+            p = GridPoint(2.5, 5.0, preset, "active", seed, "knee")
+            k = stiffness[preset] + offsets[seed]
+            own = TrialMetrics(k, 5.0 + level[preset], 2.0 + level[preset], 3.0)
+            results[(p, "optimal")] = own
+            results[(p, "optimal-beta-x4")] = replace(own, stiffness_mean_nm_per_rad=k - 5.0)
+            results[(p, "fixed-80")] = TrialMetrics(80.0, 4.0 + level[preset], 6.0, 6.0)
+            results[(p, "fixed-20")] = TrialMetrics(20.0, 6.0 + 2 * level[preset], 2.0, 2.0)
+    return results
+
+
+def test_a_tie_between_seeds_is_within_the_seed_to_seed_spread_and_can_fail() -> None:
+    """P3's seed tie: the severe patient gets less stiffness than the moderate one at every
+    seed. 0.2 N m/rad less on average, within the seeds' spread (0.4): a tie; 1.0 less, or
+    a single seed (no spread to compare with): unexplained."""
+
+    def p3(results: Results) -> list[tuple[bool, str]]:
+        report = check_properties(results)
+        return [(v.explained, v.explanation) for v in report.failures if v.prop == "P3"]
+
+    tie = p3(_three_presets_over_seeds(22.0, 21.8))
+    assert len(tie) == 3 and all(ok and "between seeds" in why for ok, why in tie)
+    assert "0.40" in tie[0][1]  # the spread it states is the seeds' own
+    apart = p3(_three_presets_over_seeds(22.0, 21.0))
+    assert len(apart) == 3 and not any(ok for ok, _ in apart)
+    alone = p3(_three_presets_over_seeds(22.0, 21.8, seeds=(1,)))
+    assert len(alone) == 1 and not alone[0][0]
+
+
 def test_grid_refuses_more_than_two_workers() -> None:
     with pytest.raises(ConfigError, match=r"grid\.workers"):
         run_grid(sample_points()[:1], workers=3)

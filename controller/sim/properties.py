@@ -19,8 +19,10 @@ damping and damping law. Properties, for each adaptive controller:
 * **P4** a larger ``beta / alpha`` never raises the mean stiffness.
 
 A failure may be *explained*: the point's own fixed trials show the patient given less
-needs less help or gains less from stiffness (:mod:`controller.sim.property_explanations`,
-each criterion checked, none a list of places). The suite's sample and ``make grid`` pass
+needs less help or gains less from stiffness, or (P3) the two numbers tie within the
+controller's step-to-step spread or within the point's seed-to-seed spread over the seeds
+that ran (:mod:`controller.sim.property_explanations`, each criterion checked, none a list of
+places). The suite's sample and ``make grid`` pass
 only when every failure is explained.
 
 Means are over the actuated joints and the ticks of the last :data:`LAST_STEPS` steps. The

@@ -19,9 +19,9 @@ damping and damping law. Properties, for each adaptive controller:
 * **P4** a larger ``beta / alpha`` never raises the mean stiffness.
 
 A failure may be *explained*: the point's own fixed trials show the patient given less
-needs less help or gains less from stiffness, or (P3) the two numbers tie within the
-controller's step-to-step spread or within the point's seed-to-seed spread over the seeds
-that ran (:mod:`controller.sim.property_explanations`, each criterion checked, none a list of
+needs less help, already tracks as well as under K = 80 (P1), or gains less from stiffness,
+or (P3) the two numbers tie within the controller's step-to-step spread or within the
+point's seed-to-seed spread over the seeds that ran (:mod:`controller.sim.property_explanations`, each criterion checked, none a list of
 places). The suite's sample and ``make grid`` pass
 only when every failure is explained.
 
@@ -314,10 +314,10 @@ def _check_controller(
 
     seeds = sorted({q.seed for q in points})
 
-    def over_seeds(p: GridPoint) -> list[TrialMetrics]:
-        """The controller's trials at ``p`` for every seed that ran (a P3 tie's spread)."""
+    def over_seeds(p: GridPoint, trial: str = kind) -> list[TrialMetrics]:
+        """``trial`` at ``p`` for every seed that ran (a P3 tie's spread, P1's seed mean)."""
         same = (replace(p, seed=s) for s in seeds)
-        return [results[(q, kind)] for q in same if (q, kind) in results]
+        return [results[(q, trial)] for q in same if (q, trial) in results]
 
     def trials(p: GridPoint) -> why.Trials:
         own, k80, k20 = m(p), m(p, stiff), m(p, soft)
@@ -334,6 +334,8 @@ def _check_controller(
             fixed80_spring_torque_step_sd_nm=k80.assistive_torque_step_sd_nm,
             seed_stiffness_nm_per_rad=tuple(o.stiffness_mean_nm_per_rad for o in others),
             seed_spring_torque_nm=tuple(o.assistive_torque_rms_nm for o in others),
+            seed_e_rms_deg=tuple(o.e_rms_deg for o in others),
+            seed_fixed80_e_rms_deg=tuple(o.e_rms_deg for o in over_seeds(p, stiff)),
         )
 
     def where(p: GridPoint, **changed: Any) -> str:
@@ -349,7 +351,7 @@ def _check_controller(
                 report.checked["P1"] += 1
                 k_a, k_p = own.stiffness_mean_nm_per_rad, m(passive).stiffness_mean_nm_per_rad
                 if not k_p > k_a:
-                    reason = why.explain_p1(trials(p), trials(passive))
+                    reason = why.explain_p1(trials(p), trials(passive), E_RMS_TOLERANCE_DEG)
                     report.failures.append(
                         Violation(
                             "P1", where(p, participation="active/passive"), (k_a, k_p), reason

@@ -9,6 +9,10 @@ for each patient, so a failure is *explained* only where they show it:
 * **P1 / P3, less help for the patient who needs less**: the patient given less (the passive
   one for P1, the more impaired one for P3) tracks better than the other under *both* fixed
   stiffnesses: whatever the stiffness, it needs less help.
+* **P1, enough help already**: the passive patient, given less, tracks at least as well as
+  under the stiffest fixed robot (K = 80, within P2's margin), at this seed or on average over
+  the seeds the grid ran at the same point: the help it got keeps it on the pattern (a
+  stiffness per sub-phase, where it buys tracking, can do so with a lower mean).
 * **P3, stiffness buys the more impaired patient no more**: going from K = 20 to K = 80
   lowers its E_RMS by no more than the milder patient's; a cost that trades tracking for
   stiffness then has no reason to give it more.
@@ -60,6 +64,10 @@ class Trials:
     one included): the seed-to-seed spread of a P3 tie."""
     seed_spring_torque_nm: tuple[float, ...] = ()
     """The same for the spring torque RMS."""
+    seed_e_rms_deg: tuple[float, ...] = ()
+    """The same for the controller's E_RMS."""
+    seed_fixed80_e_rms_deg: tuple[float, ...] = ()
+    """The fixed K = 80 trial's E_RMS for the same seeds."""
 
     @property
     def stiffness_gain_deg(self) -> float:
@@ -92,9 +100,34 @@ def stiffness_buys_no_more(worse: Trials, milder: Trials) -> str:
     return ""
 
 
-def explain_p1(active: Trials, passive: Trials) -> str:
+def help_enough(less: Trials, who: str, tolerance_deg: float) -> str:
+    """The patient given less tracks at least as well as under the stiffest fixed robot
+    (K = 80, within P2's margin ``tolerance_deg``): what it got already keeps it on the
+    pattern, and more would be help it does not need."""
+    own, stiff, over = less.e_rms_deg, less.fixed80_e_rms_deg, ""
+    if (
+        own > stiff + tolerance_deg
+        and min(len(less.seed_e_rms_deg), len(less.seed_fixed80_e_rms_deg)) >= 2
+    ):
+        own, stiff = (
+            float(np.mean(less.seed_e_rms_deg)),
+            float(np.mean(less.seed_fixed80_e_rms_deg)),
+        )
+        over = f" over {len(less.seed_e_rms_deg)} seeds"
+    if own <= stiff + tolerance_deg:
+        return (
+            f"the {who} patient, given {less.stiffness_nm_per_rad:.1f} N m/rad, tracks as well "
+            f"as under fixed K = 80{over} ({own:.2f} vs {stiff:.2f} deg): it got the help it "
+            "needs"
+        )
+    return ""
+
+
+def explain_p1(active: Trials, passive: Trials, tolerance_deg: float = 0.0) -> str:
     """P1 failed (the passive patient got no more stiffness than the active one)."""
-    return needs_less_help(passive, active, "passive")
+    return needs_less_help(passive, active, "passive") or help_enough(
+        passive, "passive", tolerance_deg
+    )
 
 
 def within_step_spread(milder: Trials, worse: Trials, metric: str) -> str:

@@ -30,7 +30,7 @@ from controller.sim.properties import (
     run_grid,
     sample_points,
 )
-from controller.sim.property_explanations import Trials, explain_p2, explain_p3
+from controller.sim.property_explanations import Trials, explain_p1, explain_p2, explain_p3
 from controller.sim.scenario import ScenarioError, load_scenario
 from controller.sim.simulator import Simulator
 from controller.sim.summary import summarize
@@ -111,8 +111,8 @@ def _other(point: GridPoint) -> str:
 def test_the_explanations_can_fail(sample: tuple[Results, PropertyReport]) -> None:
     """The sample's P1 and P3 failures are explained by their fixed trials; change only those
     and the same failures (the adaptive trials are untouched) must become unexplained. P1:
-    swap the active and passive patients' fixed trials, so the passive one tracks worse under
-    both. P3: each impairment level's K = 20 trial tracks one degree worse per level, so the
+    let both fixed robots track every patient perfectly: then stiffness buys anyone given less
+    all the tracking it lacks, and no need-based reason holds. P3: each impairment level's K = 20 trial tracks one degree worse per level, so the
     more impaired patient tracks worse under K = 20 and gains more from stiffness."""
     results, original = sample
     levels = {"mild": 0.0, "moderate": 1.0, "severe": 2.0}
@@ -120,7 +120,7 @@ def test_the_explanations_can_fail(sample: tuple[Results, PropertyReport]) -> No
     p3 = dict(results)
     for (point, trial), metrics in results.items():
         if trial.startswith("fixed-"):
-            p1[(replace(point, participation=_other(point)), trial)] = metrics
+            p1[(point, trial)] = replace(metrics, e_rms_deg=0.0)
         if trial == "fixed-20":
             worse = metrics.e_rms_deg + levels.get(point.preset, 0.0)
             p3[(point, trial)] = replace(metrics, e_rms_deg=worse)
@@ -137,8 +137,20 @@ def test_the_explanations_can_fail(sample: tuple[Results, PropertyReport]) -> No
 
 
 def test_each_explanation_is_a_checked_criterion() -> None:
-    """The P2 and P3-tie reasons hold only where their numbers say so."""
+    """The P1, P2 and P3-tie reasons hold only where their numbers say so."""
     base = Trials(30.0, 4.0, 2.0, 4.5, 6.0, 7.0, 1.0, 0.2)
+    needy = replace(base, fixed20_e_rms_deg=5.0, fixed80_e_rms_deg=3.0)  # tracks worse, K = 80
+    assert explain_p1(needy, base, 0.1)  # passive (base) tracks better than its own K = 80
+    assert not explain_p1(needy, replace(base, e_rms_deg=4.7), 0.1)  # worse than K = 80 + 0.1,
+    # and than the active one (needy tracks 4.0)
+    assert explain_p1(needy, replace(base, e_rms_deg=4.55), 0.1)  # within P2's margin
+    # beyond the margin at this seed, within it on average over the point's seeds
+    seeds = {"seed_e_rms_deg": (4.7, 4.5, 4.55), "seed_fixed80_e_rms_deg": (4.5, 4.55, 4.5)}
+    assert explain_p1(needy, replace(base, e_rms_deg=4.7, **seeds), 0.1)
+    beyond = {**seeds, "seed_e_rms_deg": (4.7, 4.75, 4.65)}
+    assert not explain_p1(needy, replace(base, e_rms_deg=4.7, **beyond), 0.1)
+    one = {"seed_e_rms_deg": (4.7,), "seed_fixed80_e_rms_deg": (4.5,)}
+    assert not explain_p1(needy, replace(base, e_rms_deg=4.7, **one), 0.1)  # needs two seeds
     assert explain_p2(base, 0.1, 5.0)  # better than K = 80 with less K and spring torque
     assert not explain_p2(replace(base, spring_torque_nm=7.5), 0.1, 5.0)  # more torque
     assert not explain_p2(replace(base, stiffness_nm_per_rad=90.0), 0.1, 5.0)  # stiffer

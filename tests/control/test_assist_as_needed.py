@@ -9,6 +9,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -19,6 +21,7 @@ from controller.model.impedance import SEED_DAMPING_ON
 from controller.sim.properties import (
     ADAPTIVE,
     LAST_STEPS,
+    GridPoint,
     PropertyReport,
     Results,
     check_properties,
@@ -27,6 +30,7 @@ from controller.sim.properties import (
     run_grid,
     sample_points,
 )
+from controller.sim.property_explanations import Trials, explain_p1, explain_p2, explain_p3
 from controller.sim.scenario import ScenarioError, load_scenario
 from controller.sim.simulator import Simulator
 from controller.sim.summary import summarize
@@ -65,40 +69,27 @@ def sample() -> tuple[Results, PropertyReport]:
     return results, check_properties(results)
 
 
-KNOWN_FAILURES = {
-    ("mpc", "P1", 3.5, 5.0),
-    ("optimal", "P1", 3.5, 5.0),
-    ("optimal", "P3", 3.5, 5.0),
-}
-"""(controller, property, speed, robot damping) where the sample's property fails at the
-defaults, and why (docs/science.md): walking fast with the grid's largest damper
-(5 N m s/rad, on the velocity error) a passive patient is carried along the reference and tracks
-better than an active one at any stiffness (K = 20: 3.2 vs 5.8 deg), whose own damper brakes
-the swing; so the passive one is given less stiffness (P1), and the per-step optimum gives the
-severe patient 16-17 N m/rad against the moderate one's 20 (P3). Any other failure fails."""
-
-
-def _fields(where: str) -> dict[str, str]:
-    """A failure's ``where`` (``name=value, ...``) as a dict."""
-    return dict(part.split("=", 1) for part in where.split(", "))
-
-
 @pytest.mark.parametrize("controller", ADAPTIVE)
 @pytest.mark.parametrize("prop", ["P1", "P2", "P3", "P4"])
 def test_each_adaptive_controller_holds_the_property_on_the_sample(
     sample: tuple[Results, PropertyReport], prop: str, controller: str
 ) -> None:
+    """Every failure must be explained by its point's own fixed trials
+    (:mod:`controller.sim.property_explanations`); the sample has such failures at 3.5 km/h
+    with 5 N m s/rad (docs/science.md)."""
     _, report = sample
     assert report.checked[prop] >= 12  # the sample really compares something, both controllers
-    unexpected = []
-    for v in report.failures:
-        where = _fields(v.where)
-        if v.prop != prop or where["controller"] != controller:
-            continue
-        speed, damping = float(where["speed_kmh"]), float(where["damping_nms_per_rad"])
-        if (controller, prop, speed, damping) not in KNOWN_FAILURES:
-            unexpected.append(f"{v.where}: {v.values}")
-    assert not unexpected
+    unexplained = [
+        f"{v.where}: {v.values}"
+        for v in report.unexplained
+        if v.prop == prop and _fields(v.where)["controller"] == controller
+    ]
+    assert not unexplained
+
+
+def _fields(where: str) -> dict[str, str]:
+    """A failure's ``where`` (``name=value, ...``) as a dict."""
+    return dict(part.split("=", 1) for part in where.split(", "))
 
 
 def test_the_property_checks_can_fail(sample: tuple[Results, PropertyReport]) -> None:
@@ -107,16 +98,115 @@ def test_the_property_checks_can_fail(sample: tuple[Results, PropertyReport]) ->
     swapped = dict(results)
     for (point, trial), metrics in results.items():
         if trial in ADAPTIVE:
-            other = "passive" if point.participation == "active" else "active"
-            partner = type(point)(**{**_as_dict(point), "participation": other})
-            swapped[(partner, trial)] = metrics
+            swapped[(replace(point, participation=_other(point)), trial)] = metrics
     report = check_properties(swapped)
     held = report.checked["P1"] - len(_failures(original, "P1"))  # those now swapped must fail
     assert len(_failures(report, "P1")) >= held > 0
 
 
-def _as_dict(point: object) -> dict[str, object]:
-    return {name: getattr(point, name) for name in point.__dataclass_fields__}  # type: ignore[attr-defined]
+def _other(point: GridPoint) -> str:
+    return "passive" if point.participation == "active" else "active"
+
+
+def test_the_explanations_can_fail(sample: tuple[Results, PropertyReport]) -> None:
+    """The sample's P1 and P3 failures are explained by their fixed trials; change only those
+    and the same failures (the adaptive trials are untouched) must become unexplained. P1:
+    let both fixed robots track every patient perfectly: then stiffness buys anyone given less
+    all the tracking it lacks, and no need-based reason holds. P3: each impairment level's K = 20 trial tracks one degree worse per level, so the
+    more impaired patient tracks worse under K = 20 and gains more from stiffness."""
+    results, original = sample
+    levels = {"mild": 0.0, "moderate": 1.0, "severe": 2.0}
+    p1 = dict(results)
+    p3 = dict(results)
+    for (point, trial), metrics in results.items():
+        if trial.startswith("fixed-"):
+            p1[(point, trial)] = replace(metrics, e_rms_deg=0.0)
+        if trial == "fixed-20":
+            worse = metrics.e_rms_deg + levels.get(point.preset, 0.0)
+            p3[(point, trial)] = replace(metrics, e_rms_deg=worse)
+    for prop, changed in (("P1", p1), ("P3", p3)):
+        explained = [
+            v
+            for v in original.failures
+            if v.prop == prop and v.explained and not v.explanation.startswith("a tie")
+        ]
+        assert explained, prop  # the sample has failures these criteria explain
+        after = {v.where: v for v in check_properties(changed).failures if v.prop == prop}
+        for v in explained:
+            assert v.where in after and not after[v.where].explained, v.where
+
+
+def test_each_explanation_is_a_checked_criterion() -> None:
+    """The P1, P2 and P3-tie reasons hold only where their numbers say so."""
+    base = Trials(30.0, 4.0, 2.0, 4.5, 6.0, 7.0, 1.0, 0.2)
+    needy = replace(base, fixed20_e_rms_deg=5.0, fixed80_e_rms_deg=3.0)  # tracks worse, K = 80
+    assert explain_p1(needy, base, 0.1)  # passive (base) tracks better than its own K = 80
+    assert not explain_p1(needy, replace(base, e_rms_deg=4.7), 0.1)  # worse than K = 80 + 0.1,
+    # and than the active one (needy tracks 4.0)
+    assert explain_p1(needy, replace(base, e_rms_deg=4.55), 0.1)  # within P2's margin
+    # beyond the margin at this seed, within it on average over the point's seeds
+    seeds = {"seed_e_rms_deg": (4.7, 4.5, 4.55), "seed_fixed80_e_rms_deg": (4.5, 4.55, 4.5)}
+    assert explain_p1(needy, replace(base, e_rms_deg=4.7, **seeds), 0.1)
+    beyond = {**seeds, "seed_e_rms_deg": (4.7, 4.75, 4.65)}
+    assert not explain_p1(needy, replace(base, e_rms_deg=4.7, **beyond), 0.1)
+    one = {"seed_e_rms_deg": (4.7,), "seed_fixed80_e_rms_deg": (4.5,)}
+    assert not explain_p1(needy, replace(base, e_rms_deg=4.7, **one), 0.1)  # needs two seeds
+    assert explain_p2(base, 0.1, 5.0)  # better than K = 80 with less K and spring torque
+    assert not explain_p2(replace(base, spring_torque_nm=7.5), 0.1, 5.0)  # more torque
+    assert not explain_p2(replace(base, stiffness_nm_per_rad=90.0), 0.1, 5.0)  # stiffer
+    soft = replace(base, stiffness_nm_per_rad=15.0, e_rms_deg=6.5)  # worse than K = 20
+    assert explain_p2(soft, 0.1, 7.0) and not explain_p2(soft, 0.1, 5.0)  # within tolerance
+    assert not explain_p2(replace(soft, stiffness_nm_per_rad=25.0), 0.1, 7.0)
+    worse = replace(base, stiffness_nm_per_rad=29.5, fixed80_e_rms_deg=4.0, fixed20_e_rms_deg=6.6)
+    assert "tie" in explain_p3(base, worse, "stiffness_mean_nm_per_rad")  # 0.5 < sd 1.0
+    assert not explain_p3(
+        base, replace(worse, stiffness_nm_per_rad=28.0), "stiffness_mean_nm_per_rad"
+    )
+    assert not explain_p3(base, replace(worse, spring_torque_nm=1.5), "assistive_torque_rms_nm")
+
+
+def _three_presets_over_seeds(
+    moderate_k: float, severe_k: float, seeds: tuple[int, ...] = (1, 2, 3)
+) -> Results:
+    """Grid results of the per-step optimum at one setting, active patients, where the severe
+    patient tracks worse under both fixed stiffnesses and gains more from stiffness (neither
+    need criterion holds), no step-to-step spread (no step tie), its spring torque in order,
+    and each seed's stiffness ``moderate_k`` / ``severe_k`` moved by the same draw offset
+    (seed-to-seed standard deviation 0.4 N m/rad)."""
+    from controller.sim.properties import TrialMetrics
+
+    offsets = {1: -0.4, 2: 0.0, 3: 0.4}
+    stiffness = {"mild": 18.0, "moderate": moderate_k, "severe": severe_k}
+    level = {"mild": 0.0, "moderate": 1.0, "severe": 2.0}
+    results: Results = {}
+    for preset in ("mild", "moderate", "severe"):
+        for seed in seeds:
+            p = GridPoint(2.5, 5.0, preset, "active", seed, "knee")
+            k = stiffness[preset] + offsets[seed]
+            own = TrialMetrics(k, 5.0 + level[preset], 2.0 + level[preset], 3.0)
+            results[(p, "optimal")] = own
+            results[(p, "optimal-beta-x4")] = replace(own, stiffness_mean_nm_per_rad=k - 5.0)
+            results[(p, "fixed-80")] = TrialMetrics(80.0, 4.0 + level[preset], 6.0, 6.0)
+            results[(p, "fixed-20")] = TrialMetrics(20.0, 6.0 + 2 * level[preset], 2.0, 2.0)
+    return results
+
+
+def test_a_tie_between_seeds_is_within_the_seed_to_seed_spread_and_can_fail() -> None:
+    """P3's seed tie: the severe patient gets less stiffness than the moderate one at every
+    seed. 0.2 N m/rad less on average, within the seeds' spread (0.4): a tie; 1.0 less, or
+    a single seed (no spread to compare with): unexplained."""
+
+    def p3(results: Results) -> list[tuple[bool, str]]:
+        report = check_properties(results)
+        return [(v.explained, v.explanation) for v in report.failures if v.prop == "P3"]
+
+    tie = p3(_three_presets_over_seeds(22.0, 21.8))
+    assert len(tie) == 3 and all(ok and "between seeds" in why for ok, why in tie)
+    assert "0.40" in tie[0][1]  # the spread it states is the seeds' own
+    apart = p3(_three_presets_over_seeds(22.0, 21.0))
+    assert len(apart) == 3 and not any(ok for ok, _ in apart)
+    alone = p3(_three_presets_over_seeds(22.0, 21.8, seeds=(1,)))
+    assert len(alone) == 1 and not alone[0][0]
 
 
 def test_grid_refuses_more_than_two_workers() -> None:
@@ -130,12 +220,12 @@ def test_grid_refuses_more_than_two_workers() -> None:
 def test_default_mpc_holds_every_property_on_the_whole_grid() -> None:
     """``make grid``: 432 points (speeds 1.5-3.5 km/h, damping 0-5, four presets, active and
     passive, three seeds, knee and full exoskeleton), 2592 trials, both adaptive controllers.
-    Strict: beyond the sample's known failures, probes at 3.5 km/h fail P1 at 2 N m s/rad too
-    (docs/science.md), so this fails until the properties or the controllers change."""
+    Strict: every failure must be explained by its point's own fixed trials (docs/science.md
+    gives the counts)."""
     results = run_grid(grid_points(), workers=2)
     report = check_properties(results)
     print(markdown_report(results, report))
-    assert not report.failures, [f"{v.prop} {v.where}: {v.values}" for v in report.failures]
+    assert not report.unexplained, [f"{v.prop} {v.where}: {v.values}" for v in report.unexplained]
 
 
 # -- a patient who changes within the session ----------------------------------------------

@@ -73,9 +73,9 @@ def _browser_session(base_url: str, minutes: float) -> tuple[Any, Any, int]:
     return playwright, browser, session_id
 
 
-def run(rate_hz: float, minutes: float, plant: str) -> dict[str, Any]:
-    """One long session; its figures beside the floor's."""
-    before = _floor(rate_hz, FLOOR_S)
+def run(rate_hz: float, minutes: float, plant: str, floor_s: float = FLOOR_S) -> dict[str, Any]:
+    """One long session; its figures beside the floor's (``floor_s`` before and after)."""
+    before = _floor(rate_hz, floor_s)
     tmp = Path(tempfile.mkdtemp(prefix="exotutor-long-"))
     server = start_server(
         tmp,
@@ -112,7 +112,7 @@ def run(rate_hz: float, minutes: float, plant: str) -> dict[str, Any]:
             browser.close()
             playwright.stop()
         stop_server(server)
-    after = _floor(rate_hz, FLOOR_S)
+    after = _floor(rate_hz, floor_s)
     last = samples[-1] if samples else {}
     safety_events = report.get("safety_events", [])
     return {
@@ -136,9 +136,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rate", type=float, default=1000.0, help="loop rate, Hz")
     parser.add_argument("--minutes", type=float, default=10.0, help="session length, min")
     parser.add_argument("--plant", default="can-emulator", choices=("sim", "can-emulator"))
+    parser.add_argument("--floor-s", type=float, default=FLOOR_S, help="floor before and after, s")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     args = parser.parse_args(argv)
-    out = run(args.rate, args.minutes, args.plant)
+    out = run(args.rate, args.minutes, args.plant, args.floor_s)
     if args.json:
         print(json.dumps(out, indent=2))
     else:

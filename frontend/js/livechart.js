@@ -46,81 +46,76 @@ export function dominantDriver(counts) {
   return best;
 }
 
-/** A uPlot plugin drawing, once per step, the term that moved the stiffness (a chart's own). */
-function driverPlugin(chart) {
+/**
+ * A uPlot plugin whose ``paint(u, ctx, box)`` draws inside the plot area: clipped to it, in the
+ * charts' label font, the canvas state restored after. ``box``: the area's left, top, width and
+ * height and the x scale's lo and hi.
+ */
+function overlayPlugin(paint) {
   return {
     hooks: {
       draw: [
         (u) => {
           const { ctx } = u;
           const { left, top, width, height } = u.bbox;
-          const [lo, hi] = [u.scales.x.min, u.scales.x.max];
           ctx.save();
           ctx.beginPath();
           ctx.rect(left, top, width, height);
           ctx.clip();
           ctx.font = `${Math.round(11 * devicePixelRatio)}px system-ui, sans-serif`;
-          let drawn = 0;
-          for (const m of chart.driverMarks) {
-            if (m.t < lo || m.t > hi) continue;
-            const style = DRIVER_STYLE[dominantDriver(m.counts)];
-            if (!style) continue;
-            const x = Math.round(u.valToPos(m.t, "x", true));
-            ctx.fillStyle = style.color;
-            ctx.fillText(`${style.glyph} ${style.label}`, x + 2 * devicePixelRatio, top + height - 4 * devicePixelRatio);
-            drawn += 1;
-          }
+          paint(u, ctx, { left, top, width, height, lo: u.scales.x.min, hi: u.scales.x.max });
           ctx.restore();
-          chart.root.dataset.driverMarks = String(drawn);
         },
       ],
     },
   };
 }
 
+/** A uPlot plugin drawing, once per step, the term that moved the stiffness (a chart's own). */
+function driverPlugin(chart) {
+  return overlayPlugin((u, ctx, { top, height, lo, hi }) => {
+    let drawn = 0;
+    for (const m of chart.driverMarks) {
+      if (m.t < lo || m.t > hi) continue;
+      const style = DRIVER_STYLE[dominantDriver(m.counts)];
+      if (!style) continue;
+      const x = Math.round(u.valToPos(m.t, "x", true));
+      ctx.fillStyle = style.color;
+      ctx.fillText(`${style.glyph} ${style.label}`, x + 2 * devicePixelRatio, top + height - 4 * devicePixelRatio);
+      drawn += 1;
+    }
+    chart.root.dataset.driverMarks = String(drawn);
+  });
+}
+
 /** A uPlot plugin drawing the group's markers as labelled vertical lines. */
 function markerPlugin(group) {
-  return {
-    hooks: {
-      draw: [
-        (u) => {
-          const { ctx } = u;
-          const { left, top, width, height } = u.bbox;
-          const [lo, hi] = [u.scales.x.min, u.scales.x.max];
-          ctx.save();
-          ctx.beginPath();
-          ctx.rect(left, top, width, height);
-          ctx.clip();
-          ctx.font = `${Math.round(11 * devicePixelRatio)}px system-ui, sans-serif`;
-          // stance phases: a light band (the robot is transparent there), swing left clear
-          ctx.fillStyle = "rgba(110, 119, 129, 0.10)";
-          for (const [t0, t1] of group.stances) {
-            const end = t1 ?? hi;
-            if (end < lo || t0 > hi) continue;
-            const x0 = u.valToPos(Math.max(t0, lo), "x", true);
-            const x1 = u.valToPos(Math.min(end, hi), "x", true);
-            ctx.fillRect(x0, top, Math.max(1, x1 - x0), height);
-          }
-          for (const m of group.markers) {
-            if (m.t < lo || m.t > hi) continue;
-            const style = MARKER_STYLE[m.kind] ?? MARKER_STYLE.safety;
-            const x = Math.round(u.valToPos(m.t, "x", true));
-            ctx.strokeStyle = style.color;
-            ctx.fillStyle = style.color;
-            ctx.lineWidth = (m.kind === "estop" ? 3 : 1.5) * devicePixelRatio;
-            ctx.setLineDash(style.dash.map((d) => d * devicePixelRatio));
-            ctx.beginPath();
-            ctx.moveTo(x, top);
-            ctx.lineTo(x, top + height);
-            ctx.stroke();
-            ctx.setLineDash([]);
-            ctx.fillText(m.label ?? style.label, x + 3 * devicePixelRatio, top + 12 * devicePixelRatio);
-          }
-          ctx.restore();
-        },
-      ],
-    },
-  };
+  return overlayPlugin((u, ctx, { top, height, lo, hi }) => {
+    // stance phases: a light band (the robot is transparent there), swing left clear
+    ctx.fillStyle = "rgba(110, 119, 129, 0.10)";
+    for (const [t0, t1] of group.stances) {
+      const end = t1 ?? hi;
+      if (end < lo || t0 > hi) continue;
+      const x0 = u.valToPos(Math.max(t0, lo), "x", true);
+      const x1 = u.valToPos(Math.min(end, hi), "x", true);
+      ctx.fillRect(x0, top, Math.max(1, x1 - x0), height);
+    }
+    for (const m of group.markers) {
+      if (m.t < lo || m.t > hi) continue;
+      const style = MARKER_STYLE[m.kind] ?? MARKER_STYLE.safety;
+      const x = Math.round(u.valToPos(m.t, "x", true));
+      ctx.strokeStyle = style.color;
+      ctx.fillStyle = style.color;
+      ctx.lineWidth = (m.kind === "estop" ? 3 : 1.5) * devicePixelRatio;
+      ctx.setLineDash(style.dash.map((d) => d * devicePixelRatio));
+      ctx.beginPath();
+      ctx.moveTo(x, top);
+      ctx.lineTo(x, top + height);
+      ctx.stroke();
+      ctx.setLineDash([]);
+      ctx.fillText(m.label ?? style.label, x + 3 * devicePixelRatio, top + 12 * devicePixelRatio);
+    }
+  });
 }
 
 /** Charts that share a time window, a live/paused mode and the session's markers. */
